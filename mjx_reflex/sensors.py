@@ -1,0 +1,339 @@
+"""The gripper's sensors, as pure JAX functions of kinematic state.
+
+Two sensors, as on the real hand (paper, Section III):
+
+* **Proximity** (time of flight): the 7-vector of eq. 2,
+  ``d = [d_l_out, d_l_forward, d_l_in, d_palm, d_r_in, d_r_forward, d_r_out]``, distances in
+  metres from each fingertip's surface along its outward, forward and inward directions and from
+  the palm forward. A ray that hits nothing within ``SensorParams.range`` reads the range (the
+  real sensors cut off at 0.255 m and report a miss as 255 mm). MJX's own ray casts skip
+  cylinders, so the rays are cast here, analytically, against the object and the table.
+* **Contact**, per fingertip: the force the tip applies to the object in the tip's local contact
+  frame, ``[F_x, F_y, F_z]`` in newtons with z the outward surface normal of the sphere at the
+  contact (so F_z >= 0 when pressing) and x, y the shear, and the contact location as two
+  angles on the sphere: ``theta``, the azimuth in the fingertip's horizontal plane from its
+  forward axis toward the other finger, and ``phi``, the elevation above that plane.
+
+Both are computed from a ``Kinematics`` record that either engine can fill: site and object
+poses and the raw MuJoCo contact-sensor values. ``sample`` adds the 200 Hz zero-order hold,
+optional Gaussian noise and optional latency.
+
+Frames: everything the controllers see is in the gripper (palm) frame, x from the palm toward the
+fingertips, y toward the left finger, z up. The gripper stays level, so the gripper frame is the
+world frame translated to the palm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_reflex.scene import Scene
+
+# The real sensors' cut-off (shared/notes/platform-facts.md).
+TOF_RANGE = 0.255
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass(frozen=True)
+class SensorParams:
+  """Sensor model parameters (array leaves, so they can be vmapped).
+
+  Attributes:
+    range: proximity saturation distance, m.
+    noise_d: standard deviation of Gaussian noise on each distance, m.
+    noise_f: standard deviation of Gaussian noise on each force component, N.
+    latency: delay between a sample's measurement and its delivery, s (rounded down to whole
+      sensor periods; at most ``MAX_LATENCY_SAMPLES`` periods).
+  """
+
+  range: float = TOF_RANGE
+  noise_d: float = 0.0
+  noise_f: float = 0.0
+  latency: float = 0.0
+
+
+MAX_LATENCY_SAMPLES = 8
+
+
+class Kinematics(NamedTuple):
+  """What an engine reports after a physics step; single rollout (add a batch axis with vmap).
+
+  Attributes:
+    time: (), s.
+    qpos: (nq,), qvel: (nv,).
+    site_xpos: (nsite, 3) world positions; site_xmat: (nsite, 9) row-major rotation matrices.
+    obj_pos: (3,) object geom centre; obj_mat: (9,) object geom rotation.
+    sensordata: (nsensordata,) MuJoCo's sensor values (the two contact sensors).
+  """
+
+  time: jax.Array
+  qpos: jax.Array
+  qvel: jax.Array
+  site_xpos: jax.Array
+  site_xmat: jax.Array
+  obj_pos: jax.Array
+  obj_mat: jax.Array
+  sensordata: jax.Array
+
+
+class Reading(NamedTuple):
+  """One sample of every sensor, gripper frame.
+
+  Attributes:
+    d: (7,) proximity distances, m, eq. 2 order.
+    force: (2, 3) per tip [F_x, F_y, F_z], N.
+    theta, phi: (2,) contact location angles, rad (0 where there is no contact).
+    contact: (2,) bool, the tip touches the object.
+  """
+
+  d: jax.Array
+  force: jax.Array
+  theta: jax.Array
+  phi: jax.Array
+  contact: jax.Array
+
+
+# ----------------------------------------------------------------------------- ray casts
+# Each returns the distance t >= 0 along the unit direction v from p to the first hit, or +inf.
+# An origin inside a solid reads 0.
+
+_INF = jnp.inf
+
+
+def ray_sphere(p, v, center, radius):
+  """Ray against a sphere. p, v, center: (..., 3); radius: (...)."""
+  oc = p - center
+  b = jnp.sum(oc * v, -1)
+  c = jnp.sum(oc * oc, -1) - radius**2
+  disc = b * b - c
+  sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+  t0 = -b - sq
+  t1 = -b + sq
+  t = jnp.where(t0 >= 0, t0, jnp.where(t1 >= 0, 0.0, _INF))  # t1 >= 0 > t0: origin inside
+  return jnp.where(disc >= 0, t, _INF)
+
+
+def ray_cylinder(p, v, center, mat, radius, half_height):
+  """Ray against a closed cylinder whose axis is the third column of ``mat`` (3, 3)."""
+  # into the cylinder's frame
+  lp = (p - center) @ mat
+  lv = v @ mat
+  a = lv[..., 0] ** 2 + lv[..., 1] ** 2
+  b = lp[..., 0] * lv[..., 0] + lp[..., 1] * lv[..., 1]
+  c = lp[..., 0] ** 2 + lp[..., 1] ** 2 - radius**2
+  disc = b * b - a * c
+  safe_a = jnp.where(a > 1e-12, a, 1.0)
+  sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+  t_side = (-b - sq) / safe_a
+  z_side = lp[..., 2] + t_side * lv[..., 2]
+  side_ok = (a > 1e-12) & (disc >= 0) & (t_side >= 0) & (jnp.abs(z_side) <= half_height)
+  t_side = jnp.where(side_ok, t_side, _INF)
+  # caps
+  safe_vz = jnp.where(jnp.abs(lv[..., 2]) > 1e-12, lv[..., 2], 1.0)
+  hits = []
+  for zc in (half_height, -half_height):
+    t = (zc - lp[..., 2]) / safe_vz
+    x = lp[..., 0] + t * lv[..., 0]
+    y = lp[..., 1] + t * lv[..., 1]
+    ok = (jnp.abs(lv[..., 2]) > 1e-12) & (t >= 0) & (x * x + y * y <= radius**2)
+    hits.append(jnp.where(ok, t, _INF))
+  inside = (c <= 0) & (jnp.abs(lp[..., 2]) <= half_height)
+  return jnp.where(inside, 0.0, jnp.minimum(t_side, jnp.minimum(*hits)))
+
+
+def ray_box(p, v, center, mat, half_sizes):
+  """Ray against a box with half-sizes (3,) in the frame ``mat`` (slab method)."""
+  lp = (p - center) @ mat
+  lv = v @ mat
+  safe = jnp.where(jnp.abs(lv) > 1e-12, lv, 1e-12)
+  t1 = (-half_sizes - lp) / safe
+  t2 = (half_sizes - lp) / safe
+  # a direction parallel to a slab: inside it the slab never bounds the ray, outside it never hits
+  parallel = jnp.abs(lv) <= 1e-12
+  in_slab = jnp.abs(lp) <= half_sizes
+  tmin_i = jnp.where(parallel, jnp.where(in_slab, -_INF, _INF), jnp.minimum(t1, t2))
+  tmax_i = jnp.where(parallel, jnp.where(in_slab, _INF, -_INF), jnp.maximum(t1, t2))
+  tmin = jnp.max(tmin_i, -1)
+  tmax = jnp.min(tmax_i, -1)
+  hit = (tmax >= tmin) & (tmax >= 0)
+  return jnp.where(hit, jnp.maximum(tmin, 0.0), _INF)
+
+
+def ray_plane_z0(p, v):
+  """Ray against the table top, the plane z = 0, seen from above."""
+  safe = jnp.where(v[..., 2] < -1e-12, v[..., 2], -1.0)
+  t = -p[..., 2] / safe
+  return jnp.where((v[..., 2] < -1e-12) & (p[..., 2] >= 0), t, _INF)
+
+
+def ray_object(shape: str, size, p, v, obj_pos, obj_mat):
+  """Ray against the object of static ``shape`` with MuJoCo ``size`` (3,); obj_mat (3, 3)."""
+  if shape == "sphere":
+    return ray_sphere(p, v, obj_pos, size[0])
+  if shape == "cylinder":
+    return ray_cylinder(p, v, obj_pos, obj_mat, size[0], size[1])
+  if shape == "box":
+    return ray_box(p, v, obj_pos, obj_mat, jnp.asarray(size))
+  raise ValueError(f"the proximity model has no ray cast for shape {shape!r}")
+
+
+# ----------------------------------------------------------------------------- the sensors
+
+
+class SensorModel(NamedTuple):
+  """Static facts the sensor functions need, resolved from a ``Scene`` (host-side numbers)."""
+
+  shape: str
+  size: tuple
+  tip_sites: tuple
+  palm_site: int
+  tip_radius: float
+  side: tuple
+  contact_adr: tuple
+  palm_origin: tuple
+  wrist_qpos: tuple
+
+  @classmethod
+  def from_scene(cls, scene: Scene) -> "SensorModel":
+    return cls(
+        shape=scene.obj.shape,
+        size=tuple(float(s) for s in scene.obj.mujoco_size),
+        tip_sites=tuple(int(i) for i in scene.tip_sites),
+        palm_site=int(scene.palm_site),
+        tip_radius=float(scene.fingers.tip_radius),
+        side=tuple(float(s) for s in scene.fingers.side),
+        contact_adr=tuple(int(a) for a in scene.contact_adr),
+        palm_origin=tuple(float(x) for x in scene.palm_origin),
+        wrist_qpos=tuple(int(i) for i in scene.wrist_qpos),
+    )
+
+
+def tip_frames(sm: SensorModel, kin: Kinematics):
+  """Fingertip centres and sensing directions, world frame.
+
+  Returns:
+    centre (2, 3), e_forward (2, 3), e_in (2, 3), up (2, 3) unit vectors.
+  """
+  idx = jnp.array(sm.tip_sites)
+  centre = kin.site_xpos[idx]
+  mats = kin.site_xmat[idx].reshape(2, 3, 3)
+  side = jnp.array(sm.side)[:, None]
+  e_forward = mats[:, :, 0]
+  # inward is toward the other finger: -y of the left tip's frame, +y of the right's
+  e_in = -side * mats[:, :, 1]
+  up = mats[:, :, 2]
+  return centre, e_forward, e_in, up
+
+
+def proximity(sm: SensorModel, kin: Kinematics, range_: float | jax.Array = TOF_RANGE) -> jax.Array:
+  """The 7 proximity distances of eq. 2, m, saturated at ``range_``. Returns (7,)."""
+  centre, e_fwd, e_in, _ = tip_frames(sm, kin)
+  palm_p = kin.site_xpos[sm.palm_site]
+  palm_v = kin.site_xmat[sm.palm_site].reshape(3, 3)[:, 0]
+  r = sm.tip_radius
+  # order of eq. 2: l_out, l_forward, l_in, palm, r_in, r_forward, r_out
+  dirs = jnp.stack([-e_in[0], e_fwd[0], e_in[0], palm_v, e_in[1], e_fwd[1], -e_in[1]])
+  tip_of = (0, 0, 0, None, 1, 1, 1)
+  origins = jnp.stack([
+      palm_p if k is None else centre[k] + r * dirs[i] for i, k in enumerate(tip_of)
+  ])
+  obj_mat = kin.obj_mat.reshape(3, 3)
+  t = ray_object(sm.shape, sm.size, origins, dirs, kin.obj_pos, obj_mat)
+  t = jnp.minimum(t, ray_plane_z0(origins, dirs))
+  return jnp.minimum(t, range_)
+
+
+def contact(sm: SensorModel, kin: Kinematics):
+  """Fingertip contact readings from MuJoCo's contact sensors.
+
+  Returns:
+    force (2, 3) [F_x, F_y, F_z] N in the tip's contact frame, theta (2,), phi (2,) rad,
+    touching (2,) bool.
+  """
+  centre, e_fwd, e_in, up = tip_frames(sm, kin)
+  adr = jnp.array(sm.contact_adr)
+  raw = jax.vmap(lambda a: jax.lax.dynamic_slice(kin.sensordata, (a,), (13,)))(adr)
+  found = raw[:, 0] > 0
+  f_frame, pos, normal, tangent = raw[:, 1:4], raw[:, 4:7], raw[:, 7:10], raw[:, 10:13]
+  bitangent = jnp.cross(normal, tangent)
+  f_world = (f_frame[:, 0:1] * normal + f_frame[:, 1:2] * tangent + f_frame[:, 2:3] * bitangent)
+  # The engines disagree on which way a contact frame faces (C MuJoCo orients it from geom1 to
+  # geom2, MJX by geom type order). The normal force is always a push, so orient the force by
+  # making it push away from the fingertip's centre.
+  rel = pos - centre
+  dist = jnp.linalg.norm(rel, axis=-1, keepdims=True)
+  z_c = jnp.where(dist > 1e-9, rel / jnp.maximum(dist, 1e-9), e_fwd)
+  sign = jnp.where(jnp.sum(f_world * z_c, -1, keepdims=True) < 0, -1.0, 1.0)
+  f_world = sign * f_world
+  # contact frame: z the outward normal, x the horizontal tangent, y completing it
+  x_c = jnp.cross(up, z_c)
+  x_norm = jnp.linalg.norm(x_c, axis=-1, keepdims=True)
+  x_c = jnp.where(x_norm > 1e-6, x_c / jnp.maximum(x_norm, 1e-6), e_fwd)
+  y_c = jnp.cross(z_c, x_c)
+  force = jnp.stack([jnp.sum(f_world * x_c, -1), jnp.sum(f_world * y_c, -1),
+                     jnp.sum(f_world * z_c, -1)], -1)
+  theta = jnp.arctan2(jnp.sum(z_c * e_in, -1), jnp.sum(z_c * e_fwd, -1))
+  phi = jnp.arcsin(jnp.clip(jnp.sum(z_c * up, -1), -1.0, 1.0))
+  zero = jnp.zeros_like(theta)
+  return (jnp.where(found[:, None], force, 0.0), jnp.where(found, theta, zero),
+          jnp.where(found, phi, zero), found)
+
+
+def read(sm: SensorModel, kin: Kinematics, params: SensorParams) -> Reading:
+  """One noiseless sample of every sensor."""
+  force, theta, phi, found = contact(sm, kin)
+  return Reading(d=proximity(sm, kin, params.range), force=force, theta=theta, phi=phi,
+                 contact=found)
+
+
+class SensorState(NamedTuple):
+  """Zero-order hold and latency buffer of the sensors (single rollout).
+
+  Attributes:
+    held: the reading the controller currently sees.
+    buffer: the last ``MAX_LATENCY_SAMPLES + 1`` measured samples, newest first.
+    next_time: when the next sample is due, s.
+  """
+
+  held: Reading
+  buffer: Reading
+  next_time: jax.Array
+
+
+def init_sensor_state(reading: Reading) -> SensorState:
+  buf = jax.tree.map(lambda x: jnp.repeat(x[None], MAX_LATENCY_SAMPLES + 1, axis=0), reading)
+  return SensorState(held=reading, buffer=buf, next_time=jnp.float32(0.0))
+
+
+def sample(state: SensorState, sm: SensorModel, kin: Kinematics, params: SensorParams,
+           period: float, key: jax.Array) -> SensorState:
+  """Advance the sensors to time ``kin.time``: a new sample every ``period`` s, held between.
+
+  Noise is added when a sample is taken; the delivered sample is the one measured
+  ``round(latency / period)`` samples earlier.
+  """
+  due = kin.time >= state.next_time - 1e-6
+  fresh = read(sm, kin, params)
+  kd, kf = jax.random.split(key)
+  fresh = fresh._replace(
+      d=jnp.clip(fresh.d + params.noise_d * jax.random.normal(kd, fresh.d.shape), 0.0, params.range),
+      force=fresh.force + params.noise_f * jax.random.normal(kf, fresh.force.shape)
+      * fresh.contact[:, None],
+  )
+  pushed = jax.tree.map(lambda b, x: jnp.concatenate([x[None], b[:-1]], 0), state.buffer, fresh)
+  buffer = jax.tree.map(lambda new, old: jnp.where(due, new, old), pushed, state.buffer)
+  lag = jnp.clip(jnp.floor(params.latency / period + 1e-6), 0, MAX_LATENCY_SAMPLES).astype(jnp.int32)
+  delivered = jax.tree.map(lambda b: b[lag], buffer)
+  held = jax.tree.map(lambda new, old: jnp.where(due, new, old), delivered, state.held)
+  next_time = jnp.where(due, state.next_time + period, state.next_time)
+  return SensorState(held=held, buffer=buffer, next_time=next_time)
+
+
+def palm_position(sm: SensorModel, qpos: jax.Array) -> jax.Array:
+  """World position of the palm origin (the gripper frame's origin), (3,)."""
+  return jnp.array(sm.palm_origin) + qpos[jnp.array(sm.wrist_qpos)]
