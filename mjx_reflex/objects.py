@@ -18,6 +18,8 @@ SHAPES = ("cylinder", "sphere", "box")
 # (finger bases at +-0.0565 m, 0.141 m of finger), less the tip radius on each side.
 MAX_WIDTH = 0.20
 MIN_SIZE = 0.01
+# the table geom's friction in assets/scene.xml: a pair takes the larger coefficient
+TABLE_FRICTION = 0.3
 
 
 @dataclasses.dataclass(frozen=True)
@@ -30,8 +32,9 @@ class ObjectSpec:
     size: full dimensions, m: cylinder ``(diameter, height)``, sphere ``(diameter,)``,
       box ``(length_x, width_y, height_z)``.
     mass: kg.
-    friction: sliding friction coefficient against the fingers and the table (MuJoCo takes the
-      larger of the two geoms' coefficients).
+    friction: sliding friction coefficient against the table. MuJoCo takes the larger of a
+      pair's two coefficients, so fingertip contacts use the fingertips' 1.0 (silicone) and the
+      table contact uses this value (the table's own is 0.3, the smallest allowed here).
     note: where the numbers came from.
   """
 
@@ -64,8 +67,9 @@ class ObjectSpec:
       )
     if not (math.isfinite(self.mass) and self.mass > 0):
       raise ValueError(f"object {self.name!r}: mass must be positive, got {self.mass}")
-    if not (math.isfinite(self.friction) and self.friction > 0):
-      raise ValueError(f"object {self.name!r}: friction must be positive, got {self.friction}")
+    if not (math.isfinite(self.friction) and TABLE_FRICTION <= self.friction <= 2.0):
+      raise ValueError(f"object {self.name!r}: friction must be in [{TABLE_FRICTION}, 2], "
+                       f"got {self.friction}")
 
   def _size_names(self) -> str:
     return {"cylinder": "diameter, height", "sphere": "diameter",
@@ -100,14 +104,14 @@ class ObjectSpec:
 
 OBJECTS: dict[str, ObjectSpec] = {
     # The paper's cup: "roughly 110 mm tall and 65 mm in diameter" (Sec. V.A). Mass and friction are
-    # not given: a light plastic cup of 0.1 kg and a plastic-on-silicone-tip coefficient of 0.8.
-    "cup": ObjectSpec("cup", "cylinder", (0.065, 0.110), mass=0.10, friction=0.8,
+    # not given: a light plastic cup of 0.1 kg sliding on a table with a coefficient of 0.35.
+    "cup": ObjectSpec("cup", "cylinder", (0.065, 0.110), mass=0.10, friction=0.35,
                       note="paper Sec. V.A dimensions; mass and friction assumed"),
-    "can": ObjectSpec("can", "cylinder", (0.066, 0.122), mass=0.35, friction=0.6,
+    "can": ObjectSpec("can", "cylinder", (0.066, 0.122), mass=0.35, friction=0.4,
                       note="a full 330 ml drink can"),
-    "apple": ObjectSpec("apple", "sphere", (0.075,), mass=0.18, friction=0.7,
+    "apple": ObjectSpec("apple", "sphere", (0.075,), mass=0.18, friction=0.5,
                         note="a medium apple"),
-    "box": ObjectSpec("box", "box", (0.05, 0.06, 0.10), mass=0.12, friction=0.7,
+    "box": ObjectSpec("box", "box", (0.05, 0.06, 0.10), mass=0.12, friction=0.4,
                       note="a small carton"),
 }
 

@@ -17,7 +17,10 @@
   <worldbody>
     <light pos="0.4 0 1.5" dir="0 0 -1"/>
     <!-- the table collides with the object only (contype 1 against the object's conaffinity) -->
-    <geom name="table" type="plane" size="1 1 0.05" material="table" contype="1" conaffinity="0"/>
+    <!-- friction 0.3: MuJoCo takes the larger coefficient of a pair, so the table's must not exceed
+         the object's table friction (ObjectSpec.friction) -->
+    <geom name="table" type="plane" size="1 1 0.05" material="table" contype="1" conaffinity="0"
+          friction="0.3 0.005 0.0001"/>
   </worldbody>
   <!-- fingertip contact: the contact with the object nearest each tip (a sphere touches a convex
        object at one point). netforce reduction would be nicer but MJX lacks it. -->

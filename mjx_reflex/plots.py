@@ -1,0 +1,489 @@
+"""Figures of a sweep and of single rollouts (matplotlib, headless).
+
+* ``success_grid_figure``: the success regions of the controllers over the grid of object
+  displacements, one panel per controller, in the style of the paper's Fig. 7.
+* ``area_bar_figure``: the success area of each controller beside the paper's.
+* ``rollout_figure``: one rollout seen from above, with its forces and palm distance over time.
+* ``sweep_figures``: the first two for a finished sweep, written as PNG and PDF.
+
+Displacements are in the gripper frame, in mm, from the nominal grasp location (the object's
+nominal centre): ``dx`` forward (from the palm toward the fingertips), ``dy`` toward the left
+finger. The grid plots put dy on the horizontal axis (increasing to the right) and dx on the
+vertical one (increasing upward, the direction the fingers point); the rollout plot uses the same
+orientation for the world's x-y plane.
+
+Every figure is a ``matplotlib.figure.Figure`` on an Agg canvas, made without ``pyplot``: nothing
+here needs a display or changes the backend of a caller that uses pyplot itself.
+"""
+
+from __future__ import annotations
+
+import os
+import pathlib
+import shutil
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.collections import LineCollection, PatchCollection
+from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.patches import Circle, Patch, Rectangle
+from matplotlib.ticker import FuncFormatter
+from matplotlib.transforms import blended_transform_factory
+
+from mjx_reflex import controllers as ctl
+from mjx_reflex import sweep
+
+# Fill of the cells each controller adds beyond the earlier ones (the paper's Fig. 7 colours)
+TIER_COLORS = {"baseline": "#c9c9c9", "partial": "#a6cee3", "full": "#7fc97f"}
+_SPARE_COLORS = ("#fdbf6f", "#cab2d6", "#fb9a99", "#ffff99")
+NOMINAL_COLOR = "#404040"
+LOSS_COLOR = "#d62728"
+BASE_COLOR = "#d62728"
+PAPER_COLOR = "#8c8c8c"
+DX_LABEL = "dx: forward [mm]"
+DY_LABEL = "dy: toward left finger [mm]"
+_LOSS_HATCH = "////"
+
+
+def _new_figure(**kw) -> Figure:
+  fig = Figure(**kw)
+  FigureCanvasAgg(fig)
+  return fig
+
+
+def _tier_order(names) -> list[str]:
+  """Controllers in the order they build on each other: the registry's, unknown ones last."""
+  reg = list(ctl.REGISTRY)
+  known = [n for n in reg if n in names]
+  return known + [n for n in names if n not in reg]
+
+
+def _tier_color(name: str, order: list[str]) -> str:
+  if name in TIER_COLORS:
+    return TIER_COLORS[name]
+  return _SPARE_COLORS[order.index(name) % len(_SPARE_COLORS)]
+
+
+def _fmt_area(a: float) -> str:
+  return f"{a:,.0f}"
+
+
+def _cell_patches(ys, xs, mask, pitch):
+  ii, jj = np.nonzero(mask)
+  return [Rectangle((ys[j] - pitch / 2, xs[i] - pitch / 2), pitch, pitch) for i, j in zip(ii, jj)]
+
+
+def _add_cells(ax, ys, xs, mask, pitch, face, edge="none", hatch=None, lw=0.0, z=1):
+  patches = _cell_patches(ys, xs, mask, pitch)
+  if not patches:
+    return
+  kw = {}
+  if hatch:
+    kw["hatch"] = hatch
+    try:  # matplotlib >= 3.10 colours hatches separately
+      PatchCollection([], hatchcolor=LOSS_COLOR)
+      kw["hatchcolor"] = LOSS_COLOR
+    except (TypeError, AttributeError, ValueError):
+      pass
+  ax.add_collection(PatchCollection(patches, facecolor=face, edgecolor=edge, linewidth=lw,
+                                    zorder=z, **kw))
+
+
+# ----------------------------------------------------------------------------- success grid
+
+
+def success_grid_figure(cfg, cells: dict, summary: dict, finger_bases_mm=None) -> Figure:
+  """The success regions, one panel per controller of ``cfg.controllers`` (the paper's Fig. 7).
+
+  Args:
+    cfg: the ``sweep.SweepConfig``.
+    cells: per controller a bool array (len(cfg.xs_mm), len(cfg.ys_mm)); [i, j] is the cell at
+      dx = xs_mm[i], dy = ys_mm[j] (``sweep.success_cells``).
+    summary: ``sweep.summarize``'s dict (areas and cell counts for the titles).
+    finger_bases_mm: optional (2, 2) (dx, dy) of the left and right finger bases, mm from the
+      nominal object centre; drawn as red dots when inside or near the grid.
+
+  Each panel shows in grey the cells the baseline grasps (on every panel, for reference) and
+  colours the cells this controller grasps beyond the controllers it builds on (registry order:
+  baseline, partial, full) by the controller that first grasps them. Cells an earlier controller
+  grasps but this one does not are hatched red.
+  """
+  xs, ys = np.asarray(cfg.xs_mm, float), np.asarray(cfg.ys_mm, float)
+  pitch = float(cfg.pitch_mm)
+  names = list(cfg.controllers)
+  order = _tier_order(names)
+  shape = (len(xs), len(ys))
+  empty = np.zeros(shape, bool)
+  sets = {n: np.asarray(cells.get(n, empty), bool).reshape(shape) for n in names}
+  ctrl_summary = summary.get("controllers", {})
+
+  # extent of the grid, widened to hold the finger bases when they are near it
+  y_lo, y_hi = ys[0] - pitch / 2, ys[-1] + pitch / 2
+  x_lo, x_hi = xs[0] - pitch / 2, xs[-1] + pitch / 2
+  near = max(0.5 * max(y_hi - y_lo, x_hi - x_lo), 3 * pitch)
+  bases_in, bases_out = [], []
+  if finger_bases_mm is not None:
+    fb = np.asarray(finger_bases_mm, float).reshape(-1, 2)
+    for k, (bx, by) in enumerate(fb):
+      out_by = max(y_lo - by, by - y_hi, x_lo - bx, bx - x_hi, 0.0)
+      (bases_in if out_by <= near else bases_out).append((k, bx, by))
+  pad = 0.6 * pitch
+  ly0, ly1, lx0, lx1 = y_lo, y_hi, x_lo, x_hi
+  for _, bx, by in bases_in:
+    ly0, ly1 = min(ly0, by - pad), max(ly1, by + pad)
+    lx0, lx1 = min(lx0, bx - pad), max(lx1, bx + pad)
+
+  n = len(names)
+  span_w, span_h = ly1 - ly0, lx1 - lx0
+  panel_w = 4.3
+  panel_h = panel_w * span_h / span_w
+  fig = _new_figure(figsize=(panel_w * n + 0.6, panel_h + 2.3), layout="constrained")
+  axes = fig.subplots(1, n, squeeze=False, sharex=True, sharey=True)[0]
+  base_name = "baseline" if "baseline" in names else None
+  base_set = sets[base_name] if base_name else empty
+  i0 = int(np.argmin(np.abs(xs)))
+  j0 = int(np.argmin(np.abs(ys)))
+
+  for ax, name in zip(axes, names):
+    own = sets[name]
+    # the controllers this one builds on (those before it in registry order), and the baseline
+    earlier = order[:order.index(name)] if name in order else []
+    # reference: the baseline's set on every panel
+    if base_name:
+      keep = base_set & own
+      _add_cells(ax, ys, xs, keep, pitch, _tier_color(base_name, order))
+    # this controller's cells, coloured by the first controller (up to this one) that grasps them
+    claimed = base_set.copy()
+    for m in [m for m in earlier if m != base_name] + [name]:
+      if m == base_name:
+        continue
+      add = own & sets[m] & ~claimed
+      _add_cells(ax, ys, xs, add, pitch, _tier_color(m, order))
+      claimed |= sets[m]
+    # losses: grasped by an earlier controller (or the baseline), not by this one
+    claimed = np.zeros(shape, bool)
+    for m in ([base_name] if base_name else []) + [m for m in earlier if m != base_name]:
+      lost = sets[m] & ~own & ~claimed
+      _add_cells(ax, ys, xs, lost, pitch, _tier_color(m, order), edge=LOSS_COLOR,
+                 hatch=_LOSS_HATCH, lw=1.0, z=4)
+      claimed |= sets[m]
+
+    # grid lines at the cell edges
+    ey = np.concatenate([ys - pitch / 2, ys[-1:] + pitch / 2])
+    ex = np.concatenate([xs - pitch / 2, xs[-1:] + pitch / 2])
+    segs = [[(y, ex[0]), (y, ex[-1])] for y in ey] + [[(ey[0], x), (ey[-1], x)] for x in ex]
+    ax.add_collection(LineCollection(segs, colors="#dddddd", linewidths=0.6, zorder=3))
+    ax.add_patch(Rectangle((y_lo, x_lo), y_hi - y_lo, x_hi - x_lo, fill=False,
+                           edgecolor="#999999", linewidth=0.8, zorder=3))
+    # nominal grasp location
+    ax.add_patch(Rectangle((ys[j0] - pitch / 2, xs[i0] - pitch / 2), pitch, pitch, fill=False,
+                           edgecolor=NOMINAL_COLOR, linewidth=2.2, zorder=5))
+    ax.plot([ys[j0]], [xs[i0]], marker="+", color=NOMINAL_COLOR, markersize=7, mew=1.5,
+            zorder=5)
+    # finger bases
+    for k, bx, by in bases_in:
+      ax.plot([by], [bx], "o", color=BASE_COLOR, markersize=7, zorder=6, clip_on=False)
+      side = "left" if k == 0 else "right" if k == 1 else f"#{k}"
+      ax.annotate(f"{side}\nfinger base", (by, bx), xytext=(0, 9), textcoords="offset points",
+                  ha="center", va="bottom", fontsize=7, color=BASE_COLOR, zorder=6)
+
+    c = ctrl_summary.get(name, {})
+    area = float(c.get("area_mm2", own.sum() * pitch**2))
+    ncell = int(c.get("cells", own.sum()))
+    lines = [f"{name}: {_fmt_area(area)} mm² ({ncell} cells)"]
+    extra = []
+    base_area = ctrl_summary.get(base_name, {}).get("area_mm2") if base_name else None
+    if base_area and name != base_name:
+      extra.append(f"{100 * (area / base_area - 1):+.1f}% vs baseline")
+    if name in sweep.PAPER_AREAS:
+      extra.append(f"paper {_fmt_area(sweep.PAPER_AREAS[name])} mm²")
+    if extra:
+      lines.append(", ".join(extra))
+    if c.get("touches_border"):
+      lines.append("(touches the grid border: area truncated)")
+    ax.set_title("\n".join(lines), fontsize=10)
+    ax.set_xlim(ly0, ly1)
+    ax.set_ylim(lx0, lx1)
+    ax.set_aspect("equal")
+    ax.set_xlabel(DY_LABEL)
+    ax.tick_params(labelsize=8)
+  axes[0].set_ylabel(DX_LABEL)
+
+  # legend, below the panels
+  handles = []
+  for m in order:
+    if m == base_name:
+      label = f"{m} grasps"
+    else:
+      before = order[:order.index(m)]
+      label = f"{m} adds beyond {' ∪ '.join(before)}" if before else f"{m} grasps"
+    handles.append(Patch(facecolor=_tier_color(m, order), edgecolor="#999999", label=label))
+  handles.append(Patch(facecolor="white", edgecolor="#999999", label="fails"))
+  handles.append(Patch(facecolor="white", edgecolor=LOSS_COLOR, hatch=_LOSS_HATCH,
+                       label="lost: an earlier controller grasps it"))
+  handles.append(Line2D([], [], color=NOMINAL_COLOR, marker="+", markersize=7, mew=1.5, lw=0,
+                        label="nominal grasp location (cell outlined)"))
+  if bases_in:
+    handles.append(Line2D([], [], color=BASE_COLOR, marker="o", lw=0, label="finger base"))
+  if bases_out:
+    where = ", ".join(f"({bx:.0f}, {by:.0f})" for _, bx, by in bases_out)
+    handles.append(Line2D([], [], color=BASE_COLOR, marker="o", lw=0, mfc="none",
+                          label=f"finger bases off the plot at (dx, dy) = {where} mm"))
+  fig.legend(handles=handles, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8,
+             frameon=False)
+  seeds = summary.get("seeds", list(cfg.seeds))
+  fig.suptitle(
+      f"Grasp success over object displacement: {summary.get('object', cfg.object)}, "
+      f"{pitch:g} mm cells, {len(seeds)} seed(s) per cell (a cell succeeds when at least half "
+      f"do)", fontsize=11)
+  return fig
+
+
+# ----------------------------------------------------------------------------- area bars
+
+
+def area_bar_figure(summary: dict) -> Figure:
+  """Success area per controller, simulated beside the paper's (``sweep.PAPER_AREAS``)."""
+  ctrl = summary.get("controllers", {})
+  names = list(ctrl)
+  order = _tier_order(names)
+  base = ctrl.get("baseline", {}).get("area_mm2")
+  pbase = sweep.PAPER_AREAS["baseline"]
+  fig = _new_figure(figsize=(max(4.5, 1.9 * len(names) + 2.0), 4.6), layout="constrained")
+  ax = fig.add_subplot()
+  x = np.arange(len(names))
+  w = 0.38
+  top = 0.0
+  for k, name in enumerate(names):
+    a = float(ctrl[name]["area_mm2"])
+    gain = f"\n{100 * (a / base - 1):+.1f}%" if base and name != "baseline" else ""
+    ax.bar(x[k] - w / 2, a, w, color=_tier_color(name, order), edgecolor="#555555")
+    ax.annotate(f"{_fmt_area(a)}{gain}", (x[k] - w / 2, a), xytext=(0, 3),
+                textcoords="offset points", ha="center", va="bottom", fontsize=8)
+    top = max(top, a)
+    p = sweep.PAPER_AREAS.get(name)
+    if p is not None:
+      pgain = f"\n{100 * (p / pbase - 1):+.1f}%" if name != "baseline" else ""
+      ax.bar(x[k] + w / 2, p, w, color="white", edgecolor=PAPER_COLOR, hatch="...")
+      ax.annotate(f"{_fmt_area(p)}{pgain}", (x[k] + w / 2, p), xytext=(0, 3),
+                  textcoords="offset points", ha="center", va="bottom", fontsize=8,
+                  color="#444444")
+      top = max(top, p)
+  ticks = []
+  for name in names:
+    c = ctrl[name]
+    t = f"{name}\n{int(c.get('cells', 0))} cells"
+    if c.get("touches_border"):
+      t += "\n(truncated)"
+    ticks.append(t)
+  ax.set_xticks(x, ticks)
+  ax.set_ylabel("success area [mm²]")
+  ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
+  ax.set_ylim(0, 1.25 * top if top > 0 else 1.0)
+  ax.set_xlim(-0.7, len(names) - 0.3)
+  ax.legend(handles=[
+      Patch(facecolor="#dddddd", edgecolor="#555555", label="simulated (solid)"),
+      Patch(facecolor="white", edgecolor=PAPER_COLOR, hatch="...",
+            label="paper, SaLoutos et al. 2023 (dotted)")],
+      loc="upper left", fontsize=8, frameon=False)
+  ax.grid(axis="y", color="#eeeeee")
+  ax.set_axisbelow(True)
+  ax.set_title(f"Success area: simulation vs paper ({summary.get('object', '')}); "
+               "% = gain over baseline", fontsize=10)
+  return fig
+
+
+# ----------------------------------------------------------------------------- one rollout
+
+
+def _phase_name(code: int) -> str:
+  return ctl.PHASE_NAMES[code] if 0 <= code < len(ctl.PHASE_NAMES) else f"phase {code}"
+
+
+def _object_outline(ax, obj, centre_mm, **kw):
+  cy, cx = centre_mm[1], centre_mm[0]
+  if obj.shape == "box":
+    lx, ly = obj.size[0] * 1000, obj.size[1] * 1000
+    ax.add_patch(Rectangle((cy - ly / 2, cx - lx / 2), ly, lx, fill=False, **kw))
+  else:
+    ax.add_patch(Circle((cy, cx), obj.radius * 1000, fill=False, **kw))
+
+
+def _unstack_labels(fig, labels, step=11.0, tries=40):
+  """Move annotations down (in points) until none overlaps an earlier one."""
+  if len(labels) < 2:
+    return
+  fig.draw_without_rendering()  # runs the layout, so the extents below are final
+  renderer = fig.canvas.get_renderer()
+  px = fig.dpi / 72.0
+  placed = []
+  for a in labels:
+    box = a.get_window_extent(renderer)
+    moved = 0
+    while any(box.overlaps(b) for b in placed) and moved < tries:
+      moved += 1
+      box = box.translated(0, -step * px)
+    if moved:
+      x, y = a.xyann
+      a.xyann = (x, y - step * moved)
+    placed.append(box)
+
+
+def _object_extent_mm(obj) -> float:
+  if obj.shape == "box":
+    return 500.0 * float(np.hypot(obj.size[0], obj.size[1]))
+  return obj.radius * 1000
+
+
+def rollout_figure(frames, scene, title: str = "") -> Figure:
+  """One rollout from above (world x-y plane) and its tip forces and palm distance over time.
+
+  Args:
+    frames: a ``rollout.LogFrame`` of ONE rollout, each field with a leading time axis.
+    scene: the ``Scene`` it ran in.
+    title: the figure's title.
+  """
+  t = np.asarray(frames.t, float).reshape(-1)
+  if np.asarray(frames.tips).ndim != 3:
+    raise ValueError("rollout_figure takes the frames of one rollout (tips of shape (T, 2, 3)); "
+                     f"got tips of shape {np.asarray(frames.tips).shape}: pick one rollout first")
+  phase = np.asarray(frames.phase).astype(int).reshape(-1)
+  tips = np.asarray(frames.tips, float) * 1000
+  obj = np.asarray(frames.obj, float) * 1000
+  wrist = np.asarray(frames.wrist, float) * 1000
+  contact = np.asarray(frames.contact).astype(bool)
+  force = np.asarray(frames.force, float)
+  d = np.asarray(frames.d, float)
+  changes = [0] + list(np.flatnonzero(np.diff(phase) != 0) + 1) if len(phase) else []
+
+  fig = _new_figure(figsize=(9.0, 10.5), layout="constrained")
+  top, bottom = fig.subfigures(2, 1, height_ratios=[2.5, 1.0])
+  ax = top.add_subplot()
+  tip_colors = ("tab:blue", "tab:orange")
+  tip_names = ("left tip", "right tip")
+  ax.plot(wrist[:, 1], wrist[:, 0], color="#aaaaaa", lw=1.0, ls="--", label="palm origin")
+  for k in range(2):
+    ax.plot(tips[:, k, 1], tips[:, k, 0], color=tip_colors[k], lw=1.4, label=tip_names[k])
+    on = contact[:, k]
+    if on.any():
+      ax.plot(tips[on, k, 1], tips[on, k, 0], "o", ms=4, mfc=tip_colors[k], mec="black",
+              mew=0.5, lw=0, label=f"{tip_names[k]} in contact")
+  ax.plot(obj[:, 1], obj[:, 0], color="black", lw=1.4, label="object centre")
+  if len(obj):
+    _object_outline(ax, scene.obj, obj[0], edgecolor="#555555", lw=1.2, ls="-")
+    _object_outline(ax, scene.obj, obj[-1], edgecolor="black", lw=1.2, ls=":")
+    ax.plot([obj[0, 1]], [obj[0, 0]], "s", color="#555555", ms=4)
+    ax.plot([obj[-1, 1]], [obj[-1, 0]], "s", color="black", ms=4, mfc="white")
+  ax.plot([], [], color="#555555", lw=1.2, label="object at start")
+  ax.plot([], [], color="black", lw=1.2, ls=":", label="object at end")
+  # where the object should be placed, and the tolerance around it
+  task = scene.task
+  home = np.asarray(scene.object_home, float) * 1000
+  place = home[:2] + np.asarray(task.place_offset, float) * 1000
+  ax.plot([place[1]], [place[0]], "x", color="tab:green", ms=8, mew=2, label="place target")
+  ax.add_patch(Circle((place[1], place[0]), task.place_tolerance * 1000, fill=False,
+                      edgecolor="tab:green", lw=0.8, ls="--"))
+  # phase changes, at the midpoint between the tips
+  hand = tips[:, :, :2].mean(axis=1)
+  labels = []
+  for i in changes:
+    p = hand[i]
+    ax.plot([p[1]], [p[0]], "D", color="black", mfc="yellow", ms=6, zorder=5)
+    labels.append(ax.annotate(
+        f"{_phase_name(phase[i])} ({t[i]:.2f} s)", (p[1], p[0]), xytext=(10, 6),
+        textcoords="offset points", fontsize=8, zorder=6, annotation_clip=False,
+        bbox=dict(boxstyle="round,pad=0.15", fc="white", ec="none", alpha=0.85),
+        arrowprops=dict(arrowstyle="-", color="#777777", lw=0.5, shrinkA=0, shrinkB=3)))
+    labels[-1].set_in_layout(False)
+  ax.plot([], [], "D", color="black", mfc="yellow", ms=6, lw=0, label="phase change")
+  # frame the tips, the object and the place target; the palm path may leave the view
+  r = _object_extent_mm(scene.obj)
+  pts = [tips[:, :, :2].reshape(-1, 2), obj[:, :2] - r, obj[:, :2] + r,
+         place[None] - task.place_tolerance * 1000, place[None] + task.place_tolerance * 1000]
+  pts = np.concatenate([q for q in pts if q.size])
+  pts = pts[np.all(np.isfinite(pts), axis=1)]
+  if len(pts):
+    (x0, y0), (x1, y1) = pts.min(axis=0) - 15.0, pts.max(axis=0) + 15.0
+    ax.set_xlim(y0, y1)
+    ax.set_ylim(x0, x1)
+  ax.set_aspect("equal", adjustable="box")
+  ax.set_xlabel("world y: toward the left finger [mm]")
+  ax.set_ylabel("world x: forward [mm]")
+  ax.grid(color="#eeeeee")
+  ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+  ax.set_title("from above", fontsize=10)
+  _unstack_labels(fig, labels)
+
+  bx = bottom.add_subplot()
+  for k in range(2):
+    bx.plot(t, force[:, k, 2], color=tip_colors[k], lw=1.2, label=f"{tip_names[k]} normal force")
+  bx.set_xlabel("time [s]")
+  bx.set_ylabel("normal force [N]")
+  bx2 = bx.twinx()
+  bx2.plot(t, d[:, 3] * 1000, color="tab:purple", lw=1.0, ls="--", label="palm distance d[3]")
+  bx2.set_ylabel("palm distance [mm]", color="tab:purple")
+  bx2.tick_params(axis="y", colors="tab:purple")
+  trans = blended_transform_factory(bx.transData, bx.transAxes)
+  for i in changes:
+    if i > 0:
+      bx.axvline(t[i], color="#888888", lw=0.8, ls=":")
+    bx.text(t[i], 0.98, f" {_phase_name(phase[i])}", transform=trans, rotation=90, ha="left",
+            va="top", fontsize=7, color="#444444")
+  if len(t):
+    if t[-1] > t[0]:
+      bx.set_xlim(t[0], t[-1])
+    # headroom above the curves for the phase labels
+    fz = force[:, :, 2][np.isfinite(force[:, :, 2])]
+    lo, hi = (min(0.0, fz.min()), max(fz.max(), 0.1)) if fz.size else (0.0, 1.0)
+    bx.set_ylim(lo - 0.05 * (hi - lo), hi + 0.35 * (hi - lo))
+    dm = d[:, 3][np.isfinite(d[:, 3])] * 1000
+    if dm.size:
+      lo, hi = min(0.0, dm.min()), max(dm.max(), 1.0)
+      bx2.set_ylim(lo - 0.05 * (hi - lo), hi + 0.35 * (hi - lo))
+  h1, l1 = bx.get_legend_handles_labels()
+  h2, l2 = bx2.get_legend_handles_labels()
+  bx.legend(h1 + h2, l1 + l2, loc="upper left", bbox_to_anchor=(1.1, 1.0), fontsize=8,
+            frameon=False)
+  fig.suptitle(title or f"rollout: {scene.obj.name}", fontsize=11)
+  return fig
+
+
+# ----------------------------------------------------------------------------- a sweep's figures
+
+
+def finger_bases_mm(scene) -> np.ndarray:
+  """(2, 2) (dx, dy) of the left and right finger bases, mm from the nominal object centre."""
+  base = np.asarray(scene.fingers.base, float)
+  return np.stack([(base[:, 0] - scene.task.x_grasp) * 1000, base[:, 1] * 1000], axis=1)
+
+
+def sweep_figures(cfg, df, summary: dict, out_dir, copy_to=None, scene=None) -> list[pathlib.Path]:
+  """Write ``success_grid`` and ``area_bars`` (PNG and PDF) into ``out_dir``, and into ``copy_to``.
+
+  Returns the written paths (those in ``out_dir`` first).
+  """
+  cells = sweep.success_cells(cfg, df)
+  if scene is None:
+    from mjx_reflex.scene import build_scene
+    scene = build_scene(cfg.object, cfg.timing, cfg.task)
+  out_dir = pathlib.Path(out_dir)
+  out_dir.mkdir(parents=True, exist_ok=True)
+  written = []
+  figs = {"success_grid": success_grid_figure(cfg, cells, summary, finger_bases_mm(scene)),
+          "area_bars": area_bar_figure(summary)}
+  for stem, fig in figs.items():
+    for ext in ("png", "pdf"):
+      path = out_dir / f"{stem}.{ext}"
+      fig.savefig(path, dpi=150)
+      written.append(path)
+    fig.clear()
+  if copy_to is not None:
+    dest = pathlib.Path(copy_to)
+    dest.mkdir(parents=True, exist_ok=True)
+    for path in list(written):
+      target = dest / path.name
+      if os.path.abspath(target) != os.path.abspath(path):
+        shutil.copyfile(path, target)
+        written.append(target)
+  return written

@@ -1,0 +1,454 @@
+"""Grid sweeps: every (controller, cell, seed) rollout of a sweep file, resumable, summarised.
+
+A sweep file (TOML, see ``sweeps/paper_grid.toml``) declares the object, the controllers, the grid
+of object displacements and the seeds, and optionally overrides timing, task, sensor and
+controller parameters. ``run_sweep`` runs its rollouts in fixed-size batches (one compile), writes
+each finished batch to ``DIR/chunks/`` at once, and on a rerun with the same ``DIR`` skips the
+chunks already there, so a sweep stopped half-way loses at most one batch. A different sweep
+file in the same ``DIR`` is refused.
+
+Outputs in ``DIR``: ``results.parquet`` (CSV without pyarrow), one row per rollout; ``summary.json``
+with the success areas; the figures (``plots.py``).
+
+Success area: a cell counts when at least half of its seeds succeed; the area is cells x pitch^2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import math
+import os
+import pathlib
+import subprocess
+import sys
+import time
+import tomllib
+from typing import Any
+
+import numpy as np
+
+from mjx_reflex import controllers as ctl
+from mjx_reflex import reflexes as rx
+from mjx_reflex import sensors as sn
+from mjx_reflex.objects import get_object
+from mjx_reflex.scene import Task, Timing
+
+# The paper's Section V.A areas, mm^2
+PAPER_AREAS = {"baseline": 11250.0, "partial": 14530.0, "full": 17500.0}
+
+_SECTIONS = {
+    "sweep": {"name", "object", "controllers", "seeds", "engine", "batch_size"},
+    "grid": {"pitch_mm", "x_mm", "y_mm"},
+    "timing": {f.name for f in dataclasses.fields(Timing)},
+    "task": {f.name for f in dataclasses.fields(Task)},
+    "sensors": {f.name for f in dataclasses.fields(sn.SensorParams)},
+    "controller": {f.name for f in dataclasses.fields(ctl.ControllerParams)} - {"reflex"},
+    "reflex": {f.name for f in dataclasses.fields(rx.ReflexParams)},
+}
+ENGINES = ("mjx", "c", "auto")
+
+
+class ConfigError(ValueError):
+  """A sweep file that cannot be run; the message says what to fix."""
+
+
+class PhysicsError(RuntimeError):
+  """The physics produced non-finite states."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+  """A parsed, validated sweep file."""
+
+  name: str
+  object: str
+  controllers: tuple[str, ...]
+  seeds: tuple[int, ...]
+  engine: str
+  batch_size: int
+  pitch_mm: float
+  x_mm: tuple[float, float]
+  y_mm: tuple[float, float]
+  timing: Timing
+  task: Task
+  sensors: sn.SensorParams
+  cparams: ctl.ControllerParams
+  raw: dict
+
+  @property
+  def xs_mm(self) -> np.ndarray:
+    return _axis(self.x_mm, self.pitch_mm)
+
+  @property
+  def ys_mm(self) -> np.ndarray:
+    return _axis(self.y_mm, self.pitch_mm)
+
+  @property
+  def n_rollouts(self) -> int:
+    return len(self.controllers) * len(self.xs_mm) * len(self.ys_mm) * len(self.seeds)
+
+  def digest(self) -> str:
+    """Hash of everything that changes results (the engine and batch size excluded)."""
+    keep = {k: v for k, v in self.raw.items() if k != "sweep"}
+    keep["sweep"] = {k: v for k, v in self.raw.get("sweep", {}).items()
+                     if k not in ("engine", "batch_size", "name")}
+    return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _axis(lim, pitch):
+  n = int(round((lim[1] - lim[0]) / pitch))
+  return np.round(lim[0] + pitch * np.arange(n + 1), 6)
+
+
+def _typed(section: str, key: str, value, expected):
+  if expected is float and isinstance(value, int) and not isinstance(value, bool):
+    return float(value)
+  if expected is tuple and isinstance(value, list):
+    return tuple(float(v) for v in value)
+  if not isinstance(value, expected) or isinstance(value, bool) != (expected is bool):
+    raise ConfigError(f"[{section}] {key} must be a {expected.__name__}, got {value!r}")
+  return value
+
+
+def _dataclass_from(section: str, cls, table: dict):
+  fields = {f.name: f for f in dataclasses.fields(cls)}
+  out = {}
+  for key, value in table.items():
+    default = fields[key].default
+    expected = type(default) if default is not dataclasses.MISSING else float
+    if expected is int and isinstance(value, float):
+      raise ConfigError(f"[{section}] {key} must be an integer, got {value!r}")
+    out[key] = _typed(section, key, value, float if expected is float else expected)
+  try:
+    return cls(**out)
+  except (TypeError, ValueError) as e:
+    raise ConfigError(f"[{section}] {e}") from None
+
+
+def parse_config(text: str, source: str = "<sweep>") -> SweepConfig:
+  """Parse and validate a sweep file's text. Raises ``ConfigError`` saying what to fix."""
+  try:
+    raw = tomllib.loads(text)
+  except tomllib.TOMLDecodeError as e:
+    raise ConfigError(f"{source}: not valid TOML: {e}") from None
+  for section, table in raw.items():
+    if section not in _SECTIONS:
+      raise ConfigError(f"{source}: unknown section [{section}]; known: {', '.join(_SECTIONS)}")
+    if not isinstance(table, dict):
+      raise ConfigError(f"{source}: {section} must be a [section]")
+    unknown = set(table) - _SECTIONS[section]
+    if unknown:
+      raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)} in [{section}]; known: "
+                        f"{sorted(_SECTIONS[section])}")
+  sw = raw.get("sweep", {})
+  grid = raw.get("grid")
+  if grid is None or set(grid) != _SECTIONS["grid"]:
+    raise ConfigError(f"{source}: [grid] needs pitch_mm, x_mm = [min, max] and y_mm = [min, max]")
+  obj = sw.get("object", "cup")
+  try:
+    get_object(obj)
+  except ValueError as e:
+    raise ConfigError(f"{source}: [sweep] {e}") from None
+  controllers = tuple(sw.get("controllers", list(ctl.REGISTRY)))
+  if not controllers:
+    raise ConfigError(f"{source}: [sweep] controllers is empty")
+  for c in controllers:
+    try:
+      ctl.controller_index(c)
+    except ValueError as e:
+      raise ConfigError(f"{source}: [sweep] {e}") from None
+  if len(set(controllers)) != len(controllers):
+    raise ConfigError(f"{source}: [sweep] controllers lists a controller twice")
+  seeds = sw.get("seeds", [0])
+  if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and s >= 0 for s in seeds)):
+    raise ConfigError(f"{source}: [sweep] seeds must be a non-empty list of integers >= 0")
+  if len(set(seeds)) != len(seeds):
+    raise ConfigError(f"{source}: [sweep] seeds lists a seed twice")
+  engine = sw.get("engine", "auto")
+  if engine not in ENGINES:
+    raise ConfigError(f"{source}: [sweep] engine must be one of {ENGINES}, got {engine!r}")
+  batch = sw.get("batch_size", 1024)
+  if not (isinstance(batch, int) and batch >= 1):
+    raise ConfigError(f"{source}: [sweep] batch_size must be a positive integer")
+
+  pitch = _typed("grid", "pitch_mm", grid["pitch_mm"], float)
+  if not pitch > 0:
+    raise ConfigError(f"{source}: [grid] pitch_mm must be positive")
+  lims = {}
+  for axis in ("x_mm", "y_mm"):
+    lim = grid[axis]
+    if not (isinstance(lim, list) and len(lim) == 2 and all(isinstance(v, (int, float)) for v in lim)):
+      raise ConfigError(f"{source}: [grid] {axis} must be [min, max] in mm")
+    lo, hi = float(lim[0]), float(lim[1])
+    if not lo < 0 < hi:
+      raise ConfigError(
+          f"{source}: [grid] {axis} = {lim} must enclose the nominal grasp location 0 with room "
+          f"on both sides (min < 0 < max)")
+    for v in (lo, hi):
+      if abs(v / pitch - round(v / pitch)) > 1e-6:
+        raise ConfigError(f"{source}: [grid] {axis} limit {v} is not a multiple of pitch_mm {pitch}")
+    if (hi - lo) / pitch < 4:
+      raise ConfigError(f"{source}: [grid] {axis} spans fewer than 5 cells; the grid cannot hold a "
+                        "success set with a failing border around it")
+    lims[axis] = (lo, hi)
+
+  reflex = _dataclass_from("reflex", rx.ReflexParams, raw.get("reflex", {}))
+  try:
+    reflex.validate()
+  except ValueError as e:
+    raise ConfigError(f"{source}: [reflex] {e}") from None
+  cparams = _dataclass_from("controller", ctl.ControllerParams, raw.get("controller", {}))
+  cparams = dataclasses.replace(cparams, reflex=reflex)
+  cfg = SweepConfig(
+      name=sw.get("name", pathlib.Path(source).stem), object=obj, controllers=controllers,
+      seeds=tuple(seeds), engine=engine, batch_size=batch, pitch_mm=pitch,
+      x_mm=lims["x_mm"], y_mm=lims["y_mm"],
+      timing=_dataclass_from("timing", Timing, raw.get("timing", {})),
+      task=_dataclass_from("task", Task, raw.get("task", {})),
+      sensors=_dataclass_from("sensors", sn.SensorParams, raw.get("sensors", {})),
+      cparams=cparams, raw=raw)
+  if cfg.sensors.range < 0.15:
+    raise ConfigError(f"{source}: [sensors] range must be at least 0.15 m")
+  return cfg
+
+
+def load_config(path: str | os.PathLike) -> SweepConfig:
+  path = pathlib.Path(path)
+  if not path.is_file():
+    raise ConfigError(f"sweep file {path} does not exist")
+  return parse_config(path.read_text(), str(path))
+
+
+# ----------------------------------------------------------------------------- the rollouts
+
+
+def rollout_table(cfg: SweepConfig):
+  """Every rollout of the sweep, in a fixed order: (controller, dx_mm, dy_mm, seed) columns."""
+  c, x, y, s = np.meshgrid(np.arange(len(cfg.controllers)), cfg.xs_mm, cfg.ys_mm,
+                           np.array(cfg.seeds), indexing="ij")
+  return {"controller": c.ravel(), "dx_mm": x.ravel(), "dy_mm": y.ravel(), "seed": s.ravel()}
+
+
+def pick_engine(requested: str) -> str:
+  """'mjx' or 'c' for a requested engine; 'auto' takes MJX when JAX sees a GPU."""
+  if requested != "auto":
+    return requested
+  import importlib.util
+  import jax
+  if any(d.platform == "gpu" for d in jax.devices()):
+    return "mjx"
+  # the C MuJoCo engine (issue 7) serves CPU-only users once it exists; until then, MJX
+  return "c" if importlib.util.find_spec("mjx_reflex.engine_c") else "mjx"
+
+
+def make_engine(name: str, scene, **kw):
+  """The engine ``name`` ('mjx' or 'c') for ``scene``."""
+  from mjx_reflex import rollout
+  if name == "mjx":
+    return rollout.MJXEngine(scene, **kw)
+  if name == "c":
+    from mjx_reflex import engine_c
+    return engine_c.CEngine(scene, **kw)
+  raise ConfigError(f"unknown engine {name!r}; use one of {ENGINES}")
+
+
+class Progress:
+  """A one-line progress bar on stderr: rollouts done and rollouts per second."""
+
+  def __init__(self, total: int, done: int = 0, stream=sys.stderr):
+    self.total, self.done, self.start_done = total, done, done
+    self.t0 = time.perf_counter()
+    self.stream = stream
+
+  def update(self, n: int):
+    self.done += n
+    el = time.perf_counter() - self.t0
+    rate = (self.done - self.start_done) / el if el > 0 else 0.0
+    frac = self.done / max(self.total, 1)
+    bar = "#" * int(30 * frac) + "-" * (30 - int(30 * frac))
+    self.stream.write(f"\r[{bar}] {self.done}/{self.total} rollouts  {rate:,.1f} rollouts/s")
+    if self.done >= self.total:
+      self.stream.write("\n")
+    self.stream.flush()
+
+
+def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = None,
+              quiet: bool = False, figures: bool = True, figures_dir=None) -> dict:
+  """Run (or resume) a sweep into ``out``; returns the summary dict."""
+  import pandas as pd
+  from mjx_reflex import rollout
+  from mjx_reflex.scene import build_scene
+
+  out = pathlib.Path(out)
+  chunks = out / "chunks"
+  chunks.mkdir(parents=True, exist_ok=True)
+  stamp = out / "sweep.json"
+  meta = {"digest": cfg.digest(), "config": cfg.raw}
+  if stamp.exists():
+    old = json.loads(stamp.read_text())
+    if old.get("digest") != meta["digest"]:
+      raise ConfigError(
+          f"{out} holds a different sweep (config digest {old.get('digest')} != "
+          f"{meta['digest']}); use another --out directory, or delete {out} to start over")
+  else:
+    stamp.write_text(json.dumps(meta, indent=1, sort_keys=True))
+
+  engine_name = pick_engine(engine or cfg.engine)
+  table = rollout_table(cfg)
+  n = len(table["controller"])
+  bs = min(cfg.batch_size, n)
+  n_chunks = -(-n // bs)
+  done = [i for i in range(n_chunks) if (chunks / f"chunk_{i:05d}.csv").exists()]
+  t0 = time.perf_counter()
+  if not quiet:
+    print(f"sweep {cfg.name}: {n} rollouts ({len(cfg.controllers)} controllers x "
+          f"{len(cfg.xs_mm)}x{len(cfg.ys_mm)} cells x {len(cfg.seeds)} seeds) on engine "
+          f"'{engine_name}'" + (f", resuming: {len(done)}/{n_chunks} batches done" if done else ""),
+          file=sys.stderr)
+  variants = np.array([ctl.controller_index(c) for c in cfg.controllers])[table["controller"]]
+  if len(done) < n_chunks:
+    scene = build_scene(cfg.object, cfg.timing, cfg.task)
+    eng = make_engine(engine_name, scene)
+    progress = None if quiet else Progress(n, done=min(len(done) * bs, n))
+    for i in range(n_chunks):
+      path = chunks / f"chunk_{i:05d}.csv"
+      if path.exists():
+        continue
+      sl = slice(i * bs, min((i + 1) * bs, n))
+      m = sl.stop - sl.start
+      pad = bs - m  # pad the last batch to the compiled size
+      take = lambda a: np.concatenate([a[sl], np.repeat(a[sl][-1:], pad)]) if pad else a[sl]
+      batch = rollout.make_batch(take(variants), take(table["dx_mm"]) / 1000.0,
+                                 take(table["dy_mm"]) / 1000.0, take(table["seed"]))
+      res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
+      res = {k: np.asarray(v)[:m] for k, v in res._asdict().items()}
+      if res["nan"].any():
+        bad = np.flatnonzero(res["nan"])[:5] + sl.start
+        cells = [(cfg.controllers[table['controller'][j]], table['dx_mm'][j], table['dy_mm'][j])
+                 for j in bad]
+        raise PhysicsError(
+            f"the physics produced NaN/inf in {int(res['nan'].sum())} rollout(s) of batch {i}, "
+            f"e.g. (controller, dx_mm, dy_mm) = {cells}. Reduce [timing] dt, raise "
+            f"solver_iterations, or check the object's mass and size.")
+      frame = pd.DataFrame({
+          "controller": [cfg.controllers[j] for j in table["controller"][sl]],
+          "dx_mm": table["dx_mm"][sl], "dy_mm": table["dy_mm"][sl], "seed": table["seed"][sl],
+          "success": res["success"].astype(bool),
+          "reason": [rollout.REASONS[r] for r in res["reason"]],
+          "t_grasp_s": res["t_trigger"], "t_success_s": res["t_success"],
+          "regrasps": res["regrasps"], "peak_force_n": res["peak_force"],
+          "final_phase": [ctl.PHASE_NAMES[p] for p in res["final_phase"]],
+      })
+      tmp = path.with_suffix(".tmp")
+      frame.to_csv(tmp, index=False)
+      os.replace(tmp, path)  # a chunk is either whole or absent
+      if progress:
+        progress.update(m)
+  wall = time.perf_counter() - t0
+
+  df = pd.concat([pd.read_csv(chunks / f"chunk_{i:05d}.csv") for i in range(n_chunks)],
+                 ignore_index=True)
+  results_path = write_results(df, out)
+  summary = summarize(cfg, df)
+  summary["provenance"] = provenance(engine_name, wall, resumed=bool(done))
+  summary["results"] = results_path.name
+  (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
+  if not quiet:
+    print(format_table(summary))
+    warn_border(summary)
+  if figures:
+    from mjx_reflex import plots
+    plots.sweep_figures(cfg, df, summary, out, copy_to=figures_dir)
+  return summary
+
+
+def write_results(df, out: pathlib.Path) -> pathlib.Path:
+  try:
+    import pyarrow  # noqa: F401
+    path = out / "results.parquet"
+    df.to_parquet(path, index=False)
+  except ImportError:
+    path = out / "results.csv"
+    df.to_csv(path, index=False)
+  return path
+
+
+def success_cells(cfg: SweepConfig, df) -> dict[str, np.ndarray]:
+  """Per controller, a (len(xs), len(ys)) bool grid: at least half the seeds succeeded."""
+  out = {}
+  xs, ys = list(cfg.xs_mm), list(cfg.ys_mm)
+  for name in cfg.controllers:
+    sub = df[df.controller == name]
+    rate = sub.groupby(["dx_mm", "dy_mm"]).success.mean()
+    grid = np.zeros((len(xs), len(ys)), bool)
+    for (x, y), r in rate.items():
+      grid[xs.index(round(float(x), 6)), ys.index(round(float(y), 6))] = r >= 0.5
+    out[name] = grid
+  return out
+
+
+def summarize(cfg: SweepConfig, df) -> dict:
+  """The summary.json dict (without provenance)."""
+  cells = success_cells(cfg, df)
+  pitch2 = cfg.pitch_mm**2
+  ctrl = {}
+  for name, grid in cells.items():
+    border = grid[0].any() or grid[-1].any() or grid[:, 0].any() or grid[:, -1].any()
+    sub = df[df.controller == name]
+    ctrl[name] = {
+        "cells": int(grid.sum()), "area_mm2": float(grid.sum() * pitch2),
+        "touches_border": bool(border),
+        "success_rate": float(sub.success.mean()),
+        "reasons": {k: int(v) for k, v in sub.reason.value_counts().items()},
+        "mean_regrasps": float(sub.regrasps.mean()),
+    }
+  return {"grid": {"pitch_mm": cfg.pitch_mm, "x_mm": list(cfg.x_mm), "y_mm": list(cfg.y_mm)},
+          "object": cfg.object, "seeds": list(cfg.seeds), "controllers": ctrl}
+
+
+def warn_border(summary: dict) -> None:
+  touching = [n for n, c in summary["controllers"].items() if c["touches_border"]]
+  if touching:
+    line = "!" * 78
+    print(f"\n{line}\nWARNING: the success set of {', '.join(touching)} touches the grid border: "
+          f"its area is truncated.\nWiden x_mm / y_mm in the sweep file so that every success set "
+          f"has failing cells around it.\n{line}", file=sys.stderr)
+
+
+def format_table(summary: dict) -> str:
+  """The end-of-sweep table: cells, area, gain over the baseline, the paper's, the difference."""
+  ctrl = summary["controllers"]
+  base = ctrl.get("baseline", {}).get("area_mm2")
+  pbase = PAPER_AREAS["baseline"]
+  rows = [f"{'controller':<10} {'cells':>6} {'area mm2':>10} {'gain':>8} {'paper mm2':>10} "
+          f"{'paper gain':>10} {'diff':>8}"]
+  for name, c in ctrl.items():
+    gain = f"{100 * (c['area_mm2'] / base - 1):+.1f}%" if base else "n/a"
+    paper = PAPER_AREAS.get(name)
+    pgain = f"{100 * (paper / pbase - 1):+.1f}%" if paper else "n/a"
+    diff = f"{100 * (c['area_mm2'] / paper - 1):+.1f}%" if paper else "n/a"
+    rows.append(f"{name:<10} {c['cells']:>6} {c['area_mm2']:>10.0f} {gain:>8} "
+                f"{paper if paper else 'n/a':>10} {pgain:>10} {diff:>8}")
+  return "\n".join(rows)
+
+
+def provenance(engine: str, wall: float, resumed: bool) -> dict:
+  import jax
+  import mujoco
+  from importlib import metadata
+  try:
+    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=pathlib.Path(__file__).parent, timeout=10).stdout.strip() or None
+  except (OSError, subprocess.SubprocessError):
+    commit = None
+  try:
+    version = metadata.version("mjx-reflex")
+  except metadata.PackageNotFoundError:
+    version = "unknown"
+  dev = jax.devices()[0]
+  return {"package": version, "git_commit": commit, "jax": jax.__version__,
+          "mujoco": mujoco.__version__, "engine": engine,
+          "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
+          "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
