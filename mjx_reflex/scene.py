@@ -205,8 +205,9 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
 
   object_home = np.array([0.0, 0.0, obj.height / 2])
   grasp_z = task.grasp_height * obj.height
-  # palm origin such that the fingertips (0.0236 m below the palm origin) are at grasp_z
-  palm_origin = np.array([-task.x_grasp, 0.0, grasp_z + 0.0236])
+  # palm origin such that the fingertips (in the finger bases' plane) are at grasp_z
+  finger_z = float(spec.body("l_base").pos[2])
+  palm_origin = np.array([-task.x_grasp, 0.0, grasp_z - finger_z])
   spec.body("wrist").pos = palm_origin.tolist()
   _object_body(spec, obj, object_home)
   model = spec.compile()
@@ -230,11 +231,13 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
   # Finger geometry, in the palm (gripper) frame: body_pos are relative to the parent body.
   base = np.stack([model.body_pos[bid("l_base")], model.body_pos[bid("r_base")]])
   mcp = base + np.stack([model.body_pos[bid("l_prox")], model.body_pos[bid("r_prox")]])
-  links = np.array([
-      model.body_pos[bid("l_mid")][0],
-      model.body_pos[bid("l_dist")][0],
-      model.site_pos[sid("l_tip")][0],
-  ])
+  links_of = lambda f: np.array([model.body_pos[bid(f"{f}_mid")][0],
+                                 model.body_pos[bid(f"{f}_dist")][0],
+                                 model.site_pos[sid(f"{f}_tip")][0]])
+  links = links_of("l")
+  if not np.allclose(links, links_of("r")):
+    raise RuntimeError("gripper.xml: the controllers assume mirror-image fingers, but the link "
+                       f"lengths differ: left {links_of('l')}, right {links_of('r')}")
   tip_radius = float(model.geom_size[gid("l_tip")][0])
   fingers = FingerGeometry(base=base, mcp=mcp, links=links, tip_radius=tip_radius,
                            side=np.array([1.0, -1.0]))

@@ -284,21 +284,27 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   out = pathlib.Path(out)
   chunks = out / "chunks"
   chunks.mkdir(parents=True, exist_ok=True)
+  engine_name = pick_engine(engine or cfg.engine)
+  table = rollout_table(cfg)
+  n = len(table["controller"])
+  bs = min(cfg.batch_size, n)
+  # chunk files are numbered by batch, and results must not mix engines: both are part of the stamp
   stamp = out / "sweep.json"
-  meta = {"digest": cfg.digest(), "config": cfg.raw}
+  meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw}
   if stamp.exists():
     old = json.loads(stamp.read_text())
     if old.get("digest") != meta["digest"]:
       raise ConfigError(
           f"{out} holds a different sweep (config digest {old.get('digest')} != "
           f"{meta['digest']}); use another --out directory, or delete {out} to start over")
+    for key in ("engine", "batch_size"):
+      if old.get(key) != meta[key]:
+        raise ConfigError(
+            f"{out} was started with {key} = {old.get(key)!r}, now {meta[key]!r}: resume with "
+            f"the same {key}, or use another --out directory")
   else:
     stamp.write_text(json.dumps(meta, indent=1, sort_keys=True))
 
-  engine_name = pick_engine(engine or cfg.engine)
-  table = rollout_table(cfg)
-  n = len(table["controller"])
-  bs = min(cfg.batch_size, n)
   n_chunks = -(-n // bs)
   done = [i for i in range(n_chunks) if (chunks / f"chunk_{i:05d}.csv").exists()]
   t0 = time.perf_counter()

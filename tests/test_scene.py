@@ -1,0 +1,323 @@
+"""Tests for mjx_reflex.scene and mjx_reflex.objects: the compiled platform and its static facts."""
+
+import itertools
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjx_reflex import objects, scene as S
+from mjx_reflex.objects import OBJECTS, ObjectSpec, get_object
+from mjx_reflex.scene import Timing, build_scene, initial_qpos
+
+GRIPPER_COLLISION_GEOMS = {
+    "palm_front", "l_prox", "l_mid", "l_dist", "l_tip", "r_prox", "r_mid", "r_dist", "r_tip",
+}
+
+
+@pytest.fixture(scope="module")
+def cup():
+  return build_scene("cup")
+
+
+def _name(m, kind, i):
+  return mujoco.mj_id2name(m, kind, i)
+
+
+# --------------------------------------------------------------- objects and timing
+
+
+@pytest.mark.parametrize("name", sorted(OBJECTS))
+def test_every_registered_object_compiles(name):
+  """Each registry entry gives a scene whose object geom has the entry's shape and size."""
+  sc = build_scene(name)
+  spec = OBJECTS[name]
+  m = sc.model
+  gtype = {"cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+           "box": mujoco.mjtGeom.mjGEOM_BOX}[spec.shape]
+  assert m.geom_type[sc.object_geom] == gtype
+  n = {"cylinder": 2, "sphere": 1, "box": 3}[spec.shape]
+  full = np.array(spec.size)
+  np.testing.assert_allclose(2 * m.geom_size[sc.object_geom][:n], full, rtol=1e-12)
+  assert m.body_mass[sc.object_body] == pytest.approx(spec.mass, rel=1e-9)
+  assert m.geom_friction[sc.object_geom][0] == pytest.approx(spec.friction)
+  # object resting on the table at the origin
+  np.testing.assert_allclose(sc.object_home, [0.0, 0.0, spec.height / 2])
+
+
+def test_unknown_object_lists_the_known_ones():
+  with pytest.raises(ValueError) as err:
+    get_object("nope")
+  msg = str(err.value)
+  assert "nope" in msg
+  for name in OBJECTS:
+    assert name in msg
+  with pytest.raises(ValueError):
+    build_scene("nope")
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(shape="cone", size=(0.05, 0.1)), "unknown shape"),
+    (dict(shape="cylinder", size=(0.05,)), "takes 2 size"),
+    (dict(shape="box", size=(0.05, 0.05)), "takes 3 size"),
+    (dict(shape="sphere", size=(0.005,)), "at least"),
+    (dict(shape="cylinder", size=(0.05, -0.1)), "at least"),
+    (dict(shape="sphere", size=(float("nan"),)), "at least"),
+    (dict(shape="cylinder", size=(0.25, 0.1)), "wide"),
+    # each side fits but the diagonal (0.212 m) does not
+    (dict(shape="box", size=(0.15, 0.15, 0.1)), "wide"),
+    (dict(mass=0.0), "mass"),
+    (dict(mass=-1.0), "mass"),
+    (dict(mass=float("inf")), "mass"),
+    (dict(friction=0.0), "friction"),
+    (dict(friction=float("nan")), "friction"),
+    # below the table's own coefficient it could never take effect (a pair takes the larger)
+    (dict(friction=objects.TABLE_FRICTION / 2), "friction"),
+])
+def test_impossible_objects_are_rejected(kwargs, match):
+  args = dict(name="bad", shape="cylinder", size=(0.05, 0.1), mass=0.1, friction=0.5) | kwargs
+  with pytest.raises(ValueError, match=match):
+    ObjectSpec(**args)
+
+
+def test_largest_enclosable_object_is_accepted():
+  """MAX_WIDTH itself is allowed: the limit is inclusive."""
+  spec = ObjectSpec("wide", "sphere", (objects.MAX_WIDTH,), mass=0.1, friction=0.5)
+  assert spec.radius == pytest.approx(objects.MAX_WIDTH / 2)
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(dt=0.003), "dt"),
+    (dict(dt=0.0), "dt"),
+    (dict(control_substeps=0), "control_substeps"),
+    # control tick 3 ms, sensor every 2 ms: faster than the controller can read it
+    (dict(sensor_period=0.002), "shorter than a control tick"),
+    (dict(dt=0.002, control_substeps=3, sensor_period=0.005), "shorter than a control tick"),
+    (dict(horizon=0.0), "horizon"),
+    (dict(solver_iterations=0), "iterations"),
+])
+def test_impossible_timing_is_rejected(kwargs, match):
+  with pytest.raises(ValueError, match=match):
+    Timing(**kwargs)
+
+
+def test_timing_edges_and_application():
+  """A sensor period equal to a control tick is fine; build_scene writes the rates into the model."""
+  t = Timing(dt=0.002, control_substeps=2, sensor_period=0.004, horizon=1.0,
+             solver_iterations=5, ls_iterations=4)
+  assert t.control_dt == pytest.approx(0.004)
+  assert t.n_ticks == 250
+  m = build_scene("box", timing=t).model
+  assert m.opt.timestep == 0.002
+  assert m.opt.iterations == 5
+  assert m.opt.ls_iterations == 4
+
+
+@pytest.mark.parametrize("name", ["cup", "apple"])
+def test_contact_friction_is_the_documented_pair(name):
+  """The object's coefficient governs its table contact; fingertip contacts take the tip's 1.0."""
+  sc = build_scene(name)
+  m = sc.model
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)
+  tip = d.site_xpos[sc.tip_sites[0]].copy()
+  o = sc.object_qpos
+  # resting on the table (0.1 mm into it), 1 mm into the left tip's inner side
+  d.qpos[o:o + 3] = (tip[0], tip[1] - 0.01 - sc.obj.radius + 0.001, sc.obj.height / 2 - 1e-4)
+  mujoco.mj_forward(m, d)
+  table, tip_geom = 0, sc.tip_geoms[0]
+  assert _name(m, mujoco.mjtObj.mjOBJ_GEOM, table) == "table"
+  seen = set()
+  for c in d.contact[:d.ncon]:
+    other = (set(c.geom) - {sc.object_geom}).pop()
+    seen.add(other)
+    want = sc.obj.friction if other == table else 1.0
+    assert c.friction[0] == pytest.approx(want), _name(m, mujoco.mjtObj.mjOBJ_GEOM, other)
+  assert seen == {table, tip_geom}
+
+
+# --------------------------------------------------------------- joints and actuators
+
+
+def test_joints(cup):
+  """8 finger hinges, 3 wrist slides, one free joint for the object, nothing else."""
+  m = cup.model
+  types = {_name(m, mujoco.mjtObj.mjOBJ_JOINT, j): m.jnt_type[j] for j in range(m.njnt)}
+  assert m.njnt == 12
+  for n in S.FINGER_JOINTS:
+    assert types[n] == mujoco.mjtJoint.mjJNT_HINGE, n
+  for n in S.WRIST_JOINTS:
+    assert types[n] == mujoco.mjtJoint.mjJNT_SLIDE, n
+  assert types["object"] == mujoco.mjtJoint.mjJNT_FREE
+  assert m.nq == 8 + 3 + 7 and m.nv == 8 + 3 + 6
+  # the wrist slides are along x, y, z of the world (= gripper frame)
+  for axis, n in zip(np.eye(3), S.WRIST_JOINTS):
+    np.testing.assert_array_equal(m.jnt_axis[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)],
+                                  axis)
+  # index bookkeeping in Scene points at those joints
+  for n, adr in zip(S.FINGER_JOINTS + S.WRIST_JOINTS,
+                    np.concatenate([cup.finger_qpos, cup.wrist_qpos])):
+    assert m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, n)] == adr
+  assert m.jnt_qposadr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "object")] == cup.object_qpos
+
+
+def test_actuators_are_pd_on_their_joints(cup):
+  """11 actuators in the documented order, each a 'general' affine-bias actuator on its joint."""
+  m = cup.model
+  assert m.nu == 11
+  names = tuple(_name(m, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(m.nu))
+  assert names == ("wrist_x", "wrist_y", "wrist_z", "l_tilt", "l_mcp", "l_pip", "l_dip",
+                   "r_tilt", "r_mcp", "r_pip", "r_dip")
+  for i, n in enumerate(names):
+    assert m.actuator_trntype[i] == mujoco.mjtTrn.mjTRN_JOINT
+    assert _name(m, mujoco.mjtObj.mjOBJ_JOINT, m.actuator_trnid[i, 0]) == n
+    assert m.actuator_dyntype[i] == mujoco.mjtDyn.mjDYN_NONE
+    assert m.actuator_gaintype[i] == mujoco.mjtGain.mjGAIN_FIXED
+    assert m.actuator_gainprm[i, 0] == 1.0
+    assert m.actuator_biastype[i] == mujoco.mjtBias.mjBIAS_AFFINE
+    assert m.actuator_biasprm[i, 0] == 0.0
+    assert m.actuator_gear[i, 0] == 1.0
+  assert np.all(cup.kp > 0) and np.all(cup.kd > 0)
+
+
+def test_actuator_force_is_the_joint_law(cup):
+  """actuator_force = u - Kp q - Kd qd for a chosen ctrl, q and qd (inside the force limits)."""
+  m = cup.model
+  d = mujoco.MjData(m)
+  rng = np.random.default_rng(0)
+  q = np.concatenate([[0.01, -0.02, 0.015], rng.uniform(-0.3, 0.3, 8)])
+  qd = np.concatenate([[0.05, -0.1, 0.02], rng.uniform(-1.0, 1.0, 8)])
+  u = np.concatenate([[40.0, -50.0, 30.0], rng.uniform(-0.5, 0.5, 8)])
+  adr = np.concatenate([cup.wrist_qpos, cup.finger_qpos])
+  dof = np.concatenate([cup.wrist_qvel, cup.finger_qvel])
+  d.qpos[adr] = q
+  d.qvel[dof] = qd
+  d.ctrl[:] = u
+  mujoco.mj_forward(m, d)
+  expected = u - cup.kp * q - cup.kd * qd
+  lo, hi = m.actuator_forcerange.T
+  assert np.all((expected > lo) & (expected < hi))  # the test itself stays unclamped
+  np.testing.assert_allclose(d.actuator_force, expected, rtol=1e-9, atol=1e-12)
+  # and it reaches the joints one to one
+  np.testing.assert_allclose(d.qfrc_actuator[dof], expected, rtol=1e-9, atol=1e-12)
+
+
+# --------------------------------------------------------------- collision filtering
+
+
+def _can_collide(m):
+  """Geom name pairs that pass MuJoCo's contype/conaffinity and body filters (no explicit pairs)."""
+  weld = m.body_weldid
+  out = set()
+  for g1, g2 in itertools.combinations(range(m.ngeom), 2):
+    b1, b2 = weld[m.geom_bodyid[g1]], weld[m.geom_bodyid[g2]]
+    if b1 == b2:
+      continue
+    # parent-child filter (the world body is exempt)
+    if b1 != 0 and b2 != 0 and (b1 == weld[m.body_parentid[b2]] or b2 == weld[m.body_parentid[b1]]):
+      continue
+    ct1, ca1, ct2, ca2 = (m.geom_contype[g1], m.geom_conaffinity[g1],
+                          m.geom_contype[g2], m.geom_conaffinity[g2])
+    if (ct1 & ca2) or (ct2 & ca1):
+      out.add(frozenset((_name(m, mujoco.mjtObj.mjOBJ_GEOM, g1),
+                         _name(m, mujoco.mjtObj.mjOBJ_GEOM, g2))))
+  return out
+
+
+def _gripper_geoms(m):
+  wrist = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "wrist")
+  return {_name(m, mujoco.mjtObj.mjOBJ_GEOM, g) for g in range(m.ngeom)
+          if m.body_rootid[m.geom_bodyid[g]] == wrist}
+
+
+@pytest.mark.parametrize("name", sorted(OBJECTS))
+def test_only_object_contacts_are_possible(name):
+  """The object touches the table and every gripper collision geom; nothing else touches."""
+  m = build_scene(name).model
+  assert m.npair == 0 and m.nexclude == 0  # the bit masks are the whole story
+  gripper = _gripper_geoms(m)
+  collidable = {n for n in gripper
+                if m.geom_contype[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)]
+                or m.geom_conaffinity[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)]}
+  assert collidable == GRIPPER_COLLISION_GEOMS
+  expected = {frozenset(("object", "table"))} | {frozenset(("object", g)) for g in collidable}
+  pairs = _can_collide(m)
+  assert pairs == expected
+  for a, b in itertools.combinations(gripper | {"table"}, 2):
+    assert frozenset((a, b)) not in pairs
+
+
+def test_engine_finds_no_gripper_self_or_table_contacts(cup):
+  """Fingers curled through each other and pushed into the table: MuJoCo reports no contact."""
+  m = cup.model
+  d = mujoco.MjData(m)
+  d.qpos[:] = m.qpos0
+  d.qpos[cup.object_qpos:cup.object_qpos + 3] = (1.0, 1.0, 0.5)  # out of the way
+  d.qpos[cup.wrist_qpos[2]] = -0.1  # palm 1.6 cm below the table top
+  d.qpos[cup.finger_qpos] = (0.0, 0.4, 0.4, 0.0, 0.0, 0.4, 0.4, 0.0)  # distal links cross
+  mujoco.mj_forward(m, d)
+  # the geometry really overlaps: finger through finger, finger and palm through the table
+  gid = lambda n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)
+  fromto = np.zeros(6)
+  for a, b in [("l_dist", "r_dist"), ("l_tip", "table"), ("r_tip", "table"),
+               ("palm_front", "table")]:
+    assert mujoco.mj_geomDistance(m, d, gid(a), gid(b), 1.0, fromto) < -0.005, (a, b)
+  assert d.ncon == 0
+
+
+# --------------------------------------------------------------- resting object
+
+
+@pytest.mark.parametrize("name", ["cup", "box"])
+def test_object_rests_on_the_table(name):
+  """5 s with the wrist held back: the free object neither drifts, sinks, jumps nor tips."""
+  sc = build_scene(name)
+  m = sc.model
+  d = mujoco.MjData(m)
+  d.qpos[:] = initial_qpos(sc, 0.0, 0.0)
+  d.ctrl[:3] = sc.kp[:3] * d.qpos[sc.wrist_qpos]
+  d.ctrl[3:] = 0.0
+  mujoco.mj_forward(m, d)
+  start = d.qpos[sc.object_qpos:sc.object_qpos + 3].copy()
+  for _ in range(int(round(5.0 / m.opt.timestep))):
+    mujoco.mj_step(m, d)
+  assert d.time == pytest.approx(5.0)
+  assert np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))
+  pos = d.qpos[sc.object_qpos:sc.object_qpos + 3]
+  assert np.hypot(*(pos[:2] - start[:2])) < 1e-3
+  assert abs(pos[2] - sc.obj.height / 2) < 1e-3
+  axis_z = d.geom_xmat[sc.object_geom].reshape(3, 3)[:, 2]
+  assert math.acos(min(1.0, axis_z[2])) < 0.01
+  # the gripper did not move either, and never came near the object
+  np.testing.assert_allclose(d.qpos[sc.wrist_qpos], [-sc.task.approach_distance, 0, 0], atol=1e-4)
+  assert np.all(np.abs(d.qpos[sc.finger_qpos]) < 1e-3)
+
+
+# --------------------------------------------------------------- finger geometry
+
+
+def test_finger_geometry_is_the_platform(cup):
+  """Links 50/40/32.5 mm, 10 mm tips, finger bases at x = 97 mm, y = +-56.5 mm, left first."""
+  f = cup.fingers
+  np.testing.assert_allclose(f.links, (0.05, 0.04, 0.0325), atol=1e-12)
+  assert f.tip_radius == pytest.approx(0.01)
+  np.testing.assert_allclose(f.base[:, :2], [[0.097, 0.0565], [0.097, -0.0565]], atol=1e-12)
+  np.testing.assert_array_equal(f.side, [1.0, -1.0])
+  # the MCP axes lie ahead of the tilt axes, on the same side
+  assert np.all(f.mcp[:, 0] > f.base[:, 0])
+  np.testing.assert_allclose(f.mcp[:, 1], f.base[:, 1])
+
+
+def test_straight_finger_tips_where_the_links_put_them(cup):
+  """With straight fingers, each tip centre is its MCP plus the summed links along +x."""
+  m = cup.model
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)  # qpos0: wrist at 0, fingers straight
+  f = cup.fingers
+  expected = cup.palm_origin + f.mcp + np.array([f.links.sum(), 0.0, 0.0])
+  np.testing.assert_allclose(d.site_xpos[cup.tip_sites], expected, atol=1e-12)
+  # the tip geoms sit on the tip sites
+  np.testing.assert_allclose(d.geom_xpos[cup.tip_geoms], expected, atol=1e-12)
+  # tip height: the grasp height fraction of the object height
+  assert d.site_xpos[cup.tip_sites][0, 2] == pytest.approx(cup.task.grasp_height * cup.obj.height)

@@ -1,0 +1,162 @@
+"""The sweep machinery: config validation, resume, refusal of a changed config, summaries.
+
+The physics is replaced by a fake engine here (the real one is exercised by test_rollout.py and
+test_regression.py): these tests are about bookkeeping, which must not depend on MJX's speed.
+"""
+
+import json
+import pathlib
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_reflex import rollout as ro
+from mjx_reflex import sweep
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+TOML = """
+[sweep]
+object = "cup"
+controllers = ["baseline", "full"]
+seeds = [0, 1]
+batch_size = 7
+[grid]
+pitch_mm = 12.5
+x_mm = [-50, 50]
+y_mm = [-37.5, 37.5]
+"""
+
+
+class FakeEngine:
+  """Succeeds inside a controller-dependent radius; counts the rollouts it runs."""
+
+  name = "fake"
+  calls = 0
+  rollouts = 0
+  fail_after = None
+
+  def __init__(self, scene, **kw):
+    pass
+
+  def run(self, batch, cparams=None, sparams=None):
+    FakeEngine.calls += 1
+    if FakeEngine.fail_after is not None and FakeEngine.calls > FakeEngine.fail_after:
+      raise KeyboardInterrupt("stopped half-way")
+    FakeEngine.rollouts += len(batch)
+    r = np.hypot(batch.dx, batch.dy)
+    success = r < np.where(batch.variant == 0, 0.02, 0.035)
+    n = len(batch)
+    out = ro.Outcome(success=success, reason=np.where(success, 0, 1).astype(np.int32),
+                     t_trigger=np.full(n, 0.5), t_success=np.full(n, 0.8),
+                     regrasps=(batch.variant == 2).astype(np.int32), peak_force=np.ones(n),
+                     final_phase=np.full(n, 6, np.int32), nan=np.zeros(n, bool))
+    return out, None
+
+
+@pytest.fixture
+def fake(monkeypatch):
+  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: FakeEngine(scene))
+  FakeEngine.calls = FakeEngine.rollouts = 0
+  FakeEngine.fail_after = None
+  return FakeEngine
+
+
+def test_sweep_writes_results_and_summary(tmp_path, fake):
+  cfg = sweep.parse_config(TOML)
+  summary = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  df = pd.read_parquet(tmp_path / "results.parquet")
+  assert len(df) == cfg.n_rollouts == 2 * 9 * 7 * 2
+  assert set(df.columns) >= {"controller", "dx_mm", "dy_mm", "seed", "success", "reason",
+                             "t_grasp_s", "regrasps", "peak_force_n"}
+  on_disk = json.loads((tmp_path / "summary.json").read_text())
+  # baseline: cells with r < 20 mm: (0,0), (+-12.5, 0), (0, +-12.5), and the 4 diagonals (17.7 mm)
+  assert on_disk["controllers"]["baseline"]["cells"] == 9
+  assert on_disk["controllers"]["baseline"]["area_mm2"] == 9 * 12.5**2
+  assert on_disk["grid"] == {"pitch_mm": 12.5, "x_mm": [-50.0, 50.0], "y_mm": [-37.5, 37.5]}
+  for key in ("package", "git_commit", "jax", "mujoco", "device", "wall_s", "engine"):
+    assert key in on_disk["provenance"]
+  assert summary["controllers"]["full"]["cells"] > summary["controllers"]["baseline"]["cells"]
+
+
+def test_stopped_sweep_resumes_without_rerunning(tmp_path, fake):
+  cfg = sweep.parse_config(TOML)
+  fake.fail_after = 5
+  with pytest.raises(KeyboardInterrupt):
+    sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert len(list((tmp_path / "chunks").glob("chunk_*.csv"))) == 5
+  fake.fail_after = None
+  done_before = fake.rollouts
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert fake.rollouts - done_before == cfg.n_rollouts - 5 * 7  # only the missing batches ran
+  df = pd.read_parquet(tmp_path / "results.parquet")
+  assert len(df) == cfg.n_rollouts
+  assert not df.duplicated(["controller", "dx_mm", "dy_mm", "seed"]).any()
+
+
+def test_changed_config_in_same_dir_is_refused(tmp_path, fake):
+  sweep.run_sweep(sweep.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=False)
+  changed = sweep.parse_config(TOML.replace("seeds = [0, 1]", "seeds = [0, 1, 2]"))
+  with pytest.raises(sweep.ConfigError, match="different sweep"):
+    sweep.run_sweep(changed, tmp_path, engine="mjx", quiet=True, figures=False)
+  rebatched = sweep.parse_config(TOML.replace("batch_size = 7", "batch_size = 8"))
+  with pytest.raises(sweep.ConfigError, match="batch_size"):
+    sweep.run_sweep(rebatched, tmp_path, engine="mjx", quiet=True, figures=False)
+
+
+def test_success_on_the_border_is_flagged_loudly(tmp_path, fake, capsys):
+  small = TOML.replace("x_mm = [-50, 50]", "x_mm = [-25, 25]").replace(
+      "y_mm = [-37.5, 37.5]", "y_mm = [-25, 25]")
+  summary = sweep.run_sweep(sweep.parse_config(small), tmp_path, engine="mjx", figures=False)
+  assert summary["controllers"]["full"]["touches_border"]
+  assert not summary["controllers"]["baseline"]["touches_border"]
+  err = capsys.readouterr().err
+  assert "touches the grid border" in err and "full" in err
+
+
+def test_nan_physics_is_a_clear_error(tmp_path, fake, monkeypatch):
+  real_run = FakeEngine.run
+
+  def nan_run(self, batch, cparams=None, sparams=None):
+    out, frames = real_run(self, batch, cparams, sparams)
+    return out._replace(nan=np.ones(len(batch), bool)), frames
+
+  monkeypatch.setattr(FakeEngine, "run", nan_run)
+  with pytest.raises(sweep.PhysicsError, match="NaN"):
+    sweep.run_sweep(sweep.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=False)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("object = \"cup\"", "object = \"mug\""), "unknown object 'mug'"),
+    (("\"baseline\", \"full\"", "\"baseline\", \"psychic\""), "unknown controller 'psychic'"),
+    (("pitch_mm = 12.5", "pitch_mm = 10"), "not a multiple of pitch_mm"),
+    (("x_mm = [-50, 50]", "x_mm = [-25, 12.5]"), "fewer than 5 cells"),
+    (("x_mm = [-50, 50]", "x_mm = [0, 50]"), "enclose the nominal grasp location"),
+    (("seeds = [0, 1]", "seeds = [0, 0]"), "seeds lists a seed twice"),
+    (("batch_size = 7", "batch_size = 7\nbogus = 1"), "unknown key"),
+    (("[grid]", "[gird]"), "unknown section"),
+    (("pitch_mm = 12.5", "pitch_mm = \"wide\""), "pitch_mm must be a float"),
+    (("[sweep]", "[sweep"), "not valid TOML"),
+])
+def test_bad_sweep_files_say_what_to_fix(edit, message):
+  with pytest.raises(sweep.ConfigError, match=message):
+    sweep.parse_config(TOML.replace(*edit))
+
+
+def test_bad_parameter_sections_are_refused():
+  with pytest.raises(sweep.ConfigError, match="d_des_in"):
+    sweep.parse_config(TOML + "\n[reflex]\nd_des_in = 0.2\n")
+  with pytest.raises(sweep.ConfigError, match=r"\[timing\]"):
+    sweep.parse_config(TOML + "\n[timing]\ndt = 0.01\n")
+  with pytest.raises(sweep.ConfigError, match="range"):
+    sweep.parse_config(TOML + "\n[sensors]\nrange = 0.1\n")
+
+
+def test_shipped_sweep_files_parse():
+  for path in (ROOT / "sweeps/paper_grid.toml", ROOT / "sweeps/ci_subgrid.toml"):
+    cfg = sweep.load_config(path)
+    assert cfg.pitch_mm == 12.5
+    assert cfg.controllers == ("baseline", "partial", "full")
+  paper = sweep.load_config(ROOT / "sweeps/paper_grid.toml")
+  assert len(paper.xs_mm) == len(paper.ys_mm) == 17
