@@ -83,6 +83,9 @@ class ControllerParams:
     close_time: duration of the closing motion before evaluation starts, s.
     settle_time: the baseline's wait after closing, before lifting, s.
     eval_window: how long an evaluation waits for beta_success before re-grasping, s.
+    overshoot: how far past the object's centre line a closing fingertip is aimed, m.
+    close_flex: distal-link flexion a closing fingertip turns to, rad (tips angled toward each
+      other keep the finger's middle joints outside the object).
     regrasp_release: how far each tip opens before a re-grasp moves it, m.
     regrasp_pull: the longest pull of a PINCH_PULL re-grasp, m.
     wrap_flex: extra distal flexion of a power wrap, rad.
@@ -97,6 +100,8 @@ class ControllerParams:
   close_time: float = 0.3
   settle_time: float = 0.2
   eval_window: float = 0.3
+  overshoot: float = 0.01
+  close_flex: float = 0.6
   regrasp_release: float = 0.015
   regrasp_pull: float = 0.05
   wrap_flex: float = 0.8
@@ -332,7 +337,7 @@ def make_program(scene: Scene):
     def goals_for(s, stage):
       x_o, y_o, r_o = s.obj[0], s.obj[1], s.obj[2]
       open_y = y_o + side * (r_o + k.tip_radius + params.regrasp_release)
-      squeeze_y = y_o + side * k.tip_radius
+      squeeze_y = y_o - side * params.overshoot
       pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + 0.01, 0.0, params.regrasp_pull)
       x_pinch = jnp.where(s.plan == rx.REGRASP_PINCH_PULL, x_o - pull, x_o)
       x_wrap = x_o + 0.6 * r_o
@@ -376,10 +381,10 @@ def make_program(scene: Scene):
     changed = new_phase != ph
 
     # --- finger goals: set on entering a phase or a re-grasp stage, from the targets of that moment
-    # squeeze toward the midline, but stop where the tips would meet: the fingers do not collide
-    # with each other in the model, so a closing past it would cross them
-    closed_y = side * k.tip_radius
-    grasp_goal = jnp.stack([s.target[:, 0], closed_y, s.target[:, 2]], -1)
+    # squeeze past the midline: the tips stop on the object, or on each other (they collide), and
+    # a tip that closes on nothing keeps pushing the object toward the other one
+    closed_y = -side * params.overshoot
+    grasp_goal = jnp.stack([s.target[:, 0], closed_y, jnp.full(2, params.close_flex)], -1)
     new_stage = jnp.where(start_regrasp, 0, jnp.where(
         (ph == REGRASP) & stage_done & ~regrasp_over, s.stage + 1, s.stage))
     new_obj = jnp.where(start_regrasp, est, s.obj)
@@ -398,6 +403,12 @@ def make_program(scene: Scene):
     delta = goal - s.target
     lim = jnp.array([step_xy, step_xy, step_flex])
     target = s.target + jnp.clip(delta, -lim, lim)
+    # A reflex controller stops driving a fingertip that touches the object while it closes: the
+    # grip comes from the feed-forward force, and the joints do not wind up against the object
+    # (which would fold the finger's middle joints into it). The baseline closes blind.
+    closing = (new_phase == GRASP) | ((new_phase == REGRASP) & (new_stage >= 3))
+    freeze = reflexive & closing & reading.contact
+    target = jnp.where(freeze[:, None], s.target, target)
     # during the approach the fingers go to their open pose at once
     target = jnp.where(new_phase == APPROACH, open_pose, target)
 

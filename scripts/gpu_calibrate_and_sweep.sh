@@ -14,3 +14,6 @@ if [ -f sweeps/ci_subgrid.toml ]; then
   sed "s/^clearance = .*/clearance = $best/" sweeps/ci_subgrid.toml > /tmp/ci_subgrid.toml
   python3 -m mjx_reflex.cli sweep /tmp/ci_subgrid.toml --out "$out/ci" --engine mjx --no-figures --quiet 2>&1 | grep -v -i warp || true
 fi
+if [ -n "${BENCH_SIZES:-}" ]; then
+  timeout 240 python3 -m mjx_reflex.cli bench /tmp/paper_grid.toml --out "$out/bench" --engine mjx --batch-sizes "$BENCH_SIZES" 2>&1 | grep -v -i warp || true
+fi

@@ -102,6 +102,12 @@
     </body>
   </worldbody>
 
+  <!-- The fingertips meet each other when the hand closes on nothing or on an object pushed to one
+       side: without this pair a closing hand would pass one finger through the other. -->
+  <contact>
+    <pair geom1="l_tip" geom2="r_tip" condim="3" friction="1 1 0.005 0.0001 0.0001"/>
+  </contact>
+
   <!-- The paper's joint law, tau = Kp (q_des - q) + Kd (qd_des - qd) + tau_ff, inside the engine:
        force = gain * u + bias0 + bias1 q + bias2 qd with gain 1, bias = (0, -Kp, -Kd), so the
        controller sends u = Kp q_des + Kd qd_des + tau_ff (controllers read Kp, Kd back from here). -->
