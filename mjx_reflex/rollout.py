@@ -254,16 +254,22 @@ class MJXEngine:
   Args:
     scene: the compiled scene.
     log_every: if set, record a ``LogFrame`` every this many control ticks.
+    chunk: if set, every batch runs as chunks of exactly this many rollouts (the last one
+      padded). XLA compiles a different program for every batch shape, and programs of
+      different shapes round differently in the last bits, which contact amplifies into other
+      outcomes near the edge of a success set. One fixed shape makes a rollout's result
+      independent of the batch it came in (tests/test_rollout.py checks this).
   """
 
   name = "mjx"
 
-  def __init__(self, scene: Scene, log_every: int | None = None):
+  def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None):
     from mujoco import mjx  # imported here so the C engine needs no MJX
 
     self.scene = scene
     self.em = EpisodeModel.from_scene(scene)
     self.log_every = log_every
+    self.chunk = chunk
     self._mjx = mjx
     self.mx = mjx.put_model(scene.model)
     data = mujoco.MjData(scene.model)
@@ -272,10 +278,10 @@ class MJXEngine:
     self._init, self._step = ctl.make_program(scene)
     n_ticks = scene.n_ticks
     if log_every:
-      self.n_chunks = -(-n_ticks // log_every)
-      self.chunk = log_every
+      self.n_frames = -(-n_ticks // log_every)
+      self.frame_ticks = log_every
     else:
-      self.n_chunks, self.chunk = 1, n_ticks
+      self.n_frames, self.frame_ticks = 1, n_ticks
     self._run = jax.jit(jax.vmap(self._single, in_axes=(None, None, 0, 0, 0, 0)))
 
   def kinematics(self, d) -> sn.Kinematics:
@@ -310,12 +316,12 @@ class MJXEngine:
       return (d, cs, ss, tr, key), None
 
     def chunk(carry, _):
-      carry, _ = jax.lax.scan(tick, carry, None, length=self.chunk)
+      carry, _ = jax.lax.scan(tick, carry, None, length=self.frame_ticks)
       d, cs, ss, _, _ = carry
       frame = log_frame(em, self.kinematics(d), cs, ss.held) if self.log_every else None
       return carry, frame
 
-    carry, frames = jax.lax.scan(chunk, (d, cs, ss, tr, key), None, length=self.n_chunks)
+    carry, frames = jax.lax.scan(chunk, (d, cs, ss, tr, key), None, length=self.n_frames)
     _, cs, _, tr, _ = carry
     return finish(tr, cs), frames
 
@@ -324,9 +330,16 @@ class MJXEngine:
     """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
-    out, frames = self._run(cparams, sparams, jnp.asarray(batch.variant), jnp.asarray(batch.dx),
-                            jnp.asarray(batch.dy), jnp.asarray(batch.key))
-    out = jax.tree.map(np.asarray, out)
-    frames = jax.tree.map(np.asarray, frames) if self.log_every else None
-    return out, frames
+    n = len(batch)
+    size = self.chunk or n
+    parts = []
+    for start in range(0, n, size):
+      idx = np.minimum(np.arange(start, start + size), n - 1)  # pad with the last rollout
+      out, frames = self._run(cparams, sparams, jnp.asarray(batch.variant[idx]),
+                              jnp.asarray(batch.dx[idx]), jnp.asarray(batch.dy[idx]),
+                              jnp.asarray(batch.key[idx]))
+      keep = min(size, n - start)
+      parts.append(jax.tree.map(lambda x: np.asarray(x)[:keep], (out, frames)))
+    out, frames = jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)
+    return out, (frames if self.log_every else None)
 

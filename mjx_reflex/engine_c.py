@@ -1,0 +1,123 @@
+"""Rollouts on C MuJoCo: ``mujoco.batch.Batch`` steps the physics, JAX runs the rest.
+
+The same MJCF scene is stepped by C MuJoCo's thread-pooled batch of simulations (float64, every
+host core), closed loop: once per control tick the whole batch's kinematics are read, the same
+jitted sensor, controller and bookkeeping functions as the MJX engine's (``rollout.observe``,
+the controller's ``step``, ``rollout.track``) run on them, vmapped over the batch, and the
+resulting ``ctrl`` is written back. The joint law stays inside the engine through the actuators.
+No controller, sensor or sweep code knows which engine runs it; the interface is
+``MJXEngine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``.
+
+The order of operations matches ``MJXEngine._single`` exactly: kinematics -> sensors ->
+controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new kinematics.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import mujoco.batch
+import numpy as np
+
+from mjx_reflex import controllers as ctl
+from mjx_reflex import rollout as ro
+from mjx_reflex import sensors as sn
+from mjx_reflex.scene import Scene, initial_qpos
+
+
+class CEngine:
+  """Rollouts on ``mujoco.batch.Batch``.
+
+  Args:
+    scene: the compiled scene.
+    log_every: if set, record a ``LogFrame`` every this many control ticks.
+    nthread: C threads (0: every host core). Results do not depend on it.
+    chunk: accepted for the engines' common interface; C MuJoCo's results do not depend on
+      the batch shape, so batches run whole.
+  """
+
+  name = "c"
+
+  def __init__(self, scene: Scene, log_every: int | None = None, nthread: int = 0,
+               chunk: int | None = None):
+    self.scene = scene
+    self.em = ro.EpisodeModel.from_scene(scene)
+    self.log_every = log_every
+    self.nthread = nthread
+    self._init, self._step = ctl.make_program(scene)
+    em = self.em
+
+    def start(cparams, sparams, variant, key, kin):
+      key, kc = jax.random.split(key)
+      cs = self._init(variant, cparams, kc)
+      ss = sn.init_sensor_state(sn.read(em.sensor, kin, sparams))
+      return cs, ss, ro.init_tracker(), key
+
+    def control(cparams, sparams, cs, ss, key, kin):
+      key, ks = jax.random.split(key)
+      ss, obs = ro.observe(em, kin, ss, sparams, ks)
+      cs, cmd = self._step(cparams, cs, obs)
+      return cs, ss, key, ro.ctrl_of(em, cmd)
+
+    def track(tr, kin, cs, ss):
+      return ro.track(em, tr, kin, cs, ss.held)
+
+    def frame(kin, cs, ss):
+      return ro.log_frame(em, kin, cs, ss.held)
+
+    batched = lambda f, axes: jax.jit(jax.vmap(f, in_axes=axes))
+    self._start = batched(start, (None, None, 0, 0, 0))
+    self._control = batched(control, (None, None, 0, 0, 0, 0))
+    self._track = batched(track, (0, 0, 0, 0))
+    self._frame = batched(frame, (0, 0, 0))
+    self._finish = jax.jit(jax.vmap(ro.finish))
+
+  def _kinematics(self, b) -> sn.Kinematics:
+    g = self.scene.object_geom
+    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    return sn.Kinematics(
+        time=f32(b.bind("time")), qpos=f32(b.bind("qpos")), qvel=f32(b.bind("qvel")),
+        site_xpos=f32(b.bind("site_xpos")), site_xmat=f32(b.bind("site_xmat")),
+        obj_pos=f32(b.bind("geom_xpos")[:, g]), obj_mat=f32(b.bind("geom_xmat")[:, g]),
+        sensordata=f32(b.bind("sensordata")))
+
+  def run(self, batch: ro.Batch, cparams: ctl.ControllerParams | None = None,
+          sparams: sn.SensorParams | None = None):
+    """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
+    cparams = cparams or ctl.ControllerParams()
+    sparams = sparams or sn.SensorParams()
+    scene = self.scene
+    n = len(batch)
+    b = mujoco.batch.Batch(scene.model, n, nthread=self.nthread, persistent=True)
+    b.reset()
+    q0 = initial_qpos(scene, 0.0, 0.0)
+    qpos = np.repeat(q0[None], n, 0)
+    oq = scene.object_qpos
+    # the same float32 displacement the MJX engine adds
+    qpos[:, oq:oq + 2] += np.stack([batch.dx, batch.dy], 1).astype(np.float32)
+    b.bind("qpos")[:] = qpos
+    b.forward()
+    kin = self._kinematics(b)
+    cs, ss, tr, key = self._start(cparams, sparams, jnp.asarray(batch.variant),
+                                  jnp.asarray(batch.key), kin)
+    ctrl = b.bind("ctrl")
+    substeps = scene.timing.control_substeps
+    n_ticks = scene.n_ticks
+    every = self.log_every
+    if every:
+      n_ticks = -(-n_ticks // every) * every  # whole chunks, as MJXEngine
+    frames = []
+    for tick in range(n_ticks):
+      cs, ss, key, u = self._control(cparams, sparams, cs, ss, key, kin)
+      ctrl[:] = np.asarray(u, np.float64)
+      b.step(nstep=substeps)
+      kin = self._kinematics(b)
+      tr = self._track(tr, kin, cs, ss)
+      if every and (tick + 1) % every == 0:
+        frames.append(self._frame(kin, cs, ss))
+    out = jax.tree.map(np.asarray, self._finish(tr, cs))
+    if not every:
+      return out, None
+    log = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs], 1), *frames)
+    return out, log

@@ -1,0 +1,117 @@
+"""Rollouts on the MJX engine: batching, determinism, the three controllers end to end.
+
+MJX compiles slowly on a CPU (about a minute per batch shape), so the module shares one engine and
+two compiled shapes (a batch of CASES and a batch of one) across its tests.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from mjx_reflex import controllers as ctl
+from mjx_reflex import rollout as ro
+from mjx_reflex.scene import build_scene
+
+# (controller, dx_mm, dy_mm), chosen from the paper sweep (GPU) and the CI sub-grid (CPU), where
+# both devices agree (BENCHMARKS.md): at SIDE the baseline misses and the reflex controllers'
+# contour following succeeds; at BEHIND the full controller succeeds after re-grasping.
+SIDE = (0.0, -50.0)
+BEHIND = (-62.5, -62.5)
+CASES = [
+    ("baseline", 0.0, 0.0),
+    ("partial", 0.0, 0.0),
+    ("full", 0.0, 0.0),
+    ("baseline", *SIDE),
+    ("full", *SIDE),
+    ("partial", *BEHIND),
+    ("full", *BEHIND),
+]
+
+
+@pytest.fixture(scope="module")
+def scene():
+  return build_scene("cup")
+
+
+@pytest.fixture(scope="module")
+def engine(scene):
+  # one compiled shape for every batch (see MJXEngine's chunk)
+  return ro.MJXEngine(scene, log_every=10, chunk=len(CASES))
+
+
+def _batch(cases, seed=0):
+  return ro.make_batch([ctl.controller_index(c) for c, _, _ in cases],
+                       [dx / 1000 for _, dx, _ in cases], [dy / 1000 for _, _, dy in cases],
+                       [seed] * len(cases))
+
+
+@pytest.fixture(scope="module")
+def batch_result(engine):
+  return engine.run(_batch(CASES))
+
+
+def _equal(a, b):
+  return all(np.array_equal(x, y, equal_nan=True)
+             for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+def test_nominal_cell_succeeds_for_every_controller(batch_result):
+  out, _ = batch_result
+  for i in range(3):
+    assert out.success[i], (CASES[i], ro.REASONS[out.reason[i]])
+    assert out.reason[i] == ro.SUCCESS
+
+
+def test_full_reflex_succeeds_where_the_baseline_fails(batch_result):
+  out, _ = batch_result
+  assert not out.success[3], "the baseline should fail beside the nominal location"
+  assert out.reason[3] != ro.SUCCESS
+  assert out.success[4], ro.REASONS[out.reason[4]]
+
+
+def test_a_regrasp_is_executed_and_logged(batch_result):
+  out, frames = batch_result
+  assert out.regrasps[5] == 0  # partial never re-grasps
+  assert out.success[6], ro.REASONS[out.reason[6]]
+  assert out.regrasps[6] >= 1
+  # the log shows the re-grasp phase and the counter
+  assert (frames.phase[6] == ctl.REGRASP).any()
+  assert not (frames.phase[5] == ctl.REGRASP).any()
+  assert frames.regrasps[6].max() == out.regrasps[6]
+
+
+def test_one_compile_serves_all_three_controllers(engine, batch_result):
+  # CASES mixes baseline, partial and full in one batch: one program
+  assert engine._run._cache_size() == 1
+
+
+def test_batch_equals_one_by_one(engine, batch_result):
+  out, frames = batch_result
+  for i, case in enumerate(CASES):
+    one, one_frames = engine.run(_batch([case]))
+    assert _equal(jax.tree.map(lambda x: x[i:i + 1], out), one), case
+    assert _equal(jax.tree.map(lambda x: x[i:i + 1], frames), one_frames), case
+
+
+def test_same_key_same_result(engine, batch_result):
+  again = engine.run(_batch(CASES))
+  assert _equal(batch_result, again)
+
+
+def test_controller_step_has_no_host_callbacks(scene):
+  init, step = ctl.make_program(scene)
+  params = ctl.ControllerParams()
+  state = init(ctl.FULL, params, jax.random.PRNGKey(0))
+  from mjx_reflex import sensors as sn
+  reading = sn.Reading(d=jnp.full(7, 0.255), force=jnp.zeros((2, 3)), theta=jnp.zeros(2),
+                       phi=jnp.zeros(2), contact=jnp.zeros(2, bool))
+  obs = ctl.Observation(t=jnp.float32(0.1), q=jnp.zeros(8), qd=jnp.zeros(8), wrist=jnp.zeros(3),
+                        wrist_vel=jnp.zeros(3), sensors=reading)
+  text = str(jax.make_jaxpr(step)(params, state, obs))
+  for word in ("callback", "pure_callback", "io_callback", "debug_callback"):
+    assert word not in text
+  # and it is branch-free on traced values: it traces at all only if no Python `if` saw a tracer
+  new_state, cmd = jax.jit(step)(params, state, obs)
+  assert new_state.phase.dtype == jnp.int32
+  assert cmd.q_des.shape == (8,)
