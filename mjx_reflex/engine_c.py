@@ -10,9 +10,14 @@ No controller, sensor or sweep code knows which engine runs it; the interface is
 
 The order of operations matches ``MJXEngine._single`` exactly: kinematics -> sensors ->
 controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new kinematics.
+The one numerical setting that differs is the solver's iteration cap
+(``Timing.c_solver_iterations``): C MuJoCo's Newton solver needs more iterations than MJX's to
+converge on the pinch contacts with elliptic cones.
 """
 
 from __future__ import annotations
+
+import copy
 
 import jax
 import jax.numpy as jnp
@@ -42,6 +47,9 @@ class CEngine:
   def __init__(self, scene: Scene, log_every: int | None = None, nthread: int = 0,
                chunk: int | None = None):
     self.scene = scene
+    self.model = copy.deepcopy(scene.model)
+    self.model.opt.iterations = scene.timing.c_solver_iterations
+    self.model.opt.ls_iterations = scene.timing.c_solver_iterations
     self.em = ro.EpisodeModel.from_scene(scene)
     self.log_every = log_every
     self.nthread = nthread
@@ -89,7 +97,7 @@ class CEngine:
     sparams = sparams or sn.SensorParams()
     scene = self.scene
     n = len(batch)
-    b = mujoco.batch.Batch(scene.model, n, nthread=self.nthread, persistent=True)
+    b = mujoco.batch.Batch(self.model, n, nthread=self.nthread, persistent=True)
     b.reset()
     q0 = initial_qpos(scene, 0.0, 0.0)
     qpos = np.repeat(q0[None], n, 0)

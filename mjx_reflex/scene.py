@@ -43,7 +43,12 @@ class Timing:
     sensor_period: proximity and contact sampling period (200 Hz on the real sensors).
     horizon: rollout length; long enough for the approach, t_fail of grasping, lift, transport
       and the hold at the place position.
-    solver_iterations, ls_iterations: Newton solver and line-search iteration caps.
+    solver_iterations, ls_iterations: Newton solver and line-search iteration caps (MJX).
+    c_solver_iterations: the same caps for the C MuJoCo engine. With elliptic cones and 8
+      iterations C MuJoCo's solver stops short on the pinch contacts (a fingertip sinks 8 mm into
+      the cup and squeezes it out) where MJX's converges; at 50 the engines agree on the checked
+      cells (BENCHMARKS.md, "Two engines"). C MuJoCo stops early once converged, so the cap costs
+      little.
   """
 
   dt: float = 0.001
@@ -52,6 +57,7 @@ class Timing:
   horizon: float = 5.0
   solver_iterations: int = 8
   ls_iterations: int = 8
+  c_solver_iterations: int = 50
 
   def __post_init__(self):
     if not (0 < self.dt <= 0.002):
@@ -65,8 +71,8 @@ class Timing:
       )
     if self.horizon <= 0:
       raise ValueError(f"timing.horizon must be positive, got {self.horizon}")
-    if self.solver_iterations < 1 or self.ls_iterations < 1:
-      raise ValueError("timing.solver_iterations and timing.ls_iterations must be >= 1")
+    if min(self.solver_iterations, self.ls_iterations, self.c_solver_iterations) < 1:
+      raise ValueError("timing.solver_iterations, ls_iterations and c_solver_iterations must be >= 1")
 
   @property
   def control_dt(self) -> float:

@@ -235,9 +235,9 @@ def pick_engine(requested: str) -> str:
   """'mjx' or 'c' for a requested engine; 'auto' takes MJX when JAX sees a GPU."""
   if requested != "auto":
     return requested
-  # MJX everywhere for now: the C MuJoCo engine runs the same scene far faster on a CPU, but its
-  # areas do not yet agree with MJX's (BENCHMARKS.md, "Two engines"), so it is opt-in (--engine c)
-  return "mjx"
+  import jax
+  # on a CPU the C MuJoCo engine runs the same scene about 40x faster than MJX
+  return "mjx" if any(d.platform == "gpu" for d in jax.devices()) else "c"
 
 
 def make_engine(name: str, scene, **kw):
@@ -308,7 +308,9 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   if not quiet:
     print(f"sweep {cfg.name}: {n} rollouts ({len(cfg.controllers)} controllers x "
           f"{len(cfg.xs_mm)}x{len(cfg.ys_mm)} cells x {len(cfg.seeds)} seeds) on engine "
-          f"'{engine_name}'" + (f", resuming: {len(done)}/{n_chunks} batches done" if done else ""),
+          f"'{engine_name}'" + (" (auto: MJX on a GPU, C MuJoCo on a CPU)" if (engine or cfg.engine)
+                                == "auto" else "")
+          + (f", resuming: {len(done)}/{n_chunks} batches done" if done else ""),
           file=sys.stderr)
   variants = np.array([ctl.controller_index(c) for c in cfg.controllers])[table["controller"]]
   if len(done) < n_chunks:

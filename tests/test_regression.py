@@ -1,10 +1,12 @@
-"""CI regression on area numbers: the MJX engine on the CPU against committed golden numbers.
+"""CI regression on area numbers, against committed golden numbers from real runs.
 
-The paper grid (867 rollouts) takes MJX on a 2-core CPU too long for CI, so CI sweeps the
-documented sub-grid ``sweeps/ci_subgrid.toml`` (the 5 x 5 cells within 25 mm of the nominal grasp,
-all three controllers) and compares each controller's cell count with
-``sweeps/golden/ci_subgrid.json``. The tolerance there is justified in BENCHMARKS.md from the
-measured CPU-versus-GPU and run-to-run differences.
+* The whole paper grid on the C MuJoCo engine (867 rollouts, about a minute on 2 cores) against
+  ``sweeps/golden/paper_grid_c.json``.
+* MJX on the CPU: the paper grid takes MJX on 2 cores about half an hour, so CI sweeps the
+  documented sub-grid ``sweeps/ci_subgrid.toml`` (5 x 9 cells where the controllers differ,
+  all three controllers) against ``sweeps/golden/ci_subgrid.json``.
+
+Each golden file carries its tolerance and why; BENCHMARKS.md has the measurements behind them.
 """
 
 import json
@@ -16,6 +18,7 @@ from mjx_reflex import sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "sweeps" / "golden" / "ci_subgrid.json"
+GOLDEN_C = ROOT / "sweeps" / "golden" / "paper_grid_c.json"
 
 
 def diff_table(golden: dict, got: dict, tol: int) -> str:
@@ -28,22 +31,33 @@ def diff_table(golden: dict, got: dict, tol: int) -> str:
   return "\n".join(rows)
 
 
-def test_golden_file_is_a_real_summary_block():
-  golden = json.loads(GOLDEN.read_text())
+@pytest.mark.parametrize("path", [GOLDEN, GOLDEN_C, ROOT / "sweeps" / "golden" / "paper_grid.json"])
+def test_golden_files_are_real_summary_blocks(path):
+  golden = json.loads(path.read_text())
   assert set(golden["controllers"]) == {"baseline", "partial", "full"}
   for c in golden["controllers"].values():
     assert c["area_mm2"] == c["cells"] * 12.5**2
-  assert isinstance(golden["tolerance_cells"], int) and golden["tolerance_cells"] >= 0
+  assert golden["provenance"]["git_commit"]
+  if "tolerance_cells" in golden:
+    assert isinstance(golden["tolerance_cells"], int) and golden["tolerance_cells"] >= 0
 
 
-def test_ci_subgrid_areas_match_golden(tmp_path):
-  golden = json.loads(GOLDEN.read_text())
-  cfg = sweep.load_config(ROOT / "sweeps" / "ci_subgrid.toml")
-  summary = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+def _check(golden_path, sweep_file, engine, tmp_path):
+  golden = json.loads(golden_path.read_text())
+  cfg = sweep.load_config(ROOT / "sweeps" / sweep_file)
+  summary = sweep.run_sweep(cfg, tmp_path, engine=engine, quiet=True, figures=False)
   tol = golden["tolerance_cells"]
   got = summary["controllers"]
   table = diff_table(golden["controllers"], got, tol)
   moved = [n for n, g in golden["controllers"].items() if abs(got[n]["cells"] - g["cells"]) > tol]
   assert not moved, "success areas moved:\n" + table
-  # the ordering of the paper holds on the sub-grid too
+  # the ordering of the paper holds
   assert got["baseline"]["cells"] <= got["partial"]["cells"] <= got["full"]["cells"], table
+
+
+def test_paper_grid_on_c_engine_matches_golden(tmp_path):
+  _check(GOLDEN_C, "paper_grid.toml", "c", tmp_path)
+
+
+def test_ci_subgrid_on_mjx_matches_golden(tmp_path):
+  _check(GOLDEN, "ci_subgrid.toml", "mjx", tmp_path)

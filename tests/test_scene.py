@@ -233,9 +233,14 @@ def _gripper_geoms(m):
 
 @pytest.mark.parametrize("name", sorted(OBJECTS))
 def test_only_object_contacts_are_possible(name):
-  """The object touches the table and every gripper collision geom; nothing else touches."""
+  """The object touches the table and every gripper collision geom; besides, only the two
+  fingertips touch each other (one explicit pair), so that a closing hand cannot cross them."""
   m = build_scene(name).model
-  assert m.npair == 0 and m.nexclude == 0  # the bit masks are the whole story
+  assert m.nexclude == 0
+  assert m.npair == 1
+  tip_pair = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(m.pair_geom1[0])),
+              mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(m.pair_geom2[0]))}
+  assert tip_pair == {"l_tip", "r_tip"}
   gripper = _gripper_geoms(m)
   collidable = {n for n in gripper
                 if m.geom_contype[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)]
@@ -249,7 +254,8 @@ def test_only_object_contacts_are_possible(name):
 
 
 def test_engine_finds_no_gripper_self_or_table_contacts(cup):
-  """Fingers curled through each other and pushed into the table: MuJoCo reports no contact."""
+  """Fingers curled through each other and pushed into the table: MuJoCo reports no contact
+  but the fingertips' own (explicit) pair."""
   m = cup.model
   d = mujoco.MjData(m)
   d.qpos[:] = m.qpos0
@@ -263,7 +269,8 @@ def test_engine_finds_no_gripper_self_or_table_contacts(cup):
   for a, b in [("l_dist", "r_dist"), ("l_tip", "table"), ("r_tip", "table"),
                ("palm_front", "table")]:
     assert mujoco.mj_geomDistance(m, d, gid(a), gid(b), 1.0, fromto) < -0.005, (a, b)
-  assert d.ncon == 0
+  found = {frozenset((int(c.geom1), int(c.geom2))) for c in d.contact[:d.ncon]}
+  assert found <= {frozenset((gid("l_tip"), gid("r_tip")))}
 
 
 # --------------------------------------------------------------- resting object
