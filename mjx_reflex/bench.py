@@ -1,7 +1,9 @@
 """``mjx-reflex bench``: throughput of full grasp rollouts against batch size.
 
 Times the real thing: the sweep file's scene, sensors and the full-reflex controller, over the
-whole rollout horizon, with displacements drawn from the sweep's grid. For each batch size it
+whole rollout horizon, with displacements drawn from the sweep's grid, on MJX and on the C
+MuJoCo engine (``mujoco.batch`` on every host core, the jitted controller once per tick: the CPU
+peer a user without MJX would run). For each engine and batch size it
 reports the compile time (first call minus a timed second call), the steady-state rollouts per
 second and env-steps per second (physics steps x batch / s) of the second call, and the peak
 device memory where the device reports it. Writes ``bench.json`` into ``--out`` and prints a
@@ -19,6 +21,11 @@ import time
 import numpy as np
 
 
+# batch sizes when none are given: MJX on a CPU runs a few thousand env-steps/s, so small ones there
+DEFAULT_SIZES = {("mjx", True): (1024, 4096, 16384), ("mjx", False): (16, 64),
+                 ("c", True): (1024, 4096), ("c", False): (256, 1024)}
+
+
 def _peak_memory_mb():
   import jax
   stats = jax.devices()[0].memory_stats() or {}
@@ -27,10 +34,11 @@ def _peak_memory_mb():
   return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, "host-rss"
 
 
-def bench_mjx(cfg, batch_sizes, repeats: int = 1) -> list[dict]:
+def bench_engine(cfg, batch_sizes, engine: str = "mjx", repeats: int = 1) -> list[dict]:
+  """Time ``engine`` ('mjx' or 'c') on full-reflex rollouts of the sweep's grid."""
   import jax
   from mjx_reflex import controllers as ctl
-  from mjx_reflex import rollout
+  from mjx_reflex import rollout, sweep
   from mjx_reflex.scene import build_scene
 
   scene = build_scene(cfg.object, cfg.timing, cfg.task)
@@ -38,7 +46,7 @@ def bench_mjx(cfg, batch_sizes, repeats: int = 1) -> list[dict]:
   xs, ys = np.meshgrid(cfg.xs_mm, cfg.ys_mm, indexing="ij")
   rows = []
   for n in batch_sizes:
-    eng = rollout.MJXEngine(scene)
+    eng = sweep.make_engine(engine, scene)
     idx = np.arange(n) % xs.size
     batch = rollout.make_batch(np.full(n, ctl.FULL), xs.ravel()[idx] / 1000,
                                ys.ravel()[idx] / 1000, np.arange(n))
@@ -52,7 +60,7 @@ def bench_mjx(cfg, batch_sizes, repeats: int = 1) -> list[dict]:
       times.append(time.perf_counter() - t0)
     run = min(times)
     mem, kind = _peak_memory_mb()
-    rows.append({"engine": "mjx", "batch": n, "compile_s": round(first - run, 2),
+    rows.append({"engine": engine, "batch": n, "compile_s": round(first - run, 2),
                  "run_s": round(run, 3), "rollouts_per_s": round(n / run, 1),
                  "env_steps_per_s": round(n * steps / run), "peak_mem_mb": round(mem, 1),
                  "mem_kind": kind, "success_rate": float(np.mean(out.success))})
@@ -68,12 +76,13 @@ def main(args) -> int:
   from mjx_reflex import sweep
 
   cfg = sweep.load_config(args.config)
-  sizes = [int(s) for s in args.batch_sizes.split(",")]
+  gpu = any(d.platform == "gpu" for d in jax.devices())
   rows = []
-  if args.engine in ("mjx", "all"):
-    rows += bench_mjx(cfg, sizes)
-  if args.engine in ("c", "all"):
-    print("the C MuJoCo engine is not written yet (issue 7): no CPU-peer numbers", file=sys.stderr)
+  for engine in ("mjx", "c"):
+    if args.engine not in (engine, "all"):
+      continue
+    text = args.batch_sizes or ",".join(str(n) for n in DEFAULT_SIZES[engine, gpu])
+    rows += bench_engine(cfg, [int(n) for n in text.split(",")], engine)
   dev = jax.devices()[0]
   result = {"config": str(args.config), "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
             "jax": jax.__version__, "mujoco": mujoco.__version__, "rows": rows}

@@ -63,6 +63,43 @@ def cmd_show(args) -> int:
   return 0
 
 
+def cmd_compare(args) -> int:
+  """Draw where two runs of the same sweep disagree (e.g. the MJX and the C MuJoCo engine)."""
+  import json as _json
+  import pandas as pd
+  from mjx_reflex import plots, sweep
+
+  runs = [pathlib.Path(r) for r in (args.run_a, args.run_b)]
+  meta = [_json.loads((r / "sweep.json").read_text()) for r in runs]
+  if meta[0]["digest"] != meta[1]["digest"]:
+    raise ValueError(f"{runs[0]} and {runs[1]} are runs of different sweeps; compare runs of one")
+  cfg = sweep.parse_config(_toml_of(meta[0]["config"]), str(runs[0]))
+  cells = []
+  for r in runs:
+    summary = _json.loads((r / "summary.json").read_text())
+    path = r / summary["results"]
+    df = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+    cells.append(sweep.success_cells(cfg, df))
+  labels = [args.label_a or meta[0]["engine"], args.label_b or meta[1]["engine"]]
+  fig = plots.engine_diff_figure(cfg, cells[0], cells[1], *labels)
+  fig.savefig(args.out, dpi=150)
+  for name in cfg.controllers:
+    print(f"{name}: {int(cells[0][name].sum())} vs {int(cells[1][name].sum())} cells, "
+          f"{int((cells[0][name] != cells[1][name]).sum())} differ")
+  print(f"figure: {args.out}")
+  return 0
+
+
+def _toml_of(raw: dict) -> str:
+  """A sweep config dict back as TOML text (flat sections of scalars and lists only)."""
+  lines = []
+  for section, table in raw.items():
+    lines.append(f"[{section}]")
+    for key, value in table.items():
+      lines.append(f"{key} = {json.dumps(value)}")
+  return "\n".join(lines) + "\n"
+
+
 def cmd_bench(args) -> int:
   from mjx_reflex import bench
   return bench.main(args)
@@ -90,11 +127,19 @@ def main(argv=None) -> int:
   s.add_argument("--out", help="figure path (PNG or PDF)")
   s.set_defaults(func=cmd_show)
 
+  s = sub.add_parser("compare", help="draw where two runs of one sweep disagree")
+  s.add_argument("run_a")
+  s.add_argument("run_b")
+  s.add_argument("--label-a")
+  s.add_argument("--label-b")
+  s.add_argument("--out", default="engine_diff.png")
+  s.set_defaults(func=cmd_compare)
+
   s = sub.add_parser("bench", help="throughput benchmark")
   s.add_argument("config")
   s.add_argument("--out", default="runs/bench")
   s.add_argument("--engine", choices=("mjx", "c", "all"), default="all")
-  s.add_argument("--batch-sizes", default="256,1024,4096")
+  s.add_argument("--batch-sizes", help="comma-separated; default depends on engine and device")
   s.set_defaults(func=cmd_bench)
 
   args = p.parse_args(argv)

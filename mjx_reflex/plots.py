@@ -452,6 +452,40 @@ def rollout_figure(frames, scene, title: str = "") -> Figure:
 # ----------------------------------------------------------------------------- a sweep's figures
 
 
+ENGINE_COLORS = ("#4c72b0", "#dd8452")  # only in run A, only in run B
+
+
+def engine_diff_figure(cfg, cells_a: dict, cells_b: dict, label_a: str, label_b: str) -> Figure:
+  """Two sweeps of the same grid side by side, one panel per controller.
+
+  Cells where both succeed are grey; cells only ``label_a`` or only ``label_b`` grasps are
+  coloured, so that the disagreement of two engines (or devices) is visible at a glance.
+  ``cells_*[name]`` are the bool grids of ``sweep.success_cells``.
+  """
+  names = [n for n in cfg.controllers if n in cells_a and n in cells_b]
+  xs, ys, pitch = np.asarray(cfg.xs_mm), np.asarray(cfg.ys_mm), cfg.pitch_mm
+  fig = _new_figure(figsize=(4.6 * len(names), 5.4), layout="constrained")
+  axes = fig.subplots(1, len(names), squeeze=False)[0]
+  for ax, name in zip(axes, names):
+    a, b = cells_a[name], cells_b[name]
+    _add_cells(ax, ys, xs, a & b, pitch, TIER_COLORS["baseline"], edge="white", lw=0.5)
+    _add_cells(ax, ys, xs, a & ~b, pitch, ENGINE_COLORS[0], edge="white", lw=0.5)
+    _add_cells(ax, ys, xs, b & ~a, pitch, ENGINE_COLORS[1], edge="white", lw=0.5)
+    ax.set_xlim(ys[0] - pitch / 2, ys[-1] + pitch / 2)
+    ax.set_ylim(xs[0] - pitch / 2, xs[-1] + pitch / 2)
+    ax.set_aspect("equal")
+    ax.set_xlabel("dy: toward left finger [mm]")
+    ax.grid(True, color="#e5e5e5", lw=0.5)
+    ax.set_title(f"{name}: {int(a.sum())} ({label_a}) vs {int(b.sum())} ({label_b}),\n"
+                 f"{int((a != b).sum())} cells differ")
+  axes[0].set_ylabel("dx: forward [mm]")
+  fig.legend(handles=[Patch(color=TIER_COLORS["baseline"], label="both succeed"),
+                      Patch(color=ENGINE_COLORS[0], label=f"only {label_a}"),
+                      Patch(color=ENGINE_COLORS[1], label=f"only {label_b}")],
+             loc="outside lower center", ncols=3)
+  return fig
+
+
 def finger_bases_mm(scene) -> np.ndarray:
   """(2, 2) (dx, dy) of the left and right finger bases, mm from the nominal object centre."""
   base = np.asarray(scene.fingers.base, float)

@@ -62,3 +62,28 @@ def test_batch_equals_one_by_one(scene, result):
     single = eng.run(_batch([CASES[i]]))[0]
     for a, b in zip(jax.tree.leaves(out), jax.tree.leaves(single)):
       assert np.array_equal(a[i:i + 1], b, equal_nan=True), CASES[i]
+
+
+def test_show_draws_one_rollout(tmp_path, capsys):
+  import json
+  import pathlib
+  from mjx_reflex import cli
+  root = pathlib.Path(__file__).resolve().parents[1]
+  out = tmp_path / "full.png"
+  rc = cli.main(["show", str(root / "sweeps" / "paper_grid.toml"), "--controller", "full",
+                 "--cell", "0,-50", "--engine", "c", "--out", str(out)])
+  assert rc == 0
+  report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+  assert report["success"] and report["reason"] == "success"
+  assert out.stat().st_size > 10_000
+
+
+def test_show_refuses_unknown_controller_and_bad_cell(capsys):
+  import pathlib
+  from mjx_reflex import cli
+  root = pathlib.Path(__file__).resolve().parents[1]
+  cfg = str(root / "sweeps" / "paper_grid.toml")
+  assert cli.main(["show", cfg, "--controller", "psychic", "--cell", "0,0"]) == 2
+  assert "known controllers: baseline, partial, full" in capsys.readouterr().err
+  with pytest.raises(SystemExit, match="DX_MM,DY_MM"):
+    cli.main(["show", cfg, "--controller", "full", "--cell", "zero"])

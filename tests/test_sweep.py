@@ -160,3 +160,32 @@ def test_shipped_sweep_files_parse():
     assert cfg.controllers == ("baseline", "partial", "full")
   paper = sweep.load_config(ROOT / "sweeps/paper_grid.toml")
   assert len(paper.xs_mm) == len(paper.ys_mm) == 17
+
+
+def test_compare_draws_where_two_runs_disagree(tmp_path, fake, monkeypatch, capsys):
+  from mjx_reflex import cli
+  cfg = sweep.parse_config(TOML)
+  sweep.run_sweep(cfg, tmp_path / "a", engine="mjx", quiet=True, figures=False)
+  # a second "engine" whose full controller reaches one ring of cells further
+  real_run = FakeEngine.run
+
+  def wider(self, batch, cparams=None, sparams=None):
+    out, frames = real_run(self, batch, cparams, sparams)
+    r = np.hypot(batch.dx, batch.dy)
+    more = (batch.variant == 2) & (r < 0.05)
+    return out._replace(success=out.success | more), frames
+
+  monkeypatch.setattr(FakeEngine, "run", wider)
+  sweep.run_sweep(cfg, tmp_path / "b", engine="c", quiet=True, figures=False)
+  capsys.readouterr()
+  fig = tmp_path / "diff.png"
+  assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "b"), "--out", str(fig)]) == 0
+  lines = capsys.readouterr().out.splitlines()
+  assert lines[0].startswith("baseline: 9 vs 9 cells, 0 differ")
+  full_a, full_b, differ = (int(w) for w in lines[1].replace(",", "").split()[1:6:2])
+  assert full_b > full_a and differ == full_b - full_a
+  assert fig.stat().st_size > 10_000
+  # runs of different sweeps are refused
+  other = sweep.parse_config(TOML.replace("seeds = [0, 1]", "seeds = [3]"))
+  sweep.run_sweep(other, tmp_path / "c", engine="mjx", quiet=True, figures=False)
+  assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "c")]) == 2
