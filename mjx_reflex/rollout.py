@@ -259,11 +259,18 @@ class MJXEngine:
       different shapes round differently in the last bits, which contact amplifies into other
       outcomes near the edge of a success set. One fixed shape makes a rollout's result
       independent of the batch it came in (tests/test_rollout.py checks this).
+    devices: the devices to split the rollout axis over (default: every local device). Each
+      chunk is cut into equal shares, one per device, and every device runs the same
+      one-device program on its share (dispatch is asynchronous, so they run at once). Sharding
+      by automatic partitioning or shard_map was tried and compiles a different program, whose
+      last-bit rounding moved outcomes; this way a k-device run equals a one-device run in
+      batches of the share, exactly (tests/test_sharding.py).
   """
 
   name = "mjx"
 
-  def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None):
+  def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
+               devices=None):
     from mujoco import mjx  # imported here so the C engine needs no MJX
 
     self.scene = scene
@@ -283,6 +290,7 @@ class MJXEngine:
     else:
       self.n_frames, self.frame_ticks = 1, n_ticks
     self._run = jax.jit(jax.vmap(self._single, in_axes=(None, None, 0, 0, 0, 0)))
+    self.devices = list(devices) if devices is not None else jax.local_devices()
 
   def kinematics(self, d) -> sn.Kinematics:
     g = self.scene.object_geom
@@ -332,14 +340,22 @@ class MJXEngine:
     sparams = sparams or sn.SensorParams()
     n = len(batch)
     size = self.chunk or n
+    n_dev = len(self.devices)
+    share = -(-size // n_dev)  # every device gets the same share of a chunk
     parts = []
     for start in range(0, n, size):
-      idx = np.minimum(np.arange(start, start + size), n - 1)  # pad with the last rollout
-      out, frames = self._run(cparams, sparams, jnp.asarray(batch.variant[idx]),
-                              jnp.asarray(batch.dx[idx]), jnp.asarray(batch.dy[idx]),
-                              jnp.asarray(batch.key[idx]))
+      pending = []
+      for k, dev in enumerate(self.devices):
+        lo = start + k * share
+        idx = np.minimum(np.arange(lo, lo + share), n - 1)  # pad with the last rollout
+        put = lambda a: jax.device_put(a, dev)
+        # committed inputs decide the device; the call returns at once and the devices overlap
+        pending.append(self._run(put(cparams), put(sparams), put(batch.variant[idx]),
+                                 put(batch.dx[idx]), put(batch.dy[idx]), put(batch.key[idx])))
+      out, frames = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0),
+                                 *pending)
       keep = min(size, n - start)
-      parts.append(jax.tree.map(lambda x: np.asarray(x)[:keep], (out, frames)))
+      parts.append(jax.tree.map(lambda x: x[:keep], (out, frames)))
     out, frames = jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)
     return out, (frames if self.log_every else None)
 
