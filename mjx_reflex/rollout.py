@@ -20,7 +20,6 @@ leave it), above half the lift height, tilted less than ``Task.max_tilt``, for `
 from __future__ import annotations
 
 import dataclasses
-import functools
 from typing import NamedTuple
 
 import jax

@@ -18,14 +18,12 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import math
 import os
 import pathlib
 import subprocess
 import sys
 import time
 import tomllib
-from typing import Any
 
 import numpy as np
 
@@ -399,11 +397,14 @@ def summarize(cfg: SweepConfig, df) -> dict:
   pitch2 = cfg.pitch_mm**2
   ctrl = {}
   for name, grid in cells.items():
-    border = grid[0].any() or grid[-1].any() or grid[:, 0].any() or grid[:, -1].any()
+    # which edges of the grid the success set reaches: dx min (palm side), dx max, dy min, dy max
+    sides = {"dx_min": grid[0].any(), "dx_max": grid[-1].any(), "dy_min": grid[:, 0].any(),
+             "dy_max": grid[:, -1].any()}
     sub = df[df.controller == name]
     ctrl[name] = {
         "cells": int(grid.sum()), "area_mm2": float(grid.sum() * pitch2),
-        "touches_border": bool(border),
+        "touches_border": bool(any(sides.values())),
+        "border_sides": [k for k, v in sides.items() if v],
         "success_rate": float(sub.success.mean()),
         "reasons": {k: int(v) for k, v in sub.reason.value_counts().items()},
         "mean_regrasps": float(sub.regrasps.mean()),
@@ -413,12 +414,15 @@ def summarize(cfg: SweepConfig, df) -> dict:
 
 
 def warn_border(summary: dict) -> None:
-  touching = [n for n, c in summary["controllers"].items() if c["touches_border"]]
+  touching = {n: c.get("border_sides", []) for n, c in summary["controllers"].items()
+              if c["touches_border"]}
   if touching:
     line = "!" * 78
-    print(f"\n{line}\nWARNING: the success set of {', '.join(touching)} touches the grid border: "
-          f"its area is truncated.\nWiden x_mm / y_mm in the sweep file so that every success set "
-          f"has failing cells around it.\n{line}", file=sys.stderr)
+    where = "; ".join(f"{n} at {', '.join(s)}" for n, s in touching.items())
+    print(f"\n{line}\nWARNING: success sets touch the grid border ({where}): their areas are "
+          f"truncated.\nWiden x_mm / y_mm in the sweep file so that every success set has failing "
+          f"cells around it\n(dx_min is the palm side: see BENCHMARKS.md, 'The palm-side "
+          f"border').\n{line}", file=sys.stderr)
 
 
 def format_table(summary: dict) -> str:

@@ -13,7 +13,6 @@ import time
 
 import numpy as np
 
-from mjx_reflex import controllers as ctl
 from mjx_reflex import rollout, sweep
 from mjx_reflex.scene import build_scene
 

@@ -110,9 +110,12 @@ def test_success_on_the_border_is_flagged_loudly(tmp_path, fake, capsys):
       "y_mm = [-37.5, 37.5]", "y_mm = [-25, 25]")
   summary = sweep.run_sweep(sweep.parse_config(small), tmp_path, engine="mjx", figures=False)
   assert summary["controllers"]["full"]["touches_border"]
+  # the fake full controller succeeds within 35 mm: it reaches all four edges at +-25 mm
+  assert summary["controllers"]["full"]["border_sides"] == ["dx_min", "dx_max", "dy_min", "dy_max"]
   assert not summary["controllers"]["baseline"]["touches_border"]
+  assert summary["controllers"]["baseline"]["border_sides"] == []
   err = capsys.readouterr().err
-  assert "touches the grid border" in err and "full" in err
+  assert "touch the grid border" in err and "full at dx_min" in err
 
 
 def test_nan_physics_is_a_clear_error(tmp_path, fake, monkeypatch):
