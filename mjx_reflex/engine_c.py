@@ -2,8 +2,8 @@
 
 The same MJCF scene is stepped by C MuJoCo's thread-pooled batch of simulations (float64, every
 host core), closed loop: once per control tick the whole batch's kinematics are read, the same
-jitted sensor, controller and bookkeeping functions as the MJX engine's (``rollout.observe``,
-the controller's ``step``, ``rollout.track``) run on them, vmapped over the batch, and the
+jitted sensor, controller and bookkeeping functions as the MJX engine's (``rollout.begin``,
+``rollout.control``, ``rollout.track``) run on them, vmapped over the batch, and the
 resulting ``ctrl`` is written back. The joint law stays inside the engine through the actuators.
 No controller, sensor or sweep code knows which engine runs it; the interface is
 ``MJXEngine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``.
@@ -18,6 +18,7 @@ converge on the pinch contacts with elliptic cones.
 from __future__ import annotations
 
 import copy
+import functools
 
 import jax
 import jax.numpy as jnp
@@ -56,17 +57,8 @@ class CEngine:
     self._init, self._step = ctl.make_program(scene)
     em = self.em
 
-    def start(cparams, sparams, variant, key, kin):
-      key, kc = jax.random.split(key)
-      cs = self._init(variant, cparams, kc)
-      ss = sn.init_sensor_state(sn.read(em.sensor, kin, sparams))
-      return cs, ss, ro.init_tracker(), key
-
-    def control(cparams, sparams, cs, ss, key, kin):
-      key, ks = jax.random.split(key)
-      ss, obs = ro.observe(em, kin, ss, sparams, ks)
-      cs, cmd = self._step(cparams, cs, obs)
-      return cs, ss, key, ro.ctrl_of(em, cmd)
+    start = functools.partial(ro.begin, em, self._init)
+    control = functools.partial(ro.control, em, self._step)
 
     def track(tr, kin, cs, ss):
       return ro.track(em, tr, kin, cs, ss.held)

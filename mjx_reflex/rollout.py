@@ -154,6 +154,22 @@ def ctrl_of(em: EpisodeModel, cmd: ctl.Command) -> jax.Array:
   return ctl.command_to_ctrl(np.array(em.kp), np.array(em.kd), cmd)
 
 
+def begin(em: EpisodeModel, init, cparams, sparams, variant, key, kin: sn.Kinematics):
+  """A rollout's first state from its start kinematics: (controller, sensors, tracker, key)."""
+  key, kc = jax.random.split(key)
+  cs = init(variant, cparams, kc)
+  ss = sn.init_sensor_state(sn.read(em.sensor, kin, sparams))
+  return cs, ss, init_tracker(), key
+
+
+def control(em: EpisodeModel, step, cparams, sparams, cs, ss, key, kin: sn.Kinematics):
+  """One control tick: sample the sensors, step the controller. Returns (cs, ss, key, ctrl)."""
+  key, ks = jax.random.split(key)
+  ss, obs = observe(em, kin, ss, sparams, ks)
+  cs, cmd = step(cparams, cs, obs)
+  return cs, ss, key, ctrl_of(em, cmd)
+
+
 def _tilt(obj_mat: jax.Array) -> jax.Array:
   return jnp.arccos(jnp.clip(obj_mat.reshape(3, 3)[2, 2], -1.0, 1.0))
 
@@ -304,20 +320,13 @@ class MJXEngine:
     oq = scene.object_qpos
     qpos = qpos0.at[oq:oq + 2].add(jnp.stack([dx, dy]))
     d = mjx.forward(mx, self.d0.replace(qpos=qpos))
-    kin = self.kinematics(d)
-    key, kc = jax.random.split(key)
-    cs = self._init(variant, cparams, kc)
-    ss = sn.init_sensor_state(sn.read(em.sensor, kin, sparams))
-    tr = init_tracker()
+    cs, ss, tr, key = begin(em, self._init, cparams, sparams, variant, key, self.kinematics(d))
     substeps = scene.timing.control_substeps
 
     def tick(carry, _):
       d, cs, ss, tr, key = carry
-      key, ks = jax.random.split(key)
-      kin = self.kinematics(d)
-      ss, obs = observe(em, kin, ss, sparams, ks)
-      cs, cmd = self._step(cparams, cs, obs)
-      d = d.replace(ctrl=ctrl_of(em, cmd).astype(d.ctrl.dtype))
+      cs, ss, key, u = control(em, self._step, cparams, sparams, cs, ss, key, self.kinematics(d))
+      d = d.replace(ctrl=u.astype(d.ctrl.dtype))
       d = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(mx, dd), d)
       tr = track(em, tr, self.kinematics(d), cs, ss.held)
       return (d, cs, ss, tr, key), None
