@@ -65,18 +65,17 @@ def cmd_show(args) -> int:
 
 def cmd_compare(args) -> int:
   """Draw where two runs of the same sweep disagree (e.g. the MJX and the C MuJoCo engine)."""
-  import json as _json
   import pandas as pd
   from mjx_reflex import plots, sweep
 
   runs = [pathlib.Path(r) for r in (args.run_a, args.run_b)]
-  meta = [_json.loads((r / "sweep.json").read_text()) for r in runs]
+  meta = [json.loads((r / "sweep.json").read_text()) for r in runs]
   if meta[0]["digest"] != meta[1]["digest"]:
     raise ValueError(f"{runs[0]} and {runs[1]} are runs of different sweeps; compare runs of one")
-  cfg = sweep.parse_config(_toml_of(meta[0]["config"]), str(runs[0]))
+  cfg = sweep.config_from_raw(meta[0]["config"], str(runs[0]))
   cells = []
   for r in runs:
-    summary = _json.loads((r / "summary.json").read_text())
+    summary = json.loads((r / "summary.json").read_text())
     path = r / summary["results"]
     df = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
     cells.append(sweep.success_cells(cfg, df))
@@ -88,16 +87,6 @@ def cmd_compare(args) -> int:
           f"{int((cells[0][name] != cells[1][name]).sum())} differ")
   print(f"figure: {args.out}")
   return 0
-
-
-def _toml_of(raw: dict) -> str:
-  """A sweep config dict back as TOML text (flat sections of scalars and lists only)."""
-  lines = []
-  for section, table in raw.items():
-    lines.append(f"[{section}]")
-    for key, value in table.items():
-      lines.append(f"{key} = {json.dumps(value)}")
-  return "\n".join(lines) + "\n"
 
 
 def cmd_bench(args) -> int:

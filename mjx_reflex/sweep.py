@@ -131,6 +131,11 @@ def parse_config(text: str, source: str = "<sweep>") -> SweepConfig:
     raw = tomllib.loads(text)
   except tomllib.TOMLDecodeError as e:
     raise ConfigError(f"{source}: not valid TOML: {e}") from None
+  return config_from_raw(raw, source)
+
+
+def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
+  """Validate a sweep file already read into a dict (as stored in a run's sweep.json)."""
   for section, table in raw.items():
     if section not in _SECTIONS:
       raise ConfigError(f"{source}: unknown section [{section}]; known: {', '.join(_SECTIONS)}")

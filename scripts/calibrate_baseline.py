@@ -22,22 +22,20 @@ _enable_compile_cache()  # the sweep that follows reuses this compile (same batc
 cfg = sweep.load_config(sys.argv[1])
 candidates = [float(v) for v in sys.argv[2:]]
 scene = build_scene(cfg.object, cfg.timing, cfg.task)
-eng = rollout.MJXEngine(scene)
+# the sweep's batch size as the compiled shape, so that the sweep after this reuses the compile
+eng = rollout.MJXEngine(scene, chunk=min(cfg.batch_size, cfg.n_rollouts))
 xs, ys = np.meshgrid(cfg.xs_mm, cfg.ys_mm, indexing="ij")
-# padded to the sweep's batch size, so that both share one compiled program
-n = min(cfg.batch_size, cfg.n_rollouts)
-idx = np.arange(n) % xs.size
-batch = rollout.make_batch(np.zeros(n, int), xs.ravel()[idx] / 1000, ys.ravel()[idx] / 1000,
-                           np.zeros(n, int))
+batch = rollout.make_batch(np.zeros(xs.size, int), xs.ravel() / 1000, ys.ravel() / 1000,
+                           np.zeros(xs.size, int))
 target = sweep.PAPER_AREAS["baseline"] / cfg.pitch_mm**2
 rows = []
 for c in candidates:
   t0 = time.perf_counter()
   params = dataclasses.replace(cfg.cparams, clearance=c)
   out, _ = eng.run(batch, params, cfg.sensors)
-  grid = out.success[:xs.size].reshape(xs.shape)
+  grid = out.success.reshape(xs.shape)
   border = grid[0].any() or grid[-1].any() or grid[:, 0].any() or grid[:, -1].any()
-  reason = out.reason[:xs.size]
+  reason = out.reason
   reasons = {rollout.REASONS[r]: int((reason == r).sum()) for r in np.unique(reason)}
   rows.append({"clearance_m": c, "cells": int(grid.sum()), "touches_border": bool(border),
                "reasons": reasons, "wall_s": round(time.perf_counter() - t0, 1)})
