@@ -17,12 +17,26 @@ def _enable_compile_cache():
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 5.0)
 
 
+def _distributed(args) -> tuple[int, int]:
+  """Join a multi-host run (jax.distributed); returns (process index, process count)."""
+  if not args.distributed:
+    return 0, 1
+  import jax
+  # with no arguments JAX reads the cluster's environment (SLURM, Open MPI, Kubernetes, ...)
+  jax.distributed.initialize(coordinator_address=args.coordinator,
+                             num_processes=args.num_processes, process_id=args.process_id)
+  return jax.process_index(), jax.process_count()
+
+
 def cmd_sweep(args) -> int:
   from mjx_reflex import sweep
   cfg = sweep.load_config(args.config)
   out = args.out or os.path.join("runs", cfg.name)
+  process = _distributed(args)
   sweep.run_sweep(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
-                  figures_dir=args.figures)
+                  figures_dir=args.figures, process=process)
+  if process[0] > 0:
+    return 0
   print(f"results in {out}", file=sys.stderr)
   return 0
 
@@ -105,6 +119,13 @@ def main(argv=None) -> int:
   s.add_argument("--figures", help="also copy the figures into this directory")
   s.add_argument("--no-figures", action="store_true")
   s.add_argument("--quiet", action="store_true")
+  d = s.add_argument_group(
+      "several hosts", "every host runs the same command with the same --out on a shared file "
+      "system; each takes its share of the batches, process 0 writes the summary")
+  d.add_argument("--distributed", action="store_true", help="join a jax.distributed run")
+  d.add_argument("--coordinator", help="HOST:PORT of process 0 (default: from the cluster's env)")
+  d.add_argument("--num-processes", type=int)
+  d.add_argument("--process-id", type=int)
   s.set_defaults(func=cmd_sweep)
 
   s = sub.add_parser("show", help="draw one rollout of a sweep's cell, top-down")
@@ -127,8 +148,17 @@ def main(argv=None) -> int:
   s = sub.add_parser("bench", help="throughput benchmark")
   s.add_argument("config")
   s.add_argument("--out", default="runs/bench")
-  s.add_argument("--engine", choices=("mjx", "c", "all"), default="all")
-  s.add_argument("--batch-sizes", help="comma-separated; default depends on engine and device")
+  s.add_argument("--engine", default="all",
+                 help="comma-separated of mjx, c (closed-loop C MuJoCo peer), rollout (open-loop "
+                      "mujoco.rollout bound), or all")
+  s.add_argument("--batch-sizes", help="MJX batch sizes, comma-separated (default: by device)")
+  s.add_argument("--c-batch-sizes", help="C MuJoCo (c, rollout) batch sizes, comma-separated")
+  s.add_argument("--max-run-s", type=float, default=300.0,
+                 help="skip a batch size whose run would take longer at the last rate")
+  g = s.add_mutually_exclusive_group()
+  g.add_argument("--sweep", dest="sweep", action="store_true", default=None,
+                 help="also time the whole sweep end to end (default: on a GPU only)")
+  g.add_argument("--no-sweep", dest="sweep", action="store_false")
   s.set_defaults(func=cmd_bench)
 
   args = p.parse_args(argv)

@@ -83,8 +83,12 @@ class CEngine:
         sensordata=f32(b.bind("sensordata")))
 
   def run(self, batch: ro.Batch, cparams: ctl.ControllerParams | None = None,
-          sparams: sn.SensorParams | None = None):
-    """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
+          sparams: sn.SensorParams | None = None, ticks: int | None = None):
+    """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None).
+
+    ``ticks`` stops after that many control ticks (bench: compile the jitted steps for a batch
+    size without running a whole rollout).
+    """
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
     scene = self.scene
@@ -107,6 +111,8 @@ class CEngine:
     every = self.log_every
     if every:
       n_ticks = -(-n_ticks // every) * every  # whole chunks, as MJXEngine
+    if ticks is not None:
+      n_ticks = min(n_ticks, ticks)
     frames = []
     for tick in range(n_ticks):
       cs, ss, key, u = self._control(cparams, sparams, cs, ss, key, kin)

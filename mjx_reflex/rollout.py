@@ -20,6 +20,7 @@ leave it), above half the lift height, tilted less than ``Task.max_tilt``, for `
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import NamedTuple
 
 import jax
@@ -29,7 +30,7 @@ import numpy as np
 
 from mjx_reflex import controllers as ctl
 from mjx_reflex import sensors as sn
-from mjx_reflex.scene import Scene, initial_qpos
+from mjx_reflex.scene import Scene, initial_qpos, start_contacts
 
 # Failure reasons, by code
 REASONS = ("success", "missed", "knocked_over", "dropped", "timed_out", "unstable")
@@ -295,8 +296,10 @@ class MJXEngine:
     self._mjx = mjx
     self.mx = mjx.put_model(scene.model)
     data = mujoco.MjData(scene.model)
+    data.qpos[:] = initial_qpos(scene, 0.0, 0.0)  # the start pose: nothing touches the gripper
     mujoco.mj_forward(scene.model, data)
     self.d0 = mjx.put_data(scene.model, data)
+    self._clear = {}  # (dx, dy) -> start pose free of gripper contact, checked on the host
     self._init, self._step = ctl.make_program(scene)
     n_ticks = scene.n_ticks
     if log_every:
@@ -304,7 +307,10 @@ class MJXEngine:
       self.frame_ticks = log_every
     else:
       self.n_frames, self.frame_ticks = 1, n_ticks
-    self._run = jax.jit(jax.vmap(self._single, in_axes=(None, None, 0, 0, 0, 0)))
+    axes = (None, None, 0, 0, 0, 0)
+    self._run = jax.jit(jax.vmap(self._single, in_axes=axes))
+    # the same program that also returns every tick's ctrl (open-loop replays, bench)
+    self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
     self.devices = list(devices) if devices is not None else jax.local_devices()
 
   def kinematics(self, d) -> sn.Kinematics:
@@ -313,13 +319,17 @@ class MJXEngine:
                          site_xmat=d.site_xmat.reshape(-1, 9), obj_pos=d.geom_xpos[g],
                          obj_mat=d.geom_xmat[g].reshape(9), sensordata=d.sensordata)
 
-  def _single(self, cparams, sparams, variant, dx, dy, key):
+  def _single(self, cparams, sparams, variant, dx, dy, key, record: bool = False):
     mjx, mx, em = self._mjx, self.mx, self.em
     scene = self.scene
     qpos0 = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
     oq = scene.object_qpos
     qpos = qpos0.at[oq:oq + 2].add(jnp.stack([dx, dy]))
-    d = mjx.forward(mx, self.d0.replace(qpos=qpos))
+    # Kinematics only: the first mjx.step recomputes everything else from (qpos, qvel, ctrl,
+    # warm start), so a full mjx.forward here would add a second copy of the collision and
+    # constraint code to the program (about 40 % of its trace and compile time) and change nothing.
+    # The start pose touches nothing (scene.check_start_clear), so d0's contact sensors (0) hold.
+    d = mjx.kinematics(mx, self.d0.replace(qpos=qpos))
     cs, ss, tr, key = begin(em, self._init, cparams, sparams, variant, key, self.kinematics(d))
     substeps = scene.timing.control_substeps
 
@@ -329,24 +339,90 @@ class MJXEngine:
       d = d.replace(ctrl=u.astype(d.ctrl.dtype))
       d = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(mx, dd), d)
       tr = track(em, tr, self.kinematics(d), cs, ss.held)
-      return (d, cs, ss, tr, key), None
+      return (d, cs, ss, tr, key), (u if record else None)
 
     def chunk(carry, _):
-      carry, _ = jax.lax.scan(tick, carry, None, length=self.frame_ticks)
+      carry, us = jax.lax.scan(tick, carry, None, length=self.frame_ticks)
       d, cs, ss, _, _ = carry
       frame = log_frame(em, self.kinematics(d), cs, ss.held) if self.log_every else None
-      return carry, frame
+      return carry, (frame, us)
 
-    carry, frames = jax.lax.scan(chunk, (d, cs, ss, tr, key), None, length=self.n_frames)
+    carry, (frames, us) = jax.lax.scan(chunk, (d, cs, ss, tr, key), None, length=self.n_frames)
     _, cs, _, tr, _ = carry
+    if record:  # (n_frames, frame_ticks, nu) -> (n_ticks, nu)
+      return finish(tr, cs), us.reshape(-1, us.shape[-1])[:scene.n_ticks]
     return finish(tr, cs), frames
+
+  def _check_start(self, batch: Batch):
+    cells = set(zip(batch.dx.tolist(), batch.dy.tolist())) - set(self._clear)
+    if cells:
+      dx, dy = map(np.array, zip(*cells))
+      touching = start_contacts(self.scene, dx, dy)
+      self._clear.update({c: not t for c, t in zip(zip(dx.tolist(), dy.tolist()), touching)})
+    bad = sorted({c for c in zip(batch.dx.tolist(), batch.dy.tolist()) if not self._clear[c]})
+    if bad:
+      shown = ", ".join(f"({1000 * x:g}, {1000 * y:g})" for x, y in bad[:5])
+      raise ValueError(
+          f"the object displaced by (dx, dy) = {shown} mm already touches the gripper at the "
+          "start pose; shrink the grid's x_mm toward the palm or raise [task] approach_distance")
 
   def run(self, batch: Batch, cparams: ctl.ControllerParams | None = None,
           sparams: sn.SensorParams | None = None):
     """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
+    out, frames = self._dispatch(self._run, batch, cparams, sparams)
+    return out, (frames if self.log_every else None)
+
+  def controls(self, batch: Batch, cparams: ctl.ControllerParams | None = None,
+               sparams: sn.SensorParams | None = None):
+    """Run a batch and record its commands: (Outcome, ctrl (n, n_ticks, nu) float32).
+
+    ``ctrl[:, k]`` is what the controller commanded at tick k, held for ``control_substeps``
+    physics steps: replaying it open loop (``mujoco.rollout``) repeats the physics without the
+    controller and sensors (the upper bound of ``mjx-reflex bench``).
+    """
+    return self._dispatch(self._run_ctrl, batch, cparams, sparams)
+
+  def compile(self, n: int, cparams: ctl.ControllerParams | None = None,
+              sparams: sn.SensorParams | None = None, device=None, batch: Batch | None = None):
+    """Trace and compile the one-device program for ``n`` rollouts, ahead of time.
+
+    Returns (compiled, args, trace_s, compile_s): ``compiled(*args)`` runs the n rollouts of
+    ``batch`` (default: the full controller at the displacement 0) on ``device`` (default: the
+    first), and ``compiled.memory_analysis()`` gives the device bytes the program needs (what
+    ``memory_per_rollout`` and ``bench`` report).
+    """
+    import time
+    dev = device or self.devices[0]
+    if batch is None:
+      batch = make_batch(np.full(n, ctl.FULL), np.zeros(n), np.zeros(n), np.arange(n))
+    if len(batch) != n:
+      raise ValueError(f"compile({n}) got a batch of {len(batch)}")
+    self._check_start(batch)
+    args = jax.device_put((cparams or ctl.ControllerParams(), sparams or sn.SensorParams(),
+                           batch.variant, batch.dx, batch.dy, batch.key), dev)
+    t0 = time.perf_counter()
+    lowered = self._run.lower(*args)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    return compiled, args, t1 - t0, time.perf_counter() - t1
+
+  def memory_per_rollout(self, probe: int = 64) -> float:
+    """Device bytes one rollout of the program needs, from the compiled program of ``probe``.
+
+    Arguments, outputs and XLA's temporaries, divided by ``probe``: the fixed part of the
+    program is counted as if it grew with the batch, so this over-estimates and a chunk sized
+    from it fits. One compile (a minute on a CPU, cached on disk like any other).
+    """
+    compiled, *_ = self.compile(probe)
+    ma = compiled.memory_analysis()
+    total = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
+    return total / probe
+
+  def _dispatch(self, fn, batch: Batch, cparams, sparams):
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
     n = len(batch)
+    self._check_start(batch)
     size = self.chunk or n
     n_dev = len(self.devices)
     share = -(-size // n_dev)  # every device gets the same share of a chunk
@@ -358,12 +434,9 @@ class MJXEngine:
         idx = np.minimum(np.arange(lo, lo + share), n - 1)  # pad with the last rollout
         put = lambda a: jax.device_put(a, dev)
         # committed inputs decide the device; the call returns at once and the devices overlap
-        pending.append(self._run(put(cparams), put(sparams), put(batch.variant[idx]),
-                                 put(batch.dx[idx]), put(batch.dy[idx]), put(batch.key[idx])))
-      out, frames = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0),
-                                 *pending)
+        pending.append(fn(put(cparams), put(sparams), put(batch.variant[idx]),
+                          put(batch.dx[idx]), put(batch.dy[idx]), put(batch.key[idx])))
+      result = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0), *pending)
       keep = min(size, n - start)
-      parts.append(jax.tree.map(lambda x: x[:keep], (out, frames)))
-    out, frames = jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)
-    return out, (frames if self.log_every else None)
-
+      parts.append(jax.tree.map(lambda x: x[:keep], result))
+    return jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)

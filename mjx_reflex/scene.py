@@ -287,3 +287,25 @@ def initial_qpos(scene: Scene, dx: float, dy: float) -> np.ndarray:
   q[scene.object_qpos:scene.object_qpos + 3] = scene.object_home + np.array([dx, dy, 0.0])
   q[scene.object_qpos + 3:scene.object_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
   return q
+
+
+def start_contacts(scene: Scene, dx, dy) -> np.ndarray:
+  """For each displacement (m, arrays of one shape), whether the start pose already has the
+  gripper touching the object (C MuJoCo collision on the host, one ``mj_forward`` per pair).
+
+  The engines start rollouts from the kinematics of the start pose without a collision pass, so
+  a start pose in contact would be read wrongly; ``MJXEngine.run`` refuses such batches.
+  """
+  m = scene.model
+  data = mujoco.MjData(m)
+  gripper = set(range(m.ngeom)) - {scene.object_geom} - {
+      g for g in range(m.ngeom) if m.geom_bodyid[g] == 0}
+  hits = []
+  for x, y in zip(np.ravel(dx), np.ravel(dy)):
+    data.qpos[:] = initial_qpos(scene, float(x), float(y))
+    mujoco.mj_forward(m, data)
+    c = data.contact
+    hits.append(any(
+        {int(a), int(b)} & gripper and scene.object_geom in (int(a), int(b))
+        for a, b in zip(c.geom1[:data.ncon], c.geom2[:data.ncon])))
+  return np.array(hits, bool).reshape(np.shape(dx))

@@ -65,7 +65,7 @@ class SweepConfig:
   controllers: tuple[str, ...]
   seeds: tuple[int, ...]
   engine: str
-  batch_size: int
+  batch_size: int | str  # rollouts per compiled batch, or "auto" (fit_batch)
   pitch_mm: float
   x_mm: tuple[float, float]
   y_mm: tuple[float, float]
@@ -173,8 +173,10 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
   if engine not in ENGINES:
     raise ConfigError(f"{source}: [sweep] engine must be one of {ENGINES}, got {engine!r}")
   batch = sw.get("batch_size", 1024)
-  if not (isinstance(batch, int) and batch >= 1):
-    raise ConfigError(f"{source}: [sweep] batch_size must be a positive integer")
+  if not ((isinstance(batch, int) and not isinstance(batch, bool) and batch >= 1)
+          or batch == "auto"):
+    raise ConfigError(f"{source}: [sweep] batch_size must be a positive integer or \"auto\" "
+                      f"(as large as the device memory allows), got {batch!r}")
 
   pitch = _typed("grid", "pitch_mm", grid["pitch_mm"], float)
   if not pitch > 0:
@@ -254,6 +256,69 @@ def make_engine(name: str, scene, **kw):
   raise ConfigError(f"unknown engine {name!r}; use one of {ENGINES}")
 
 
+# the largest automatic batch per device: MJX throughput on an H100 has flattened well before it
+# (BENCHMARKS.md), and a bigger chunk only loses more work when a sweep is stopped
+AUTO_MAX_PER_DEVICE = 65536
+AUTO_C_BATCH = 4096  # C MuJoCo: enough rollouts per tick to keep every core busy
+
+
+def fit_batch(bytes_per_rollout: float, free_bytes: float, n_devices: int, n_rollouts: int,
+              fraction: float = 0.8, max_per_device: int = AUTO_MAX_PER_DEVICE) -> int:
+  """Rollouts per chunk that fit ``fraction`` of each device's free memory.
+
+  Args:
+    bytes_per_rollout: device memory one rollout needs (``MJXEngine.memory_per_rollout``).
+    free_bytes: free memory of one device, bytes.
+    n_devices: devices the chunk is split over (each gets an equal share).
+    n_rollouts: rollouts in the whole sweep (no chunk is larger).
+    fraction: of the free memory to use; the rest is headroom for XLA and the host arrays.
+    max_per_device: cap on the share of one device.
+
+  Returns:
+    The chunk size: a multiple of ``n_devices``; a share of at least 256 is rounded down to a
+    multiple of 256 (whole GPU thread blocks), a smaller one to a power of two.
+  """
+  if bytes_per_rollout <= 0 or free_bytes <= 0 or n_devices < 1 or n_rollouts < 1:
+    raise ValueError("fit_batch needs positive memory sizes, devices and rollouts")
+  fits = int(fraction * free_bytes // bytes_per_rollout)
+  if fits < 1:
+    raise ConfigError(
+        f"one rollout needs {bytes_per_rollout / 2**20:.1f} MiB, more than {fraction:.0%} of the "
+        f"{free_bytes / 2**20:.0f} MiB free on the device: free device memory (other processes, "
+        f"XLA_PYTHON_CLIENT_MEM_FRACTION) or set [sweep] batch_size")
+  need = -(-n_rollouts // n_devices)
+  share = min(fits, max_per_device, need)
+  if share == need:
+    return share * n_devices  # the whole sweep in one chunk
+  share = share // 256 * 256 if share >= 256 else 1 << (share.bit_length() - 1)
+  return share * n_devices
+
+
+def _free_device_bytes(devices) -> float:
+  """Free memory of the fullest device (GPU: its allocator's limit; CPU: available host RAM)."""
+  free = []
+  for dev in devices:
+    stats = dev.memory_stats() or {}
+    if "bytes_limit" in stats:
+      free.append(stats["bytes_limit"] - stats.get("bytes_in_use", 0))
+  if free:
+    return float(min(free))
+  with open("/proc/meminfo") as f:  # Linux; the CPU devices share the host's memory
+    info = {line.split(":")[0]: line.split()[1] for line in f}
+  return float(info["MemAvailable"]) * 1024 / max(len(devices), 1)
+
+
+def auto_batch(eng, n_rollouts: int) -> tuple[int, dict]:
+  """The chunk size for ``batch_size = "auto"`` and how it was chosen."""
+  if getattr(eng, "name", "") != "mjx":  # C MuJoCo: results do not depend on the batch
+    return min(n_rollouts, AUTO_C_BATCH), {"rule": "C engine default"}
+  per = eng.memory_per_rollout()
+  free = _free_device_bytes(eng.devices)
+  bs = fit_batch(per, free, len(eng.devices), n_rollouts)
+  return bs, {"rule": "device memory", "bytes_per_rollout": round(per),
+              "free_bytes_per_device": round(free), "devices": len(eng.devices)}
+
+
 class Progress:
   """A one-line progress bar on stderr: rollouts done and rollouts per second."""
 
@@ -274,58 +339,110 @@ class Progress:
     self.stream.flush()
 
 
+def _write_atomic(path: pathlib.Path, text: str) -> None:
+  tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+  tmp.write_text(text)
+  os.replace(tmp, path)
+
+
+def _wait_for(what: str, ready, timeout_s: float, poll_s: float = 1.0):
+  """Poll ``ready()`` until it is truthy; returns its value or raises after ``timeout_s``."""
+  t_end = time.monotonic() + timeout_s
+  while True:
+    value = ready()
+    if value:
+      return value
+    if time.monotonic() > t_end:
+      raise TimeoutError(f"gave up after {timeout_s:.0f} s waiting for {what}")
+    time.sleep(poll_s)
+
+
 def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = None,
-              quiet: bool = False, figures: bool = True, figures_dir=None) -> dict:
-  """Run (or resume) a sweep into ``out``; returns the summary dict."""
+              quiet: bool = False, figures: bool = True, figures_dir=None,
+              process: tuple[int, int] = (0, 1), wait_s: float = 24 * 3600.0) -> dict | None:
+  """Run (or resume) a sweep into ``out``; returns the summary dict.
+
+  Args:
+    process: (index, count) of this process among ``count`` processes sharing the sweep (one
+      per host, ``mjx-reflex sweep --distributed``). Every process needs the same ``out`` on a
+      shared file system. Process k runs the chunks i with i % count == k on its local devices;
+      process 0 fixes the batch size, waits for every chunk and writes the results, summary and
+      figures; the others return None once their chunks are written.
+    wait_s: how long a process waits for another's files before giving up (rerun to resume).
+  """
   import pandas as pd
   from mjx_reflex import rollout
   from mjx_reflex.scene import build_scene
 
+  rank, n_proc = process
+  if not (0 <= rank < n_proc):
+    raise ValueError(f"process index {rank} is not in [0, {n_proc})")
   out = pathlib.Path(out)
   chunks = out / "chunks"
   chunks.mkdir(parents=True, exist_ok=True)
   engine_name = pick_engine(engine or cfg.engine)
   table = rollout_table(cfg)
   n = len(table["controller"])
-  bs = min(cfg.batch_size, n)
   # chunk files are numbered by batch, and results must not mix engines: both are part of the stamp
   stamp = out / "sweep.json"
-  meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw}
-  if stamp.exists():
-    old = json.loads(stamp.read_text())
-    if old.get("digest") != meta["digest"]:
+  if rank > 0 and not stamp.exists():  # process 0 decides the batch size
+    _wait_for(f"process 0 to start the sweep in {out}", stamp.exists, wait_s)
+  old = json.loads(stamp.read_text()) if stamp.exists() else None
+  if old is not None and old.get("digest") != cfg.digest():
+    raise ConfigError(
+        f"{out} holds a different sweep (config digest {old.get('digest')} != "
+        f"{cfg.digest()}); use another --out directory, or delete {out} to start over")
+  if old is not None and old.get("engine") != engine_name:
+    raise ConfigError(
+        f"{out} was started with engine = {old.get('engine')!r}, now {engine_name!r}: resume "
+        f"with the same engine, or use another --out directory")
+
+  eng = None
+  auto = cfg.batch_size == "auto"
+  how = None
+  if old is not None:
+    bs = old["batch_size"]
+    if not auto and bs != min(cfg.batch_size, n):
       raise ConfigError(
-          f"{out} holds a different sweep (config digest {old.get('digest')} != "
-          f"{meta['digest']}); use another --out directory, or delete {out} to start over")
-    for key in ("engine", "batch_size"):
-      if old.get(key) != meta[key]:
-        raise ConfigError(
-            f"{out} was started with {key} = {old.get(key)!r}, now {meta[key]!r}: resume with "
-            f"the same {key}, or use another --out directory")
+          f"{out} was started with batch_size = {bs!r}, now {min(cfg.batch_size, n)!r}: resume "
+          f"with the same batch_size, or use another --out directory")
+  elif auto:
+    eng = make_engine(engine_name, build_scene(cfg.object, cfg.timing, cfg.task))
+    bs, how = auto_batch(eng, n)
   else:
-    stamp.write_text(json.dumps(meta, indent=1, sort_keys=True))
+    bs = min(cfg.batch_size, n)
+  if old is None:
+    meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw}
+    if how:
+      meta["batch_size_auto"] = how
+    _write_atomic(stamp, json.dumps(meta, indent=1, sort_keys=True))
 
   n_chunks = -(-n // bs)
-  done = [i for i in range(n_chunks) if (chunks / f"chunk_{i:05d}.csv").exists()]
+  path_of = lambda i: chunks / f"chunk_{i:05d}.csv"
+  mine = [i for i in range(n_chunks) if i % n_proc == rank]
+  todo = [i for i in mine if not path_of(i).exists()]
+  done = n_chunks - sum(not path_of(i).exists() for i in range(n_chunks))
   t0 = time.perf_counter()
   if not quiet:
+    who = f" [process {rank} of {n_proc}: {len(mine)} of the batches]" if n_proc > 1 else ""
     print(f"sweep {cfg.name}: {n} rollouts ({len(cfg.controllers)} controllers x "
           f"{len(cfg.xs_mm)}x{len(cfg.ys_mm)} cells x {len(cfg.seeds)} seeds) on engine "
           f"'{engine_name}'" + (" (auto: MJX on a GPU, C MuJoCo on a CPU)" if (engine or cfg.engine)
                                 == "auto" else "")
-          + (f", resuming: {len(done)}/{n_chunks} batches done" if done else ""),
+          + f", batches of {bs}" + (f" ({how['rule']})" if how else "") + who
+          + (f", resuming: {done}/{n_chunks} batches done" if done else ""),
           file=sys.stderr)
   variants = np.array([ctl.controller_index(c) for c in cfg.controllers])[table["controller"]]
-  if len(done) < n_chunks:
-    scene = build_scene(cfg.object, cfg.timing, cfg.task)
-    eng = make_engine(engine_name, scene, chunk=bs)
-    progress = None if quiet else Progress(n, done=min(len(done) * bs, n))
-    for i in range(n_chunks):
-      path = chunks / f"chunk_{i:05d}.csv"
-      if path.exists():
-        continue
+  if todo:
+    if eng is None:
+      eng = make_engine(engine_name, build_scene(cfg.object, cfg.timing, cfg.task), chunk=bs)
+    else:
+      eng.chunk = bs
+    size_of = lambda i: min((i + 1) * bs, n) - i * bs
+    progress = None if quiet else Progress(sum(map(size_of, mine)),
+                                           done=sum(size_of(i) for i in mine if i not in todo))
+    for i in todo:
       sl = slice(i * bs, min((i + 1) * bs, n))
-      m = sl.stop - sl.start
       # the engine runs every batch at the compiled size bs (the last one padded)
       batch = rollout.make_batch(variants[sl], table["dx_mm"][sl] / 1000.0,
                                  table["dy_mm"][sl] / 1000.0, table["seed"][sl])
@@ -348,18 +465,32 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
           "regrasps": res["regrasps"], "peak_force_n": res["peak_force"],
           "final_phase": [ctl.PHASE_NAMES[p] for p in res["final_phase"]],
       })
-      tmp = path.with_suffix(".tmp")
+      tmp = path_of(i).with_suffix(".tmp")
       frame.to_csv(tmp, index=False)
-      os.replace(tmp, path)  # a chunk is either whole or absent
+      os.replace(tmp, path_of(i))  # a chunk is either whole or absent
       if progress:
-        progress.update(m)
+        progress.update(sl.stop - sl.start)
   wall = time.perf_counter() - t0
+  if rank > 0:
+    if not quiet:
+      print(f"process {rank}: its {len(mine)} batches are written; process 0 writes the summary",
+            file=sys.stderr)
+    return None
+  missing = lambda: [i for i in range(n_chunks) if not path_of(i).exists()]
+  if missing():
+    try:
+      _wait_for(f"the other processes' batches in {chunks}", lambda: not missing(), wait_s)
+    except TimeoutError as e:
+      raise TimeoutError(f"{e}: {len(missing())} batches missing (e.g. {missing()[:5]}); rerun "
+                         "the sweep to run them") from None
+    wall = time.perf_counter() - t0
 
-  df = pd.concat([pd.read_csv(chunks / f"chunk_{i:05d}.csv") for i in range(n_chunks)],
-                 ignore_index=True)
+  df = pd.concat([pd.read_csv(path_of(i)) for i in range(n_chunks)], ignore_index=True)
   results_path = write_results(df, out)
   summary = summarize(cfg, df)
   summary["provenance"] = provenance(engine_name, wall, resumed=bool(done))
+  summary["provenance"]["batch_size"] = bs
+  summary["provenance"]["processes"] = n_proc
   summary["results"] = results_path.name
   (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
   if not quiet:

@@ -115,3 +115,29 @@ def test_controller_step_has_no_host_callbacks(scene):
   new_state, cmd = jax.jit(step)(params, state, obs)
   assert new_state.phase.dtype == jnp.int32
   assert cmd.q_des.shape == (8,)
+
+
+def test_ahead_of_time_compile_is_the_program_run_uses(engine, batch_result):
+  # bench and the automatic batch size measure this program: it must be the one run() runs
+  compiled, args, _, _ = engine.compile(len(CASES))
+  assert engine._run._cache_size() == 1  # the same shape: no second program
+  out, _ = compiled(*args)
+  ma = compiled.memory_analysis()
+  assert ma.temp_size_in_bytes > 0 and ma.argument_size_in_bytes > 0
+  # compile() runs the full controller at the nominal cell, which is CASES[2]; sensor noise is
+  # off by default, so every rollout of it must equal that one
+  nominal = jax.tree.map(lambda x: np.asarray(x)[2], batch_result[0])
+  for k in range(len(CASES)):
+    assert _equal(jax.tree.map(lambda x: np.asarray(x)[k], out), nominal)
+
+
+def test_recorded_controls_come_from_the_same_rollouts(engine, batch_result, scene):
+  out, ctrl = engine.controls(_batch(CASES))
+  assert _equal(out, batch_result[0])  # recording does not change what happens
+  assert ctrl.shape == (len(CASES), scene.n_ticks, scene.model.nu)
+  assert np.isfinite(ctrl).all()
+  # the wrist x command rises during the approach, then the three controllers part ways
+  wrist_x = ctrl[:, :, 0]
+  approach = int(scene.task.approach_time / scene.timing.control_dt)
+  assert (np.diff(wrist_x[:, :approach - 1], axis=1) >= 0).all()
+  assert not np.array_equal(ctrl[0], ctrl[2])  # baseline and full differ at the nominal cell

@@ -9,7 +9,7 @@ import pytest
 
 from mjx_reflex import objects, scene as S
 from mjx_reflex.objects import OBJECTS, ObjectSpec, get_object
-from mjx_reflex.scene import Timing, build_scene, initial_qpos
+from mjx_reflex.scene import Timing, build_scene, initial_qpos, start_contacts
 
 GRIPPER_COLLISION_GEOMS = {
     "palm_front", "l_prox", "l_mid", "l_dist", "l_tip", "r_prox", "r_mid", "r_dist", "r_tip",
@@ -328,3 +328,17 @@ def test_straight_finger_tips_where_the_links_put_them(cup):
   np.testing.assert_allclose(d.geom_xpos[cup.tip_geoms], expected, atol=1e-12)
   # tip height: the grasp height fraction of the object height
   assert d.site_xpos[cup.tip_sites][0, 2] == pytest.approx(cup.task.grasp_height * cup.obj.height)
+
+
+def test_start_pose_contacts_are_found_and_refused():
+  from mjx_reflex import rollout as ro
+  scene = build_scene("cup")
+  # the paper grid's start poses are clear: the gripper starts approach_distance behind
+  xs, ys = np.meshgrid(np.arange(-0.1, 0.1001, 0.0125), np.arange(-0.1, 0.1001, 0.0125))
+  assert not start_contacts(scene, xs, ys).any()
+  # a cup displaced 0.3 m toward the palm starts inside the fingers
+  assert start_contacts(scene, np.array([-0.3]), np.array([0.0])).all()
+  engine = ro.MJXEngine(scene)  # refused on the host, before anything compiles
+  batch = ro.make_batch([0, 0], [0.0, -0.3], [0.0, 0.0], [0, 0])
+  with pytest.raises(ValueError, match=r"\(-300, 0\) mm already touches the gripper"):
+    engine.run(batch)

@@ -192,3 +192,78 @@ def test_compare_draws_where_two_runs_disagree(tmp_path, fake, monkeypatch, caps
   other = sweep.parse_config(TOML.replace("seeds = [0, 1]", "seeds = [3]"))
   sweep.run_sweep(other, tmp_path / "c", engine="mjx", quiet=True, figures=False)
   assert cli.main(["compare", str(tmp_path / "a"), str(tmp_path / "c")]) == 2
+
+
+# ----------------------------------------------------------------------------- chunk sizing
+
+
+def test_fit_batch_fills_the_memory_it_is_given():
+  mib = 2**20
+  # 1 MiB per rollout, 1000 MiB free: 800 fit at 80 %, rounded down to whole 256-blocks
+  assert sweep.fit_batch(mib, 1000 * mib, 1, 10**6) == 768
+  # per device: two devices each take their share
+  assert sweep.fit_batch(mib, 1000 * mib, 2, 10**6) == 2 * 768
+  # small shares are powers of two; the whole sweep when it fits, padded to the devices
+  assert sweep.fit_batch(mib, 100 * mib, 1, 10**6) == 64
+  assert sweep.fit_batch(mib, 1000 * mib, 2, 101) == 102
+  assert sweep.fit_batch(1.0, 1e15, 1, 10**9) == sweep.AUTO_MAX_PER_DEVICE
+  with pytest.raises(sweep.ConfigError, match="one rollout needs"):
+    sweep.fit_batch(100 * mib, 50 * mib, 1, 10)
+
+
+def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, monkeypatch):
+  import jax
+
+  class MemoryEngine(FakeEngine):
+    name = "mjx"
+    devices = jax.devices()[:1]
+    probes = 0
+
+    def memory_per_rollout(self):
+      MemoryEngine.probes += 1
+      return 1.0
+
+  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: MemoryEngine(scene))
+  monkeypatch.setattr(sweep, "_free_device_bytes", lambda devices: 25 / 0.8)  # 25 rollouts fit
+  cfg = sweep.parse_config(TOML.replace("batch_size = 7", 'batch_size = "auto"'))
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  meta = json.loads((tmp_path / "sweep.json").read_text())
+  assert meta["batch_size"] == 16 and meta["batch_size_auto"]["rule"] == "device memory"
+  assert len(list((tmp_path / "chunks").glob("*.csv"))) == -(-cfg.n_rollouts // 16)
+  # a resume keeps the stored size and does not probe again, whatever memory there is now
+  monkeypatch.setattr(sweep, "_free_device_bytes", lambda devices: 1e12)
+  (tmp_path / "chunks" / "chunk_00002.csv").unlink()
+  summary = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert MemoryEngine.probes == 1 and summary["provenance"]["batch_size"] == 16
+  with pytest.raises(sweep.ConfigError, match="positive integer or"):
+    sweep.parse_config(TOML.replace("batch_size = 7", 'batch_size = "big"'))
+
+
+# ----------------------------------------------------------------------------- several processes
+
+
+def test_processes_split_the_batches_and_process_zero_merges(tmp_path, fake):
+  cfg = sweep.parse_config(TOML)
+  one = sweep.run_sweep(cfg, tmp_path / "one", engine="mjx", quiet=True, figures=False)
+  ran = fake.rollouts
+  # process 1 first: it waits for process 0's stamp, so give it one
+  with pytest.raises(TimeoutError, match="process 0 to start"):
+    sweep.run_sweep(cfg, tmp_path / "two", engine="mjx", quiet=True, figures=False,
+                    process=(1, 3), wait_s=0)
+  # process 0 of 3 runs its third of the batches, then waits for the rest
+  with pytest.raises(TimeoutError, match="batches missing"):
+    sweep.run_sweep(cfg, tmp_path / "two", engine="mjx", quiet=True, figures=False,
+                    process=(0, 3), wait_s=0)
+  n_chunks = -(-cfg.n_rollouts // 7)
+  names = sorted(p.name for p in (tmp_path / "two" / "chunks").glob("*.csv"))
+  assert names == [f"chunk_{i:05d}.csv" for i in range(0, n_chunks, 3)]
+  for k in (1, 2):
+    assert sweep.run_sweep(cfg, tmp_path / "two", engine="mjx", quiet=True, figures=False,
+                           process=(k, 3)) is None
+  two = sweep.run_sweep(cfg, tmp_path / "two", engine="mjx", quiet=True, figures=False,
+                        process=(0, 3))
+  assert fake.rollouts - ran == cfg.n_rollouts  # every rollout ran once across the processes
+  assert two["controllers"] == one["controllers"]
+  a = pd.read_parquet(tmp_path / "one" / "results.parquet")
+  b = pd.read_parquet(tmp_path / "two" / "results.parquet")
+  pd.testing.assert_frame_equal(a, b)

@@ -1,0 +1,85 @@
+"""``mjx-reflex bench`` on a tiny sweep: the tables and bench.json hold what was measured.
+
+Timing numbers themselves are not checked (they belong in BENCHMARKS.md, not in tests); what is
+checked is that each row is a measurement of the stated batch (rates follow from batch, steps
+and run time) and that the summary's ratios and targets are computed from the rows.
+"""
+
+import json
+import pathlib
+
+import pytest
+
+from mjx_reflex import bench, cli
+
+TINY = """
+[sweep]
+name = "tiny_bench"
+controllers = ["full"]
+[grid]
+pitch_mm = 25.0
+x_mm = [-50.0, 50.0]
+y_mm = [-50.0, 50.0]
+[timing]
+horizon = 0.6
+"""
+
+
+@pytest.fixture
+def tiny(tmp_path):
+  path = tmp_path / "tiny.toml"
+  path.write_text(TINY)
+  return path
+
+
+def _rows_are_measurements(rows, steps):
+  for r in rows:
+    assert r["steps"] == steps
+    assert r["run_s"] > 0
+    assert r["env_steps_per_s"] == round(r["batch"] * steps / r["run_s"])
+    assert r["rollouts_per_s"] == round(r["batch"] / r["run_s"], 1)
+
+
+def test_c_engine_bench_writes_rows_and_summary(tiny, tmp_path, capsys):
+  out = tmp_path / "bench"
+  assert cli.main(["bench", str(tiny), "--engine", "c", "--c-batch-sizes", "4,8", "--no-sweep",
+                   "--out", str(out)]) == 0
+  result = json.loads((out / "bench.json").read_text())
+  rows = result["rows"]
+  assert [(r["engine"], r["batch"]) for r in rows] == [("c", 4), ("c", 8)]
+  _rows_are_measurements(rows, steps=600)  # 200 ticks of 3 physics steps
+  assert result["summary"]["best_c"]["batch"] in (4, 8)
+  assert result["summary"]["best_mjx"] is None and "mjx_over_c" not in result["summary"]
+  assert result["summary"]["targets"]["mjx_over_c"]["met"] is None
+  assert "target mjx_over_c: None" in capsys.readouterr().out
+
+
+def test_summary_ratios_and_targets_follow_the_rows():
+  rows = [{"engine": "mjx", "batch": 1024, "env_steps_per_s": 2_000_000, "trace_s": 5.0,
+           "compile_s": 20.0},
+          {"engine": "mjx", "batch": 4096, "env_steps_per_s": 3_500_000, "trace_s": 5.0,
+           "compile_s": 30.0},
+          {"engine": "mjx", "batch": 65536, "skipped": "out of device memory"},
+          {"engine": "c", "batch": 4096, "env_steps_per_s": 1_000_000},
+          {"engine": "rollout", "batch": 4096, "env_steps_per_s": 1_400_000}]
+  s = bench.summarize({"rows": rows, "sweeps": [
+      {"engine": "mjx", "cache": "cold", "wall_s": 61.0}]})
+  assert s["best_mjx"] == {"batch": 4096, "env_steps_per_s": 3_500_000}
+  assert s["mjx_over_c"] == 3.5 and s["mjx_over_rollout"] == 2.5
+  t = s["targets"]
+  assert t["env_steps_per_s"]["met"] and t["mjx_over_c"]["met"]
+  assert t["compile_s"] == {"target": 30.0, "measured": 25.0, "met": True}
+  assert t["sweep_cold_s"]["met"] is False
+
+
+@pytest.mark.slow
+def test_mjx_and_open_loop_bench(tiny, tmp_path):
+  out = tmp_path / "bench"
+  assert cli.main(["bench", str(tiny), "--engine", "mjx,rollout", "--batch-sizes", "2",
+                   "--c-batch-sizes", "4", "--no-sweep", "--out", str(out)]) == 0
+  result = json.loads((out / "bench.json").read_text())
+  mjx, rollout = result["rows"]
+  _rows_are_measurements([mjx, rollout], steps=600)
+  assert mjx["compile_s"] > 0 and mjx["bytes_per_rollout"] > 0
+  assert rollout["finite"] and rollout["recorded_from"] == 8
+  assert result["summary"]["mjx_over_rollout"] > 0
