@@ -293,6 +293,9 @@ def main(args) -> int:
   from mjx_reflex import sweep
   from mjx_reflex.scene import build_scene
 
+  # grow GPU memory on demand instead of taking 75 % of it at start: the sweep section runs
+  # `mjx-reflex sweep` in child processes on the same device (set before JAX starts its backend)
+  os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
   cfg = sweep.load_config(args.config)
   scene = build_scene(cfg.object, cfg.timing, cfg.task)
   gpu = any(d.platform == "gpu" for d in jax.devices())

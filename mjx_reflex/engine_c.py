@@ -89,6 +89,12 @@ class CEngine:
     ``ticks`` stops after that many control ticks (bench: compile the jitted steps for a batch
     size without running a whole rollout).
     """
+    # the controller runs on the host's CPU even where JAX also sees a GPU: the physics is on
+    # the CPU, and a round trip to a GPU every tick would only add latency
+    with jax.default_device(jax.devices("cpu")[0]):
+      return self._run(batch, cparams, sparams, ticks)
+
+  def _run(self, batch, cparams, sparams, ticks):
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
     scene = self.scene
