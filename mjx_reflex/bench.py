@@ -281,6 +281,7 @@ def format_tables(result: dict) -> str:
   for k in ("mjx_over_c", "mjx_over_rollout"):
     if k in s:
       lines.append(f"{k.replace('_', ' ')}: {s[k]}x (best env-steps/s of each)")
+  lines.append(f"the issue's targets are for one H100; this run: {result.get('device')}")
   for k, t in s["targets"].items():
     mark = {True: "met", False: "NOT met", None: "not measured"}[t["met"]]
     lines.append(f"target {k}: {t['measured']} against {t['target']:g}: {mark}")

@@ -91,7 +91,7 @@ class CEngine:
     """
     # the controller runs on the host's CPU even where JAX also sees a GPU: the physics is on
     # the CPU, and a round trip to a GPU every tick would only add latency
-    with jax.default_device(jax.devices("cpu")[0]):
+    with jax.default_device(jax.local_devices(backend="cpu")[0]):
       return self._run(batch, cparams, sparams, ticks)
 
   def _run(self, batch, cparams, sparams, ticks):

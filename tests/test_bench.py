@@ -6,11 +6,16 @@ and run time) and that the summary's ratios and targets are computed from the ro
 """
 
 import json
+import os
 import pathlib
+import subprocess
+import sys
 
 import pytest
 
-from mjx_reflex import bench, cli
+from mjx_reflex import bench
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 TINY = """
 [sweep]
@@ -32,6 +37,16 @@ def tiny(tmp_path):
   return path
 
 
+def _bench(*args) -> str:
+  # in a child process: bench sets process-wide JAX options (no disk cache, memory growth) that
+  # must not leak into the other tests
+  env = dict(os.environ, PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+  proc = subprocess.run([sys.executable, "-m", "mjx_reflex.cli", "bench", *args], env=env,
+                        capture_output=True, text=True, timeout=1200)
+  assert proc.returncode == 0, proc.stderr[-3000:]
+  return proc.stdout
+
+
 def _rows_are_measurements(rows, steps):
   for r in rows:
     assert r["steps"] == steps
@@ -40,10 +55,10 @@ def _rows_are_measurements(rows, steps):
     assert r["rollouts_per_s"] == round(r["batch"] / r["run_s"], 1)
 
 
-def test_c_engine_bench_writes_rows_and_summary(tiny, tmp_path, capsys):
+def test_c_engine_bench_writes_rows_and_summary(tiny, tmp_path):
   out = tmp_path / "bench"
-  assert cli.main(["bench", str(tiny), "--engine", "c", "--c-batch-sizes", "4,8", "--no-sweep",
-                   "--out", str(out)]) == 0
+  text = _bench(str(tiny), "--engine", "c", "--c-batch-sizes", "4,8", "--no-sweep", "--out",
+                str(out))
   result = json.loads((out / "bench.json").read_text())
   rows = result["rows"]
   assert [(r["engine"], r["batch"]) for r in rows] == [("c", 4), ("c", 8)]
@@ -51,7 +66,7 @@ def test_c_engine_bench_writes_rows_and_summary(tiny, tmp_path, capsys):
   assert result["summary"]["best_c"]["batch"] in (4, 8)
   assert result["summary"]["best_mjx"] is None and "mjx_over_c" not in result["summary"]
   assert result["summary"]["targets"]["mjx_over_c"]["met"] is None
-  assert "target mjx_over_c: None" in capsys.readouterr().out
+  assert "target mjx_over_c: None against 3: not measured" in text
 
 
 def test_summary_ratios_and_targets_follow_the_rows():
@@ -75,8 +90,8 @@ def test_summary_ratios_and_targets_follow_the_rows():
 @pytest.mark.slow
 def test_mjx_and_open_loop_bench(tiny, tmp_path):
   out = tmp_path / "bench"
-  assert cli.main(["bench", str(tiny), "--engine", "mjx,rollout", "--batch-sizes", "2",
-                   "--c-batch-sizes", "4", "--no-sweep", "--out", str(out)]) == 0
+  _bench(str(tiny), "--engine", "mjx,rollout", "--batch-sizes", "2", "--c-batch-sizes", "4",
+         "--no-sweep", "--out", str(out))
   result = json.loads((out / "bench.json").read_text())
   mjx, rollout = result["rows"]
   _rows_are_measurements([mjx, rollout], steps=600)

@@ -49,9 +49,10 @@ def test_two_process_sweep_equals_one_process(tmp_path):
                                    "--process-id", str(k)],
                             env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
            for k in (0, 1)]
-  for p in procs:
-    _, err = p.communicate(timeout=600)
-    assert p.returncode == 0, err[-3000:]
+  errs = [p.communicate(timeout=600)[1] for p in procs]
+  # when one process dies the other is stopped by the coordination service: show both
+  assert [p.returncode for p in procs] == [0, 0], "\n".join(
+      f"--- process {k}:\n{e[-2500:]}" for k, e in enumerate(errs))
   one = subprocess.run(cmd + ["--out", str(tmp_path / "one")], env=env, capture_output=True,
                        text=True, timeout=600)
   assert one.returncode == 0, one.stderr[-3000:]
