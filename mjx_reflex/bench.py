@@ -327,19 +327,18 @@ def main(args) -> int:
   if "c" in engines:
     result["rows"] += bench_c(cfg, scene, sizes("c", args.c_batch_sizes), args.max_run_s)
     save()
-  if "rollout" in engines:
-    recorded = record_controls(cfg, scene, RECORDED if gpu else 8)
-    result["rows"] += bench_rollout(cfg, scene, sizes("rollout", args.c_batch_sizes), recorded,
-                                    args.max_run_s)
-    save()
   do_sweep = args.sweep if args.sweep is not None else gpu
   if do_sweep:
     with tempfile.TemporaryDirectory() as tmp:
       result["sweeps"] = []
-      for e in ("mjx", "c"):
+      for e in (args.sweep_engines or "mjx,c").split(","):
         if e in engines:
           result["sweeps"] += bench_sweep(str(args.config), e, pathlib.Path(tmp))
           save()
+  if "rollout" in engines:  # last: the bound matters less than the end-to-end sweep
+    recorded = record_controls(cfg, scene, RECORDED if gpu else 8)
+    result["rows"] += bench_rollout(cfg, scene, sizes("rollout", args.c_batch_sizes), recorded,
+                                    args.max_run_s)
   save()
   print(format_tables(result))
   return 0

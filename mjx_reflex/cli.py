@@ -159,6 +159,7 @@ def main(argv=None) -> int:
   g.add_argument("--sweep", dest="sweep", action="store_true", default=None,
                  help="also time the whole sweep end to end (default: on a GPU only)")
   g.add_argument("--no-sweep", dest="sweep", action="store_false")
+  s.add_argument("--sweep-engines", help="engines of the end-to-end sweep (default mjx,c)")
   s.set_defaults(func=cmd_bench)
 
   args = p.parse_args(argv)
