@@ -73,8 +73,14 @@ def _rate(row: dict) -> dict:
   return row
 
 
-def _too_long(n: int, last: dict | None, steps: int, max_run_s: float) -> bool:
-  return bool(last) and n * steps / last["env_steps_per_s"] > max_run_s
+def _skip(row: dict, last: dict | None, max_run_s: float) -> bool:
+  """Whether ``row``'s batch would run past ``max_run_s`` at the last measured rate (and if so,
+  mark it skipped)."""
+  if last and row["batch"] * row["steps"] / last["env_steps_per_s"] > max_run_s:
+    row["skipped"] = f"a run would take over --max-run-s {max_run_s:g} s"
+    _log(row)
+    return True
+  return False
 
 
 def _log(row: dict) -> None:
@@ -92,9 +98,8 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   rows, last = [], None
   for n in sizes:
     row = {"engine": "mjx", "batch": n, "steps": steps}
-    if _too_long(n, last, steps, max_run_s):
-      rows.append({**row, "skipped": f"a run would take over --max-run-s {max_run_s:g} s"})
-      _log(rows[-1])
+    if _skip(row, last, max_run_s):
+      rows.append(row)
       continue
     jax.clear_caches()  # a cold compile for every size, as a first sweep sees it
     eng = rollout.MJXEngine(scene, chunk=n, devices=[dev])
@@ -136,9 +141,8 @@ def bench_c(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   rows, last = [], None
   for n in sizes:
     row = {"engine": "c", "batch": n, "steps": steps, "threads": os.cpu_count()}
-    if _too_long(n, last, steps, max_run_s):
-      rows.append({**row, "skipped": f"a run would take over --max-run-s {max_run_s:g} s"})
-      _log(rows[-1])
+    if _skip(row, last, max_run_s):
+      rows.append(row)
       continue
     eng = engine_c.CEngine(scene)
     batch = _grid_batch(cfg, n, ctl.FULL)
@@ -184,9 +188,8 @@ def bench_rollout(cfg, scene, sizes, recorded, max_run_s: float) -> list[dict]:
   for n in sizes:
     row = {"engine": "rollout", "batch": n, "steps": steps, "threads": threads,
            "recorded_from": len(batch)}
-    if _too_long(n, last, steps, max_run_s):
-      rows.append({**row, "skipped": f"a run would take over --max-run-s {max_run_s:g} s"})
-      _log(rows[-1])
+    if _skip(row, last, max_run_s):
+      rows.append(row)
       continue
     pick = np.arange(n) % len(batch)
     d = mujoco.MjData(model)

@@ -98,3 +98,13 @@ def test_mjx_and_open_loop_bench(tiny, tmp_path):
   assert mjx["compile_s"] > 0 and mjx["bytes_per_rollout"] > 0
   assert rollout["finite"] and rollout["recorded_from"] == 8
   assert result["summary"]["mjx_over_rollout"] > 0
+
+
+def test_a_batch_too_long_for_the_time_limit_is_skipped_not_run():
+  last = {"env_steps_per_s": 1000}
+  row = {"engine": "mjx", "batch": 64, "steps": 100}  # 6.4 s at the last rate
+  assert bench._skip(row, last, max_run_s=5.0)
+  assert row["skipped"].startswith("a run would take over --max-run-s 5 s")
+  short = {"engine": "mjx", "batch": 32, "steps": 100}
+  assert not bench._skip(short, last, max_run_s=5.0) and "skipped" not in short
+  assert not bench._skip(dict(short), None, max_run_s=0.0)  # the first size always runs
