@@ -2,7 +2,7 @@
 
 Everything timed is the real thing: the sweep file's scene, sensors and full-reflex controller
 over the whole rollout horizon, the object displaced to the sweep's grid cells in turn. One run
-measures, on the machine it runs on:
+measures, on the machine it runs on and in this order:
 
 * **mjx**: for each batch size, on one device, the trace and XLA compile time (ahead of time,
   in-memory caches cleared, no disk cache), the time of one steady-state run of the compiled
@@ -13,14 +13,14 @@ measures, on the machine it runs on:
 * **c**: the closed-loop CPU peer a user without MJX would run, ``mujoco.batch.Batch`` on every
   host core with the same jitted sensor and controller code once per control tick
   (``engine_c.CEngine``). Its JAX compile is taken by a two-tick warm-up and reported apart.
+* **sweep**: the whole sweep file end to end in a fresh process (``mjx-reflex sweep``), as a
+  user runs it: cold (empty XLA disk cache) and warm (the cache the cold run wrote), on MJX and on
+  the C engine.
 * **rollout**: the open-loop upper bound of C MuJoCo, ``mujoco.rollout`` on every host core
   replaying controls recorded from MJX rollouts of the same cells (``MJXEngine.controls``): the
   physics alone, without sensors, controller or the Python loop. Run in blocks of
   ``ROLLOUT_BLOCK`` steps (all 5,001 states of thousands of rollouts would not fit in memory),
   each block starting from the last state of the one before.
-* **sweep**: the whole sweep file end to end in a fresh process (``mjx-reflex sweep``), as a
-  user runs it: cold (empty XLA disk cache) and warm (the cache the cold run wrote), on MJX and on
-  the C engine.
 
 Writes ``bench.json`` into ``--out`` and prints the tables, the MJX / C ratios and the issue's
 targets for one H100 (TARGETS).

@@ -325,11 +325,12 @@ class MJXEngine:
     qpos0 = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
     oq = scene.object_qpos
     qpos = qpos0.at[oq:oq + 2].add(jnp.stack([dx, dy]))
-    # Kinematics only: the first mjx.step recomputes everything else from (qpos, qvel, ctrl,
-    # warm start), so a full mjx.forward here would add a second copy of the collision and
-    # constraint code to the program (about 40 % of its trace and compile time) and change nothing.
-    # The start pose touches nothing (scene.check_start_clear), so d0's contact sensors (0) hold.
-    d = mjx.kinematics(mx, self.d0.replace(qpos=qpos))
+    # A full mjx.forward, although the first mjx.step recomputes everything but the kinematics:
+    # starting from mjx.kinematics instead cut the CPU compile by 40 % with the same bits, but MJX
+    # runs of that program hung three times in six on the 2-core CPU in a jaxlib 0.10.2 LAPACK
+    # thread-pool deadlock (BENCHMARKS.md), where this program's CI history is clean. Revisit on
+    # a jaxlib whose batched LAPACK kernels do not block on their own pool.
+    d = mjx.forward(mx, self.d0.replace(qpos=qpos))
     cs, ss, tr, key = begin(em, self._init, cparams, sparams, variant, key, self.kinematics(d))
     substeps = scene.timing.control_substeps
 

@@ -293,8 +293,8 @@ def start_contacts(scene: Scene, dx, dy) -> np.ndarray:
   """For each displacement (m, arrays of one shape), whether the start pose already has the
   gripper touching the object (C MuJoCo collision on the host, one ``mj_forward`` per pair).
 
-  The engines start rollouts from the kinematics of the start pose without a collision pass, so
-  a start pose in contact would be read wrongly; ``MJXEngine.run`` refuses such batches.
+  A rollout whose object starts touching (or inside) the gripper is no grasp attempt: the
+  contact solver would shove it out at the first step. ``MJXEngine.run`` refuses such batches.
   """
   m = scene.model
   data = mujoco.MjData(m)

@@ -256,8 +256,9 @@ def make_engine(name: str, scene, **kw):
   raise ConfigError(f"unknown engine {name!r}; use one of {ENGINES}")
 
 
-# the largest automatic batch per device: MJX throughput on an H100 has flattened well before it
-# (BENCHMARKS.md), and a bigger chunk only loses more work when a sweep is stopped
+# the largest automatic batch per device: on an H100, MJX throughput of a prototype of this
+# gripper scene flattened between 16k and 64k rollouts (this scene's curve is still to be
+# measured, BENCHMARKS.md), and a bigger chunk only loses more work when a sweep is stopped
 AUTO_MAX_PER_DEVICE = 65536
 AUTO_C_BATCH = 4096  # C MuJoCo: enough rollouts per tick to keep every core busy
 
@@ -276,7 +277,8 @@ def fit_batch(bytes_per_rollout: float, free_bytes: float, n_devices: int, n_rol
 
   Returns:
     The chunk size: a multiple of ``n_devices``; a share of at least 256 is rounded down to a
-    multiple of 256 (whole GPU thread blocks), a smaller one to a power of two.
+    multiple of 256, a smaller one to a power of two (round sizes: machines with slightly
+    different free memory then tend to pick the same compiled shape).
   """
   if bytes_per_rollout <= 0 or free_bytes <= 0 or n_devices < 1 or n_rollouts < 1:
     raise ValueError("fit_batch needs positive memory sizes, devices and rollouts")

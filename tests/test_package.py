@@ -18,7 +18,7 @@ def _flags_after_import(xla_flags):
                         check=True).stdout.strip()
 
 
-def test_import_turns_off_the_deadlocking_cpu_pool_and_keeps_user_flags():
+def test_import_selects_single_threaded_eigen_and_keeps_user_flags():
   assert _flags_after_import(None) == "--xla_cpu_multi_thread_eigen=false"
   both = _flags_after_import("--xla_force_host_platform_device_count=2")
   assert both.split() == ["--xla_force_host_platform_device_count=2",
