@@ -212,8 +212,14 @@ def bench_rollout(cfg, scene, sizes, recorded, max_run_s: float) -> list[dict]:
   return rows
 
 
-def bench_sweep(config: str, engine: str, tmp: pathlib.Path) -> list[dict]:
-  """The sweep file end to end in fresh processes: cold, then warm XLA disk cache."""
+def bench_sweep(config: str, engine: str, tmp: pathlib.Path,
+                keep: pathlib.Path | None = None) -> list[dict]:
+  """The sweep file end to end in fresh processes: cold, then warm XLA disk cache.
+
+  Each run's ``summary.json`` (areas, cells, provenance) is copied to
+  ``keep/sweep_<engine>_<cache>.json`` when ``keep`` is given, so the timed runs also give the
+  areas that golden files and the regression check compare.
+  """
   rows = []
   cache = tmp / f"xla_{engine}"
   for label in ("cold", "warm"):
@@ -227,6 +233,8 @@ def bench_sweep(config: str, engine: str, tmp: pathlib.Path) -> list[dict]:
     if proc.returncode != 0:
       raise RuntimeError(f"{' '.join(cmd)} failed:\n{proc.stderr[-3000:]}")
     summary = json.loads((out / "summary.json").read_text())
+    if keep is not None:
+      (keep / f"sweep_{engine}_{label}.json").write_text(json.dumps(summary, indent=2))
     rows.append({"engine": engine, "cache": label, "wall_s": round(wall, 2),
                  "sweep_wall_s": summary["provenance"]["wall_s"],
                  "batch_size": summary["provenance"].get("batch_size"),
@@ -336,7 +344,7 @@ def main(args) -> int:
       result["sweeps"] = []
       for e in (args.sweep_engines or "mjx,c").split(","):
         if e in engines:
-          result["sweeps"] += bench_sweep(str(args.config), e, pathlib.Path(tmp))
+          result["sweeps"] += bench_sweep(str(args.config), e, pathlib.Path(tmp), keep=out)
           save()
   if "rollout" in engines:  # last: the bound matters less than the end-to-end sweep
     recorded = record_controls(cfg, scene, RECORDED if gpu else 8)
