@@ -264,6 +264,18 @@ def make_batch(variants, dx, dy, seeds, base_key: int = 0) -> Batch:
                dy=np.asarray(dy, np.float32), key=keys)
 
 
+# How a rollout's first state is made from its start pose (MJXEngine(start=...)):
+# * "kinematics": positions only. The first mjx.step recomputes everything else from (qpos, qvel,
+#   ctrl, warm start), and the start pose touches nothing (scene.start_contacts), so d0's contact
+#   sensors (0) hold. It saves the program a second copy of the collision and constraint code:
+#   -40 % trace and compile time on the CPU, bit-identical outcomes (BENCHMARKS.md).
+# * "forward": a full mjx.forward first. Same outcomes, a larger program; kept for the CPU, where
+#   the kinematics-start program hung 3 times in 6 in a jaxlib 0.10.2 batched-LAPACK thread-pool
+#   deadlock and this one has a clean CI history. Revisit with a jaxlib that fixes it.
+# * "auto": kinematics on accelerators, forward where any device is a CPU.
+START_MODES = ("auto", "kinematics", "forward")
+
+
 class MJXEngine:
   """Rollouts on MJX (JAX): the whole batch is one compiled program.
 
@@ -286,8 +298,11 @@ class MJXEngine:
   name = "mjx"
 
   def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
-               devices=None):
+               devices=None, start: str = "auto"):
     from mujoco import mjx  # imported here so the C engine needs no MJX
+
+    if start not in START_MODES:
+      raise ValueError(f"unknown start {start!r}; use one of {START_MODES}")
 
     self.scene = scene
     self.em = EpisodeModel.from_scene(scene)
@@ -312,6 +327,9 @@ class MJXEngine:
     # the same program that also returns every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
     self.devices = list(devices) if devices is not None else jax.local_devices()
+    if start == "auto":  # see START_MODES
+      start = "forward" if any(d.platform == "cpu" for d in self.devices) else "kinematics"
+    self.start = start
 
   def kinematics(self, d) -> sn.Kinematics:
     g = self.scene.object_geom
@@ -325,12 +343,8 @@ class MJXEngine:
     qpos0 = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
     oq = scene.object_qpos
     qpos = qpos0.at[oq:oq + 2].add(jnp.stack([dx, dy]))
-    # A full mjx.forward, although the first mjx.step recomputes everything but the kinematics:
-    # starting from mjx.kinematics instead cut the CPU compile by 40 % with the same bits, but MJX
-    # runs of that program hung three times in six on the 2-core CPU in a jaxlib 0.10.2 LAPACK
-    # thread-pool deadlock (BENCHMARKS.md), where this program's CI history is clean. Revisit on
-    # a jaxlib whose batched LAPACK kernels do not block on their own pool.
-    d = mjx.forward(mx, self.d0.replace(qpos=qpos))
+    start = mjx.kinematics if self.start == "kinematics" else mjx.forward
+    d = start(mx, self.d0.replace(qpos=qpos))
     cs, ss, tr, key = begin(em, self._init, cparams, sparams, variant, key, self.kinematics(d))
     substeps = scene.timing.control_substeps
 
