@@ -141,3 +141,20 @@ def test_recorded_controls_come_from_the_same_rollouts(engine, batch_result, sce
   approach = int(scene.task.approach_time / scene.timing.control_dt)
   assert (np.diff(wrist_x[:, :approach - 1], axis=1) >= 0).all()
   assert not np.array_equal(ctrl[0], ctrl[2])  # baseline and full differ at the nominal cell
+
+
+def test_start_mode_is_checked_and_auto_picks_forward_on_the_cpu(scene):
+  with pytest.raises(ValueError, match="unknown start 'warm'"):
+    ro.MJXEngine(scene, start="warm")
+  cpu = jax.local_devices(backend="cpu")[:1]
+  assert ro.MJXEngine(scene, devices=cpu).start == "forward"
+  assert ro.MJXEngine(scene, devices=cpu, start="kinematics").start == "kinematics"
+
+
+@pytest.mark.slow  # a second compile; and on jaxlib 0.10.2 CPU this program can hit the LAPACK
+# deadlock that made "forward" the CPU default (BENCHMARKS.md), so CI does not run it
+def test_kinematics_start_gives_the_forward_start_outcomes(scene, engine, batch_result):
+  kin = ro.MJXEngine(scene, log_every=10, chunk=len(CASES), start="kinematics")
+  assert engine.start == "forward"
+  out, frames = kin.run(_batch(CASES))
+  assert _equal(out, batch_result[0]) and _equal(frames, batch_result[1])
