@@ -89,6 +89,11 @@ class ControllerParams:
     regrasp_release: how far each tip opens before a re-grasp moves it, m.
     regrasp_pull: the longest pull of a PINCH_PULL re-grasp, m.
     wrap_flex: extra distal flexion of a power wrap, rad.
+    wrap_reach: how far past the estimated centre a power wrap reaches, in object radii.
+    pull_margin: what a PINCH_PULL adds to the centre's distance ahead of the tips, m (so a
+      pull goes slightly past centring the object; capped at regrasp_pull).
+    stage_time: (4,) duration of each of a re-grasp's four stages, s (its goals advance on this
+      timer, not on sensing).
     x_min, x_max: reach of the fingertip targets along x in the gripper frame, m.
   """
 
@@ -105,6 +110,14 @@ class ControllerParams:
   regrasp_release: float = 0.015
   regrasp_pull: float = 0.05
   wrap_flex: float = 0.8
+  wrap_reach: float = 0.6
+  pull_margin: float = 0.01
+  stage_time: tuple = (0.15, 0.3, 0.25, 0.3)
+
+  def __post_init__(self):  # structure only: the leaves may be tracers here
+    if not isinstance(self.stage_time, tuple) or len(self.stage_time) != 4:
+      raise ValueError(f"stage_time needs one duration (s) for each of the 4 re-grasp stages, "
+                       f"got {self.stage_time!r}")
   x_min: float = 0.14
   x_max: float = 0.235
 
@@ -329,7 +342,7 @@ def make_program(scene: Scene):
     timed_out = (t - s.t_trigger) > rp.t_fail
 
     # --- re-grasp stages (goals per stage; stage advances on a timer)
-    stage_time = jnp.array([0.15, 0.3, 0.25, 0.3])
+    stage_time = jnp.stack(params.stage_time)
     side = jnp.asarray(k.side)
     flex0 = s.target[:, 2]
     flex_wrap = jnp.full(2, params.wrap_flex)
@@ -338,9 +351,10 @@ def make_program(scene: Scene):
       x_o, y_o, r_o = s.obj[0], s.obj[1], s.obj[2]
       open_y = y_o + side * (r_o + k.tip_radius + params.regrasp_release)
       squeeze_y = y_o - side * params.overshoot
-      pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + 0.01, 0.0, params.regrasp_pull)
+      pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + params.pull_margin, 0.0,
+                      params.regrasp_pull)
       x_pinch = jnp.where(s.plan == rx.REGRASP_PINCH_PULL, x_o - pull, x_o)
-      x_wrap = x_o + 0.6 * r_o
+      x_wrap = x_o + params.wrap_reach * r_o
       cur = s.target
       release = jnp.stack([cur[:, 0], open_y, flex0], -1)
       # PINCH_PULL: squeeze and drag back, release, move to the new centre, squeeze
