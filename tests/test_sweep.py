@@ -154,6 +154,10 @@ def test_bad_parameter_sections_are_refused():
     sweep.parse_config(TOML + "\n[timing]\ndt = 0.01\n")
   with pytest.raises(sweep.ConfigError, match="range"):
     sweep.parse_config(TOML + "\n[sensors]\nrange = 0.1\n")
+  with pytest.raises(sweep.ConfigError, match="4 re-grasp stages"):
+    sweep.parse_config(TOML + "\n[controller]\nstage_time = [0.1, 0.2]\n")
+  cfg = sweep.parse_config(TOML + "\n[controller]\nstage_time = [0.1, 0.2, 0.3, 0.4]\n")
+  assert cfg.cparams.stage_time == (0.1, 0.2, 0.3, 0.4)
 
 
 def test_shipped_sweep_files_parse():
