@@ -265,15 +265,15 @@ def make_batch(variants, dx, dy, seeds, base_key: int = 0) -> Batch:
 
 
 # How a rollout's first state is made from its start pose (MJXEngine(start=...)):
+# * "forward" (the default): a full mjx.forward, then the physics steps.
 # * "kinematics": positions only. The first mjx.step recomputes everything else from (qpos, qvel,
 #   ctrl, warm start), and the start pose touches nothing (scene.start_contacts), so d0's contact
-#   sensors (0) hold. It saves the program a second copy of the collision and constraint code:
-#   -40 % trace and compile time on the CPU, bit-identical outcomes (BENCHMARKS.md).
-# * "forward": a full mjx.forward first. Same outcomes, a larger program; kept for the CPU, where
-#   the kinematics-start program hung 3 times in 6 in a jaxlib 0.10.2 batched-LAPACK thread-pool
-#   deadlock and this one has a clean CI history. Revisit with a jaxlib that fixes it.
-# * "auto": kinematics on accelerators, forward where any device is a CPU.
-START_MODES = ("auto", "kinematics", "forward")
+#   sensors (0) hold. The program loses its second copy of the collision and constraint code:
+#   on the CPU, trace + compile 12.0 + 41.9 -> 10.1 + 30.6 s with bit-identical outcomes
+#   (BENCHMARKS.md). Not the default: on jaxlib 0.10.2's CPU this program hung 3 times in 6 in a
+#   batched-LAPACK thread-pool deadlock (the forward one has a clean CI history), and on a GPU it
+#   has not yet been shown to keep the outcomes (scripts/gpu_levers.py measures both).
+START_MODES = ("forward", "kinematics")
 
 
 class MJXEngine:
@@ -293,12 +293,13 @@ class MJXEngine:
       by automatic partitioning or shard_map was tried and compiles a different program, whose
       last-bit rounding moved outcomes; this way a k-device run equals a one-device run in
       batches of the share, exactly (tests/test_sharding.py).
+    start: how a rollout's first state is made, "forward" or "kinematics" (START_MODES).
   """
 
   name = "mjx"
 
   def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
-               devices=None, start: str = "auto"):
+               devices=None, start: str = "forward"):
     from mujoco import mjx  # imported here so the C engine needs no MJX
 
     if start not in START_MODES:
@@ -327,8 +328,6 @@ class MJXEngine:
     # the same program that also returns every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
     self.devices = list(devices) if devices is not None else jax.local_devices()
-    if start == "auto":  # see START_MODES
-      start = "forward" if any(d.platform == "cpu" for d in self.devices) else "kinematics"
     self.start = start
 
   def kinematics(self, d) -> sn.Kinematics:

@@ -143,12 +143,11 @@ def test_recorded_controls_come_from_the_same_rollouts(engine, batch_result, sce
   assert not np.array_equal(ctrl[0], ctrl[2])  # baseline and full differ at the nominal cell
 
 
-def test_start_mode_is_checked_and_auto_picks_forward_on_the_cpu(scene):
+def test_start_mode_is_checked_and_forward_by_default(scene):
   with pytest.raises(ValueError, match="unknown start 'warm'"):
     ro.MJXEngine(scene, start="warm")
-  cpu = jax.local_devices(backend="cpu")[:1]
-  assert ro.MJXEngine(scene, devices=cpu).start == "forward"
-  assert ro.MJXEngine(scene, devices=cpu, start="kinematics").start == "kinematics"
+  assert ro.MJXEngine(scene).start == "forward"
+  assert ro.MJXEngine(scene, start="kinematics").start == "kinematics"
 
 
 @pytest.mark.slow  # a second compile; and on jaxlib 0.10.2 CPU this program can hit the LAPACK
