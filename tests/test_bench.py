@@ -55,10 +55,10 @@ def _rows_are_measurements(rows, steps):
     assert r["rollouts_per_s"] == round(r["batch"] / r["run_s"], 1)
 
 
-def test_c_engine_bench_writes_rows_and_summary(tiny, tmp_path):
+def test_c_engine_bench_writes_rows_sweeps_and_summary(tiny, tmp_path):
   out = tmp_path / "bench"
-  text = _bench(str(tiny), "--engine", "c", "--c-batch-sizes", "4,8", "--no-sweep", "--out",
-                str(out))
+  text = _bench(str(tiny), "--engine", "c", "--c-batch-sizes", "4,8", "--sweep",
+                "--sweep-engines", "c", "--out", str(out))
   result = json.loads((out / "bench.json").read_text())
   rows = result["rows"]
   assert [(r["engine"], r["batch"]) for r in rows] == [("c", 4), ("c", 8)]
@@ -67,6 +67,14 @@ def test_c_engine_bench_writes_rows_and_summary(tiny, tmp_path):
   assert result["summary"]["best_mjx"] is None and "mjx_over_c" not in result["summary"]
   assert result["summary"]["targets"]["mjx_over_c"]["met"] is None
   assert "target mjx_over_c: None against 3: not measured" in text
+  # the end-to-end sweeps, cold then warm, each with its summary kept beside bench.json
+  assert [(r["engine"], r["cache"]) for r in result["sweeps"]] == [("c", "cold"), ("c", "warm")]
+  kept = [json.loads((out / f"sweep_c_{c}.json").read_text()) for c in ("cold", "warm")]
+  for row, summary in zip(result["sweeps"], kept):
+    assert row["wall_s"] >= summary["provenance"]["wall_s"] == row["sweep_wall_s"] > 0
+    assert row["cells"] == {k: v["cells"] for k, v in summary["controllers"].items()}
+  assert kept[0]["controllers"] == kept[1]["controllers"]  # a warm cache changes no outcome
+  assert result["summary"]["targets"]["sweep_cold_s"]["measured"] is None  # an MJX target
 
 
 def test_summary_ratios_and_targets_follow_the_rows():
