@@ -165,8 +165,11 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
   if len(set(controllers)) != len(controllers):
     raise ConfigError(f"{source}: [sweep] controllers lists a controller twice")
   seeds = sw.get("seeds", [0])
+  if isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1:
+    seeds = list(range(seeds))  # seeds = N: the seeds 0 .. N-1
   if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and s >= 0 for s in seeds)):
-    raise ConfigError(f"{source}: [sweep] seeds must be a non-empty list of integers >= 0")
+    raise ConfigError(f"{source}: [sweep] seeds must be a non-empty list of integers >= 0, or a "
+                      f"count N >= 1 for the seeds 0 .. N-1; got {sw.get('seeds')!r}")
   if len(set(seeds)) != len(seeds):
     raise ConfigError(f"{source}: [sweep] seeds lists a seed twice")
   engine = sw.get("engine", "auto")

@@ -162,7 +162,8 @@ def test_bad_parameter_sections_are_refused():
 
 
 def test_shipped_sweep_files_parse():
-  for path in (ROOT / "sweeps/paper_grid.toml", ROOT / "sweeps/ci_subgrid.toml"):
+  for path in (ROOT / "sweeps/paper_grid.toml", ROOT / "sweeps/ci_subgrid.toml",
+               ROOT / "sweeps/paper_grid_noise.toml"):
     cfg = sweep.load_config(path)
     assert cfg.pitch_mm == 12.5
     assert cfg.controllers == ("baseline", "partial", "full")
@@ -282,3 +283,20 @@ def test_provenance_commit_comes_from_the_env_when_set(monkeypatch):
   head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                         cwd=ROOT).stdout.strip()
   assert sweep.provenance("mjx", 1.0, False)["git_commit"] == head
+
+
+def test_seeds_can_be_a_count():
+  cfg = sweep.parse_config(TOML.replace("seeds = [0, 1]", "seeds = 3"))
+  assert cfg.seeds == (0, 1, 2)
+  for bad in ("seeds = 0", "seeds = -2", "seeds = true", "seeds = [0, -1]", "seeds = 2.5"):
+    with pytest.raises(sweep.ConfigError, match="seeds must be"):
+      sweep.parse_config(TOML.replace("seeds = [0, 1]", bad))
+
+
+def test_the_noise_sweep_is_the_paper_grid_with_100k_noisy_rollouts():
+  paper = sweep.load_config(ROOT / "sweeps/paper_grid.toml")
+  noise = sweep.load_config(ROOT / "sweeps/paper_grid_noise.toml")
+  assert noise.n_rollouts >= 100_000
+  assert (list(noise.xs_mm), list(noise.ys_mm)) == (list(paper.xs_mm), list(paper.ys_mm))
+  assert noise.cparams == paper.cparams and noise.controllers == paper.controllers
+  assert noise.sensors.noise_d > 0 and noise.sensors.noise_f > 0
