@@ -1,0 +1,101 @@
+"""Device scaling of a sweep: the same sweep on 1 and on k devices, timed, with equal outcomes.
+
+Each device count runs ``mjx-reflex sweep`` in a fresh process that sees k devices (GPUs through
+CUDA_VISIBLE_DEVICES; with --cpu, k forced host devices), with its own empty XLA disk cache, so
+every wall time includes a cold compile. Every device runs the same per-device shape ``--share``:
+the sweep's batch_size is set to k x share, so each device computes exactly the rollouts, in
+exactly the batches, that the one-device run computes (MJXEngine splits a chunk into equal
+consecutive shares). The script then checks every rollout's outcome against the one-device run,
+(every column of results.parquet), and prints wall time, rollouts/s, speed-up and scaling efficiency (speed-up / k).
+
+  python scripts/scaling.py SWEEP.toml --out DIR --share 8192 [--devices 1,2,4,8] [--cpu]
+
+Writes DIR/scaling.json (and DIR/k<k>/ with each run's results).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import re
+import subprocess
+import sys
+import time
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def with_batch_size(text: str, batch: int) -> str:
+  """The sweep file's text with ``batch_size = batch`` in its [sweep] table."""
+  head = re.search(r"(?m)^\[sweep\][^\n]*\n", text)
+  if head is None:
+    raise SystemExit("the sweep file has no [sweep] table")
+  nxt = re.search(r"(?m)^\[", text[head.end():])
+  end = head.end() + nxt.start() if nxt else len(text)
+  body = re.sub(r"(?m)^batch_size\s*=.*(\n|$)", "", text[head.end():end])
+  return f"{text[:head.end()]}batch_size = {batch}\n{body}{text[end:]}"
+
+
+def run(config: pathlib.Path, out: pathlib.Path, k: int, share: int, cpu: bool) -> dict:
+  cfg = out / f"k{k}.toml"
+  cfg.write_text(with_batch_size(config.read_text(), k * share))
+  env = dict(os.environ, MJX_REFLEX_CACHE=str(out / f"xla_k{k}"),
+             PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
+  if cpu:
+    env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={k}"
+  else:
+    env["CUDA_VISIBLE_DEVICES"] = ",".join(str(i) for i in range(k))
+  cmd = [sys.executable, "-m", "mjx_reflex.cli", "sweep", str(cfg), "--engine", "mjx",
+         "--out", str(out / f"k{k}"), "--no-figures", "--quiet"]
+  t0 = time.perf_counter()
+  proc = subprocess.run(cmd, env=env, capture_output=True, text=True)
+  wall = time.perf_counter() - t0
+  if proc.returncode != 0:
+    raise SystemExit(f"{' '.join(cmd)} failed on {k} device(s):\n{proc.stderr[-3000:]}")
+  summary = json.loads((out / f"k{k}" / "summary.json").read_text())
+  return {"devices": k, "batch_size": k * share, "wall_s": round(wall, 2),
+          "sweep_wall_s": summary["provenance"]["wall_s"], "device": summary["provenance"]["device"],
+          "cells": {c: v["cells"] for c, v in summary["controllers"].items()}}
+
+
+def main() -> None:
+  import pandas as pd
+  ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  ap.add_argument("config", type=pathlib.Path)
+  ap.add_argument("--out", type=pathlib.Path, required=True)
+  ap.add_argument("--share", type=int, required=True, help="rollouts per device per batch")
+  ap.add_argument("--devices", default="1,2", help="device counts, the first the reference")
+  ap.add_argument("--cpu", action="store_true", help="forced host devices instead of GPUs")
+  a = ap.parse_args()
+  counts = [int(v) for v in a.devices.split(",")]
+  if counts[0] != min(counts) or len(set(counts)) != len(counts):
+    ap.error("--devices: distinct counts, the first (the reference) the smallest, e.g. 1,2,4,8")
+  a.out.mkdir(parents=True, exist_ok=True)
+  rows = []
+  for k in counts:
+    row = run(a.config, a.out, k, a.share, a.cpu)
+    df = pd.read_parquet(a.out / f"k{k}" / "results.parquet")
+    if rows:
+      ref = pd.read_parquet(a.out / f"k{counts[0]}" / "results.parquet")
+      same = (df == ref) | (df.isna() & ref.isna())  # every column: outcome, times, forces
+      row["rollouts_differ"] = int((~same.all(axis=1)).sum())
+      row["speed_up"] = round(rows[0]["wall_s"] / row["wall_s"], 2)
+      row["efficiency"] = round(row["speed_up"] * counts[0] / k, 2)
+    row["rollouts_per_s"] = round(len(df) / row["wall_s"], 1)
+    rows.append(row)
+    (a.out / "scaling.json").write_text(json.dumps(rows, indent=2))
+    print(json.dumps(row), flush=True)
+  print(f"\n{'devices':>7} {'wall s':>8} {'rollouts/s':>11} {'speed-up':>9} {'efficiency':>10}"
+        f" {'differ':>6}  cells")
+  for r in rows:
+    print(f"{r['devices']:>7} {r['wall_s']:>8.1f} {r['rollouts_per_s']:>11,.1f} "
+          f"{r.get('speed_up', 1.0):>9.2f} {r.get('efficiency', 1.0):>10.2f} "
+          f"{r.get('rollouts_differ', 0):>6}  {r['cells']}")
+  if any(r.get("rollouts_differ") for r in rows):
+    raise SystemExit("outcomes differ between device counts")
+
+
+if __name__ == "__main__":
+  main()
