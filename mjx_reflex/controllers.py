@@ -113,13 +113,13 @@ class ControllerParams:
   wrap_reach: float = 0.6
   pull_margin: float = 0.01
   stage_time: tuple = (0.15, 0.3, 0.25, 0.3)
+  x_min: float = 0.14
+  x_max: float = 0.235
 
   def __post_init__(self):  # structure only: the leaves may be tracers here
     if not isinstance(self.stage_time, tuple) or len(self.stage_time) != 4:
       raise ValueError(f"stage_time needs one duration (s) for each of the 4 re-grasp stages, "
                        f"got {self.stage_time!r}")
-  x_min: float = 0.14
-  x_max: float = 0.235
 
 
 class Observation(NamedTuple):

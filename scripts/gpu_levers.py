@@ -86,13 +86,14 @@ def main(out: pathlib.Path, config: str, names: list[str]) -> None:
     if proc.returncode != 0:
       print(f"{name}: failed after {time.perf_counter() - t0:.0f} s\n{proc.stderr[-2000:]}")
       continue
-    rows.append(json.loads((tmp / f"levers_{name}.json").read_text()))
-    ref = np.load(tmp / f"success_{names[0]}.npy")
-    rows[-1]["changed"] = int((np.load(tmp / f"success_{name}.npy") != ref).sum())
-    r = rows[-1]
+    rows.append(r := json.loads((tmp / f"levers_{name}.json").read_text()))
+    ref = tmp / f"success_{names[0]}.npy"
+    if ref.exists():  # rollouts whose success differs from the first variant's
+      r["changed"] = int((np.load(tmp / f"success_{name}.npy") != np.load(ref)).sum())
     print(f"{name:<15} trace {r['trace_s']:6.2f} s  compile {r['compile_s']:6.2f} s  "
           f"run {r['run_s']:7.3f} s  {r['env_steps_per_s']:>10,} env-steps/s  cells {r['cells']}"
-          f"  nan {r['nan']}  changed vs {names[0]}: {r['changed']}", flush=True)
+          f"  nan {r['nan']}  changed vs {names[0]}: {r.get('changed', 'no reference')}",
+          flush=True)
     (out / "levers.json").write_text(json.dumps(rows, indent=2))  # after each: a cut run keeps it
 
 
