@@ -239,6 +239,14 @@ def rollout_table(cfg: SweepConfig):
   return {"controller": c.ravel(), "dx_mm": x.ravel(), "dy_mm": y.ravel(), "seed": s.ravel()}
 
 
+def table_batch(cfg: SweepConfig, table: dict, sl: slice = slice(None)):
+  """The rollouts ``sl`` of ``rollout_table(cfg)`` as an engine ``Batch``."""
+  from mjx_reflex import rollout
+  variants = np.array([ctl.controller_index(c) for c in cfg.controllers])[table["controller"][sl]]
+  return rollout.make_batch(variants, table["dx_mm"][sl] / 1000.0, table["dy_mm"][sl] / 1000.0,
+                            table["seed"][sl])
+
+
 def pick_engine(requested: str) -> str:
   """'mjx' or 'c' for a requested engine; 'auto' takes MJX when JAX sees a GPU."""
   if requested != "auto":
@@ -437,7 +445,6 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
           + f", batches of {bs}" + (f" ({how['rule']})" if how else "") + who
           + (f", resuming: {done}/{n_chunks} batches done" if done else ""),
           file=sys.stderr)
-  variants = np.array([ctl.controller_index(c) for c in cfg.controllers])[table["controller"]]
   if todo:
     if eng is None:
       eng = make_engine(engine_name, build_scene(cfg.object, cfg.timing, cfg.task), chunk=bs)
@@ -449,8 +456,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     for i in todo:
       sl = slice(i * bs, min((i + 1) * bs, n))
       # the engine runs every batch at the compiled size bs (the last one padded)
-      batch = rollout.make_batch(variants[sl], table["dx_mm"][sl] / 1000.0,
-                                 table["dy_mm"][sl] / 1000.0, table["seed"][sl])
+      batch = table_batch(cfg, table, sl)
       res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
       res = {k: np.asarray(v) for k, v in res._asdict().items()}
       if res["nan"].any():

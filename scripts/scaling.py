@@ -5,8 +5,9 @@ CUDA_VISIBLE_DEVICES; with --cpu, k forced host devices), with its own empty XLA
 every wall time includes a cold compile. Every device runs the same per-device shape ``--share``:
 the sweep's batch_size is set to k x share, so each device computes exactly the rollouts, in
 exactly the batches, that the one-device run computes (MJXEngine splits a chunk into equal
-consecutive shares). The script then checks every rollout's outcome against the one-device run,
-(every column of results.parquet), and prints wall time, rollouts/s, speed-up and scaling efficiency (speed-up / k).
+consecutive shares). The script then checks every rollout (every column of results.parquet)
+against the one-device run, and prints wall time, rollouts/s, speed-up and scaling efficiency
+(speed-up / k).
 
   python scripts/scaling.py SWEEP.toml --out DIR --share 8192 [--devices 1,2,4,8] [--cpu]
 
@@ -56,7 +57,8 @@ def run(config: pathlib.Path, out: pathlib.Path, k: int, share: int, cpu: bool) 
     raise SystemExit(f"{' '.join(cmd)} failed on {k} device(s):\n{proc.stderr[-3000:]}")
   summary = json.loads((out / f"k{k}" / "summary.json").read_text())
   return {"devices": k, "batch_size": k * share, "wall_s": round(wall, 2),
-          "sweep_wall_s": summary["provenance"]["wall_s"], "device": summary["provenance"]["device"],
+          "sweep_wall_s": summary["provenance"]["wall_s"],
+          "device": summary["provenance"]["device"],
           "cells": {c: v["cells"] for c, v in summary["controllers"].items()}}
 
 
