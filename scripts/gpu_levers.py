@@ -31,6 +31,7 @@ VARIANTS = {
     "kinematics": ("kinematics", "", None),
     "kin+autotune0": ("kinematics", "--xla_gpu_autotune_level=0", None),
     "kin+it6ls6": ("kinematics", "", (6, 6)),
+    "kin+it8ls4": ("kinematics", "", (8, 4)),
 }
 
 
