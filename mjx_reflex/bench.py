@@ -103,6 +103,7 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
       continue
     jax.clear_caches()  # a cold compile for every size, as a first sweep sees it
     eng = rollout.MJXEngine(scene, chunk=n, devices=[dev])
+    row["start"] = eng.start
     try:
       compiled, args, trace_s, compile_s = eng.compile(n, cfg.cparams, cfg.sensors,
                                                        batch=_grid_batch(cfg, n, ctl.FULL))

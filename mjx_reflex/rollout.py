@@ -265,15 +265,27 @@ def make_batch(variants, dx, dy, seeds, base_key: int = 0) -> Batch:
 
 
 # How a rollout's first state is made from its start pose (MJXEngine(start=...)):
-# * "forward" (the default): a full mjx.forward, then the physics steps.
+# * "forward": a full mjx.forward, then the physics steps.
 # * "kinematics": positions only. The first mjx.step recomputes everything else from (qpos, qvel,
 #   ctrl, warm start), and the start pose touches nothing (scene.start_contacts), so d0's contact
-#   sensors (0) hold. The program loses its second copy of the collision and constraint code:
-#   on the CPU, trace + compile 12.0 + 41.9 -> 10.1 + 30.6 s with bit-identical outcomes
-#   (BENCHMARKS.md). Not the default: on jaxlib 0.10.2's CPU this program hung 3 times in 6 in a
-#   batched-LAPACK thread-pool deadlock (the forward one has a clean CI history), and on a GPU it
-#   has not yet been shown to keep the outcomes (scripts/gpu_levers.py measures both).
-START_MODES = ("forward", "kinematics")
+#   sensors (0) hold. The program loses its second copy of the collision and constraint code.
+#   H100, the paper sweep's 867-rollout batch (scripts/gpu_levers.py): trace + XLA compile
+#   14.6 + 39.6 -> 11.6 + 25.2 s, run time the same, 4 of 867 rollouts changed outcome (last-bit
+#   rounding of a different program, the size of any other program change; BENCHMARKS.md). On
+#   the CPU: bit-identical outcomes, 12.0 + 41.9 -> 10.1 + 30.6 s.
+# * "auto" (the default): "kinematics" on a GPU, "forward" on a CPU, where jaxlib 0.10.2 hung
+#   3 times in 6 on the kinematics program in a batched-LAPACK thread-pool deadlock and the
+#   forward program has a clean CI history.
+START_MODES = ("auto", "forward", "kinematics")
+
+
+def resolve_start(start: str, devices) -> str:
+  """The start mode ``start`` means on ``devices``: "auto" becomes "kinematics" on GPUs."""
+  if start not in START_MODES:
+    raise ValueError(f"unknown start {start!r}; use one of {START_MODES}")
+  if start != "auto":
+    return start
+  return "kinematics" if all(d.platform == "gpu" for d in devices) else "forward"
 
 
 class MJXEngine:
@@ -293,17 +305,19 @@ class MJXEngine:
       by automatic partitioning or shard_map was tried and compiles a different program, whose
       last-bit rounding moved outcomes; this way a k-device run equals a one-device run in
       batches of the share, exactly (tests/test_sharding.py).
-    start: how a rollout's first state is made, "forward" or "kinematics" (START_MODES).
+    start: how a rollout's first state is made: "forward", "kinematics" or "auto" (the default:
+      "kinematics" on GPUs, "forward" on CPUs; START_MODES). ``self.start`` is the resolved
+      mode.
   """
 
   name = "mjx"
 
   def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
-               devices=None, start: str = "forward"):
+               devices=None, start: str = "auto"):
     from mujoco import mjx  # imported here so the C engine needs no MJX
 
-    if start not in START_MODES:
-      raise ValueError(f"unknown start {start!r}; use one of {START_MODES}")
+    self.devices = list(devices) if devices is not None else jax.local_devices()
+    self.start = resolve_start(start, self.devices)
 
     self.scene = scene
     self.em = EpisodeModel.from_scene(scene)
@@ -327,8 +341,6 @@ class MJXEngine:
     self._run = jax.jit(jax.vmap(self._single, in_axes=axes))
     # the same program that also returns every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
-    self.devices = list(devices) if devices is not None else jax.local_devices()
-    self.start = start
 
   def kinematics(self, d) -> sn.Kinematics:
     g = self.scene.object_geom

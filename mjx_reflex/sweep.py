@@ -502,6 +502,10 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   summary["provenance"] = provenance(engine_name, wall, resumed=bool(done))
   summary["provenance"]["batch_size"] = bs
   summary["provenance"]["processes"] = n_proc
+  if engine_name == "mjx":  # the start mode changes the program, hence last-bit outcomes
+    import jax
+    from mjx_reflex import rollout
+    summary["provenance"]["mjx_start"] = rollout.resolve_start("auto", jax.local_devices())
   summary["results"] = results_path.name
   (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
   if not quiet:

@@ -4,6 +4,8 @@ MJX compiles slowly on a CPU (about a minute per batch shape), so the module sha
 two compiled shapes (a batch of CASES and a batch of one) across its tests.
 """
 
+import types
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -143,11 +145,15 @@ def test_recorded_controls_come_from_the_same_rollouts(engine, batch_result, sce
   assert not np.array_equal(ctrl[0], ctrl[2])  # baseline and full differ at the nominal cell
 
 
-def test_start_mode_is_checked_and_forward_by_default(scene):
+def test_start_mode_is_checked_and_auto_means_forward_on_a_cpu(scene):
   with pytest.raises(ValueError, match="unknown start 'warm'"):
     ro.MJXEngine(scene, start="warm")
-  assert ro.MJXEngine(scene).start == "forward"
+  assert ro.MJXEngine(scene).start == "forward"  # this suite runs on CPUs
   assert ro.MJXEngine(scene, start="kinematics").start == "kinematics"
+  gpu, cpu = (types.SimpleNamespace(platform=p) for p in ("gpu", "cpu"))
+  assert ro.resolve_start("auto", [gpu, gpu]) == "kinematics"
+  assert ro.resolve_start("auto", [gpu, cpu]) == "forward"
+  assert ro.resolve_start("forward", [gpu]) == "forward"
 
 
 @pytest.mark.slow  # a second compile; and on jaxlib 0.10.2 CPU this program can hit the LAPACK

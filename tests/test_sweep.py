@@ -78,6 +78,7 @@ def test_sweep_writes_results_and_summary(tmp_path, fake):
   assert on_disk["grid"] == {"pitch_mm": 12.5, "x_mm": [-50.0, 50.0], "y_mm": [-37.5, 37.5]}
   for key in ("package", "git_commit", "jax", "mujoco", "device", "wall_s", "engine"):
     assert key in on_disk["provenance"]
+  assert on_disk["provenance"]["mjx_start"] == "forward"  # what "auto" means on this CPU
   assert summary["controllers"]["full"]["cells"] > summary["controllers"]["baseline"]["cells"]
 
 
