@@ -32,6 +32,10 @@ VARIANTS = {
     "kin+autotune0": ("kinematics", "--xla_gpu_autotune_level=0", None),
     "kin+it6ls6": ("kinematics", "", (6, 6)),
     "kin+it8ls4": ("kinematics", "", (8, 4)),
+    # the solver's while loops captured as CUDA graphs: a batch of 867 is latency-bound on an
+    # H100 (5.4 ms per physics step), and each loop trip otherwise returns to the host to test
+    # its condition. Not yet run.
+    "kin+graphs": ("kinematics", "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL", None),
 }
 
 
