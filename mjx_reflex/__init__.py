@@ -12,8 +12,26 @@ __version__ = "0.1.0"
 # Single-threaded Eigen in XLA's CPU runtime: MJX ran these programs faster with it on the 2-core
 # machine (2,493 against 1,939 env-steps/s, the same bits; scripts/cpu_pool_timing.py). It was
 # first tried against a deadlock of jaxlib 0.10.2's batched LAPACK kernels (BENCHMARKS.md) and
-# does not prevent that. It takes effect only if this package is imported before JAX starts its
-# CPU backend, and does nothing on a GPU.
+# does not prevent that. Both flags here take effect only if this package is imported before JAX
+# starts its backend; the Eigen one does nothing on a GPU.
 _NO_EIGEN_POOL = "--xla_cpu_multi_thread_eigen=false"
-if "xla_cpu_multi_thread_eigen" not in os.environ.get("XLA_FLAGS", ""):
-  os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_NO_EIGEN_POOL}".strip()
+# Deterministic GPU kernels (scatter-adds without atomics): without them one H200 gave the same
+# compiled paper-sweep program 69, then 68 full-controller cells, and once a NaN rollout, from one
+# run to the next (BENCHMARKS.md). A benchmark must give the same answer twice; the price is about
+# twice the run time of the 867-rollout sweep. XLA_FLAGS=--xla_gpu_deterministic_ops=false opts
+# out. The flag is parsed but unused on a CPU, whose programs are deterministic already.
+_DETERMINISTIC_GPU = "--xla_gpu_deterministic_ops=true"
+for _name, _flag in (("xla_cpu_multi_thread_eigen", _NO_EIGEN_POOL),
+                     ("xla_gpu_deterministic_ops", _DETERMINISTIC_GPU)):
+  if _name not in os.environ.get("XLA_FLAGS", ""):  # a user's own setting wins
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
+del _name, _flag
+
+
+def gpu_deterministic_ops() -> bool:
+  """Whether XLA_FLAGS asks for deterministic GPU kernels (the last setting of the flag wins)."""
+  value = None
+  for tok in os.environ.get("XLA_FLAGS", "").split():
+    if tok.startswith("--xla_gpu_deterministic_ops"):
+      value = tok.partition("=")[2].lower() in ("", "true", "1")
+  return bool(value)

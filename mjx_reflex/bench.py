@@ -90,6 +90,7 @@ def _log(row: dict) -> None:
 def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   """The MJX throughput curve on the first local device."""
   import jax
+  import mjx_reflex
   from mjx_reflex import controllers as ctl
   from mjx_reflex import rollout, sweep
 
@@ -104,6 +105,8 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
     jax.clear_caches()  # a cold compile for every size, as a first sweep sees it
     eng = rollout.MJXEngine(scene, chunk=n, devices=[dev])
     row["start"] = eng.start
+    if dev.platform == "gpu":
+      row["gpu_deterministic_ops"] = mjx_reflex.gpu_deterministic_ops()
     try:
       compiled, args, trace_s, compile_s = eng.compile(n, cfg.cparams, cfg.sensors,
                                                        batch=_grid_batch(cfg, n, ctl.FULL))

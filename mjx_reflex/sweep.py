@@ -466,7 +466,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
         raise PhysicsError(
             f"the physics produced NaN/inf in {int(res['nan'].sum())} rollout(s) of batch {i}, "
             f"e.g. (controller, dx_mm, dy_mm) = {cells}. Reduce [timing] dt, raise "
-            f"solver_iterations, or check the object's mass and size.")
+            f"solver_iterations, or check the object's mass and size." + _nondeterminism_hint())
       frame = pd.DataFrame({
           "controller": [cfg.controllers[j] for j in table["controller"][sl]],
           "dx_mm": table["dx_mm"][sl], "dy_mm": table["dy_mm"][sl], "seed": table["seed"][sl],
@@ -515,6 +515,16 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     from mjx_reflex import plots
     plots.sweep_figures(cfg, df, summary, out, copy_to=figures_dir)
   return summary
+
+
+def _nondeterminism_hint() -> str:
+  import jax
+  import mjx_reflex
+  if jax.devices()[0].platform != "gpu" or mjx_reflex.gpu_deterministic_ops():
+    return ""
+  return (" This GPU run has nondeterministic kernels (XLA_FLAGS sets "
+          "--xla_gpu_deterministic_ops=false), so a rerun may or may not repeat it; drop that "
+          "flag to get the same answer every run.")
 
 
 def write_results(df, out: pathlib.Path) -> pathlib.Path:
@@ -615,7 +625,10 @@ def provenance(engine: str, wall: float, resumed: bool) -> dict:
   except metadata.PackageNotFoundError:
     version = mjx_reflex.__version__
   dev = jax.devices()[0]
-  return {"package": version, "git_commit": commit, "jax": jax.__version__,
+  prov = {"package": version, "git_commit": commit, "jax": jax.__version__,
           "mujoco": mujoco.__version__, "engine": engine,
           "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
           "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
+  if dev.platform == "gpu":  # with atomics, the same GPU program can differ from run to run
+    prov["gpu_deterministic_ops"] = mjx_reflex.gpu_deterministic_ops()
+  return prov

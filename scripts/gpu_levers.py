@@ -34,8 +34,12 @@ VARIANTS = {
     "kin+it8ls4": ("kinematics", "", (8, 4)),
     # the solver's while loops captured as CUDA graphs: a batch of 867 is latency-bound on an
     # H100 (5.4 ms per physics step), and each loop trip otherwise returns to the host to test
-    # its condition. Not yet run.
+    # its condition. On an H200 it changed nothing, run time included (BENCHMARKS.md).
     "kin+graphs": ("kinematics", "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL", None),
+    # the package turns deterministic GPU kernels on (mjx_reflex/__init__.py); this turns them
+    # off again, as they were in every lever run before that default: about twice as fast on the
+    # paper sweep, but the same program can flip rollouts from one run to the next
+    "kin+nondet": ("kinematics", "--xla_gpu_deterministic_ops=false", None),
 }
 
 
@@ -45,6 +49,7 @@ def child(name: str, config: str, out: pathlib.Path) -> None:
   import jax
   import numpy as np
 
+  import mjx_reflex
   from mjx_reflex import controllers as ctl
   from mjx_reflex import rollout, sweep
   from mjx_reflex.scene import build_scene
@@ -72,7 +77,8 @@ def child(name: str, config: str, out: pathlib.Path) -> None:
       "variant": name, "device": str(jax.devices()[0].device_kind), "rollouts": len(batch),
       "trace_s": round(trace_s, 2), "compile_s": round(compile_s, 2), "run_s": round(run_s, 3),
       "env_steps_per_s": round(len(batch) * steps / run_s), "cells": cells,
-      "nan": int(np.asarray(res.nan).sum())}))
+      "nan": int(np.asarray(res.nan).sum()),
+      "gpu_deterministic_ops": mjx_reflex.gpu_deterministic_ops()}))
 
 
 def main(out: pathlib.Path, config: str, names: list[str]) -> None:
