@@ -90,7 +90,6 @@ def _log(row: dict) -> None:
 def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   """The MJX throughput curve on the first local device."""
   import jax
-  import mjx_reflex
   from mjx_reflex import controllers as ctl
   from mjx_reflex import rollout, sweep
 
@@ -105,8 +104,6 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
     jax.clear_caches()  # a cold compile for every size, as a first sweep sees it
     eng = rollout.MJXEngine(scene, chunk=n, devices=[dev])
     row["start"] = eng.start
-    if dev.platform == "gpu":
-      row["gpu_deterministic_ops"] = mjx_reflex.gpu_deterministic_ops()
     try:
       compiled, args, trace_s, compile_s = eng.compile(n, cfg.cparams, cfg.sensors,
                                                        batch=_grid_batch(cfg, n, ctl.FULL))
@@ -277,8 +274,10 @@ def summarize(result: dict) -> dict:
 
 
 def format_tables(result: dict) -> str:
+  det = result.get("gpu_deterministic_ops")
   lines = [f"device {result['device']}, {result['host_cpus']} host cores, jax {result['jax']}, "
-           f"mujoco {result['mujoco']}",
+           f"mujoco {result['mujoco']}"
+           + ("" if det is None else f", {'' if det else 'non'}deterministic GPU kernels"),
            f"{'engine':<8} {'batch':>7} {'trace s':>8} {'compile s':>10} {'run s':>9} "
            f"{'rollouts/s':>11} {'env-steps/s':>12} {'MB/1k roll':>10} {'peak MB':>9}"]
   for r in result["rows"]:
@@ -306,6 +305,7 @@ def format_tables(result: dict) -> str:
 def main(args) -> int:
   import jax
   import mujoco
+  import mjx_reflex
   from mjx_reflex import sweep
   from mjx_reflex.scene import build_scene
 
@@ -329,6 +329,8 @@ def main(args) -> int:
   result = {"config": str(args.config), "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
             "host_cpus": os.cpu_count(), "jax": jax.__version__, "mujoco": mujoco.__version__,
             "git_commit": sweep.provenance("bench", 0.0, False)["git_commit"], "rows": []}
+  if dev.platform == "gpu":  # process-wide: every MJX row and sweep of this run had it
+    result["gpu_deterministic_ops"] = mjx_reflex.gpu_deterministic_ops()
   out = pathlib.Path(args.out)
   out.mkdir(parents=True, exist_ok=True)
 

@@ -95,6 +95,15 @@ def test_summary_ratios_and_targets_follow_the_rows():
   assert t["sweep_cold_s"]["met"] is False
 
 
+def test_table_header_says_whether_gpu_kernels_were_deterministic():
+  base = {"device": "gpu:H", "host_cpus": 16, "jax": "j", "mujoco": "m", "rows": []}
+  base["summary"] = bench.summarize(base)
+  head = lambda **kw: bench.format_tables({**base, **kw}).splitlines()[0]
+  assert head(gpu_deterministic_ops=True).endswith(", deterministic GPU kernels")
+  assert head(gpu_deterministic_ops=False).endswith(", nondeterministic GPU kernels")
+  assert head().endswith("mujoco m")  # a CPU run has no such setting
+
+
 @pytest.mark.slow
 def test_mjx_and_open_loop_bench(tiny, tmp_path):
   out = tmp_path / "bench"
