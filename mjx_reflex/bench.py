@@ -305,7 +305,6 @@ def format_tables(result: dict) -> str:
 def main(args) -> int:
   import jax
   import mujoco
-  import mjx_reflex
   from mjx_reflex import sweep
   from mjx_reflex.scene import build_scene
 
@@ -326,11 +325,12 @@ def main(args) -> int:
   # no disk cache: every compile is measured cold (bench_sweep measures the cache separately)
   jax.config.update("jax_enable_compilation_cache", False)
   dev = jax.local_devices()[0]
+  prov = sweep.provenance("bench", 0.0, False)
   result = {"config": str(args.config), "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
             "host_cpus": os.cpu_count(), "jax": jax.__version__, "mujoco": mujoco.__version__,
-            "git_commit": sweep.provenance("bench", 0.0, False)["git_commit"], "rows": []}
-  if dev.platform == "gpu":  # process-wide: every MJX row and sweep of this run had it
-    result["gpu_deterministic_ops"] = mjx_reflex.gpu_deterministic_ops()
+            "git_commit": prov["git_commit"], "rows": []}
+  if "gpu_deterministic_ops" in prov:  # GPUs only; process-wide, so every row of this run had it
+    result["gpu_deterministic_ops"] = prov["gpu_deterministic_ops"]
   out = pathlib.Path(args.out)
   out.mkdir(parents=True, exist_ok=True)
 
