@@ -40,6 +40,11 @@ VARIANTS = {
     # off again, as they were in every lever run before that default: about twice as fast on the
     # paper sweep, but the same program can flip rollouts from one run to the next
     "kin+nondet": ("kinematics", "--xla_gpu_deterministic_ops=false", None),
+    # deterministic kernels either way; these two pin how XLA makes a scatter-add deterministic:
+    # sort the updates and sum them with a prefix scan (the expander), or a while loop over the
+    # updates (the fallback). Which of the two this jaxlib's default is, a timing shows.
+    "kin+scan-scatter": ("kinematics", "--xla_gpu_enable_scatter_determinism_expander=true", None),
+    "kin+loop-scatter": ("kinematics", "--xla_gpu_enable_scatter_determinism_expander=false", None),
 }
 
 
