@@ -18,6 +18,7 @@ import argparse
 import json
 import os
 import pathlib
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -101,6 +102,9 @@ def main(out: pathlib.Path, config: str, names: list[str]) -> None:
       print(f"{name}: failed after {time.perf_counter() - t0:.0f} s\n{proc.stderr[-2000:]}")
       continue
     rows.append(r := json.loads((tmp / f"levers_{name}.json").read_text()))
+    # each rollout's success beside levers.json, to set against a sweep's results.parquet (same
+    # order); '+' is not a safe file-name character everywhere
+    shutil.copy(tmp / f"success_{name}.npy", out / f"success_{name.replace('+', '_')}.npy")
     ref = tmp / f"success_{names[0]}.npy"
     if ref.exists():  # rollouts whose success differs from the first variant's
       r["changed"] = int((np.load(tmp / f"success_{name}.npy") != np.load(ref)).sum())
