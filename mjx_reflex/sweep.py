@@ -517,10 +517,18 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   return summary
 
 
-def _nondeterminism_hint() -> str:
+def _gpu_determinism() -> bool | None:
+  """Whether this run's GPU kernels are deterministic; None off a GPU, where the question is moot.
+
+  With atomics, the same GPU program can give different answers from run to run.
+  """
   import jax
   import mjx_reflex
-  if jax.devices()[0].platform != "gpu" or mjx_reflex.gpu_deterministic_ops():
+  return mjx_reflex.gpu_deterministic_ops() if jax.devices()[0].platform == "gpu" else None
+
+
+def _nondeterminism_hint() -> str:
+  if _gpu_determinism() is not False:
     return ""
   return (" This GPU run has nondeterministic kernels (XLA_FLAGS sets "
           "--xla_gpu_deterministic_ops=false), so a rerun may or may not repeat it; drop that "
@@ -629,6 +637,6 @@ def provenance(engine: str, wall: float, resumed: bool) -> dict:
           "mujoco": mujoco.__version__, "engine": engine,
           "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
           "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
-  if dev.platform == "gpu":  # with atomics, the same GPU program can differ from run to run
-    prov["gpu_deterministic_ops"] = mjx_reflex.gpu_deterministic_ops()
+  if (det := _gpu_determinism()) is not None:
+    prov["gpu_deterministic_ops"] = det
   return prov
