@@ -1,16 +1,16 @@
 """mjx-reflex: a JAX-vectorised grasp-robustness benchmark on MuJoCo MJX.
 
 Reproduces, in simulation, the reflexive-grasping experiment of SaLoutos et al. (ICRA 2023).
-Start at ``scene.build_scene``, ``controllers.make_controllers`` and ``rollout.MJXEngine``, or run
-``mjx-reflex sweep sweeps/paper_grid.toml``.
+Start at ``scene.build_scene``, ``controllers.make_controllers``, ``episode`` and
+``engine_mjx.MJXEngine``, or run ``mjx-reflex sweep sweeps/paper_grid.toml``.
 """
 
 import os
 
 __version__ = "0.1.0"
 
-# Single-threaded Eigen in XLA's CPU runtime: MJX ran these programs faster with it on the 2-core
-# machine (2,493 against 1,939 env-steps/s, the same bits; scripts/cpu_pool_timing.py). It was
+# Single-threaded Eigen in XLA's CPU runtime: MJX ran these programs faster with it on a 2-core
+# machine (2,493 against 1,939 env-steps/s, the same bits; BENCHMARKS.md). It was
 # first tried against a deadlock of jaxlib 0.10.2's batched LAPACK kernels (BENCHMARKS.md) and
 # does not prevent that. Both flags here take effect only if this package is imported before JAX
 # starts its backend; the Eigen one does nothing on a GPU.

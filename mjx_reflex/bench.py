@@ -52,11 +52,11 @@ TARGETS = {"sweep_cold_s": 60.0, "compile_s": 30.0, "env_steps_per_s": 3.0e6, "m
 
 def _grid_batch(cfg, n: int, variant: int):
   """n rollouts of ``variant`` over the sweep's cells in order (wrapping around)."""
-  from mjx_reflex import rollout
+  from mjx_reflex import episode as ep
   xs, ys = np.meshgrid(cfg.xs_mm, cfg.ys_mm, indexing="ij")
   idx = np.arange(n) % xs.size
-  return rollout.make_batch(np.full(n, variant), xs.ravel()[idx] / 1000,
-                            ys.ravel()[idx] / 1000, np.arange(n))
+  return ep.make_batch(np.full(n, variant), xs.ravel()[idx] / 1000, ys.ravel()[idx] / 1000,
+                       np.arange(n), perturb=cfg.perturb)
 
 
 def _device_peak_mb(dev):
@@ -91,7 +91,8 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   """The MJX throughput curve on the first local device."""
   import jax
   from mjx_reflex import controllers as ctl
-  from mjx_reflex import rollout, sweep
+  from mjx_reflex import sweep
+  from mjx_reflex.engine_mjx import MJXEngine
 
   dev = jax.local_devices()[0]
   steps = scene.n_ticks * scene.timing.control_substeps
@@ -102,7 +103,7 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
       rows.append(row)
       continue
     jax.clear_caches()  # a cold compile for every size, as a first sweep sees it
-    eng = rollout.MJXEngine(scene, chunk=n, devices=[dev])
+    eng = MJXEngine(scene, chunk=n, devices=[dev])
     row["start"] = eng.start
     try:
       compiled, args, trace_s, compile_s = eng.compile(n, cfg.cparams, cfg.sensors,
@@ -123,7 +124,7 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
                bytes_per_rollout=round(per), peak_mem_mb=peak, mem_kind=kind,
                success_rate=float(np.mean(np.asarray(out.success))))
     try:
-      row["fits_batch"] = sweep.fit_batch(per, sweep._free_device_bytes([dev]), 1, 1 << 40,
+      row["fits_batch"] = sweep.fit_batch(per, sweep.free_device_bytes([dev]), 1, 1 << 40,
                                           max_per_device=1 << 40)
     except ValueError:
       pass
@@ -163,9 +164,9 @@ def bench_c(cfg, scene, sizes, max_run_s: float) -> list[dict]:
 def record_controls(cfg, scene, n: int):
   """Controls (n, n_ticks, nu) and displacements of n MJX rollouts of the sweep's cells."""
   from mjx_reflex import controllers as ctl
-  from mjx_reflex import rollout
+  from mjx_reflex.engine_mjx import MJXEngine
   batch = _grid_batch(cfg, n, ctl.FULL)
-  eng = rollout.MJXEngine(scene, chunk=n)
+  eng = MJXEngine(scene, chunk=n)
   _, ctrl = eng.controls(batch, cfg.cparams, cfg.sensors)
   return ctrl, batch
 
@@ -196,7 +197,7 @@ def bench_rollout(cfg, scene, sizes, recorded, max_run_s: float) -> list[dict]:
     d = mujoco.MjData(model)
     state = np.empty((n, mujoco.mj_stateSize(model, spec)))
     for k, j in enumerate(pick):
-      d.qpos[:] = initial_qpos(scene, float(batch.dx[j]), float(batch.dy[j]))
+      d.qpos[:] = initial_qpos(scene, float(batch.dx[j]), float(batch.dy[j]), float(batch.yaw[j]))
       mujoco.mj_forward(model, d)
       mujoco.mj_getState(model, d, state[k], spec)
     u = np.repeat(ctrl[pick].astype(np.float64), sub, axis=1)  # held for the substeps
@@ -305,14 +306,15 @@ def format_tables(result: dict) -> str:
 def main(args) -> int:
   import jax
   import mujoco
-  from mjx_reflex import sweep
-  from mjx_reflex.scene import build_scene
+  from mjx_reflex import config, summary
 
   # grow GPU memory on demand instead of taking 75 % of it at start: the sweep section runs
   # `mjx-reflex sweep` in child processes on the same device (set before JAX starts its backend)
   os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
-  cfg = sweep.load_config(args.config)
-  scene = build_scene(cfg.object, cfg.timing, cfg.task)
+  cfg = config.load_config(args.config)
+  if cfg.vary is not None:
+    raise config.ConfigError(f"{args.config} is a study ([vary]); bench a sweep file")
+  scene = cfg.scene()
   gpu = any(d.platform == "gpu" for d in jax.devices())
   engines = {"all": ("mjx", "c", "rollout")}.get(args.engine, tuple(args.engine.split(",")))
   for e in engines:
@@ -325,7 +327,7 @@ def main(args) -> int:
   # no disk cache: every compile is measured cold (bench_sweep measures the cache separately)
   jax.config.update("jax_enable_compilation_cache", False)
   dev = jax.local_devices()[0]
-  prov = sweep.provenance("bench", 0.0, False)
+  prov = summary.provenance("bench", 0.0, False)
   result = {"config": str(args.config), "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
             "host_cpus": os.cpu_count(), "jax": jax.__version__, "mujoco": mujoco.__version__,
             "git_commit": prov["git_commit"], "rows": []}

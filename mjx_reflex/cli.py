@@ -1,4 +1,4 @@
-"""Command line: ``mjx-reflex sweep | show | bench``."""
+"""Command line: ``mjx-reflex sweep | study | show | compare | bench | reference``."""
 
 from __future__ import annotations
 
@@ -29,15 +29,42 @@ def _distributed(args) -> tuple[int, int]:
 
 
 def cmd_sweep(args) -> int:
-  from mjx_reflex import sweep
-  cfg = sweep.load_config(args.config)
+  from mjx_reflex import config, sweep
+  cfg = config.load_config(args.config)
   out = args.out or os.path.join("runs", cfg.name)
+  if cfg.vary is not None:  # a parameter study
+    if args.distributed:
+      raise config.ConfigError("a study runs on one host; drop --distributed")
+    return _study(cfg, out, args)
   process = _distributed(args)
   sweep.run_sweep(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
                   figures_dir=args.figures, process=process)
   if process[0] > 0:
     return 0
   print(f"results in {out}", file=sys.stderr)
+  return 0
+
+
+def _study(cfg, out, args) -> int:
+  from mjx_reflex import study
+  study.run_study(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
+                  grids=getattr(args, "grids", False), figures_dir=args.figures)
+  print(f"study in {out}", file=sys.stderr)
+  return 0
+
+
+def cmd_study(args) -> int:
+  from mjx_reflex import config
+  cfg = config.load_config(args.config)
+  if cfg.vary is None:
+    raise config.ConfigError(f"{args.config} has no [vary] table: it is a sweep; run it with "
+                             "mjx-reflex sweep")
+  return _study(cfg, args.out or os.path.join("runs", cfg.name), args)
+
+
+def cmd_reference(args) -> int:
+  from mjx_reflex import reference
+  print(reference.markdown())
   return 0
 
 
@@ -51,48 +78,52 @@ def _parse_cell(text: str):
 
 def cmd_show(args) -> int:
   import numpy as np
+  from mjx_reflex import config, plots, sweep
   from mjx_reflex import controllers as ctl
-  from mjx_reflex import plots, rollout
-  from mjx_reflex import sweep
-  from mjx_reflex.scene import build_scene
+  from mjx_reflex import episode as ep
 
-  cfg = sweep.load_config(args.config)
+  cfg = config.load_config(args.config)
   index = ctl.controller_index(args.controller)
   dx, dy = _parse_cell(args.cell)
+  if args.video:
+    from mjx_reflex import video
+    video.check_format(pathlib.Path(args.video))
   seed = args.seed if args.seed is not None else cfg.seeds[0]
-  scene = build_scene(cfg.object, cfg.timing, cfg.task)
+  scene = cfg.scene()
   engine = sweep.make_engine(sweep.pick_engine(args.engine or cfg.engine), scene, log_every=2)
-  batch = rollout.make_batch([index], [dx / 1000], [dy / 1000], [seed])
+  batch = ep.make_batch([index], [dx / 1000], [dy / 1000], [seed], perturb=cfg.perturb)
   out, frames = engine.run(batch, cfg.cparams, cfg.sensors)
-  one = rollout.LogFrame(*(np.asarray(f)[0] for f in frames))
-  reason = rollout.REASONS[int(out.reason[0])]
-  title = (f"{args.controller} at dx={dx:g} mm, dy={dy:g} mm: {reason}, "
+  one = ep.LogFrame(*(np.asarray(f)[0] for f in frames))
+  reason = ep.REASONS[int(out.reason[0])]
+  title = (f"{args.controller} at dx={dx:g} mm, dy={dy:g} mm, seed {seed}: {reason}, "
            f"{int(out.regrasps[0])} re-grasp(s)")
   fig = plots.rollout_figure(one, scene, title=title)
   path = pathlib.Path(args.out or f"show_{args.controller}_{dx:g}_{dy:g}.png")
   fig.savefig(path, dpi=150)
-  print(json.dumps({"controller": args.controller, "dx_mm": dx, "dy_mm": dy, "seed": seed,
-                    "success": bool(out.success[0]), "reason": reason,
-                    "regrasps": int(out.regrasps[0]), "figure": str(path)}))
+  report = {"controller": args.controller, "dx_mm": dx, "dy_mm": dy, "seed": seed,
+            "success": bool(out.success[0]), "reason": reason,
+            "regrasps": int(out.regrasps[0]), "figure": str(path)}
+  if args.video:
+    from mjx_reflex import video
+    report["video"], report["renderer"] = video.write(one, scene, args.video, title=title,
+                                                      config_path=args.config, still=args.still)
+  print(json.dumps(report))
   return 0
 
 
 def cmd_compare(args) -> int:
   """Draw where two runs of the same sweep disagree (e.g. the MJX and the C MuJoCo engine)."""
-  import pandas as pd
-  from mjx_reflex import plots, sweep
+  from mjx_reflex import areas, config, plots, summary
 
   runs = [pathlib.Path(r) for r in (args.run_a, args.run_b)]
   meta = [json.loads((r / "sweep.json").read_text()) for r in runs]
   if meta[0]["digest"] != meta[1]["digest"]:
     raise ValueError(f"{runs[0]} and {runs[1]} are runs of different sweeps; compare runs of one")
-  cfg = sweep.config_from_raw(meta[0]["config"], str(runs[0]))
+  cfg = config.config_from_raw(meta[0]["config"], str(runs[0]))
   cells = []
   for r in runs:
-    summary = json.loads((r / "summary.json").read_text())
-    path = r / summary["results"]
-    df = pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
-    cells.append(sweep.success_cells(cfg, df))
+    counts = areas.counts(summary.read_results(r), cfg.controllers, cfg.xs_mm, cfg.ys_mm)
+    cells.append({n: areas.success_cells(*kn) for n, kn in counts.items()})
   labels = [args.label_a or meta[0]["engine"], args.label_b or meta[1]["engine"]]
   fig = plots.engine_diff_figure(cfg, cells[0], cells[1], *labels)
   fig.savefig(args.out, dpi=150)
@@ -108,6 +139,17 @@ def cmd_bench(args) -> int:
   return bench.main(args)
 
 
+def cmd_scale(args) -> int:
+  from mjx_reflex import scaling
+  return scaling.main(args)
+
+
+def cmd_cells(args) -> int:
+  from mjx_reflex import summary
+  print(summary.cell_map(args.run))
+  return 0
+
+
 def main(argv=None) -> int:
   p = argparse.ArgumentParser(prog="mjx-reflex", description=__doc__)
   sub = p.add_subparsers(dest="cmd", required=True)
@@ -119,6 +161,8 @@ def main(argv=None) -> int:
   s.add_argument("--figures", help="also copy the figures into this directory")
   s.add_argument("--no-figures", action="store_true")
   s.add_argument("--quiet", action="store_true")
+  s.add_argument("--grids", action="store_true",
+                 help="for a study: also draw each variant's success grid")
   d = s.add_argument_group(
       "several hosts", "every host runs the same command with the same --out on a shared file "
       "system; each takes its share of the batches, process 0 writes the summary")
@@ -128,6 +172,19 @@ def main(argv=None) -> int:
   d.add_argument("--process-id", type=int)
   s.set_defaults(func=cmd_sweep)
 
+  s = sub.add_parser("study", help="run (or resume) a parameter study: a sweep file with [vary]")
+  s.add_argument("config", help="study file (TOML), e.g. sweeps/studies/sensitivity.toml")
+  s.add_argument("--out", help="output directory (default runs/NAME); rerun to resume")
+  s.add_argument("--engine", choices=("mjx", "c", "auto"), help="override the file's engine")
+  s.add_argument("--figures", help="also copy the study's figures into this directory")
+  s.add_argument("--no-figures", action="store_true")
+  s.add_argument("--grids", action="store_true", help="also draw each variant's success grid")
+  s.add_argument("--quiet", action="store_true")
+  s.set_defaults(func=cmd_study)
+
+  s = sub.add_parser("reference", help="print every sweep-file section and key, with defaults")
+  s.set_defaults(func=cmd_reference)
+
   s = sub.add_parser("show", help="draw one rollout of a sweep's cell, top-down")
   s.add_argument("config")
   s.add_argument("--controller", required=True)
@@ -135,6 +192,10 @@ def main(argv=None) -> int:
   s.add_argument("--seed", type=int)
   s.add_argument("--engine", choices=("mjx", "c", "auto"))
   s.add_argument("--out", help="figure path (PNG or PDF)")
+  s.add_argument("--video", help="also render the rollout to this .gif or .mp4 (MuJoCo's renderer "
+                 "where an OpenGL back end exists, else a matplotlib top and side view)")
+  s.add_argument("--still", type=float, help="with --video: also save the frame nearest this "
+                 "time (s) as a PNG beside the video")
   s.set_defaults(func=cmd_show)
 
   s = sub.add_parser("compare", help="draw where two runs of one sweep disagree")
@@ -161,6 +222,18 @@ def main(argv=None) -> int:
   g.add_argument("--no-sweep", dest="sweep", action="store_false")
   s.add_argument("--sweep-engines", help="engines of the end-to-end sweep (default mjx,c)")
   s.set_defaults(func=cmd_bench)
+
+  s = sub.add_parser("scale", help="time one sweep on 1 and on k devices; check equal outcomes")
+  s.add_argument("config")
+  s.add_argument("--out", required=True)
+  s.add_argument("--share", type=int, required=True, help="rollouts per device per batch")
+  s.add_argument("--devices", default="1,2", help="device counts, the first the reference")
+  s.add_argument("--cpu", action="store_true", help="forced host devices instead of GPUs")
+  s.set_defaults(func=cmd_scale)
+
+  s = sub.add_parser("cells", help="print a finished run's grids as text, one letter a reason")
+  s.add_argument("run", help="a sweep's output directory")
+  s.set_defaults(func=cmd_cells)
 
   args = p.parse_args(argv)
   _enable_compile_cache()

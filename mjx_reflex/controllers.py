@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 from typing import Callable, NamedTuple
 
 import jax
@@ -68,6 +69,9 @@ PHASE_NAMES = ("approach", "grasp", "evaluate", "regrasp", "lift", "transport", 
 BASELINE, PARTIAL, FULL = 0, 1, 2
 
 
+BASELINE_CLOSES = ("joint", "pinch")
+
+
 @jax.tree_util.register_dataclass
 @dataclasses.dataclass(frozen=True)
 class ControllerParams:
@@ -76,7 +80,14 @@ class ControllerParams:
   Attributes:
     reflex: the paper's Table II (``reflexes.ReflexParams``).
     clearance: baseline opening, per side, between fingertip surface and the object's nominal
-      surface, m ("slightly wider than the cup diameter"; the one calibrated number).
+      surface, m ("slightly wider than the cup diameter").
+    baseline_close: how the baseline closes, blind (``BASELINE_CLOSES``): "joint" steps each
+      finger's joint targets from its open pose to ``closed_joint``, so the tips sweep inward
+      and back from beyond the object's centre line (the lab's public grasp controller);
+      "pinch" moves the fingertip targets straight across toward the centre line at
+      ``close_speed``, past it by ``overshoot``, squeezing with ``f_grip``.
+    closed_joint: (3,) the joint close's target (MCP, PIP, DIP) flexion, rad (positive curls
+      toward the other finger).
     f_grip: squeezing force each fingertip adds along its inward axis while grasping, N.
     close_speed: fingertip target speed while closing and re-grasping, m/s.
     flex_speed: fingertip flexion target speed, rad/s.
@@ -99,6 +110,8 @@ class ControllerParams:
 
   reflex: rx.ReflexParams = dataclasses.field(default_factory=rx.ReflexParams)
   clearance: float = 0.0075
+  baseline_close: str = dataclasses.field(default="pinch", metadata=dict(static=True))
+  closed_joint: tuple = (-0.2, 0.8, 0.8)
   f_grip: float = 1.5
   close_speed: float = 0.25
   flex_speed: float = 4.0
@@ -120,6 +133,36 @@ class ControllerParams:
     if not isinstance(self.stage_time, tuple) or len(self.stage_time) != 4:
       raise ValueError(f"stage_time needs one duration (s) for each of the 4 re-grasp stages, "
                        f"got {self.stage_time!r}")
+    if not isinstance(self.closed_joint, tuple) or len(self.closed_joint) != 3:
+      raise ValueError(f"closed_joint needs the (MCP, PIP, DIP) flexion in rad, got "
+                       f"{self.closed_joint!r}")
+    if self.baseline_close not in BASELINE_CLOSES:
+      raise ValueError(f"baseline_close must be one of {BASELINE_CLOSES}, got "
+                       f"{self.baseline_close!r}")
+
+  def check(self) -> None:
+    """Raise ValueError for values no controller can run with (host-side, concrete values)."""
+    for f in dataclasses.fields(self):
+      if f.name in ("reflex", "baseline_close"):
+        continue
+      value = getattr(self, f.name)
+      for v in (value if isinstance(value, tuple) else (value,)):
+        if not math.isfinite(float(v)):
+          raise ValueError(f"{f.name} must be finite, got {value!r}")
+    for name in ("f_grip", "close_speed", "flex_speed", "close_time", "settle_time",
+                 "eval_window", "regrasp_pull"):
+      if not getattr(self, name) > 0:
+        raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+    for name in ("clearance", "overshoot", "regrasp_release", "pull_margin", "wrap_reach"):
+      if getattr(self, name) < 0:
+        raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+    if any(t <= 0 for t in self.stage_time):
+      raise ValueError(f"stage_time durations must be positive, got {self.stage_time}")
+    if any(abs(q) > math.pi / 2 for q in self.closed_joint):
+      raise ValueError(f"closed_joint angles must lie in the joint range [-pi/2, pi/2], got "
+                       f"{self.closed_joint}")
+    if not self.x_min < self.x_max:
+      raise ValueError(f"x_min must be below x_max, got {self.x_min}, {self.x_max}")
 
 
 class Observation(NamedTuple):
@@ -259,22 +302,268 @@ def _finger_geom(k: Kinematics2D, q: jax.Array, qd: jax.Array):
 # ----------------------------------------------------------------------------- the controller
 
 
-def open_poses(scene: Scene, params: ControllerParams) -> tuple[jax.Array, jax.Array]:
+class Static(NamedTuple):
+  """The scene's facts the controller closes over (host-side numbers, resolved once)."""
+
+  k: Kinematics2D
+  dt: float  # control period, s
+  x_grasp: float
+  r_obj: float
+  approach_distance: float
+  approach_speed: float
+  lift_height: float
+  lift_time: float
+  transport_time: float
+  place_offset: tuple
+  palm_tof_x: float  # the palm sensor's x in the gripper frame
+
+
+def static_of(scene: Scene) -> Static:
+  k = Kinematics2D(mcp=scene.fingers.mcp[:, :2].copy(), links=scene.fingers.links.copy(),
+                   side=scene.fingers.side.copy(), tip_radius=scene.fingers.tip_radius,
+                   kp=scene.kp.copy(), kd=scene.kd.copy())
+  t = scene.task
+  return Static(k=k, dt=scene.timing.control_dt, x_grasp=t.x_grasp, r_obj=scene.obj.radius,
+                approach_distance=t.approach_distance, approach_speed=t.approach_speed,
+                lift_height=t.lift_height, lift_time=t.lift_time, transport_time=t.transport_time,
+                place_offset=tuple(t.place_offset),
+                palm_tof_x=float(scene.model.site_pos[scene.palm_site][0]))
+
+
+def open_poses(st: Static, params: ControllerParams) -> tuple[jax.Array, jax.Array]:
   """The baseline's and the reflex controllers' open-hand poses, (2, 3) each: per finger (x, y, flex).
 
-  Both put the fingertip centres at the nominal grasp location's x (the object's centre), pointing
-  forward. The baseline opens to the object's width plus ``clearance`` per side. The reflex
-  controllers open by the rule of the contour-following field: each fingertip's inner surface at
-  d_des_in from the nominal object surface, where the inward field is at rest.
+  The baseline opens to the object's width plus ``clearance`` per side: with the pinch close its
+  fingertips sit on the nominal object centre's x; with the joint close the finger keeps the
+  lab's open shape (proximal link turned outward, middle and distal links pointing forward), so
+  its tips sit beyond the centre line by as much as that shape puts them. The reflex controllers
+  open by the rule of the contour-following field: each fingertip's inner surface at d_des_in
+  from the nominal object surface, where the inward field is at rest, tips on the centre's x.
   """
-  x = scene.task.x_grasp
-  r_obj = scene.obj.radius
-  r_tip = scene.fingers.tip_radius
-  side = jnp.asarray(scene.fingers.side, jnp.float32)
-  y_base = r_obj + params.clearance + r_tip
-  y_reflex = r_obj + params.reflex.d_des_in + r_tip
-  pose = lambda y: jnp.stack([jnp.full(2, x), side * y, jnp.zeros(2)], -1).astype(jnp.float32)
-  return pose(y_base), pose(y_reflex)
+  k = st.k
+  side = jnp.asarray(k.side, jnp.float32)
+  y_base = st.r_obj + params.clearance + k.tip_radius
+  y_reflex = st.r_obj + params.reflex.d_des_in + k.tip_radius
+  if params.baseline_close == "joint":
+    l1, l2, l3 = (float(v) for v in k.links)
+    reach = jnp.sqrt(jnp.maximum(l1 * l1 - (y_base - float(k.mcp[0][1])) ** 2, 0.0))
+    x_base = float(k.mcp[0][0]) + reach + l2 + l3
+  else:
+    x_base = st.x_grasp
+  pose = lambda x, y: jnp.stack([jnp.full(2, x), side * y, jnp.zeros(2)], -1).astype(jnp.float32)
+  return pose(x_base, y_base), pose(st.x_grasp, y_reflex)
+
+
+class Fingers(NamedTuple):
+  """Fingertip kinematics from the joint readings, gripper frame: positions (2, 2), velocities
+  (2, 2), speeds (2,), Jacobians (2, 2, 3), forward and inward unit axes (2, 2), angles q_tip (2,)."""
+
+  tip: jax.Array
+  vel: jax.Array
+  speed: jax.Array
+  jac: jax.Array
+  fwd: jax.Array
+  inward: jax.Array
+  q_tip: jax.Array
+
+
+def fingers_of(k: Kinematics2D, obs: Observation) -> Fingers:
+  tip, vel, jac, fwd, inward = _finger_geom(k, obs.q, obs.qd)
+  return Fingers(tip=tip, vel=vel, speed=jnp.linalg.norm(vel, axis=-1), jac=jac, fwd=fwd,
+                 inward=inward, q_tip=rx.tip_angle(fwd, jnp.asarray(k.side)))
+
+
+def grasp_trigger(st: Static, rp: rx.ReflexParams, obs: Observation, f: Fingers, reflexive):
+  """Whether to start grasping now (Sec. IV.B): the reflex triggers, or the target reached."""
+  d = obs.sensors.d
+  at_target = obs.wrist[0] >= -1e-3
+  near, far, tips, occlude = rx.grasp_triggers(d, f.q_tip[0], f.q_tip[1], rp)
+  return jnp.where(reflexive, rx.trigger_grasp(near, far, tips, occlude, at_target), at_target)
+
+
+class Evaluation(NamedTuple):
+  """The grasp evaluation of one tick (Sec. IV.C, IV.D)."""
+
+  success: jax.Array  # beta_success
+  est: jax.Array  # (3,) object estimate (x, y, r) from the contacts, gripper frame
+  plan: jax.Array  # the re-grasp plan_regrasp picks for it
+  window: jax.Array  # how long to wait for success before re-grasping, s
+  timed_out: jax.Array  # t_fail has passed since the grasp was triggered
+
+
+def evaluate(st: Static, params: ControllerParams, s: ControllerState, obs: Observation,
+             f: Fingers) -> Evaluation:
+  rp = params.reflex
+  reading = obs.sensors
+  d = reading.d
+  f_z = reading.force[:, 2]
+  success = rx.grasp_success(f.speed[0], f.speed[1], f_z[0], f_z[1], d[rx.D_PALM], rp)
+  # contact points and inward normals from the contact angles (gripper frame, horizontal)
+  ang = reading.theta
+  z_dir = jnp.cos(ang)[:, None] * f.fwd + jnp.sin(ang)[:, None] * f.inward
+  p_contact = f.tip + st.k.tip_radius * z_dir
+  n_obj = jnp.concatenate([z_dir, jnp.zeros((2, 1))], -1)
+  p3 = jnp.concatenate([p_contact, jnp.zeros((2, 1))], -1)
+  center, radius = rx.estimate_object(p3[0], n_obj[0], p3[1], n_obj[1])
+  both = reading.contact[0] & reading.contact[1]
+  fallback_x = st.palm_tof_x + d[rx.D_PALM] + rp.r_power
+  est = jnp.where(both, jnp.stack([center[0], center[1], radius]),
+                  jnp.stack([fallback_x, 0.0, rp.r_power]))
+  antipodal = both & rx.is_antipodal(n_obj[0], n_obj[1], rp)
+  return Evaluation(
+      success=success, est=est, plan=rx.plan_regrasp(est[0], est[2], f.tip[0, 0], f.tip[1, 0], rp),
+      window=params.eval_window * jnp.where(antipodal, 2.0, 1.0),
+      timed_out=(obs.t - s.t_trigger) > rp.t_fail)
+
+
+def regrasp_goal(st: Static, params: ControllerParams, s: ControllerState, stage) -> jax.Array:
+  """The fingertip goal (2, 3) of re-grasp ``s.plan`` at ``stage`` (0-3), for the estimate
+  ``s.obj``, from the targets of the moment (Sec. IV.C's three re-grasps)."""
+  k = st.k
+  side = jnp.asarray(k.side)
+  flex0 = s.target[:, 2]
+  flex_wrap = jnp.full(2, params.wrap_flex)
+  x_o, y_o, r_o = s.obj[0], s.obj[1], s.obj[2]
+  open_y = y_o + side * (r_o + k.tip_radius + params.regrasp_release)
+  squeeze_y = y_o - side * params.overshoot
+  pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + params.pull_margin, 0.0, params.regrasp_pull)
+  x_pinch = jnp.where(s.plan == rx.REGRASP_PINCH_PULL, x_o - pull, x_o)
+  x_wrap = x_o + params.wrap_reach * r_o
+  cur = s.target
+  release = jnp.stack([cur[:, 0], open_y, flex0], -1)
+  at = lambda x, y, flex: jnp.stack([jnp.broadcast_to(x, (2,)), y, flex], -1)
+  # PINCH_PULL: squeeze and drag back, release, move to the new centre, squeeze
+  pp = [release.at[:, 1].set(cur[:, 1]),  # keep pinching while the pull starts
+        at(cur[:, 0] - pull, squeeze_y, flex0), at(x_pinch, open_y, flex0),
+        at(x_pinch, squeeze_y, flex0)]
+  # PINCH_BACK: release, move back to the centre, squeeze
+  pb = [release, at(x_o, open_y, flex0), at(x_o, open_y, flex0), at(x_o, squeeze_y, flex0)]
+  # POWER_WRAP: release, reach beyond the centre and curl, squeeze
+  pw = [release, at(x_wrap, open_y, flex_wrap), at(x_wrap, open_y, flex_wrap),
+        at(x_wrap, squeeze_y, flex_wrap)]
+  table = jnp.stack([jnp.stack(pp), jnp.stack(pb), jnp.stack(pw)])  # (3, 4, 2, 3)
+  return table[s.plan, stage]
+
+
+class Transition(NamedTuple):
+  """The phase machine's step: the new phase and re-grasp stage, and what started."""
+
+  phase: jax.Array
+  stage: jax.Array
+  start_regrasp: jax.Array
+  stage_done: jax.Array
+
+
+def next_phase(st: Static, params: ControllerParams, s: ControllerState, obs: Observation,
+               trigger, ev: Evaluation, reflexive, regrasping) -> Transition:
+  """Every transition of the phase machine, as ``jnp.where`` on int32 phase codes."""
+  elapsed = obs.t - s.t_phase
+  stage_time = jnp.stack(params.stage_time)
+  stage_done = elapsed > stage_time[jnp.clip(s.stage, 0, 3)]
+  regrasp_over = stage_done & (s.stage >= 3)
+  ph = s.phase
+  new = ph
+  new = jnp.where((ph == APPROACH) & trigger, GRASP, new)
+  new = jnp.where((ph == GRASP) & (elapsed > params.close_time), EVALUATE, new)
+  eval_ok = jnp.where(reflexive, ev.success, elapsed > params.settle_time)
+  in_eval = ph == EVALUATE
+  new = jnp.where(in_eval & eval_ok, LIFT, new)
+  start_regrasp = in_eval & ~eval_ok & regrasping & (elapsed > ev.window) & ~ev.timed_out
+  new = jnp.where(start_regrasp, REGRASP, new)
+  new = jnp.where((ph == REGRASP) & regrasp_over, EVALUATE, new)
+  fail = reflexive & ((ph == EVALUATE) | (ph == REGRASP) | (ph == GRASP)) & ev.timed_out & ~(
+      in_eval & eval_ok)
+  new = jnp.where(fail, FAILED, new)
+  new = jnp.where((ph == LIFT) & (elapsed > st.lift_time), TRANSPORT, new)
+  new = jnp.where((ph == TRANSPORT) & (elapsed > st.transport_time), DONE, new)
+  stage = jnp.where(start_regrasp, 0, jnp.where(
+      (ph == REGRASP) & stage_done & ~regrasp_over, s.stage + 1, s.stage))
+  return Transition(phase=new, stage=stage, start_regrasp=start_regrasp, stage_done=stage_done)
+
+
+def finger_goal(st: Static, params: ControllerParams, s: ControllerState, tr: Transition,
+                open_pose) -> jax.Array:
+  """The fingertip goals (2, 3): set on entering a phase or a re-grasp stage, from the targets
+  of that moment, and held in between."""
+  side = jnp.asarray(st.k.side)
+  # squeeze past the midline: the tips stop on the object, or on each other (they collide), and
+  # a tip that closes on nothing keeps pushing the object toward the other one
+  grasp = jnp.stack([s.target[:, 0], -side * params.overshoot, jnp.full(2, params.close_flex)], -1)
+  regrasp = regrasp_goal(st, params, s, jnp.clip(tr.stage, 0, 3))
+  goal = jnp.select(
+      [(tr.phase == GRASP) & (s.phase == APPROACH),
+       (tr.phase == REGRASP) & (tr.start_regrasp | (tr.stage != s.stage))],
+      [grasp, regrasp], s.goal)
+  goal = goal.at[:, 0].set(jnp.clip(goal[:, 0], params.x_min, params.x_max))
+  return jnp.where(tr.phase == APPROACH, open_pose, goal)
+
+
+def finger_target(st: Static, params: ControllerParams, s: ControllerState, tr: Transition,
+                  goal, open_pose, reflexive, touching) -> jax.Array:
+  """The fingertip targets (2, 3): rate-limited toward the goals."""
+  lim = jnp.array([params.close_speed, params.close_speed, params.flex_speed]) * st.dt
+  target = s.target + jnp.clip(goal - s.target, -lim, lim)
+  # A reflex controller stops driving a fingertip that touches the object while it closes: the
+  # grip comes from the feed-forward force, and the joints do not wind up against the object
+  # (which would fold the finger's middle joints into it). The baseline closes blind.
+  closing = (tr.phase == GRASP) | ((tr.phase == REGRASP) & (tr.stage >= 3))
+  freeze = reflexive & closing & touching
+  target = jnp.where(freeze[:, None], s.target, target)
+  # during the approach the fingers go to their open pose at once
+  return jnp.where(tr.phase == APPROACH, open_pose, target)
+
+
+def joint_targets(st: Static, params: ControllerParams, target, joint_close) -> jax.Array:
+  """Finger joint targets q_des (8,): the targets' inverse kinematics, or, for the baseline's
+  joint close once it has started, the closed pose (tilt joints at 0)."""
+  q = [finger_ik(st.k, target[i], i) for i in range(2)]
+  closed = jnp.stack(params.closed_joint)
+  q = [jnp.where(joint_close, closed, qi) for qi in q]
+  return jnp.zeros(8).at[jnp.array([1, 2, 3])].set(q[0]).at[jnp.array([5, 6, 7])].set(q[1])
+
+
+def fingertip_torques(params: ControllerParams, s: ControllerState, tr: Transition, obs,
+                      f: Fingers, reflexive, joint_close) -> jax.Array:
+  """Feed-forward joint torques tau_ff (8,) = J^T F of the fingertip forces: the potential
+  fields while a reflex controller approaches (Sec. IV.A, eqs. 3-5), the grip while grasping."""
+  d = obs.sensors.d
+  coef = rx.potential_field_force(
+      jnp.stack([d[rx.D_L_OUT], d[rx.D_R_OUT]]), jnp.stack([d[rx.D_L_FORWARD], d[rx.D_R_FORWARD]]),
+      jnp.stack([d[rx.D_L_IN], d[rx.D_R_IN]]), params.reflex)  # (2, 3): out, forward, in
+  f_field = (coef[:, 0:1] * -f.inward + coef[:, 1:2] * f.fwd + coef[:, 2:3] * f.inward)
+  f_field = jnp.where(reflexive & (tr.phase == APPROACH), f_field, 0.0)
+  ph = tr.phase
+  squeezing = (ph == GRASP) | (ph == EVALUATE) | (ph == LIFT) | (ph == TRANSPORT) | (
+      ph == DONE) | ((ph == REGRASP) & (tr.stage >= 3)) | (
+      (ph == REGRASP) & (s.plan == rx.REGRASP_PINCH_PULL) & (tr.stage <= 1))
+  # the joint close grips with its joint law alone, as the lab's controller does
+  f_grip = jnp.where(squeezing & ~joint_close, params.f_grip, 0.0) * f.inward
+  tau = jnp.einsum("ikj,ik->ij", f.jac, f_field + f_grip)  # J^T F per finger, (2, 3)
+  return jnp.zeros(8).at[jnp.array([1, 2, 3])].set(tau[0]).at[jnp.array([5, 6, 7])].set(tau[1])
+
+
+def wrist_command(st: Static, s: ControllerState, obs: Observation, tr: Transition, t_phase):
+  """Wrist position and velocity targets (3,) each, and the anchor (3,) they start from.
+
+  An anchor is taken when the grasp starts (the wrist stops there) and when the lift starts;
+  lift and transport are straight lines from it to a place position fixed in the world."""
+  t, ph = obs.t, tr.phase
+  changed = ph != s.phase
+  approach_x = jnp.minimum(-st.approach_distance + st.approach_speed * t, 0.0)
+  el = t - t_phase
+  anchor = jnp.where(changed & ((ph == GRASP) | (ph == LIFT)), obs.wrist, s.wrist_goal)
+  up = jnp.array([0.0, 0.0, st.lift_height])
+  place = jnp.array([st.place_offset[0], st.place_offset[1], st.lift_height])
+  wrist_des = jnp.select(
+      [ph == APPROACH, ph == LIFT, ph == TRANSPORT, ph == DONE],
+      [jnp.array([approach_x, 0.0, 0.0]),
+       anchor + jnp.clip(el / st.lift_time, 0.0, 1.0) * up,
+       anchor + up + jnp.clip(el / st.transport_time, 0.0, 1.0) * (place - anchor - up),
+       place],
+      anchor)
+  moving = (ph == APPROACH) & (approach_x < 0)
+  wrist_vel = jnp.where(moving, jnp.array([st.approach_speed, 0.0, 0.0]), jnp.zeros(3))
+  return wrist_des, wrist_vel, anchor
 
 
 def make_program(scene: Scene):
@@ -282,14 +571,10 @@ def make_program(scene: Scene):
 
   ``variant`` may be traced: this is how one compiled rollout runs all three controllers.
   """
-  k = Kinematics2D(mcp=scene.fingers.mcp[:, :2].copy(), links=scene.fingers.links.copy(),
-                   side=scene.fingers.side.copy(), tip_radius=scene.fingers.tip_radius,
-                   kp=scene.kp.copy(), kd=scene.kd.copy())
-  task = scene.task
-  palm_tof_x = float(scene.model.site_pos[scene.palm_site][0])
+  st = static_of(scene)
 
   def init(variant: int, params: ControllerParams, key: jax.Array) -> ControllerState:
-    base, wide = open_poses(scene, params)
+    base, wide = open_poses(st, params)
     pose = jnp.where(variant == BASELINE, base, wide)
     inf = jnp.float32(jnp.inf)
     return ControllerState(
@@ -299,177 +584,33 @@ def make_program(scene: Scene):
         obj=jnp.zeros(3, jnp.float32), regrasps=jnp.int32(0), key=key)
 
   def step(params: ControllerParams, s: ControllerState, obs: Observation):
-    rp = params.reflex
-    dt = scene.timing.control_dt
-    t = obs.t
-    reading = obs.sensors
-    d = reading.d
     reflexive = s.variant != BASELINE
     regrasping = s.variant == FULL
-    base, wide = open_poses(scene, params)
+    base, wide = open_poses(st, params)
     open_pose = jnp.where(reflexive, wide, base)
-
-    tip, tip_vel, jac, fwd, inward = _finger_geom(k, obs.q, obs.qd)
-    speed = jnp.linalg.norm(tip_vel, axis=-1)
-    q_tip = rx.tip_angle(fwd, jnp.asarray(k.side))
-    elapsed = t - s.t_phase
-
-    # --- approach: the wrist moves forward to the grasp pose (wrist x = 0)
-    start_x = -task.approach_distance
-    approach_x = jnp.minimum(start_x + task.approach_speed * t, 0.0)
-    at_target = obs.wrist[0] >= -1e-3
-    near, far, tips, occlude = rx.grasp_triggers(d, q_tip[0], q_tip[1], rp)
-    reflex_trigger = rx.trigger_grasp(near, far, tips, occlude, at_target)
-    trigger = jnp.where(reflexive, reflex_trigger, at_target)
-
-    # --- grasp evaluation
-    f_z = reading.force[:, 2]
-    success = rx.grasp_success(speed[0], speed[1], f_z[0], f_z[1], d[rx.D_PALM], rp)
-    # contact points and inward normals from the contact angles (gripper frame, horizontal)
-    ang = reading.theta
-    z_dir = jnp.cos(ang)[:, None] * fwd + jnp.sin(ang)[:, None] * inward
-    p_contact = tip + k.tip_radius * z_dir
-    n_obj = jnp.concatenate([z_dir, jnp.zeros((2, 1))], -1)
-    p3 = jnp.concatenate([p_contact, jnp.zeros((2, 1))], -1)
-    center, radius = rx.estimate_object(p3[0], n_obj[0], p3[1], n_obj[1])
-    both = reading.contact[0] & reading.contact[1]
-    fallback_x = palm_tof_x + d[rx.D_PALM] + rp.r_power
-    est = jnp.where(both, jnp.stack([center[0], center[1], radius]),
-                    jnp.stack([fallback_x, 0.0, rp.r_power]))
-    antipodal = both & rx.is_antipodal(n_obj[0], n_obj[1], rp)
-    plan = rx.plan_regrasp(est[0], est[2], tip[0, 0], tip[1, 0], rp)
-    window = params.eval_window * jnp.where(antipodal, 2.0, 1.0)
-    timed_out = (t - s.t_trigger) > rp.t_fail
-
-    # --- re-grasp stages (goals per stage; stage advances on a timer)
-    stage_time = jnp.stack(params.stage_time)
-    side = jnp.asarray(k.side)
-    flex0 = s.target[:, 2]
-    flex_wrap = jnp.full(2, params.wrap_flex)
-
-    def goals_for(s, stage):
-      x_o, y_o, r_o = s.obj[0], s.obj[1], s.obj[2]
-      open_y = y_o + side * (r_o + k.tip_radius + params.regrasp_release)
-      squeeze_y = y_o - side * params.overshoot
-      pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + params.pull_margin, 0.0,
-                      params.regrasp_pull)
-      x_pinch = jnp.where(s.plan == rx.REGRASP_PINCH_PULL, x_o - pull, x_o)
-      x_wrap = x_o + params.wrap_reach * r_o
-      cur = s.target
-      release = jnp.stack([cur[:, 0], open_y, flex0], -1)
-      # PINCH_PULL: squeeze and drag back, release, move to the new centre, squeeze
-      pp = [release.at[:, 1].set(cur[:, 1]),  # keep pinching while the pull starts
-            jnp.stack([cur[:, 0] - pull, squeeze_y, flex0], -1),
-            jnp.stack([jnp.full(2, x_pinch), open_y, flex0], -1),
-            jnp.stack([jnp.full(2, x_pinch), squeeze_y, flex0], -1)]
-      # PINCH_BACK: release, move back to the centre, squeeze
-      pb = [release, jnp.stack([jnp.full(2, x_o), open_y, flex0], -1),
-            jnp.stack([jnp.full(2, x_o), open_y, flex0], -1),
-            jnp.stack([jnp.full(2, x_o), squeeze_y, flex0], -1)]
-      # POWER_WRAP: release, reach beyond the centre and curl, squeeze
-      pw = [release, jnp.stack([jnp.full(2, x_wrap), open_y, flex_wrap], -1),
-            jnp.stack([jnp.full(2, x_wrap), open_y, flex_wrap], -1),
-            jnp.stack([jnp.full(2, x_wrap), squeeze_y, flex_wrap], -1)]
-      table = jnp.stack([jnp.stack(pp), jnp.stack(pb), jnp.stack(pw)])  # (3, 4, 2, 3)
-      return table[s.plan, stage]
-
-    stage_done = elapsed > stage_time[jnp.clip(s.stage, 0, 3)]
-    regrasp_over = stage_done & (s.stage >= 3)
-
-    # --- phase transitions
+    f = fingers_of(st.k, obs)
+    trigger = grasp_trigger(st, params.reflex, obs, f, reflexive)
+    ev = evaluate(st, params, s, obs, f)
+    tr = next_phase(st, params, s, obs, trigger, ev, reflexive, regrasping)
+    # a new re-grasp plans from this tick's estimate
+    s_plan = s._replace(obj=jnp.where(tr.start_regrasp, ev.est, s.obj),
+                        plan=jnp.where(tr.start_regrasp, ev.plan, s.plan))
+    goal = finger_goal(st, params, s_plan, tr, open_pose)
+    target = finger_target(st, params, s, tr, goal, open_pose, reflexive, obs.sensors.contact)
+    joint_close = (~reflexive & (params.baseline_close == "joint") & (tr.phase != APPROACH))
+    q_des = joint_targets(st, params, target, joint_close)
+    tau_ff = fingertip_torques(params, s, tr, obs, f, reflexive, joint_close)
+    t_phase = jnp.where((tr.phase != s.phase) | (tr.stage != s.stage), obs.t, s.t_phase)
+    wrist_des, wrist_vel_des, anchor = wrist_command(st, s, obs, tr, t_phase)
     ph = s.phase
-    new_phase = ph
-    new_phase = jnp.where((ph == APPROACH) & trigger, GRASP, new_phase)
-    new_phase = jnp.where((ph == GRASP) & (elapsed > params.close_time), EVALUATE, new_phase)
-    eval_ok = jnp.where(reflexive, success, elapsed > params.settle_time)
-    in_eval = ph == EVALUATE
-    new_phase = jnp.where(in_eval & eval_ok, LIFT, new_phase)
-    start_regrasp = in_eval & ~eval_ok & regrasping & (elapsed > window) & ~timed_out
-    new_phase = jnp.where(start_regrasp, REGRASP, new_phase)
-    new_phase = jnp.where((ph == REGRASP) & regrasp_over, EVALUATE, new_phase)
-    fail = reflexive & ((ph == EVALUATE) | (ph == REGRASP) | (ph == GRASP)) & timed_out & ~(
-        in_eval & eval_ok)
-    new_phase = jnp.where(fail, FAILED, new_phase)
-    new_phase = jnp.where((ph == LIFT) & (elapsed > task.lift_time), TRANSPORT, new_phase)
-    new_phase = jnp.where((ph == TRANSPORT) & (elapsed > task.transport_time), DONE, new_phase)
-    changed = new_phase != ph
-
-    # --- finger goals: set on entering a phase or a re-grasp stage, from the targets of that moment
-    # squeeze past the midline: the tips stop on the object, or on each other (they collide), and
-    # a tip that closes on nothing keeps pushing the object toward the other one
-    closed_y = -side * params.overshoot
-    grasp_goal = jnp.stack([s.target[:, 0], closed_y, jnp.full(2, params.close_flex)], -1)
-    new_stage = jnp.where(start_regrasp, 0, jnp.where(
-        (ph == REGRASP) & stage_done & ~regrasp_over, s.stage + 1, s.stage))
-    new_obj = jnp.where(start_regrasp, est, s.obj)
-    new_plan = jnp.where(start_regrasp, plan, s.plan)
-    s_for_goal = s._replace(obj=new_obj, plan=new_plan)
-    goal = jnp.select(
-        [new_phase == APPROACH, (new_phase == GRASP) & (ph == APPROACH),
-         (new_phase == REGRASP) & (start_regrasp | (new_stage != s.stage))],
-        [open_pose, grasp_goal, goals_for(s_for_goal, jnp.clip(new_stage, 0, 3))],
-        s.goal)
-    goal = goal.at[:, 0].set(jnp.clip(goal[:, 0], params.x_min, params.x_max))
-
-    # rate-limited targets
-    step_xy = params.close_speed * dt
-    step_flex = params.flex_speed * dt
-    delta = goal - s.target
-    lim = jnp.array([step_xy, step_xy, step_flex])
-    target = s.target + jnp.clip(delta, -lim, lim)
-    # A reflex controller stops driving a fingertip that touches the object while it closes: the
-    # grip comes from the feed-forward force, and the joints do not wind up against the object
-    # (which would fold the finger's middle joints into it). The baseline closes blind.
-    closing = (new_phase == GRASP) | ((new_phase == REGRASP) & (new_stage >= 3))
-    freeze = reflexive & closing & reading.contact
-    target = jnp.where(freeze[:, None], s.target, target)
-    # during the approach the fingers go to their open pose at once
-    target = jnp.where(new_phase == APPROACH, open_pose, target)
-
-    q_des = jnp.zeros(8).at[jnp.array([1, 2, 3])].set(finger_ik(k, target[0], 0))
-    q_des = q_des.at[jnp.array([5, 6, 7])].set(finger_ik(k, target[1], 1))
-
-    # --- fingertip forces -> feed-forward torques
-    coef = rx.potential_field_force(
-        jnp.stack([d[rx.D_L_OUT], d[rx.D_R_OUT]]), jnp.stack([d[rx.D_L_FORWARD], d[rx.D_R_FORWARD]]),
-        jnp.stack([d[rx.D_L_IN], d[rx.D_R_IN]]), rp)  # (2, 3): out, forward, in
-    f_field = (coef[:, 0:1] * -inward + coef[:, 1:2] * fwd + coef[:, 2:3] * inward)
-    f_field = jnp.where(reflexive & (new_phase == APPROACH), f_field, 0.0)
-    squeezing = (new_phase == GRASP) | (new_phase == EVALUATE) | (new_phase == LIFT) | (
-        new_phase == TRANSPORT) | (new_phase == DONE) | ((new_phase == REGRASP) & (new_stage >= 3)) | (
-        (new_phase == REGRASP) & (s.plan == rx.REGRASP_PINCH_PULL) & (new_stage <= 1))
-    f_grip = jnp.where(squeezing, params.f_grip, 0.0) * inward
-    f_tip = f_field + f_grip
-    tau = jnp.einsum("ikj,ik->ij", jac, f_tip)  # J^T F per finger, (2, 3)
-    tau_ff = jnp.zeros(8).at[jnp.array([1, 2, 3])].set(tau[0]).at[jnp.array([5, 6, 7])].set(tau[1])
-
-    # --- wrist: an anchor is taken when the grasp starts (the wrist stops there) and when the lift
-    # starts; lift and transport are straight lines from it
-    t_phase = jnp.where(changed | (new_stage != s.stage), t, s.t_phase)
-    el = t - t_phase
-    anchor = jnp.where(changed & ((new_phase == GRASP) | (new_phase == LIFT)), obs.wrist,
-                       s.wrist_goal)
-    up = jnp.array([0.0, 0.0, task.lift_height])
-    # the place position is fixed in the world, wherever the grasp happened
-    place = jnp.array([task.place_offset[0], task.place_offset[1], task.lift_height])
-    wrist_des = jnp.select(
-        [new_phase == APPROACH, new_phase == LIFT, new_phase == TRANSPORT, new_phase == DONE],
-        [jnp.array([approach_x, 0.0, 0.0]),
-         anchor + jnp.clip(el / task.lift_time, 0.0, 1.0) * up,
-         anchor + up + jnp.clip(el / task.transport_time, 0.0, 1.0) * (place - anchor - up),
-         place],
-        anchor)
-    moving = (new_phase == APPROACH) & (approach_x < 0)
-    wrist_vel_des = jnp.where(moving, jnp.array([task.approach_speed, 0.0, 0.0]), jnp.zeros(3))
-
-    state = s._replace(
-        phase=new_phase.astype(jnp.int32),
+    state = s_plan._replace(
+        phase=tr.phase.astype(jnp.int32),
         t_phase=t_phase,
-        t_trigger=jnp.where((ph == APPROACH) & (new_phase == GRASP), t, s.t_trigger),
-        t_success=jnp.where(in_eval & (new_phase == LIFT), t, s.t_success),
-        target=target, goal=goal, wrist_goal=anchor,
-        plan=new_plan.astype(jnp.int32), stage=new_stage.astype(jnp.int32), obj=new_obj,
-        regrasps=s.regrasps + start_regrasp.astype(jnp.int32))
+        t_trigger=jnp.where((ph == APPROACH) & (tr.phase == GRASP), obs.t, s.t_trigger),
+        t_success=jnp.where((ph == EVALUATE) & (tr.phase == LIFT), obs.t, s.t_success),
+        target=target, goal=goal, wrist_goal=anchor, stage=tr.stage.astype(jnp.int32),
+        plan=s_plan.plan.astype(jnp.int32),
+        regrasps=s.regrasps + tr.start_regrasp.astype(jnp.int32))
     cmd = Command(q_des=q_des, qd_des=jnp.zeros(8), tau_ff=tau_ff, wrist_des=wrist_des,
                   wrist_vel_des=wrist_vel_des)
     return state, cmd

@@ -2,17 +2,18 @@
 
 The same MJCF scene is stepped by C MuJoCo's thread-pooled batch of simulations (float64, every
 host core), closed loop: once per control tick the whole batch's kinematics are read, the same
-jitted sensor, controller and bookkeeping functions as the MJX engine's (``rollout.begin``,
-``rollout.control``, ``rollout.track``) run on them, vmapped over the batch, and the
+jitted sensor, controller and bookkeeping functions as the MJX engine's (``episode.begin``,
+``episode.control``, ``episode.track``) run on them, vmapped over the batch, and the
 resulting ``ctrl`` is written back. The joint law stays inside the engine through the actuators.
 No controller, sensor or sweep code knows which engine runs it; the interface is
 ``MJXEngine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``.
 
 The order of operations matches ``MJXEngine._single`` exactly: kinematics -> sensors ->
-controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new kinematics.
-The one numerical setting that differs is the solver's iteration cap
-(``Timing.c_solver_iterations``): C MuJoCo's Newton solver needs more iterations than MJX's to
-converge on the pinch contacts with elliptic cones.
+controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new kinematics,
+and every ``episode.DECIDE_TICKS`` ticks the decided rollouts stop: C MuJoCo steps only the
+others (``Batch.step(ids=...)``) and their JAX state is kept as it was. The one numerical setting
+that differs is the solver's iteration cap (``Timing.c_solver_iterations``): C MuJoCo's Newton
+solver needs more iterations than MJX's to converge on the pinch contacts with elliptic cones.
 """
 
 from __future__ import annotations
@@ -27,9 +28,9 @@ import mujoco.batch
 import numpy as np
 
 from mjx_reflex import controllers as ctl
-from mjx_reflex import rollout as ro
+from mjx_reflex import episode as ep
 from mjx_reflex import sensors as sn
-from mjx_reflex.scene import Scene, initial_qpos
+from mjx_reflex.scene import Scene, initial_qpos, yaw_quat
 
 
 class CEngine:
@@ -37,7 +38,7 @@ class CEngine:
 
   Args:
     scene: the compiled scene.
-    log_every: if set, record a ``LogFrame`` every this many control ticks.
+    log_every: if set, record a ``LogFrame`` every this many control ticks (the whole horizon).
     nthread: C threads (0: every host core). Results do not depend on it.
     chunk: accepted for the engines' common interface; C MuJoCo's results do not depend on
       the batch shape, so batches run whole.
@@ -51,27 +52,31 @@ class CEngine:
     self.model = copy.deepcopy(scene.model)
     self.model.opt.iterations = scene.timing.c_solver_iterations
     self.model.opt.ls_iterations = scene.timing.c_solver_iterations
-    self.em = ro.EpisodeModel.from_scene(scene)
+    self.em = ep.EpisodeModel.from_scene(scene)
     self.log_every = log_every
     self.nthread = nthread
     self._init, self._step = ctl.make_program(scene)
     em = self.em
+    start = functools.partial(ep.begin, em, self._init)
+    keep = lambda active, new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
 
-    start = functools.partial(ro.begin, em, self._init)
-    control = functools.partial(ro.control, em, self._step)
+    def control(cparams, sparams, cs, ss, key, kin, active):
+      """One control tick; a stopped rollout (``active`` False) keeps its state."""
+      cs_new, ss_new, key_new, u = ep.control(em, self._step, cparams, sparams, cs, ss, key, kin)
+      return (*keep(active, (cs_new, ss_new, key_new), (cs, ss, key)), u)
 
-    def track(tr, kin, cs, ss):
-      return ro.track(em, tr, kin, cs, ss.held)
+    def track(tr, kin, cs, ss, active):
+      return keep(active, ep.track(em, tr, kin, cs, ss.held), tr)
 
     def frame(kin, cs, ss):
-      return ro.log_frame(em, kin, cs, ss.held)
+      return ep.log_frame(em, kin, cs, ss.held)
 
     batched = lambda f, axes: jax.jit(jax.vmap(f, in_axes=axes))
     self._start = batched(start, (None, None, 0, 0, 0))
-    self._control = batched(control, (None, None, 0, 0, 0, 0))
-    self._track = batched(track, (0, 0, 0, 0))
+    self._control = batched(control, (None, None, 0, 0, 0, 0, 0))
+    self._track = batched(track, (0, 0, 0, 0, 0))
     self._frame = batched(frame, (0, 0, 0))
-    self._finish = jax.jit(jax.vmap(ro.finish))
+    self._finish = jax.jit(jax.vmap(functools.partial(ep.finish, horizon=scene.timing.horizon)))
 
   def _kinematics(self, b) -> sn.Kinematics:
     g = self.scene.object_geom
@@ -82,30 +87,33 @@ class CEngine:
         obj_pos=f32(b.bind("geom_xpos")[:, g]), obj_mat=f32(b.bind("geom_xmat")[:, g]),
         sensordata=f32(b.bind("sensordata")))
 
-  def run(self, batch: ro.Batch, cparams: ctl.ControllerParams | None = None,
-          sparams: sn.SensorParams | None = None, ticks: int | None = None):
+  def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
+          sparams: sn.SensorParams | None = None, ticks: int | None = None, on_tick=None):
     """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None).
 
     ``ticks`` stops after that many control ticks (bench: compile the jitted steps for a batch
-    size without running a whole rollout).
+    size without running a whole rollout). ``on_tick(batch, active)``, if given, is called after
+    every tick's physics with the ``mujoco.batch.Batch`` and which rollouts were stepped: a
+    window for audits of the physics (``get_data`` gives a simulation's contacts).
     """
     # the controller runs on the host's CPU even where JAX also sees a GPU: the physics is on
     # the CPU, and a round trip to a GPU every tick would only add latency
     with jax.default_device(jax.local_devices(backend="cpu")[0]):
-      return self._run(batch, cparams, sparams, ticks)
+      return self._run(batch, cparams, sparams, ticks, on_tick)
 
-  def _run(self, batch, cparams, sparams, ticks):
+  def _run(self, batch, cparams, sparams, ticks, on_tick):
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
     scene = self.scene
     n = len(batch)
     b = mujoco.batch.Batch(self.model, n, nthread=self.nthread, persistent=True)
     b.reset()
-    q0 = initial_qpos(scene, 0.0, 0.0)
-    qpos = np.repeat(q0[None], n, 0)
+    qpos = np.repeat(initial_qpos(scene, 0.0, 0.0)[None], n, 0)
     oq = scene.object_qpos
-    # the same float32 displacement the MJX engine adds
+    # the same float32 displacement and turn the MJX engine applies
     qpos[:, oq:oq + 2] += np.stack([batch.dx, batch.dy], 1).astype(np.float32)
+    qpos[:, oq + 3:oq + 7] = np.stack([yaw_quat(float(a)) for a in
+                                       np.asarray(batch.yaw, np.float32)])
     b.bind("qpos")[:] = qpos
     b.forward()
     kin = self._kinematics(b)
@@ -120,13 +128,22 @@ class CEngine:
     if ticks is not None:
       n_ticks = min(n_ticks, ticks)
     frames = []
-    for tick in range(n_ticks):
-      cs, ss, key, u = self._control(cparams, sparams, cs, ss, key, kin)
+    active = np.ones(n, bool)
+    for k in range(n_ticks):
+      # the decided rollouts stop at the same ticks as on MJX (no early stop with a log)
+      if not every and k and k % ep.DECIDE_TICKS == 0:
+        active = ~np.asarray(ep.decided(tr))
+        if not active.any():
+          break
+      on = jnp.asarray(active)
+      cs, ss, key, u = self._control(cparams, sparams, cs, ss, key, kin, on)
       ctrl[:] = np.asarray(u, np.float64)
-      b.step(nstep=substeps)
+      b.step(nstep=substeps, ids=None if active.all() else np.flatnonzero(active))
+      if on_tick is not None:
+        on_tick(b, active)
       kin = self._kinematics(b)
-      tr = self._track(tr, kin, cs, ss)
-      if every and (tick + 1) % every == 0:
+      tr = self._track(tr, kin, cs, ss, on)
+      if every and (k + 1) % every == 0:
         frames.append(self._frame(kin, cs, ss))
     out = jax.tree.map(np.asarray, self._finish(tr, cs))
     if not every:

@@ -1,10 +1,13 @@
 """Graspable objects, declared as data.
 
 An object is a single rigid primitive standing upright on the table. Adding one is adding an entry
-to ``OBJECTS``: the scene builder, the proximity model and the contact sensors take everything they
-need from the entry, so no other code changes.
+to ``OBJECTS`` (or an ``[object]`` table to a sweep file): the scene builder, the proximity model
+and the contact sensors take everything they need from the entry, so no other code changes.
 
-Sizes are full dimensions in metres (a diameter, not a radius), masses in kilograms.
+Sizes are full dimensions in metres (a diameter, not a radius), masses in kilograms. The contact
+parameters are MuJoCo's (``solref`` = (time constant s, damping ratio), ``solimp`` = (d0, dwidth,
+width m, midpoint, power)); the object's own govern its contact with the table (its geom has the
+higher priority there), the hand's (``scene.HandParams``) govern its contacts with the gripper.
 """
 
 from __future__ import annotations
@@ -13,13 +16,38 @@ import dataclasses
 import math
 
 SHAPES = ("cylinder", "sphere", "box")
+_N_SIZE = {"cylinder": 2, "sphere": 1, "box": 3}
+_SIZE_NAMES = {"cylinder": "diameter, height", "sphere": "diameter",
+               "box": "length_x, width_y, height_z"}
 
 # Widest object the gripper can enclose: fingertip centres spread to about +-0.115 m at most
 # (finger bases at +-0.0565 m, 0.141 m of finger), less the tip radius on each side.
 MAX_WIDTH = 0.20
 MIN_SIZE = 0.01
-# the table geom's friction in assets/scene.xml: a pair takes the larger coefficient
-TABLE_FRICTION = 0.3
+MAX_FRICTION = 2.0
+# MuJoCo's defaults, which every contact of the scene used before they became parameters
+DEFAULT_SOLREF = (0.02, 1.0)
+DEFAULT_SOLIMP = (0.9, 0.95, 0.001, 0.5, 2.0)
+
+
+def check_solref(owner: str, solref) -> None:
+  """Raise ValueError unless ``solref`` is a positive (time constant s, damping ratio) pair."""
+  if (len(solref) != 2 or not all(math.isfinite(v) for v in solref)
+      or solref[0] <= 0 or solref[1] <= 0):
+    raise ValueError(f"{owner}: solref must be (time constant > 0 s, damping ratio > 0), "
+                     f"got {tuple(solref)}")
+
+
+def check_solimp(owner: str, solimp) -> None:
+  """Raise ValueError unless ``solimp`` is MuJoCo's 5-vector with 0 < d0 <= dwidth < 1."""
+  ok = len(solimp) == 5 and all(math.isfinite(v) for v in solimp)
+  if ok:
+    d0, dwidth, width, mid, power = solimp
+    ok = 0 < d0 <= dwidth < 1 and width > 0 and 0 < mid < 1 and power >= 1
+  if not ok:
+    raise ValueError(f"{owner}: solimp must be (d0, dwidth, width, midpoint, power) with "
+                     f"0 < d0 <= dwidth < 1, width > 0 m, 0 < midpoint < 1, power >= 1; "
+                     f"got {tuple(solimp)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -32,9 +60,13 @@ class ObjectSpec:
     size: full dimensions, m: cylinder ``(diameter, height)``, sphere ``(diameter,)``,
       box ``(length_x, width_y, height_z)``.
     mass: kg.
-    friction: sliding friction coefficient against the table. MuJoCo takes the larger of a
-      pair's two coefficients, so fingertip contacts use the fingertips' 1.0 (silicone) and the
-      table contact uses this value (the table's own is 0.3, the smallest allowed here).
+    friction: sliding friction coefficient against the table.
+    solref, solimp: MuJoCo contact softness of the object-table contact.
+    proxy: for a cylinder, let the gripper collide with a capsule of the same radius inside it
+      wherever the capsule's straight side covers every height a gripper geom can touch
+      (``scene.build_scene`` checks this for the task; the proximity model always sees the
+      cylinder). Sphere- and capsule-capsule contacts are closed-form in MJX and C MuJoCo,
+      where sphere- and capsule-cylinder contacts are iterative searches.
     note: where the numbers came from.
   """
 
@@ -43,37 +75,29 @@ class ObjectSpec:
   size: tuple[float, ...]
   mass: float
   friction: float
+  solref: tuple[float, ...] = DEFAULT_SOLREF
+  solimp: tuple[float, ...] = DEFAULT_SOLIMP
+  proxy: bool = False
   note: str = ""
 
   def __post_init__(self):
-    expected = {"cylinder": 2, "sphere": 1, "box": 3}
-    if self.shape not in expected:
-      raise ValueError(
-          f"object {self.name!r}: unknown shape {self.shape!r}; use one of {', '.join(SHAPES)}"
-      )
-    if len(self.size) != expected[self.shape]:
-      raise ValueError(
-          f"object {self.name!r}: a {self.shape} takes {expected[self.shape]} size value(s) "
-          f"({self._size_names()}), got {len(self.size)}"
-      )
+    who = f"object {self.name!r}"
+    if self.shape not in _N_SIZE:
+      raise ValueError(f"{who}: unknown shape {self.shape!r}; use one of {', '.join(SHAPES)}")
+    if len(self.size) != _N_SIZE[self.shape]:
+      raise ValueError(f"{who}: a {self.shape} takes {_N_SIZE[self.shape]} size value(s) "
+                       f"({_SIZE_NAMES[self.shape]}), got {len(self.size)}")
     if any(not math.isfinite(s) or s < MIN_SIZE for s in self.size):
-      raise ValueError(
-          f"object {self.name!r}: every size must be at least {MIN_SIZE} m, got {self.size}"
-      )
+      raise ValueError(f"{who}: every size must be at least {MIN_SIZE} m, got {self.size}")
     if self.width > MAX_WIDTH:
-      raise ValueError(
-          f"object {self.name!r}: {self.width:.3f} m wide, but the gripper encloses at most "
-          f"{MAX_WIDTH} m; use a smaller object"
-      )
+      raise ValueError(f"{who}: {self.width:.3f} m wide, but the gripper encloses at most "
+                       f"{MAX_WIDTH} m; use a smaller object")
     if not (math.isfinite(self.mass) and self.mass > 0):
-      raise ValueError(f"object {self.name!r}: mass must be positive, got {self.mass}")
-    if not (math.isfinite(self.friction) and TABLE_FRICTION <= self.friction <= 2.0):
-      raise ValueError(f"object {self.name!r}: friction must be in [{TABLE_FRICTION}, 2], "
-                       f"got {self.friction}")
-
-  def _size_names(self) -> str:
-    return {"cylinder": "diameter, height", "sphere": "diameter",
-            "box": "length_x, width_y, height_z"}[self.shape]
+      raise ValueError(f"{who}: mass must be positive, got {self.mass}")
+    if not (math.isfinite(self.friction) and 0 < self.friction <= MAX_FRICTION):
+      raise ValueError(f"{who}: friction must be in (0, {MAX_FRICTION}], got {self.friction}")
+    check_solref(who, self.solref)
+    check_solimp(who, self.solimp)
 
   @property
   def width(self) -> float:
@@ -102,6 +126,9 @@ class ObjectSpec:
     return (self.size[0] / 2, self.size[1] / 2, self.size[2] / 2)
 
 
+# Fields an [object] table of a sweep file may set (the name declares a new object).
+FIELDS = tuple(f.name for f in dataclasses.fields(ObjectSpec))
+
 OBJECTS: dict[str, ObjectSpec] = {
     # The paper's cup: "roughly 110 mm tall and 65 mm in diameter" (Sec. V.A). Mass and friction are
     # not given: a light plastic cup of 0.1 kg sliding on a table with a coefficient of 0.35.
@@ -124,3 +151,24 @@ def get_object(name: str) -> ObjectSpec:
     raise ValueError(
         f"unknown object {name!r}; known objects: {', '.join(sorted(OBJECTS))}"
     ) from None
+
+
+def object_from(name: str, overrides: dict | None = None) -> ObjectSpec:
+  """The object ``name`` with the fields of ``overrides`` changed, validated.
+
+  ``name`` may be a registered object, whose other fields are kept; or a new name, in which case
+  ``overrides`` must declare at least its shape, size, mass and friction.
+  """
+  overrides = dict(overrides or {})
+  unknown = set(overrides) - set(FIELDS)
+  if unknown:
+    raise ValueError(f"unknown object field(s) {sorted(unknown)}; known: {list(FIELDS)}")
+  overrides.pop("name", None)
+  if name in OBJECTS:
+    return dataclasses.replace(OBJECTS[name], **overrides)
+  needed = {"shape", "size", "mass", "friction"} - set(overrides)
+  if needed:
+    raise ValueError(
+        f"unknown object {name!r}: a new object must declare {sorted(needed)} as well "
+        f"(known objects: {', '.join(sorted(OBJECTS))})")
+  return ObjectSpec(name=name, **overrides)

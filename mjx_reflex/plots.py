@@ -1,10 +1,14 @@
-"""Figures of a sweep and of single rollouts (matplotlib, headless).
+"""Figures of a sweep, of a study and of single rollouts (matplotlib, headless).
 
 * ``success_grid_figure``: the success regions of the controllers over the grid of object
-  displacements, one panel per controller, in the style of the paper's Fig. 7.
-* ``area_bar_figure``: the success area of each controller beside the paper's.
+  displacements, one panel per controller, in the style of the paper's Fig. 7, each cell shaded
+  by the success fraction of its replicas.
+* ``area_bar_figure``: the success area of each controller, with its 95 % interval, beside the
+  paper's.
 * ``rollout_figure``: one rollout seen from above, with its forces and palm distance over time.
 * ``sweep_figures``: the first two for a finished sweep, written as PNG and PDF.
+* ``tornado_figure``, ``response_figure``, ``heatmap_figure``: a study's areas over its
+  parameters (``study.py``).
 
 Displacements are in the gripper frame, in mm, from the nominal grasp location (the object's
 nominal centre): ``dx`` forward (from the palm toward the fingertips), ``dy`` toward the left
@@ -24,6 +28,7 @@ import shutil
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.colors import to_rgb
 from matplotlib.collections import LineCollection, PatchCollection
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
@@ -31,8 +36,8 @@ from matplotlib.patches import Circle, Patch, Rectangle
 from matplotlib.ticker import FuncFormatter
 from matplotlib.transforms import blended_transform_factory
 
+from mjx_reflex import areas
 from mjx_reflex import controllers as ctl
-from mjx_reflex import sweep
 
 # Fill of the cells each controller adds beyond the earlier ones (the paper's Fig. 7 colours)
 TIER_COLORS = {"baseline": "#c9c9c9", "partial": "#a6cee3", "full": "#7fc97f"}
@@ -74,11 +79,20 @@ def _cell_patches(ys, xs, mask, pitch):
   return [Rectangle((ys[j] - pitch / 2, xs[i] - pitch / 2), pitch, pitch) for i, j in zip(ii, jj)]
 
 
-def _add_cells(ax, ys, xs, mask, pitch, face, edge="none", hatch=None, lw=0.0, z=1):
+def _shaded(face, p):
+  """``face`` lightened toward white for a success fraction p (full colour at p = 1)."""
+  rgb = np.asarray(to_rgb(face))
+  return tuple(1.0 - (1.0 - rgb) * (0.2 + 0.8 * float(p)))
+
+
+def _add_cells(ax, ys, xs, mask, pitch, face, edge="none", hatch=None, lw=0.0, z=1, shade=None,
+               ls="-"):
   patches = _cell_patches(ys, xs, mask, pitch)
   if not patches:
     return
-  kw = {}
+  if shade is not None:  # one colour per cell, by its success fraction
+    face = [_shaded(face, shade[i, j]) for i, j in zip(*np.nonzero(mask))]
+  kw = {"linestyle": ls}
   if hatch:
     kw["hatch"] = hatch
     try:  # matplotlib >= 3.10 colours hatches separately
@@ -93,29 +107,33 @@ def _add_cells(ax, ys, xs, mask, pitch, face, edge="none", hatch=None, lw=0.0, z
 # ----------------------------------------------------------------------------- success grid
 
 
-def success_grid_figure(cfg, cells: dict, summary: dict, finger_bases_mm=None) -> Figure:
+def success_grid_figure(cfg, counts: dict, summary: dict, finger_bases_mm=None) -> Figure:
   """The success regions, one panel per controller of ``cfg.controllers`` (the paper's Fig. 7).
 
   Args:
-    cfg: the ``sweep.SweepConfig``.
-    cells: per controller a bool array (len(cfg.xs_mm), len(cfg.ys_mm)); [i, j] is the cell at
-      dx = xs_mm[i], dy = ys_mm[j] (``sweep.success_cells``).
-    summary: ``sweep.summarize``'s dict (areas and cell counts for the titles).
+    cfg: the ``config.SweepConfig``.
+    counts: per controller (successes k, tries n), each (len(cfg.xs_mm), len(cfg.ys_mm)); [i, j]
+      is the cell at dx = xs_mm[i], dy = ys_mm[j] (``areas.counts``).
+    summary: ``summary.summarize``'s dict (areas, intervals and cell counts for the titles).
     finger_bases_mm: optional (2, 2) (dx, dy) of the left and right finger bases, mm from the
       nominal object centre; drawn as red dots when inside or near the grid.
 
   Each panel shows in grey the cells the baseline grasps (on every panel, for reference) and
   colours the cells this controller grasps beyond the controllers it builds on (registry order:
-  baseline, partial, full) by the controller that first grasps them. Cells an earlier controller
-  grasps but this one does not are hatched red.
+  baseline, partial, full) by the controller that first grasps them. A cell counts when at
+  least half of its replicas succeed; its shade is this controller's success fraction, and
+  cells where some but fewer than half succeed are drawn faintly with a dotted edge. Cells an
+  earlier controller grasps but this one does not are hatched red.
   """
   xs, ys = np.asarray(cfg.xs_mm, float), np.asarray(cfg.ys_mm, float)
   pitch = float(cfg.pitch_mm)
   names = list(cfg.controllers)
   order = _tier_order(names)
   shape = (len(xs), len(ys))
+  empty = (np.zeros(shape, int), np.zeros(shape, int))
+  sets = {n: areas.success_cells(*counts.get(n, empty)) for n in names}
+  rate = {n: areas.rates(*counts.get(n, empty)) for n in names}
   empty = np.zeros(shape, bool)
-  sets = {n: np.asarray(cells.get(n, empty), bool).reshape(shape) for n in names}
   ctrl_summary = summary.get("controllers", {})
 
   # extent of the grid, widened to hold the finger bases when they are near it
@@ -152,15 +170,19 @@ def success_grid_figure(cfg, cells: dict, summary: dict, finger_bases_mm=None) -
     # reference: the baseline's set on every panel
     if base_name:
       keep = base_set & own
-      _add_cells(ax, ys, xs, keep, pitch, _tier_color(base_name, order))
+      _add_cells(ax, ys, xs, keep, pitch, _tier_color(base_name, order), shade=rate[name])
     # this controller's cells, coloured by the first controller (up to this one) that grasps them
     claimed = base_set.copy()
     for m in [m for m in earlier if m != base_name] + [name]:
       if m == base_name:
         continue
       add = own & sets[m] & ~claimed
-      _add_cells(ax, ys, xs, add, pitch, _tier_color(m, order))
+      _add_cells(ax, ys, xs, add, pitch, _tier_color(m, order), shade=rate[name])
       claimed |= sets[m]
+    # cells where some replicas succeed, fewer than half
+    some = (rate[name] > 0) & ~own
+    _add_cells(ax, ys, xs, some, pitch, _tier_color(name, order), edge="#777777", lw=0.6,
+               shade=rate[name], ls=":", z=2)
     # losses: grasped by an earlier controller (or the baseline), not by this one
     claimed = np.zeros(shape, bool)
     for m in ([base_name] if base_name else []) + [m for m in earlier if m != base_name]:
@@ -191,13 +213,15 @@ def success_grid_figure(cfg, cells: dict, summary: dict, finger_bases_mm=None) -
     c = ctrl_summary.get(name, {})
     area = float(c.get("area_mm2", own.sum() * pitch**2))
     ncell = int(c.get("cells", own.sum()))
-    lines = [f"{name}: {_fmt_area(area)} mm² ({ncell} cells)"]
+    ci = c.get("area_ci_mm2")
+    ci = f" [{_fmt_area(ci[0])}, {_fmt_area(ci[1])}]" if ci and ci[0] != ci[1] else ""
+    lines = [f"{name}: {_fmt_area(area)}{ci} mm² ({ncell} cells)"]
     extra = []
     base_area = ctrl_summary.get(base_name, {}).get("area_mm2") if base_name else None
     if base_area and name != base_name:
       extra.append(f"{100 * (area / base_area - 1):+.1f}% vs baseline")
-    if name in sweep.PAPER_AREAS:
-      extra.append(f"paper {_fmt_area(sweep.PAPER_AREAS[name])} mm²")
+    if name in areas.PAPER_AREAS:
+      extra.append(f"paper {_fmt_area(areas.PAPER_AREAS[name])} mm²")
     if extra:
       lines.append(", ".join(extra))
     if c.get("touches_border"):
@@ -220,6 +244,10 @@ def success_grid_figure(cfg, cells: dict, summary: dict, finger_bases_mm=None) -
       label = f"{m} adds beyond {' ∪ '.join(before)}" if before else f"{m} grasps"
     handles.append(Patch(facecolor=_tier_color(m, order), edgecolor="#999999", label=label))
   handles.append(Patch(facecolor="white", edgecolor="#999999", label="fails"))
+  reps = summary.get("replicas", len(summary.get("seeds", cfg.seeds)))
+  if reps > 1:
+    handles.append(Patch(facecolor=_shaded(TIER_COLORS["baseline"], 0.25), edgecolor="#777777",
+                         linestyle=":", label="some replicas succeed, fewer than half"))
   handles.append(Patch(facecolor="white", edgecolor=LOSS_COLOR, hatch=_LOSS_HATCH,
                        label="lost: an earlier controller grasps it"))
   handles.append(Line2D([], [], color=NOMINAL_COLOR, marker="+", markersize=7, mew=1.5, lw=0,
@@ -232,11 +260,10 @@ def success_grid_figure(cfg, cells: dict, summary: dict, finger_bases_mm=None) -
                           label=f"finger bases off the plot at (dx, dy) = {where} mm"))
   fig.legend(handles=handles, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8,
              frameon=False)
-  seeds = summary.get("seeds", list(cfg.seeds))
   fig.suptitle(
-      f"Grasp success over object displacement: {summary.get('object', cfg.object)}, "
-      f"{pitch:g} mm cells, {len(seeds)} seed(s) per cell (a cell succeeds when at least half "
-      f"do)", fontsize=11)
+      f"Grasp success over object displacement: {summary.get('object', cfg.object.name)}, "
+      f"{pitch:g} mm cells, {reps} replica(s) per cell (a cell counts when at least half "
+      f"succeed; shade: its success fraction; [95 % interval])", fontsize=11)
   return fig
 
 
@@ -244,25 +271,33 @@ def success_grid_figure(cfg, cells: dict, summary: dict, finger_bases_mm=None) -
 
 
 def area_bar_figure(summary: dict) -> Figure:
-  """Success area per controller, simulated beside the paper's (``sweep.PAPER_AREAS``)."""
+  """Success area per controller, simulated beside the paper's (``areas.PAPER_AREAS``)."""
   ctrl = summary.get("controllers", {})
   names = list(ctrl)
   order = _tier_order(names)
   base = ctrl.get("baseline", {}).get("area_mm2")
-  pbase = sweep.PAPER_AREAS["baseline"]
+  pbase = areas.PAPER_AREAS["baseline"]
   fig = _new_figure(figsize=(max(4.5, 1.9 * len(names) + 2.0), 4.6), layout="constrained")
   ax = fig.add_subplot()
   x = np.arange(len(names))
   w = 0.38
   top = 0.0
   for k, name in enumerate(names):
-    a = float(ctrl[name]["area_mm2"])
+    c = ctrl[name]
+    a = float(c["area_mm2"])
     gain = f"\n{100 * (a / base - 1):+.1f}%" if base and name != "baseline" else ""
+    lo, hi = c.get("area_ci_mm2", [a, a])
     ax.bar(x[k] - w / 2, a, w, color=_tier_color(name, order), edgecolor="#555555")
-    ax.annotate(f"{_fmt_area(a)}{gain}", (x[k] - w / 2, a), xytext=(0, 3),
+    ax.errorbar([x[k] - w / 2], [a], yerr=[[a - lo], [hi - a]], color="black", capsize=4, lw=1)
+    if "expected_area_mm2" in c:
+      e = c["expected_area_mm2"]
+      elo, ehi = c.get("expected_area_ci_mm2", [e, e])
+      ax.errorbar([x[k] - w / 2 + 0.09], [e], yerr=[[e - elo], [ehi - e]], fmt="D", ms=4,
+                  color="#333333", mfc="white", capsize=2, lw=0.8)
+    ax.annotate(f"{_fmt_area(a)}{gain}", (x[k] - w / 2, max(a, hi)), xytext=(0, 3),
                 textcoords="offset points", ha="center", va="bottom", fontsize=8)
-    top = max(top, a)
-    p = sweep.PAPER_AREAS.get(name)
+    top = max(top, hi)
+    p = areas.PAPER_AREAS.get(name)
     if p is not None:
       pgain = f"\n{100 * (p / pbase - 1):+.1f}%" if name != "baseline" else ""
       ax.bar(x[k] + w / 2, p, w, color="white", edgecolor=PAPER_COLOR, hatch="...")
@@ -283,7 +318,10 @@ def area_bar_figure(summary: dict) -> Figure:
   ax.set_ylim(0, 1.25 * top if top > 0 else 1.0)
   ax.set_xlim(-0.7, len(names) - 0.3)
   ax.legend(handles=[
-      Patch(facecolor="#dddddd", edgecolor="#555555", label="simulated (solid)"),
+      Patch(facecolor="#dddddd", edgecolor="#555555",
+            label="simulated: counted area (solid), 95 % interval"),
+      Line2D([], [], marker="D", ms=4, color="#333333", mfc="white", lw=0,
+             label="simulated: expected area, 95 % interval"),
       Patch(facecolor="white", edgecolor=PAPER_COLOR, hatch="...",
             label="paper, SaLoutos et al. 2023 (dotted)")],
       loc="upper left", fontsize=8, frameon=False)
@@ -340,7 +378,7 @@ def rollout_figure(frames, scene, title: str = "") -> Figure:
   """One rollout from above (world x-y plane) and its tip forces and palm distance over time.
 
   Args:
-    frames: a ``rollout.LogFrame`` of ONE rollout, each field with a leading time axis.
+    frames: an ``episode.LogFrame`` of ONE rollout, each field with a leading time axis.
     scene: the ``Scene`` it ran in.
     title: the figure's title.
   """
@@ -460,7 +498,7 @@ def engine_diff_figure(cfg, cells_a: dict, cells_b: dict, label_a: str, label_b:
 
   Cells where both succeed are grey; cells only ``label_a`` or only ``label_b`` grasps are
   coloured, so that the disagreement of two engines (or devices) is visible at a glance.
-  ``cells_*[name]`` are the bool grids of ``sweep.success_cells``.
+  ``cells_*[name]`` are bool grids (``areas.success_cells``).
   """
   names = [n for n in cfg.controllers if n in cells_a and n in cells_b]
   xs, ys, pitch = np.asarray(cfg.xs_mm), np.asarray(cfg.ys_mm), cfg.pitch_mm
@@ -497,14 +535,13 @@ def sweep_figures(cfg, df, summary: dict, out_dir, copy_to=None, scene=None) -> 
 
   Returns the written paths (those in ``out_dir`` first).
   """
-  cells = sweep.success_cells(cfg, df)
+  counts = areas.counts(df, cfg.controllers, cfg.xs_mm, cfg.ys_mm)
   if scene is None:
-    from mjx_reflex.scene import build_scene
-    scene = build_scene(cfg.object, cfg.timing, cfg.task)
+    scene = cfg.scene()
   out_dir = pathlib.Path(out_dir)
   out_dir.mkdir(parents=True, exist_ok=True)
   written = []
-  figs = {"success_grid": success_grid_figure(cfg, cells, summary, finger_bases_mm(scene)),
+  figs = {"success_grid": success_grid_figure(cfg, counts, summary, finger_bases_mm(scene)),
           "area_bars": area_bar_figure(summary)}
   for stem, fig in figs.items():
     for ext in ("png", "pdf"):
@@ -521,3 +558,138 @@ def sweep_figures(cfg, df, summary: dict, out_dir, copy_to=None, scene=None) -> 
         shutil.copyfile(path, target)
         written.append(target)
   return written
+
+
+# ----------------------------------------------------------------------------- a study's figures
+
+
+def _ordered(values):
+  """Distinct values in a sortable order (numbers ascending; others as first seen)."""
+  seen = list(dict.fromkeys(values))
+  try:
+    return sorted(seen, key=float)
+  except (TypeError, ValueError):
+    return seen
+
+
+def tornado_figure(table, names, base: dict, title: str = "") -> Figure:
+  """One controller's area at the lowest and highest value of each parameter (the others at
+  the base), around the base area: a one-at-a-time study's sensitivity (a tornado chart).
+
+  Args:
+    table: the study table's rows of one controller (``study.rows_of``).
+    names: the varied parameters' dotted names.
+    base: each parameter's base value.
+  """
+  rows = table.set_index("variant")
+  base_row = rows.loc["base"]
+  a0 = float(base_row.area_mm2)
+  effects = []
+  for n in names:
+    sub = table[table[n].astype(str) != str(_cell_str(base[n]))]
+    sub = sub[[all(str(r[m]) == str(_cell_str(base[m])) for m in names if m != n)
+               for _, r in sub.iterrows()]]
+    if sub.empty:
+      continue
+    vals = _ordered(list(sub[n]))
+    lo = sub[sub[n].astype(str) == str(vals[0])].iloc[0]
+    hi = sub[sub[n].astype(str) == str(vals[-1])].iloc[0]
+    effects.append((n, lo, hi, max(abs(lo.area_mm2 - a0), abs(hi.area_mm2 - a0))))
+  effects.sort(key=lambda e: e[3])
+  fig = _new_figure(figsize=(8.0, 1.0 + 0.55 * max(len(effects), 1)), layout="constrained")
+  ax = fig.add_subplot()
+  for y, (n, lo, hi, _) in enumerate(effects):
+    for r, color, side in ((lo, "#4c72b0", "low"), (hi, "#dd8452", "high")):
+      a = float(r.area_mm2)
+      ax.barh(y + (-0.18 if side == "low" else 0.18), a - a0, left=a0, height=0.34, color=color,
+              edgecolor="#444444", lw=0.5)
+      ax.errorbar([a], [y + (-0.18 if side == "low" else 0.18)],
+                  xerr=[[a - r.area_lo_mm2], [r.area_hi_mm2 - a]], color="black", lw=0.8,
+                  capsize=2)
+      ax.annotate(f"{r[n]}", (a, y + (-0.18 if side == "low" else 0.18)),
+                  xytext=(4 if a >= a0 else -4, 0), textcoords="offset points", va="center",
+                  ha="left" if a >= a0 else "right", fontsize=7)
+  ax.axvline(a0, color="black", lw=1.0)
+  lo0, hi0 = base_row.area_lo_mm2, base_row.area_hi_mm2
+  ax.axvspan(lo0, hi0, color="#cccccc", alpha=0.5, lw=0)
+  ax.set_yticks(range(len(effects)), [f"{n}\n(base {_cell_str(base[n])})" for n, *_ in effects],
+                fontsize=8)
+  ax.set_xlabel("success area [mm²] (counted; whiskers: 95 % interval)")
+  ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
+  ax.legend(handles=[Patch(color="#4c72b0", label="lowest value"),
+                     Patch(color="#dd8452", label="highest value"),
+                     Patch(color="#cccccc", label="base area, 95 % interval")],
+            loc="lower right", fontsize=7, frameon=False)
+  ax.set_title(f"{title}: area at the lowest and highest value of each parameter "
+               f"(base {a0:,.0f} mm²)", fontsize=10)
+  return fig
+
+
+def _cell_str(v):
+  import json
+  return json.dumps(v) if isinstance(v, (list, tuple)) else v
+
+
+def response_figure(table, name: str, base=None, xlabel: str | None = None) -> Figure:
+  """Each controller's area (with its 95 % interval) against the one varied parameter; the
+  base (the paper's operating point) marked."""
+  order = _tier_order(list(dict.fromkeys(table.controller)))
+  vals = _ordered(list(table[name]))
+  numeric = all(isinstance(v, (int, float, np.integer, np.floating)) for v in vals)
+  fig = _new_figure(figsize=(7.0, 4.4), layout="constrained")
+  ax = fig.add_subplot()
+  for c in order:
+    sub = table[table.controller == c]
+    sub = sub.set_index(sub[name].astype(str)).loc[[str(v) for v in vals]]
+    x = np.asarray(vals, float) if numeric else np.arange(len(vals))
+    color = _tier_color(c, order) if c != "baseline" else "#777777"
+    ax.plot(x, sub.area_mm2, "o-", color=color, label=c, lw=1.5, mec="#333333", mew=0.5)
+    ax.fill_between(x, sub.area_lo_mm2, sub.area_hi_mm2, color=color, alpha=0.25, lw=0)
+  if base is not None:
+    bx = float(base) if numeric else vals.index(base) if base in vals else None
+    if bx is not None:
+      ax.axvline(bx, color="black", ls="--", lw=0.8, label=f"base ({base})")
+  if not numeric:
+    ax.set_xticks(range(len(vals)), [str(v) for v in vals])
+  ax.set_xlabel(xlabel or name)
+  ax.set_ylabel("success area [mm²]")
+  ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
+  ax.grid(color="#eeeeee")
+  ax.legend(fontsize=8, frameon=False)
+  ax.set_title(f"Success area against {name} (bands: 95 % intervals)", fontsize=10)
+  return fig
+
+
+def heatmap_figure(table, x_name: str, y_name: str, title: str = "", lines=None) -> Figure:
+  """One controller's area over a grid of two parameters, each cell annotated with its area.
+
+  ``lines``: optional [(label, xs, ys)] curves to draw over the map (in parameter units).
+  """
+  xv, yv = _ordered(list(table[x_name])), _ordered(list(table[y_name]))
+  grid = np.full((len(yv), len(xv)), np.nan)
+  for _, r in table.iterrows():
+    grid[yv.index(r[y_name]), xv.index(r[x_name])] = r.area_mm2
+  fig = _new_figure(figsize=(1.2 * len(xv) + 2.5, 0.8 * len(yv) + 1.8), layout="constrained")
+  ax = fig.add_subplot()
+  im = ax.imshow(grid, origin="lower", cmap="viridis", aspect="auto")
+  for i in range(len(yv)):
+    for j in range(len(xv)):
+      if np.isfinite(grid[i, j]):
+        ax.text(j, i, f"{grid[i, j]:,.0f}", ha="center", va="center", fontsize=7,
+                color="white" if grid[i, j] < np.nanmean(grid) else "black")
+  for label, lx, ly in (lines or []):
+    # parameter units to cell coordinates, by interpolation along each axis
+    cx = np.interp(lx, np.asarray(xv, float), np.arange(len(xv)), left=np.nan, right=np.nan)
+    cy = np.interp(ly, np.asarray(yv, float), np.arange(len(yv)), left=np.nan, right=np.nan)
+    ax.plot(cx, cy, color="white", lw=1.0, ls="--")
+    ok = np.flatnonzero(np.isfinite(cx) & np.isfinite(cy))
+    if ok.size:
+      ax.annotate(label, (cx[ok[-1]], cy[ok[-1]]), color="white", fontsize=7, ha="right",
+                  va="bottom")
+  ax.set_xticks(range(len(xv)), [str(v) for v in xv])
+  ax.set_yticks(range(len(yv)), [str(v) for v in yv])
+  ax.set_xlabel(x_name)
+  ax.set_ylabel(y_name)
+  fig.colorbar(im, ax=ax, label="success area [mm²]")
+  ax.set_title(f"{title}: success area over {x_name} and {y_name}", fontsize=10)
+  return fig

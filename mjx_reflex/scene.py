@@ -1,26 +1,31 @@
 """The simulated platform: the MJCF scene with its object, and the static facts read back from it.
 
 ``build_scene`` runs once on the host. It loads ``assets/scene.xml`` (which includes
-``assets/gripper.xml``), adds the object from its data entry, places the wrist, applies the timing,
-compiles with C MuJoCo and resolves every name the traced code needs into an index. What it returns
-(``Scene``) holds only static things; everything that changes during a rollout lives in the
-engines' state.
+``assets/gripper.xml``), adds the object from its data entry, writes the platform parameters
+(``HandParams``) and the timing into the model, places the wrist, compiles with C MuJoCo and
+resolves every name the traced code needs into an index. What it returns (``Scene``) holds only
+static things; everything that changes during a rollout lives in the engines' state.
 
 World layout: the table top is the plane z = 0. The object's nominal position is the world origin
 (on the table). The wrist's slide joints read zero when the palm is at the nominal grasp pose, with
 the nominal object centre at ``Task.x_grasp`` ahead of the palm, so the wrist target of the
 approach is simply 0.
+
+Contact parameters: every gripper geom has priority 2, the object 1 and the table 0, so that a
+contact takes the parameters of its higher-priority geom: the hand's for gripper-object contacts,
+the object's for object-table contacts.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import pathlib
 
 import mujoco
 import numpy as np
 
-from mjx_reflex.objects import ObjectSpec, get_object
+from mjx_reflex.objects import ObjectSpec, check_solimp, check_solref, get_object
 
 ASSETS = pathlib.Path(__file__).parent / "assets"
 
@@ -30,6 +35,24 @@ FINGER_JOINTS = ("l_tilt", "l_mcp", "l_pip", "l_dip", "r_tilt", "r_mcp", "r_pip"
 WRIST_JOINTS = ("wrist_x", "wrist_y", "wrist_z")
 ACTUATORS = WRIST_JOINTS + FINGER_JOINTS
 TIP_SITES = ("l_tip", "r_tip")
+TIP_GEOMS = ("l_tip", "r_tip")
+LINK_GEOMS = ("palm_front", "l_prox", "l_mid", "l_dist", "r_prox", "r_mid", "r_dist")
+# Half-height of the band around the fingertips' height in which gripper geoms touch an upright
+# object (the largest gripper geom radius, the palm's 12 mm, plus 3 mm for tilt): the collision
+# proxy's straight side must cover it.
+PROXY_BAND = 0.015
+# A horizon long enough for the slowest rollout, beyond approach, t_fail, lift, transport, hold
+HORIZON_MARGIN = 0.3
+
+
+def _finite(owner: str, obj) -> None:
+  """Refuse NaN and infinity in every numeric field of a parameter dataclass, by name."""
+  for f in dataclasses.fields(obj):
+    value = getattr(obj, f.name)
+    values = value if isinstance(value, tuple) else (value,)
+    for v in values:
+      if isinstance(v, (int, float)) and not isinstance(v, bool) and not math.isfinite(v):
+        raise ValueError(f"{owner}.{f.name} must be a finite number, got {value!r}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -39,10 +62,15 @@ class Timing:
   Attributes:
     dt: physics timestep (1 kHz: the arm's joint loops on the real robot run at 1 kHz).
     control_substeps: physics steps per control tick; 3 gives 333 Hz, the paper's "roughly 300 Hz"
-      command rate. Commands are held between ticks and the joint law runs every physics step.
-    sensor_period: proximity and contact sampling period (200 Hz on the real sensors).
-    horizon: rollout length; long enough for the approach, t_fail of grasping, lift, transport
-      and the hold at the place position.
+      command rate. Commands are held between ticks (zero-order hold) and the joint law runs
+      every physics step.
+    sensor_period: proximity and contact sampling period (200 Hz on the real sensors). Samples
+      are taken at the first control tick at or after each sample instant; a period shorter
+      than a control tick gives a fresh sample at every tick.
+    max_latency: the largest sensor latency (``SensorParams.latency``) a rollout can hold, s:
+      it sizes the sensors' delay buffer.
+    horizon: rollout length, s; None: long enough for the task (approach, ``t_fail`` of
+      grasping, lift, transport and the hold at the place position, plus ``HORIZON_MARGIN``).
     solver_iterations, ls_iterations: Newton solver and line-search iteration caps (MJX).
     c_solver_iterations: the same caps for the C MuJoCo engine. With elliptic cones and 8
       iterations C MuJoCo's solver stops short on the pinch contacts (a fingertip sinks 8 mm into
@@ -54,22 +82,23 @@ class Timing:
   dt: float = 0.001
   control_substeps: int = 3
   sensor_period: float = 0.005
-  horizon: float = 5.0
+  max_latency: float = 0.1
+  horizon: float | None = None
   solver_iterations: int = 8
   ls_iterations: int = 8
   c_solver_iterations: int = 50
 
   def __post_init__(self):
+    _finite("timing", self)
     if not (0 < self.dt <= 0.002):
       raise ValueError(f"timing.dt must be in (0, 0.002] s (physics at 500 Hz or faster), got {self.dt}")
     if self.control_substeps < 1:
       raise ValueError(f"timing.control_substeps must be >= 1, got {self.control_substeps}")
-    if self.sensor_period < self.control_dt - 1e-12:
-      raise ValueError(
-          f"timing.sensor_period ({self.sensor_period} s) is shorter than a control tick "
-          f"({self.control_dt} s); sensors are sampled at control ticks"
-      )
-    if self.horizon <= 0:
+    if self.sensor_period <= 0:
+      raise ValueError(f"timing.sensor_period must be positive, got {self.sensor_period}")
+    if not 0 <= self.max_latency <= 1.0:
+      raise ValueError(f"timing.max_latency must be in [0, 1] s, got {self.max_latency}")
+    if self.horizon is not None and self.horizon <= 0:
       raise ValueError(f"timing.horizon must be positive, got {self.horizon}")
     if min(self.solver_iterations, self.ls_iterations, self.c_solver_iterations) < 1:
       raise ValueError("timing.solver_iterations, ls_iterations and c_solver_iterations must be >= 1")
@@ -82,7 +111,14 @@ class Timing:
   @property
   def n_ticks(self) -> int:
     """Control ticks in one rollout."""
+    if self.horizon is None:
+      raise ValueError("timing.horizon is not resolved yet: build the scene first")
     return int(round(self.horizon / self.control_dt))
+
+  @property
+  def sensor_buffer(self) -> int:
+    """Samples the sensors' delay buffer holds: enough for ``max_latency`` and one more."""
+    return int(math.ceil(self.max_latency / max(self.sensor_period, self.control_dt) - 1e-9)) + 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -116,9 +152,77 @@ class Task:
   place_tolerance: float = 0.05
   max_tilt: float = 0.5236  # 30 deg
 
+  def __post_init__(self):
+    _finite("task", self)
+    positive = ("x_grasp", "approach_distance", "approach_speed", "lift_height", "lift_time",
+                "transport_time", "hold_time", "place_tolerance")
+    for name in positive:
+      if not getattr(self, name) > 0:
+        raise ValueError(f"task.{name} must be positive, got {getattr(self, name)}")
+    if not 0 < self.grasp_height < 1:
+      raise ValueError(f"task.grasp_height is a fraction of the object's height, in (0, 1); "
+                       f"got {self.grasp_height}")
+    if len(self.place_offset) != 2:
+      raise ValueError(f"task.place_offset must be (x, y) in m, got {self.place_offset}")
+    if not 0 < self.max_tilt < math.pi / 2:
+      raise ValueError(f"task.max_tilt must be in (0, pi/2) rad, got {self.max_tilt}")
+
   @property
   def approach_time(self) -> float:
     return self.approach_distance / self.approach_speed
+
+  def horizon(self, t_fail: float) -> float:
+    """The shortest horizon in which the slowest rollout can finish, s."""
+    return (self.approach_time + t_fail + self.lift_time + self.transport_time + self.hold_time
+            + HORIZON_MARGIN)
+
+
+@dataclasses.dataclass(frozen=True)
+class HandParams:
+  """The platform's numbers that the paper does not publish (SI units).
+
+  The defaults are the values of ``assets/gripper.xml`` (a test keeps the two equal), which
+  ``build_scene`` overwrites with these. Sources are in the README ("Where the numbers come
+  from"); the fidelity study varies them.
+
+  Attributes:
+    finger_kp, finger_kd: joint-law gains of the MCP, PIP and DIP joints, N m/rad, N m s/rad.
+    tilt_kp, tilt_kd: the same for the fingers' base tilt joints.
+    finger_torque: torque limit of every finger joint, N m.
+    wrist_kp, wrist_kd: the Cartesian wrist's stiffness and damping per axis, N/m, N s/m.
+    tip_friction, tip_torsional: fingertip sliding and torsional friction against the object
+      (the torsional coefficient is a length, m).
+    tip_condim: fingertip contact dimensionality (3 sliding, 4 with torsion, 6 with rolling).
+    tip_solref, tip_solimp: fingertip contact softness (MuJoCo's solref and solimp).
+    link_friction: sliding friction of the finger links and the palm against the object.
+  """
+
+  finger_kp: float = 1.5
+  finger_kd: float = 0.01
+  tilt_kp: float = 4.0
+  tilt_kd: float = 0.02
+  finger_torque: float = 1.5
+  wrist_kp: float = 3000.0
+  wrist_kd: float = 150.0
+  tip_friction: float = 1.0
+  tip_torsional: float = 0.02
+  tip_condim: int = 4
+  tip_solref: tuple[float, ...] = (0.02, 1.0)
+  tip_solimp: tuple[float, ...] = (0.9, 0.95, 0.001, 0.5, 2.0)
+  link_friction: float = 1.0
+
+  def __post_init__(self):
+    _finite("hand", self)
+    for name in ("finger_kp", "finger_kd", "tilt_kp", "tilt_kd", "finger_torque", "wrist_kp",
+                 "wrist_kd", "tip_friction", "link_friction"):
+      if not getattr(self, name) > 0:
+        raise ValueError(f"hand.{name} must be positive, got {getattr(self, name)}")
+    if not 0 <= self.tip_torsional < 1:
+      raise ValueError(f"hand.tip_torsional must be in [0, 1) m, got {self.tip_torsional}")
+    if self.tip_condim not in (3, 4, 6):
+      raise ValueError(f"hand.tip_condim must be 3, 4 or 6, got {self.tip_condim}")
+    check_solref("hand.tip_solref", self.tip_solref)
+    check_solimp("hand.tip_solimp", self.tip_solimp)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -146,8 +250,9 @@ class Scene:
 
   model: mujoco.MjModel
   obj: ObjectSpec
-  timing: Timing
+  timing: Timing  # horizon resolved
   task: Task
+  hand: HandParams
   fingers: FingerGeometry
   # indices into qpos / qvel
   wrist_qpos: np.ndarray
@@ -162,39 +267,89 @@ class Scene:
   # sites and geoms
   tip_sites: np.ndarray
   palm_site: int
-  object_geom: int
+  object_geom: int  # the object's true shape: its pose is the object's pose
+  contact_geom: int  # the geom the gripper collides with: object_geom, or its proxy
   object_body: int
   tip_geoms: np.ndarray
   contact_adr: np.ndarray  # sensordata address of each tip's contact sensor
   palm_origin: np.ndarray  # world position of the palm when the wrist slides read zero
   object_home: np.ndarray  # world position of the object's centre at zero displacement
+  proxy: str  # "capsule" or "none": what the gripper collides with (see ObjectSpec.proxy)
 
   @property
   def n_ticks(self) -> int:
     return self.timing.n_ticks
 
 
-def _object_body(spec: mujoco.MjSpec, obj: ObjectSpec, home: np.ndarray) -> None:
+def proxy_half_length(obj: ObjectSpec, task: Task) -> float | None:
+  """Half-length of the straight side of the object's capsule proxy, m, or None where none fits.
+
+  The capsule has the cylinder's radius and lies inside it (its caps end at the cylinder's
+  caps). It stands in for the cylinder wherever its straight side covers the band of heights,
+  ``PROXY_BAND`` either side of the fingertips, in which gripper geoms touch the object.
+  """
+  if obj.shape != "cylinder" or not obj.proxy:
+    return None
+  radius, half_height = obj.size[0] / 2, obj.size[1] / 2
+  half = half_height - radius
+  tips = task.grasp_height * obj.size[1] - half_height  # fingertip height, object frame
+  return half if abs(tips) + PROXY_BAND <= half else None
+
+
+def _object_body(spec: mujoco.MjSpec, obj: ObjectSpec, task: Task, home: np.ndarray) -> str:
   shape = {"cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
            "box": mujoco.mjtGeom.mjGEOM_BOX}[obj.shape]
   body = spec.worldbody.add_body(name="object", pos=home.tolist())
   body.add_freejoint(name="object")
+  half = proxy_half_length(obj, task)
+  # contype 1 meets the table's conaffinity; conaffinity 1 the table's contype, 2 the gripper's
   body.add_geom(
       name="object", type=shape, size=list(obj.mujoco_size), mass=obj.mass,
-      friction=[obj.friction, 0.005, 0.0001], condim=3,
-      # conaffinity 3: the table (contype 1) and the gripper (contype 2) both touch it
-      contype=1, conaffinity=3, material="object",
-  )
+      friction=[obj.friction, 0.005, 0.0001], condim=3, solref=list(obj.solref),
+      solimp=list(obj.solimp), priority=1, contype=1, conaffinity=3 if half is None else 1,
+      material="object")
+  if half is None:
+    return "none"
+  body.add_geom(
+      name="object_proxy", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[obj.size[0] / 2, half, 0],
+      mass=0, friction=[obj.friction, 0.005, 0.0001], condim=3, solref=list(obj.solref),
+      solimp=list(obj.solimp), priority=1, contype=0, conaffinity=2, group=3)
+  return "capsule"
+
+
+def _apply_hand(spec: mujoco.MjSpec, hand: HandParams) -> None:
+  gains = {"wrist": (hand.wrist_kp, hand.wrist_kd, None), "tilt": (hand.tilt_kp, hand.tilt_kd,
+                                                                     hand.finger_torque)}
+  for act in spec.actuators:
+    kind = "wrist" if act.name.startswith("wrist") else "tilt" if act.name.endswith("tilt") else ""
+    kp, kd, limit = gains.get(kind, (hand.finger_kp, hand.finger_kd, hand.finger_torque))
+    act.biasprm[1], act.biasprm[2] = -kp, -kd
+    if limit is not None:
+      act.forcerange = [-limit, limit]
+  for name in TIP_GEOMS:
+    g = spec.geom(name)
+    g.friction = [hand.tip_friction, hand.tip_torsional, 0.0001]
+    g.condim = hand.tip_condim
+    g.solref = list(hand.tip_solref)
+    g.solimp = list(hand.tip_solimp)
+    g.priority = 2
+  for name in LINK_GEOMS:
+    g = spec.geom(name)
+    g.friction = [hand.link_friction, 0.02, 0.0001]
+    g.priority = 2
 
 
 def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
-                task: Task | None = None) -> Scene:
+                task: Task | None = None, hand: HandParams | None = None,
+                t_fail: float = 3.0) -> Scene:
   """Compile the scene for ``obj`` and resolve its static facts.
 
   Args:
     obj: an ``ObjectSpec`` or the name of a registered object.
     timing: physics and control rates (defaults: ``Timing()``).
     task: grasp and place layout (defaults: ``Task()``).
+    hand: the platform's parameters (defaults: ``HandParams()``).
+    t_fail: the controllers' grasp time limit, s, which a horizon of None makes room for.
 
   Returns:
     The ``Scene``.
@@ -203,11 +358,15 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
     obj = get_object(obj)
   timing = timing or Timing()
   task = task or Task()
+  hand = hand or HandParams()
+  if timing.horizon is None:
+    timing = dataclasses.replace(timing, horizon=round(task.horizon(t_fail), 6))
 
   spec = mujoco.MjSpec.from_file(str(ASSETS / "scene.xml"))
   spec.option.timestep = timing.dt
   spec.option.iterations = timing.solver_iterations
   spec.option.ls_iterations = timing.ls_iterations
+  _apply_hand(spec, hand)
 
   object_home = np.array([0.0, 0.0, obj.height / 2])
   grasp_z = task.grasp_height * obj.height
@@ -215,7 +374,10 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
   finger_z = float(spec.body("l_base").pos[2])
   palm_origin = np.array([-task.x_grasp, 0.0, grasp_z - finger_z])
   spec.body("wrist").pos = palm_origin.tolist()
-  _object_body(spec, obj, object_home)
+  proxy = _object_body(spec, obj, task, object_home)
+  contact_name = "object_proxy" if proxy == "capsule" else "object"
+  for sensor in spec.sensors:  # the fingertip contact sensors watch what the tips touch
+    sensor.refname = contact_name
   model = spec.compile()
 
   def jid(name):
@@ -257,7 +419,7 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
   kd = -model.actuator_biasprm[:, 2].copy()
 
   return Scene(
-      model=model, obj=obj, timing=timing, task=task, fingers=fingers,
+      model=model, obj=obj, timing=timing, task=task, hand=hand, fingers=fingers,
       wrist_qpos=np.array([model.jnt_qposadr[jid(n)] for n in WRIST_JOINTS]),
       finger_qpos=np.array([model.jnt_qposadr[jid(n)] for n in FINGER_JOINTS]),
       wrist_qvel=np.array([model.jnt_dofadr[jid(n)] for n in WRIST_JOINTS]),
@@ -268,16 +430,23 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
       tip_sites=np.array([sid(n) for n in TIP_SITES]),
       palm_site=sid("tof_palm"),
       object_geom=gid("object"),
+      contact_geom=gid(contact_name),
       object_body=bid("object"),
-      tip_geoms=np.array([gid("l_tip"), gid("r_tip")]),
+      tip_geoms=np.array([gid(n) for n in TIP_GEOMS]),
       contact_adr=contact_adr,
       palm_origin=palm_origin,
       object_home=object_home,
+      proxy=proxy,
   )
 
 
-def initial_qpos(scene: Scene, dx: float, dy: float) -> np.ndarray:
-  """qpos at the start of a rollout with the object displaced by (dx, dy) metres.
+def yaw_quat(yaw) -> np.ndarray:
+  """Unit quaternion (w, x, y, z) of a rotation by ``yaw`` rad about the world z axis."""
+  return np.array([math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)])
+
+
+def initial_qpos(scene: Scene, dx: float, dy: float, yaw: float = 0.0) -> np.ndarray:
+  """qpos at the start of a rollout with the object displaced by (dx, dy) m and turned by yaw rad.
 
   The wrist starts ``approach_distance`` behind the grasp pose; fingers start straight (the
   controllers' first command moves them to their open-hand pose during the approach).
@@ -285,27 +454,28 @@ def initial_qpos(scene: Scene, dx: float, dy: float) -> np.ndarray:
   q = scene.model.qpos0.copy()
   q[scene.wrist_qpos[0]] = -scene.task.approach_distance
   q[scene.object_qpos:scene.object_qpos + 3] = scene.object_home + np.array([dx, dy, 0.0])
-  q[scene.object_qpos + 3:scene.object_qpos + 7] = (1.0, 0.0, 0.0, 0.0)
+  q[scene.object_qpos + 3:scene.object_qpos + 7] = yaw_quat(yaw)
   return q
 
 
-def start_contacts(scene: Scene, dx, dy) -> np.ndarray:
-  """For each displacement (m, arrays of one shape), whether the start pose already has the
-  gripper touching the object (C MuJoCo collision on the host, one ``mj_forward`` per pair).
+def start_contacts(scene: Scene, dx, dy, yaw=None) -> np.ndarray:
+  """For each displacement (m) and yaw (rad), arrays of one shape, whether the start pose already
+  has the gripper touching the object (C MuJoCo collision on the host, one ``mj_forward`` each).
 
   A rollout whose object starts touching (or inside) the gripper is no grasp attempt: the
-  contact solver would shove it out at the first step. ``MJXEngine.run`` refuses such batches.
+  contact solver would shove it out at the first step. The engines refuse such batches.
   """
   m = scene.model
   data = mujoco.MjData(m)
-  gripper = set(range(m.ngeom)) - {scene.object_geom} - {
-      g for g in range(m.ngeom) if m.geom_bodyid[g] == 0}
+  objects = {scene.object_geom, scene.contact_geom}
+  gripper = {g for g in range(m.ngeom) if m.geom_bodyid[g] != 0} - objects
+  yaw = np.zeros(np.shape(dx)) if yaw is None else yaw
   hits = []
-  for x, y in zip(np.ravel(dx), np.ravel(dy)):
-    data.qpos[:] = initial_qpos(scene, float(x), float(y))
+  for x, y, a in zip(np.ravel(dx), np.ravel(dy), np.ravel(yaw)):
+    data.qpos[:] = initial_qpos(scene, float(x), float(y), float(a))
     mujoco.mj_forward(m, data)
     c = data.contact
     hits.append(any(
-        {int(a), int(b)} & gripper and scene.object_geom in (int(a), int(b))
+        {int(a), int(b)} & gripper and {int(a), int(b)} & objects
         for a, b in zip(c.geom1[:data.ncon], c.geom2[:data.ncon])))
   return np.array(hits, bool).reshape(np.shape(dx))

@@ -26,6 +26,7 @@ world frame translated to the palm.
 from __future__ import annotations
 
 import dataclasses
+import math
 from typing import NamedTuple
 
 import jax
@@ -44,19 +45,37 @@ class SensorParams:
 
   Attributes:
     range: proximity saturation distance, m.
+    resolution_d: proximity reading step, m (the real time-of-flight sensors report whole
+      millimetres); 0 reads exact distances.
     noise_d: standard deviation of Gaussian noise on each distance, m.
     noise_f: standard deviation of Gaussian noise on each force component, N.
-    latency: delay between a sample's measurement and its delivery, s (rounded down to whole
-      sensor periods; at most ``MAX_LATENCY_SAMPLES`` periods).
+    latency: delay between a sample's measurement and its delivery to the controller, s (at
+      most ``Timing.max_latency``).
   """
 
   range: float = TOF_RANGE
+  resolution_d: float = 0.0
   noise_d: float = 0.0
   noise_f: float = 0.0
   latency: float = 0.0
 
+  def check(self, max_latency: float) -> None:
+    """Raise ValueError for values no sensor can have (host-side, concrete values)."""
+    for f in dataclasses.fields(self):
+      v = getattr(self, f.name)
+      if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"sensors.{f.name} must be a finite number >= 0, got {v!r}")
+    if self.range < MIN_RANGE:
+      raise ValueError(f"sensors.range must be at least {MIN_RANGE} m (the reflexes' largest "
+                       f"threshold is 0.09 m), got {self.range}")
+    if self.resolution_d > 0.01:
+      raise ValueError(f"sensors.resolution_d must be at most 0.01 m, got {self.resolution_d}")
+    if self.latency > max_latency + 1e-9:
+      raise ValueError(f"sensors.latency {self.latency} s exceeds timing.max_latency "
+                       f"{max_latency} s; raise [timing] max_latency")
 
-MAX_LATENCY_SAMPLES = 8
+
+MIN_RANGE = 0.15
 
 
 class Kinematics(NamedTuple):
@@ -247,14 +266,14 @@ def proximity(sm: SensorModel, kin: Kinematics, range_: float | jax.Array = TOF_
   return jnp.minimum(t, range_)
 
 
-def contact(sm: SensorModel, kin: Kinematics):
-  """Fingertip contact readings from MuJoCo's contact sensors.
+def contact_world(sm: SensorModel, kin: Kinematics):
+  """Each fingertip's contact with the object in the world frame, from MuJoCo's contact sensors.
 
   Returns:
-    force (2, 3) [F_x, F_y, F_z] N in the tip's contact frame, theta (2,), phi (2,) rad,
-    touching (2,) bool.
+    pos (2, 3) contact points, m; force (2, 3) the force the tip applies to the object, N (zero
+    without contact); found (2,) bool.
   """
-  centre, e_fwd, e_in, up = tip_frames(sm, kin)
+  centre, e_fwd, _, _ = tip_frames(sm, kin)
   adr = jnp.array(sm.contact_adr)
   raw = jax.vmap(lambda a: jax.lax.dynamic_slice(kin.sensordata, (a,), (13,)))(adr)
   found = raw[:, 0] > 0
@@ -268,7 +287,21 @@ def contact(sm: SensorModel, kin: Kinematics):
   dist = jnp.linalg.norm(rel, axis=-1, keepdims=True)
   z_c = jnp.where(dist > 1e-9, rel / jnp.maximum(dist, 1e-9), e_fwd)
   sign = jnp.where(jnp.sum(f_world * z_c, -1, keepdims=True) < 0, -1.0, 1.0)
-  f_world = sign * f_world
+  return pos, jnp.where(found[:, None], sign * f_world, 0.0), found
+
+
+def contact(sm: SensorModel, kin: Kinematics):
+  """Fingertip contact readings from MuJoCo's contact sensors.
+
+  Returns:
+    force (2, 3) [F_x, F_y, F_z] N in the tip's contact frame, theta (2,), phi (2,) rad,
+    touching (2,) bool.
+  """
+  centre, e_fwd, e_in, up = tip_frames(sm, kin)
+  pos, f_world, found = contact_world(sm, kin)
+  rel = pos - centre
+  dist = jnp.linalg.norm(rel, axis=-1, keepdims=True)
+  z_c = jnp.where(dist > 1e-9, rel / jnp.maximum(dist, 1e-9), e_fwd)
   # contact frame: z the outward normal, x the horizontal tangent, y completing it
   x_c = jnp.cross(up, z_c)
   x_norm = jnp.linalg.norm(x_c, axis=-1, keepdims=True)
@@ -295,42 +328,61 @@ class SensorState(NamedTuple):
 
   Attributes:
     held: the reading the controller currently sees.
-    buffer: the last ``MAX_LATENCY_SAMPLES + 1`` measured samples, newest first.
+    buffer: a ring of the last measured samples (each field with a leading axis of
+      ``Timing.sensor_buffer``).
+    stamp: (buffer,) the time each buffered sample was measured, s (-inf: before the rollout).
+    slot: () int32 index of the newest sample in the ring.
     next_time: when the next sample is due, s.
   """
 
   held: Reading
   buffer: Reading
+  stamp: jax.Array
+  slot: jax.Array
   next_time: jax.Array
 
 
-def init_sensor_state(reading: Reading) -> SensorState:
-  buf = jax.tree.map(lambda x: jnp.repeat(x[None], MAX_LATENCY_SAMPLES + 1, axis=0), reading)
-  return SensorState(held=reading, buffer=buf, next_time=jnp.float32(0.0))
+def init_sensor_state(reading: Reading, size: int = 2) -> SensorState:
+  """Sensors whose every buffered sample is ``reading``, measured before the rollout began."""
+  buf = jax.tree.map(lambda x: jnp.repeat(x[None], size, axis=0), reading)
+  return SensorState(held=reading, buffer=buf, stamp=jnp.full(size, -jnp.inf, jnp.float32),
+                     slot=jnp.int32(0), next_time=jnp.float32(0.0))
+
+
+def measure(sm: SensorModel, kin: Kinematics, params: SensorParams, key: jax.Array) -> Reading:
+  """One sample as the sensors report it: noise added, distances in whole resolution steps."""
+  fresh = read(sm, kin, params)
+  kd, kf = jax.random.split(key)
+  d = fresh.d + params.noise_d * jax.random.normal(kd, fresh.d.shape)
+  step = jnp.where(params.resolution_d > 0, params.resolution_d, 1.0)
+  d = jnp.where(params.resolution_d > 0, jnp.round(d / step) * step, d)
+  force = fresh.force + params.noise_f * jax.random.normal(kf, fresh.force.shape) * (
+      fresh.contact[:, None])
+  return fresh._replace(d=jnp.clip(d, 0.0, params.range), force=force)
 
 
 def sample(state: SensorState, sm: SensorModel, kin: Kinematics, params: SensorParams,
            period: float, key: jax.Array) -> SensorState:
-  """Advance the sensors to time ``kin.time``: a new sample every ``period`` s, held between.
+  """Advance the sensors to time ``kin.time``.
 
-  Noise is added when a sample is taken; the delivered sample is the one measured
-  ``round(latency / period)`` samples earlier.
+  A sample is measured when one is due (every ``period`` s; the caller's ticks set when that
+  happens), and each sample reaches the controller ``params.latency`` s after it was measured:
+  the controller holds the newest sample measured at or before ``time - latency``, so a reading
+  changes only when a delayed sample arrives, and none is dropped while the ring holds
+  ``latency / period`` samples.
   """
-  due = kin.time >= state.next_time - 1e-6
-  fresh = read(sm, kin, params)
-  kd, kf = jax.random.split(key)
-  fresh = fresh._replace(
-      d=jnp.clip(fresh.d + params.noise_d * jax.random.normal(kd, fresh.d.shape), 0.0, params.range),
-      force=fresh.force + params.noise_f * jax.random.normal(kf, fresh.force.shape)
-      * fresh.contact[:, None],
-  )
-  pushed = jax.tree.map(lambda b, x: jnp.concatenate([x[None], b[:-1]], 0), state.buffer, fresh)
-  buffer = jax.tree.map(lambda new, old: jnp.where(due, new, old), pushed, state.buffer)
-  lag = jnp.clip(jnp.floor(params.latency / period + 1e-6), 0, MAX_LATENCY_SAMPLES).astype(jnp.int32)
-  delivered = jax.tree.map(lambda b: b[lag], buffer)
-  held = jax.tree.map(lambda new, old: jnp.where(due, new, old), delivered, state.held)
+  t = kin.time
+  due = t >= state.next_time - 1e-6
+  size = state.stamp.shape[0]
+  slot = jnp.where(due, (state.slot + 1) % size, state.slot)
+  fresh = measure(sm, kin, params, key)
+  buffer = jax.tree.map(lambda b, x: jnp.where(due, b.at[slot].set(x), b), state.buffer, fresh)
+  stamp = jnp.where(due, state.stamp.at[slot].set(t), state.stamp)
+  arrived = stamp <= t - params.latency + 1e-6
+  newest = jnp.argmax(jnp.where(arrived, stamp, -jnp.inf))
+  held = jax.tree.map(lambda b, h: jnp.where(jnp.any(arrived), b[newest], h), buffer, state.held)
   next_time = jnp.where(due, state.next_time + period, state.next_time)
-  return SensorState(held=held, buffer=buffer, next_time=next_time)
+  return SensorState(held=held, buffer=buffer, stamp=stamp, slot=slot, next_time=next_time)
 
 
 def palm_position(sm: SensorModel, qpos: jax.Array) -> jax.Array:

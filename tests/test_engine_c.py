@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from mjx_reflex import controllers as ctl
-from mjx_reflex import rollout as ro
+from mjx_reflex import episode as ep
 from mjx_reflex.engine_c import CEngine
 from mjx_reflex.scene import build_scene
 
@@ -15,7 +15,7 @@ CASES = [("baseline", 0.0, 0.0), ("partial", 0.0, 0.0), ("full", 0.0, 0.0),
 
 
 def _batch(cases):
-  return ro.make_batch([ctl.controller_index(c) for c, _, _ in cases],
+  return ep.make_batch([ctl.controller_index(c) for c, _, _ in cases],
                        [dx / 1000 for _, dx, _ in cases], [dy / 1000 for _, _, dy in cases],
                        [0] * len(cases))
 
@@ -32,7 +32,7 @@ def result(scene):
 
 def test_outcomes_match_the_physical_expectations(result):
   out, _ = result
-  assert out.success[:3].all(), [ro.REASONS[r] for r in out.reason]
+  assert out.success[:3].all(), [ep.REASONS[r] for r in out.reason]
   assert not out.success[3]
   assert out.success[4]
   assert not out.nan.any()
@@ -87,3 +87,73 @@ def test_show_refuses_unknown_controller_and_bad_cell(capsys):
   assert "known controllers: baseline, partial, full" in capsys.readouterr().err
   with pytest.raises(SystemExit, match="DX_MM,DY_MM"):
     cli.main(["show", cfg, "--controller", "full", "--cell", "zero"])
+
+
+def test_show_renders_a_video_on_a_cpu_only_machine(tmp_path):
+  """show --video writes a GIF with MuJoCo's renderer where an OpenGL back end exists and with
+  matplotlib where none does (forced here by asking for OSMesa, which the renderer's child
+  process may or may not find), plus a still frame."""
+  import json
+  import os
+  import pathlib
+  import subprocess
+  import sys
+  from PIL import Image
+  root = pathlib.Path(__file__).resolve().parents[1]
+  short = tmp_path / "short.toml"
+  short.write_text((root / "sweeps" / "paper_grid.toml").read_text() + "\n[timing]\nhorizon = 1.0\n")
+  for backend in ("osmesa", None):
+    env = dict(os.environ, PYTHONPATH=str(root))
+    env.pop("MUJOCO_GL", None)
+    if backend:
+      env["MUJOCO_GL"] = backend
+    out = tmp_path / f"v_{backend}.gif"
+    proc = subprocess.run([sys.executable, "-m", "mjx_reflex.cli", "show", str(short),
+                           "--controller", "full", "--cell", "0,-50", "--engine", "c",
+                           "--out", str(tmp_path / "f.png"), "--video", str(out),
+                           "--still", "0.6"], env=env, capture_output=True, text=True,
+                          timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    report = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert report["renderer"] in ("mujoco-egl", "mujoco-osmesa", "matplotlib")
+    gif = Image.open(out)
+    assert gif.n_frames >= 25  # 1 s at 30 frames a second
+    assert Image.open(out.with_suffix(".png")).size[0] > 300
+
+
+def test_show_refuses_a_video_format_it_cannot_write(tmp_path, capsys):
+  import pathlib
+  from mjx_reflex import cli
+  root = pathlib.Path(__file__).resolve().parents[1]
+  assert cli.main(["show", str(root / "sweeps" / "paper_grid.toml"), "--controller", "full",
+                   "--cell", "0,0", "--engine", "c", "--out", str(tmp_path / "f.png"),
+                   "--video", str(tmp_path / "v.avi")]) == 2
+  assert "write a .gif or an .mp4" in capsys.readouterr().err
+
+
+def test_the_cup_proxy_holds_every_gripper_contact_on_its_straight_side():
+  """Through approach, pushes, grasps, re-grasps, lift and place, every contact of a gripper geom
+  with the cup's capsule proxy lies on the capsule's straight side, where it is the cylinder:
+  the proxy changes nothing there."""
+  import dataclasses
+  import mujoco
+  from mjx_reflex.objects import OBJECTS
+  scene = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=True))
+  m = scene.model
+  half = m.geom_size[scene.contact_geom][1]
+  cases = [("baseline", 0.0, 0.0), ("full", 0.0, -50.0), ("full", -62.5, -62.5),
+           ("partial", 12.5, 37.5), ("baseline", -87.5, 0.0), ("full", 25.0, 12.5),
+           ("full", -25.0, 62.5), ("baseline", 0.0, 37.5)]
+  heights = []
+
+  def audit(b, active):
+    for i in np.flatnonzero(active):
+      d = b.get_data(int(i))
+      axis = d.geom_xmat[scene.object_geom].reshape(3, 3)[:, 2]
+      for c in d.contact[:d.ncon]:
+        if scene.contact_geom in (c.geom1, c.geom2):
+          heights.append(float((c.pos - d.geom_xpos[scene.object_geom]) @ axis))
+
+  out, _ = CEngine(scene).run(_batch(cases), on_tick=audit)
+  assert out.success.sum() >= 4 and len(heights) > 1000  # the cases really held the cup
+  assert max(abs(h) for h in heights) <= half, (max(heights), min(heights), half)

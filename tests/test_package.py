@@ -42,3 +42,48 @@ def test_gpu_deterministic_ops_reads_the_last_setting(monkeypatch):
                       (f"--xla_gpu_deterministic_ops=false {EIGEN} {DETERMINISTIC}", True)]:
     monkeypatch.setenv("XLA_FLAGS", flags)
     assert mjx_reflex.gpu_deterministic_ops() is want, flags
+
+
+def _package_imports() -> dict[str, set[str]]:
+  """Each module of mjx_reflex and the package modules it imports (anywhere in its file)."""
+  import ast
+  pkg = ROOT / "mjx_reflex"
+  names = {p.stem for p in pkg.glob("*.py")} - {"__init__"}
+  graph = {}
+  for name in names:
+    tree = ast.parse((pkg / f"{name}.py").read_text())
+    deps = set()
+    for node in ast.walk(tree):
+      if isinstance(node, ast.ImportFrom) and node.module:
+        if node.module == "mjx_reflex":
+          deps |= {a.name for a in node.names if a.name in names}
+        elif node.module.startswith("mjx_reflex."):
+          deps.add(node.module.split(".")[1])
+      elif isinstance(node, ast.Import):
+        deps |= {a.name.split(".")[1] for a in node.names
+                 if a.name.startswith("mjx_reflex.") and a.name.split(".")[1] in names}
+    graph[name] = deps - {name}
+  return graph
+
+
+def test_no_module_imports_one_that_imports_it_back():
+  """The package reads top-down: its import graph has no cycle, however long."""
+  graph = _package_imports()
+  assert {"config", "areas", "summary", "sweep", "study", "plots"} <= set(graph)
+  state = {}
+
+  def visit(node, path):
+    state[node] = "open"
+    for dep in sorted(graph[node]):
+      if state.get(dep) == "open":
+        raise AssertionError("import cycle: " + " -> ".join(path + [node, dep]))
+      if dep not in state:
+        visit(dep, path + [node])
+    state[node] = "done"
+
+  for node in sorted(graph):
+    if node not in state:
+      visit(node, [])
+  # the layers a newcomer reads upward: the physics and reflexes know nothing of sweeps or plots
+  for low in ("objects", "scene", "sensors", "reflexes", "controllers", "episode"):
+    assert not graph[low] & {"config", "sweep", "study", "summary", "plots", "cli", "bench"}, low

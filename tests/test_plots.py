@@ -4,7 +4,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import plots, rollout, sweep
+from mjx_reflex import areas, config, plots
+from mjx_reflex import episode as ep
+from mjx_reflex import summary as sm
 from mjx_reflex.scene import build_scene
 
 TOML_TEXT = """
@@ -26,7 +28,7 @@ def scene():
 
 @pytest.fixture(scope="module")
 def fake_sweep():
-    cfg = sweep.parse_config(TOML_TEXT)
+    cfg = config.parse_config(TOML_TEXT)
     rows = []
     for name in cfg.controllers:
         for dx in cfg.xs_mm:
@@ -41,12 +43,12 @@ def fake_sweep():
                                               "success": ok, "reason": "success" if ok else "missed",
                                               "regrasps": int(name == "full" and not ok)})
     df = pd.DataFrame(rows)
-    return cfg, df, sweep.summarize(cfg, df)
+    return cfg, df, sm.summarize(cfg, df)
 
 
 def test_fake_sweep_is_nested(fake_sweep):
     cfg, df, summary = fake_sweep
-    cells = sweep.success_cells(cfg, df)
+    cells = {n: areas.success_cells(*kn) for n, kn in areas.counts(df, cfg.controllers, cfg.xs_mm, cfg.ys_mm).items()}
     assert (cells["baseline"] <= cells["partial"]).all()
     assert (cells["partial"] <= cells["full"]).all()
     assert [summary["controllers"][n]["cells"] for n in cfg.controllers] == [5, 9, 12]
@@ -65,8 +67,8 @@ def test_sweep_figures_writes_files(fake_sweep, scene, tmp_path):
 
 def test_success_grid_panels_and_titles(fake_sweep, scene):
     cfg, df, summary = fake_sweep
-    cells = sweep.success_cells(cfg, df)
-    fig = plots.success_grid_figure(cfg, cells, summary, plots.finger_bases_mm(scene))
+    counts = areas.counts(df, cfg.controllers, cfg.xs_mm, cfg.ys_mm)
+    fig = plots.success_grid_figure(cfg, counts, summary, plots.finger_bases_mm(scene))
     axes = fig.get_axes()
     assert len(axes) == len(cfg.controllers)
     for ax, name in zip(axes, cfg.controllers):
@@ -79,14 +81,19 @@ def test_success_grid_panels_and_titles(fake_sweep, scene):
 
 
 def test_success_grid_one_controller_and_bases_in_view(scene):
-    cfg = sweep.parse_config(TOML_TEXT.replace('["baseline", "partial", "full"]', '["partial"]')
+    cfg = config.parse_config(TOML_TEXT.replace('["baseline", "partial", "full"]', '["partial"]')
                                                       .replace("[-25, 25]", "[-100, 100]"))
-    cells = {"partial": np.zeros((len(cfg.xs_mm), len(cfg.ys_mm)), bool)}
-    cells["partial"][8, 8] = True
-    summary = {"controllers": {"partial": {"cells": 1, "area_mm2": 156.25}}, "object": "cup"}
+    shape = (len(cfg.xs_mm), len(cfg.ys_mm))
+    k, n = np.zeros(shape, int), np.full(shape, 2)
+    k[8, 8] = 2
+    k[8, 9] = 1  # half of its replicas: it counts
+    k[8, 10] = 0
+    counts = {"partial": (k, n)}
+    summary = {"controllers": {"partial": {"cells": 2, "area_mm2": 312.5}}, "object": "cup",
+               "replicas": 2}
     bases = plots.finger_bases_mm(scene)
     assert bases[0, 1] > 0 > bases[1, 1] and (bases[:, 0] < 0).all()
-    fig = plots.success_grid_figure(cfg, cells, summary, bases)
+    fig = plots.success_grid_figure(cfg, counts, summary, bases)
     (ax,) = fig.get_axes()
     lo, hi = ax.get_ylim()
     assert lo < bases[:, 0].min()  # the axes were widened to hold the finger bases
@@ -98,7 +105,7 @@ def test_area_bar_figure(fake_sweep):
     fig = plots.area_bar_figure(summary)
     texts = [t.get_text() for t in fig.get_axes()[0].texts]
     assert any("+80.0%" in t for t in texts)  # partial: 9 cells over the baseline's 5
-    assert any(f"{sweep.PAPER_AREAS['full']:,.0f}" in t for t in texts)
+    assert any(f"{areas.PAPER_AREAS['full']:,.0f}" in t for t in texts)
     fig.canvas.draw()
 
 
@@ -121,9 +128,12 @@ def _synthetic_frames(T=120):
     force[:, :, 2] = np.where(contact, 1.5, 0.0)
     d = np.full((T, 7), 0.255)
     d[:, 3] = np.clip(0.0325 + 0.2 * (1 - s[:, 0]), 0, 0.255)
-    return rollout.LogFrame(t=t, phase=phase, tips=tips, obj=obj, tilt=np.zeros(T),
+    return ep.LogFrame(t=t, phase=phase, tips=tips, obj=obj, tilt=np.zeros(T),
                                                     wrist=tips.mean(axis=1) - [0.118, 0, 0], contact=contact, force=force,
-                                                    d=d, regrasps=np.zeros(T, np.int32))
+                                                    d=d, regrasps=np.zeros(T, np.int32),
+                                                    qpos=np.zeros((T, 18)),
+                                                    contact_pos=np.zeros((T, 2, 3)),
+                                                    contact_force=np.zeros((T, 2, 3)))
 
 
 def test_rollout_figure(scene, tmp_path):
@@ -140,6 +150,6 @@ def test_rollout_figure(scene, tmp_path):
 
 def test_rollout_figure_refuses_a_batch(scene):
     f = _synthetic_frames()
-    batch = rollout.LogFrame(*(np.stack([np.asarray(x)] * 2) for x in f))
+    batch = ep.LogFrame(*(np.stack([np.asarray(x)] * 2) for x in f))
     with pytest.raises(ValueError, match="one rollout"):
         plots.rollout_figure(batch, scene)

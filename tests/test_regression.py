@@ -14,7 +14,7 @@ import pathlib
 
 import pytest
 
-from mjx_reflex import sweep
+from mjx_reflex import config, sweep
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "sweeps" / "golden" / "ci_subgrid.json"
@@ -44,7 +44,7 @@ def test_golden_files_are_real_summary_blocks(path):
 
 def _check(golden_path, sweep_file, engine, tmp_path):
   golden = json.loads(golden_path.read_text())
-  cfg = sweep.load_config(ROOT / "sweeps" / sweep_file)
+  cfg = config.load_config(ROOT / "sweeps" / sweep_file)
   summary = sweep.run_sweep(cfg, tmp_path, engine=engine, quiet=True, figures=False)
   tol = golden["tolerance_cells"]
   got = summary["controllers"]
@@ -59,5 +59,7 @@ def test_paper_grid_on_c_engine_matches_golden(tmp_path):
   _check(GOLDEN_C, "paper_grid.toml", "c", tmp_path)
 
 
+@pytest.mark.slow  # MJX on 2 CPU cores: about 4 minutes; test_rollout.py's MJX-against-C cases
+# stand in for it in the default run
 def test_ci_subgrid_on_mjx_matches_golden(tmp_path):
   _check(GOLDEN, "ci_subgrid.toml", "mjx", tmp_path)

@@ -1,4 +1,4 @@
-"""scripts/scaling.py: the device-scaling run of issue 6, checked on forced host devices."""
+"""mjx-reflex scale: the device-scaling run, checked on forced host devices."""
 
 import json
 import pathlib
@@ -8,11 +8,9 @@ import tomllib
 
 import pytest
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT / "scripts"))
-import scaling  # noqa: E402
+from mjx_reflex import config, scaling
 
-from mjx_reflex import sweep  # noqa: E402
+ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
 def test_batch_size_is_set_in_the_sweep_table_only():
@@ -22,7 +20,7 @@ def test_batch_size_is_set_in_the_sweep_table_only():
   assert {k: v for k, v in raw.items() if k != "sweep"} == {
       k: v for k, v in tomllib.loads(text).items() if k != "sweep"}
   # the same sweep, so the same results: the digest leaves the batch size out
-  assert sweep.config_from_raw(raw).digest() == sweep.load_config(
+  assert config.config_from_raw(raw).digest() == config.load_config(
       ROOT / "sweeps" / "paper_grid.toml").digest()
   added = tomllib.loads(scaling.with_batch_size('[sweep]\nname = "x"\n[grid]\n', 8))
   assert added == {"sweep": {"batch_size": 8, "name": "x"}, "grid": {}}
@@ -48,7 +46,7 @@ def test_two_forced_devices_give_the_one_device_rollouts(tmp_path):
   cfg.write_text(TINY)
   # 25 rollouts in shares of 13: the one-device run pads its second batch, the two-device run
   # pads device 1's share; every rollout must still come out the same
-  proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "scaling.py"), str(cfg),
+  proc = subprocess.run([sys.executable, "-m", "mjx_reflex.cli", "scale", str(cfg),
                          "--out", str(tmp_path / "s"), "--share", "13", "--devices", "1,2",
                          "--cpu"], capture_output=True, text=True, timeout=1500)
   assert proc.returncode == 0, proc.stderr[-3000:]

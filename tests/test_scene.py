@@ -1,5 +1,6 @@
 """Tests for mjx_reflex.scene and mjx_reflex.objects: the compiled platform and its static facts."""
 
+import dataclasses
 import itertools
 import math
 
@@ -72,8 +73,11 @@ def test_unknown_object_lists_the_known_ones():
     (dict(mass=float("inf")), "mass"),
     (dict(friction=0.0), "friction"),
     (dict(friction=float("nan")), "friction"),
-    # below the table's own coefficient it could never take effect (a pair takes the larger)
-    (dict(friction=objects.TABLE_FRICTION / 2), "friction"),
+    (dict(friction=2.5), "friction"),
+    (dict(solref=(0.0, 1.0)), "solref"),
+    (dict(solref=(0.02,)), "solref"),
+    (dict(solimp=(0.95, 0.9, 0.001, 0.5, 2.0)), "solimp"),
+    (dict(solimp=(0.9, 0.95, 0.001, 0.5, float("inf"))), "solimp"),
 ])
 def test_impossible_objects_are_rejected(kwargs, match):
   args = dict(name="bad", shape="cylinder", size=(0.05, 0.1), mass=0.1, friction=0.5) | kwargs
@@ -91,10 +95,11 @@ def test_largest_enclosable_object_is_accepted():
     (dict(dt=0.003), "dt"),
     (dict(dt=0.0), "dt"),
     (dict(control_substeps=0), "control_substeps"),
-    # control tick 3 ms, sensor every 2 ms: faster than the controller can read it
-    (dict(sensor_period=0.002), "shorter than a control tick"),
-    (dict(dt=0.002, control_substeps=3, sensor_period=0.005), "shorter than a control tick"),
+    (dict(sensor_period=0.0), "sensor_period"),
+    (dict(sensor_period=float("nan")), "finite"),
+    (dict(max_latency=-0.01), "max_latency"),
     (dict(horizon=0.0), "horizon"),
+    (dict(horizon=float("inf")), "finite"),
     (dict(solver_iterations=0), "iterations"),
 ])
 def test_impossible_timing_is_rejected(kwargs, match):
@@ -115,9 +120,10 @@ def test_timing_edges_and_application():
 
 
 @pytest.mark.parametrize("name", ["cup", "apple"])
-def test_contact_friction_is_the_documented_pair(name):
+@pytest.mark.parametrize("proxy", [False, True])
+def test_contact_friction_is_the_documented_pair(name, proxy):
   """The object's coefficient governs its table contact; fingertip contacts take the tip's 1.0."""
-  sc = build_scene(name)
+  sc = build_scene(dataclasses.replace(OBJECTS[name], proxy=proxy))
   m = sc.model
   d = mujoco.MjData(m)
   mujoco.mj_forward(m, d)
@@ -130,8 +136,10 @@ def test_contact_friction_is_the_documented_pair(name):
   assert _name(m, mujoco.mjtObj.mjOBJ_GEOM, table) == "table"
   seen = set()
   for c in d.contact[:d.ncon]:
-    other = (set(c.geom) - {sc.object_geom}).pop()
+    other = (set(c.geom) - {sc.object_geom, sc.contact_geom}).pop()
     seen.add(other)
+    # the table touches the object's own geom, the gripper its proxy (if it has one)
+    assert set(c.geom) - {other} == {sc.object_geom if other == table else sc.contact_geom}
     want = sc.obj.friction if other == table else 1.0
     assert c.friction[0] == pytest.approx(want), _name(m, mujoco.mjtObj.mjOBJ_GEOM, other)
   assert seen == {table, tip_geom}
@@ -234,8 +242,12 @@ def _gripper_geoms(m):
 @pytest.mark.parametrize("name", sorted(OBJECTS))
 def test_only_object_contacts_are_possible(name):
   """The object touches the table and every gripper collision geom; besides, only the two
-  fingertips touch each other (one explicit pair), so that a closing hand cannot cross them."""
-  m = build_scene(name).model
+  fingertips touch each other (one explicit pair), so that a closing hand cannot cross them.
+  A cylinder's proxy capsule takes the gripper's contacts, the cylinder the table's."""
+  sc = build_scene(name)
+  m = sc.model
+  grip = _name(m, mujoco.mjtObj.mjOBJ_GEOM, sc.contact_geom)
+  assert (grip == "object_proxy") == (sc.proxy == "capsule")
   assert m.nexclude == 0
   assert m.npair == 1
   tip_pair = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(m.pair_geom1[0])),
@@ -246,7 +258,7 @@ def test_only_object_contacts_are_possible(name):
                 if m.geom_contype[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)]
                 or m.geom_conaffinity[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, n)]}
   assert collidable == GRIPPER_COLLISION_GEOMS
-  expected = {frozenset(("object", "table"))} | {frozenset(("object", g)) for g in collidable}
+  expected = {frozenset(("object", "table"))} | {frozenset((grip, g)) for g in collidable}
   pairs = _can_collide(m)
   assert pairs == expected
   for a, b in itertools.combinations(gripper | {"table"}, 2):
@@ -331,14 +343,107 @@ def test_straight_finger_tips_where_the_links_put_them(cup):
 
 
 def test_start_pose_contacts_are_found_and_refused():
-  from mjx_reflex import rollout as ro
+  from mjx_reflex import episode as ro
+  from mjx_reflex.engine_mjx import MJXEngine
   scene = build_scene("cup")
   # the paper grid's start poses are clear: the gripper starts approach_distance behind
   xs, ys = np.meshgrid(np.arange(-0.1, 0.1001, 0.0125), np.arange(-0.1, 0.1001, 0.0125))
   assert not start_contacts(scene, xs, ys).any()
   # a cup displaced 0.3 m toward the palm starts inside the fingers
   assert start_contacts(scene, np.array([-0.3]), np.array([0.0])).all()
-  engine = ro.MJXEngine(scene)  # refused on the host, before anything compiles
+  engine = MJXEngine(scene)  # refused on the host, before anything compiles
   batch = ro.make_batch([0, 0], [0.0, -0.3], [0.0, 0.0], [0, 0])
   with pytest.raises(ValueError, match=r"\(-300, 0\) mm already touches the gripper"):
     engine.run(batch)
+
+
+# --------------------------------------------------------------- platform parameters and proxy
+
+
+def test_hand_defaults_are_the_mjcf_values():
+  """HandParams' defaults are what assets/gripper.xml says: the two copies cannot drift."""
+  raw = mujoco.MjModel.from_xml_path(str(S.ASSETS / "gripper.xml"))
+  hand = S.HandParams()
+  kp = -raw.actuator_biasprm[:, 1]
+  kd = -raw.actuator_biasprm[:, 2]
+  np.testing.assert_allclose(kp, [hand.wrist_kp] * 3 + ([hand.tilt_kp] + [hand.finger_kp] * 3) * 2)
+  np.testing.assert_allclose(kd, [hand.wrist_kd] * 3 + ([hand.tilt_kd] + [hand.finger_kd] * 3) * 2)
+  np.testing.assert_allclose(raw.actuator_forcerange[3:], [[-hand.finger_torque,
+                                                            hand.finger_torque]] * 8)
+  gid = lambda n: mujoco.mj_name2id(raw, mujoco.mjtObj.mjOBJ_GEOM, n)
+  for n in S.TIP_GEOMS:
+    np.testing.assert_allclose(raw.geom_friction[gid(n)], [hand.tip_friction, hand.tip_torsional,
+                                                           1e-4])
+    assert raw.geom_condim[gid(n)] == hand.tip_condim
+    np.testing.assert_allclose(raw.geom_solref[gid(n)], hand.tip_solref)
+    np.testing.assert_allclose(raw.geom_solimp[gid(n)], hand.tip_solimp)
+  for n in S.LINK_GEOMS:
+    assert raw.geom_friction[gid(n)][0] == hand.link_friction
+
+
+def test_hand_params_reach_the_model_and_govern_gripper_contacts():
+  hand = S.HandParams(finger_kp=2.5, wrist_kp=800.0, tip_friction=0.7, tip_condim=6,
+                      tip_solref=(0.005, 1.0))
+  sc = build_scene("cup", hand=hand)
+  m = sc.model
+  assert sc.kp[4] == 2.5 and sc.kp[0] == 800.0
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)
+  tip = d.site_xpos[sc.tip_sites[0]].copy()
+  d.qpos[sc.object_qpos:sc.object_qpos + 3] = (tip[0], tip[1] - 0.01 - sc.obj.radius + 0.001,
+                                               sc.obj.height / 2 - 1e-4)
+  mujoco.mj_forward(m, d)
+  tips = [c for c in d.contact[:d.ncon] if sc.tip_geoms[0] in c.geom]
+  assert len(tips) == 1
+  assert tips[0].friction[0] == pytest.approx(0.7) and tips[0].dim == 6
+  np.testing.assert_allclose(tips[0].solref, [0.005, 1.0])
+  with pytest.raises(ValueError, match="tip_condim"):
+    S.HandParams(tip_condim=5)
+  with pytest.raises(ValueError, match="finger_kp"):
+    S.HandParams(finger_kp=0.0)
+  with pytest.raises(ValueError, match="finite"):
+    S.HandParams(wrist_kd=float("nan"))
+
+
+def test_cup_proxy_is_a_capsule_inside_the_cylinder_covering_the_grasp_band():
+  sc = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=True))
+  m = sc.model
+  assert sc.proxy == "capsule" and sc.contact_geom != sc.object_geom
+  r, half = m.geom_size[sc.contact_geom][:2]
+  cyl_r, cyl_half = m.geom_size[sc.object_geom][:2]
+  assert r == pytest.approx(cyl_r)
+  assert half + r <= cyl_half + 1e-12  # the caps stay inside the cylinder
+  tips_z = sc.task.grasp_height * sc.obj.height - sc.obj.height / 2
+  assert abs(tips_z) + S.PROXY_BAND <= half  # the straight side covers the grasp band
+  assert m.body_mass[sc.object_body] == pytest.approx(sc.obj.mass)
+  # the tips' contact sensors watch the proxy
+  for adr_name in ("l_tip_contact", "r_tip_contact"):
+    sid = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, adr_name)
+    assert m.sensor_refid[sid] == sc.contact_geom
+
+
+def test_proxy_falls_back_to_the_cylinder_where_it_would_not_be_exact():
+  cup = dataclasses.replace(OBJECTS["cup"], proxy=True)
+  low = build_scene(cup, task=S.Task(grasp_height=0.3))
+  assert low.proxy == "none" and low.contact_geom == low.object_geom
+  off = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=False))
+  assert off.proxy == "none"
+  assert build_scene("apple").proxy == "none"  # spheres need none
+
+
+def test_start_yaw_turns_the_object_about_the_vertical(cup):
+  q = initial_qpos(cup, 0.01, -0.02, yaw=np.pi / 2)
+  o = cup.object_qpos
+  np.testing.assert_allclose(q[o:o + 3], cup.object_home + [0.01, -0.02, 0.0])
+  np.testing.assert_allclose(q[o + 3:o + 7], [np.sqrt(0.5), 0, 0, np.sqrt(0.5)], atol=1e-12)
+  assert not start_contacts(cup, np.array([0.0]), np.array([0.0]), np.array([1.0])).any()
+
+
+def test_default_horizon_fits_the_slowest_rollout():
+  sc = build_scene("cup")
+  t = sc.task
+  assert sc.timing.horizon == pytest.approx(
+      t.approach_time + 3.0 + t.lift_time + t.transport_time + t.hold_time + S.HORIZON_MARGIN)
+  slow = build_scene("cup", task=S.Task(approach_speed=0.1), t_fail=2.0)
+  assert slow.timing.horizon == pytest.approx(2.0 + 2.0 + 1.2 + S.HORIZON_MARGIN)
+  assert build_scene("cup", timing=Timing(horizon=1.0)).n_ticks == 333

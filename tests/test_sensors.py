@@ -590,3 +590,57 @@ def test_mjx_forward_gives_the_same_readings(scenes):
   f_mjx, f_c = np.asarray(r_mjx.force), np.asarray(r_c.force)
   assert f_c[0, 2] > 0
   np.testing.assert_allclose(f_mjx[0, 2], f_c[0, 2], rtol=0.05)
+
+
+def test_distances_come_in_whole_resolution_steps(moving_cup):
+  """The real time-of-flight sensors report whole millimetres; 0 reads exact distances."""
+  sm, kin, step = moving_cup
+  k = kin(0.0123)  # d_palm = 32.3 mm
+  key = jax.random.PRNGKey(0)
+  exact = sn.init_sensor_state(sn.read(sm, k, sn.SensorParams()))
+  got = step(exact, sm, k, sn.SensorParams(resolution_d=0.0), PERIOD, key)
+  assert _d_palm(got) == pytest.approx(0.0323, abs=1e-6)
+  got = step(exact, sm, k, sn.SensorParams(resolution_d=0.001), PERIOD, key)
+  assert _d_palm(got) == pytest.approx(0.032, abs=1e-7)
+  d = np.asarray(got.held.d)
+  np.testing.assert_allclose(d * 1000, np.round(d * 1000), atol=1e-3)
+
+
+def test_latency_delays_every_sample_by_exactly_the_latency(moving_cup):
+  """Samples every 5 ms, read at 333 Hz, 30 ms late: at each tick t the controller holds the
+  newest sample measured at or before t - 30 ms, so a reading changes only when a sample's
+  measurement time plus the latency has passed, and no sample is skipped."""
+  sm, kin, step = moving_cup
+  latency = 0.03
+  params = sn.SensorParams(latency=latency, resolution_d=0.0)
+  key = jax.random.PRNGKey(0)
+  state = sn.init_sensor_state(sn.read(sm, kin(0.2), params), size=sn_buffer(latency))  # 0.22
+  taken, due, changes, last = [], 0.0, 0, None
+  for i in range(60):
+    t = 0.003 * i
+    if t >= due - 1e-6:  # the sample instants: the first tick at or after every 5 ms
+      taken.append(t)
+      due += PERIOD
+    state = step(state, sm, kin(t), params, PERIOD, key)
+    arrived = [m for m in taken if m <= t - latency + 1e-6]
+    want = 0.22 if not arrived else 0.02 + arrived[-1]
+    assert _d_palm(state) == pytest.approx(want, abs=1e-5), f"t = {t:.3f}"
+    changes += last is not None and _d_palm(state) != last
+    last = _d_palm(state)
+  # every sample measured more than 30 ms before the end was delivered, one change each
+  assert changes == len([m for m in taken if m <= 0.003 * 59 - latency + 1e-6])
+
+
+def sn_buffer(latency):
+  from mjx_reflex.scene import Timing
+  return Timing(max_latency=latency).sensor_buffer
+
+
+def test_a_sensor_faster_than_the_controller_gives_a_fresh_sample_every_tick(moving_cup):
+  sm, kin, step = moving_cup
+  params = sn.SensorParams(resolution_d=0.0)
+  state = sn.init_sensor_state(sn.read(sm, kin(0.0), params))
+  for i in range(6):
+    t = 0.003 * i
+    state = step(state, sm, kin(t), params, 0.001, jax.random.PRNGKey(0))
+    assert _d_palm(state) == pytest.approx(0.02 + t, abs=1e-5)

@@ -1,4 +1,4 @@
-"""Device scaling of a sweep: the same sweep on 1 and on k devices, timed, with equal outcomes.
+"""``mjx-reflex scale``: the same sweep on 1 and on k devices, timed, with equal outcomes.
 
 Each device count runs ``mjx-reflex sweep`` in a fresh process that sees k devices (GPUs through
 CUDA_VISIBLE_DEVICES; with --cpu, k forced host devices), with its own empty XLA disk cache, so
@@ -9,14 +9,13 @@ consecutive shares). The script then checks every rollout (every column of resul
 against the one-device run, and prints wall time, rollouts/s, speed-up and scaling efficiency
 (speed-up / k).
 
-  python scripts/scaling.py SWEEP.toml --out DIR --share 8192 [--devices 1,2,4,8] [--cpu]
+  mjx-reflex scale SWEEP.toml --out DIR --share 8192 [--devices 1,2,4,8] [--cpu]
 
 Writes DIR/scaling.json (and DIR/k<k>/ with each run's results).
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import os
 import pathlib
@@ -62,32 +61,28 @@ def run(config: pathlib.Path, out: pathlib.Path, k: int, share: int, cpu: bool) 
           "cells": {c: v["cells"] for c, v in summary["controllers"].items()}}
 
 
-def main() -> None:
+def main(args) -> int:
+  """Run ``args.config`` on each device count of ``args.devices``; returns the exit status."""
   import pandas as pd
-  ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-  ap.add_argument("config", type=pathlib.Path)
-  ap.add_argument("--out", type=pathlib.Path, required=True)
-  ap.add_argument("--share", type=int, required=True, help="rollouts per device per batch")
-  ap.add_argument("--devices", default="1,2", help="device counts, the first the reference")
-  ap.add_argument("--cpu", action="store_true", help="forced host devices instead of GPUs")
-  a = ap.parse_args()
-  counts = [int(v) for v in a.devices.split(",")]
+  counts = [int(v) for v in args.devices.split(",")]
   if counts[0] != min(counts) or len(set(counts)) != len(counts):
-    ap.error("--devices: distinct counts, the first (the reference) the smallest, e.g. 1,2,4,8")
-  a.out.mkdir(parents=True, exist_ok=True)
+    raise ValueError("--devices: distinct counts, the first (the reference) the smallest, "
+                     "e.g. 1,2,4,8")
+  out = pathlib.Path(args.out)
+  out.mkdir(parents=True, exist_ok=True)
   rows = []
   for k in counts:
-    row = run(a.config, a.out, k, a.share, a.cpu)
-    df = pd.read_parquet(a.out / f"k{k}" / "results.parquet")
+    row = run(pathlib.Path(args.config), out, k, args.share, args.cpu)
+    df = pd.read_parquet(out / f"k{k}" / "results.parquet")
     if rows:
-      ref = pd.read_parquet(a.out / f"k{counts[0]}" / "results.parquet")
+      ref = pd.read_parquet(out / f"k{counts[0]}" / "results.parquet")
       same = (df == ref) | (df.isna() & ref.isna())  # every column: outcome, times, forces
       row["rollouts_differ"] = int((~same.all(axis=1)).sum())
       row["speed_up"] = round(rows[0]["wall_s"] / row["wall_s"], 2)
       row["efficiency"] = round(row["speed_up"] * counts[0] / k, 2)
     row["rollouts_per_s"] = round(len(df) / row["wall_s"], 1)
     rows.append(row)
-    (a.out / "scaling.json").write_text(json.dumps(rows, indent=2))
+    (out / "scaling.json").write_text(json.dumps(rows, indent=2))
     print(json.dumps(row), flush=True)
   print(f"\n{'devices':>7} {'wall s':>8} {'rollouts/s':>11} {'speed-up':>9} {'efficiency':>10}"
         f" {'differ':>6}  cells")
@@ -96,8 +91,6 @@ def main() -> None:
           f"{r.get('speed_up', 1.0):>9.2f} {r.get('efficiency', 1.0):>10.2f} "
           f"{r.get('rollouts_differ', 0):>6}  {r['cells']}")
   if any(r.get("rollouts_differ") for r in rows):
-    raise SystemExit("outcomes differ between device counts")
-
-
-if __name__ == "__main__":
-  main()
+    print("outcomes differ between device counts", file=sys.stderr)
+    return 1
+  return 0

@@ -1,0 +1,433 @@
+"""Sweep files: parsing, validation, and the variants of a parameter study.
+
+A sweep file (TOML, see ``sweeps/paper_grid.toml``) declares the object, the controllers, the grid
+of object displacements and the replicas of each cell, and optionally overrides any parameter of
+the model, section by section (``SECTIONS``; ``mjx-reflex reference`` lists every key with its
+unit and default). A ``[vary]`` table turns the file into a parameter study: its keys are dotted
+names of fields the file may set (``task.approach_speed``, ``object.mass``, ``reflex.k_in``, ...)
+with lists of values, and ``design`` says how they combine (``DESIGNS``). Every variant is a
+whole sweep file of its own, validated here before anything runs.
+
+Everything a file gets wrong is refused with a ``ConfigError`` whose message says what to fix.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import hashlib
+import itertools
+import json
+import math
+import os
+import pathlib
+import tomllib
+
+import numpy as np
+
+from mjx_reflex import controllers as ctl
+from mjx_reflex import reflexes as rx
+from mjx_reflex import sensors as sn
+from mjx_reflex.episode import Perturb
+from mjx_reflex.objects import OBJECTS, ObjectSpec, object_from
+from mjx_reflex.objects import FIELDS as OBJECT_FIELDS
+from mjx_reflex.scene import HandParams, Scene, Task, Timing, build_scene
+
+ENGINES = ("mjx", "c", "auto")
+DESIGNS = ("one-at-a-time", "grid")
+SWEEP_KEYS = ("name", "object", "controllers", "replicas", "seeds", "engine", "batch_size")
+GRID_KEYS = ("pitch_mm", "x_mm", "y_mm")
+# The parameter sections: section name -> the dataclass whose fields are its keys
+PARAMETER_SECTIONS = {
+    "object": ObjectSpec, "hand": HandParams, "timing": Timing, "task": Task,
+    "sensors": sn.SensorParams, "controller": ctl.ControllerParams, "reflex": rx.ReflexParams,
+    "perturb": Perturb,
+}
+_PARAM_KEYS = {
+    "object": tuple(f for f in OBJECT_FIELDS if f not in ("name", "note")),
+    "controller": tuple(f.name for f in dataclasses.fields(ctl.ControllerParams) if f.name != "reflex"),
+}
+SECTIONS = {"sweep": SWEEP_KEYS, "grid": GRID_KEYS, "vary": ("design", "..."),
+            **{s: _PARAM_KEYS.get(s, tuple(f.name for f in dataclasses.fields(c)))
+               for s, c in PARAMETER_SECTIONS.items()}}
+
+
+class ConfigError(ValueError):
+  """A sweep file that cannot be run; the message says what to fix."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Vary:
+  """A ``[vary]`` table: the design and each parameter's values, in file order."""
+
+  design: str
+  params: tuple[tuple[str, tuple], ...]
+
+  @property
+  def names(self) -> tuple[str, ...]:
+    return tuple(n for n, _ in self.params)
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepConfig:
+  """A parsed, validated sweep file."""
+
+  name: str
+  object: ObjectSpec
+  controllers: tuple[str, ...]
+  seeds: tuple[int, ...]  # one replica of every cell per seed
+  engine: str
+  batch_size: int | str  # rollouts per compiled batch, or "auto" (sweep.fit_batch)
+  pitch_mm: float
+  x_mm: tuple[float, float]
+  y_mm: tuple[float, float]
+  timing: Timing
+  task: Task
+  hand: HandParams
+  sensors: sn.SensorParams
+  cparams: ctl.ControllerParams
+  perturb: Perturb
+  vary: Vary | None
+  raw: dict
+
+  @property
+  def xs_mm(self) -> np.ndarray:
+    return _axis(self.x_mm, self.pitch_mm)
+
+  @property
+  def ys_mm(self) -> np.ndarray:
+    return _axis(self.y_mm, self.pitch_mm)
+
+  @property
+  def replicas(self) -> int:
+    return len(self.seeds)
+
+  @property
+  def n_rollouts(self) -> int:
+    return len(self.controllers) * len(self.xs_mm) * len(self.ys_mm) * len(self.seeds)
+
+  def digest(self) -> str:
+    """Hash of everything that changes results (the engine, batch size and name excluded)."""
+    return digest_of(self.raw)
+
+  def scene(self) -> Scene:
+    """The compiled scene of this sweep (one per sweep: pass it down rather than rebuild it)."""
+    return build_scene(self.object, self.timing, self.task, self.hand,
+                       t_fail=self.cparams.reflex.t_fail)
+
+  def scene_key(self) -> str:
+    """What the scene depends on: variants with the same key can share a compiled engine."""
+    keep = {s: self.raw.get(s, {}) for s in ("object", "hand", "timing", "task")}
+    keep["name"] = self.object.name
+    return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def digest_of(raw: dict) -> str:
+  keep = {k: v for k, v in raw.items() if k != "sweep"}
+  keep["sweep"] = {k: v for k, v in raw.get("sweep", {}).items()
+                   if k not in ("engine", "batch_size", "name")}
+  return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def _axis(lim, pitch):
+  n = int(round((lim[1] - lim[0]) / pitch))
+  return np.round(lim[0] + pitch * np.arange(n + 1), 6)
+
+
+# ----------------------------------------------------------------------------- typed values
+
+
+def _number(where: str, value, integer: bool = False):
+  if isinstance(value, bool) or not isinstance(value, (int, float)):
+    raise ConfigError(f"{where} must be a{'n integer' if integer else ' number'}, got {value!r}")
+  if integer:
+    if isinstance(value, float):
+      raise ConfigError(f"{where} must be an integer, got {value!r}")
+    return value
+  if not math.isfinite(value):
+    raise ConfigError(f"{where} must be a finite number, got {value!r}")
+  return float(value)
+
+
+def _typed(where: str, value, default):
+  """``value`` converted to the type of the field's ``default``, or a ConfigError."""
+  if isinstance(default, bool):
+    if not isinstance(value, bool):
+      raise ConfigError(f"{where} must be true or false, got {value!r}")
+    return value
+  if isinstance(default, int):
+    return _number(where, value, integer=True)
+  if isinstance(default, str):
+    if not isinstance(value, str):
+      raise ConfigError(f"{where} must be a string, got {value!r}")
+    return value
+  if isinstance(default, tuple):
+    if not isinstance(value, list):
+      raise ConfigError(f"{where} must be a list of numbers, got {value!r}")
+    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
+  return _number(where, value)  # floats, and fields whose default is None
+
+
+def _defaults(cls) -> dict:
+  out = {}
+  for f in dataclasses.fields(cls):
+    if f.default is not dataclasses.MISSING:
+      out[f.name] = f.default
+    elif f.default_factory is not dataclasses.MISSING:
+      out[f.name] = f.default_factory()
+  return out
+
+
+def _dataclass_from(section: str, cls, table: dict, source: str):
+  defaults = _defaults(cls)
+  values = {k: _typed(f"{source}: [{section}] {k}", v, defaults.get(k)) for k, v in table.items()}
+  try:
+    return cls(**values)
+  except (TypeError, ValueError) as e:
+    raise ConfigError(f"{source}: [{section}] {e}") from None
+
+
+# ----------------------------------------------------------------------------- the file
+
+
+def parse_config(text: str, source: str = "<sweep>") -> SweepConfig:
+  """Parse and validate a sweep file's text. Raises ``ConfigError`` saying what to fix."""
+  try:
+    raw = tomllib.loads(text)
+  except tomllib.TOMLDecodeError as e:
+    raise ConfigError(f"{source}: not valid TOML: {e}") from None
+  return config_from_raw(raw, source)
+
+
+def load_config(path: str | os.PathLike) -> SweepConfig:
+  path = pathlib.Path(path)
+  if not path.is_file():
+    raise ConfigError(f"sweep file {path} does not exist")
+  return parse_config(path.read_text(), str(path))
+
+
+def _check_sections(raw: dict, source: str) -> None:
+  for section, table in raw.items():
+    if section not in SECTIONS:
+      raise ConfigError(f"{source}: unknown section [{section}]; known: {', '.join(SECTIONS)}")
+    if not isinstance(table, dict):
+      raise ConfigError(f"{source}: {section} must be a [section]")
+    if section == "vary":
+      continue
+    unknown = set(table) - set(SECTIONS[section])
+    if unknown:
+      raise ConfigError(f"{source}: unknown key(s) {sorted(unknown)} in [{section}]; known: "
+                        f"{sorted(SECTIONS[section])}")
+
+
+def _seeds(sw: dict, source: str) -> tuple[int, ...]:
+  if "replicas" in sw and "seeds" in sw:
+    raise ConfigError(f"{source}: [sweep] give replicas = N or seeds = [...], not both")
+  if "replicas" in sw:
+    n = sw["replicas"]
+    if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
+      raise ConfigError(f"{source}: [sweep] replicas must be an integer >= 1, got {n!r}")
+    return tuple(range(n))
+  seeds = sw.get("seeds", [0])
+  if isinstance(seeds, int) and not isinstance(seeds, bool) and seeds >= 1:
+    seeds = list(range(seeds))  # seeds = N: the seeds 0 .. N-1
+  if not (isinstance(seeds, list) and seeds and
+          all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in seeds)):
+    raise ConfigError(f"{source}: [sweep] seeds must be a non-empty list of integers >= 0, or a "
+                      f"count N >= 1 for the seeds 0 .. N-1; got {sw.get('seeds')!r}")
+  if len(set(seeds)) != len(seeds):
+    raise ConfigError(f"{source}: [sweep] seeds lists a seed twice")
+  return tuple(seeds)
+
+
+def _grid(grid, source: str):
+  if grid is None or set(grid) != set(GRID_KEYS):
+    raise ConfigError(f"{source}: [grid] needs pitch_mm, x_mm = [min, max] and y_mm = [min, max]")
+  pitch = _number(f"{source}: [grid] pitch_mm", grid["pitch_mm"])
+  if not pitch > 0:
+    raise ConfigError(f"{source}: [grid] pitch_mm must be positive")
+  lims = {}
+  for axis in ("x_mm", "y_mm"):
+    lim = grid[axis]
+    if not (isinstance(lim, list) and len(lim) == 2):
+      raise ConfigError(f"{source}: [grid] {axis} must be [min, max] in mm")
+    lo, hi = (_number(f"{source}: [grid] {axis}", v) for v in lim)
+    if not lo < 0 < hi:
+      raise ConfigError(
+          f"{source}: [grid] {axis} = {lim} must enclose the nominal grasp location 0 with room "
+          f"on both sides (min < 0 < max)")
+    for v in (lo, hi):
+      if abs(v / pitch - round(v / pitch)) > 1e-6:
+        raise ConfigError(f"{source}: [grid] {axis} limit {v} is not a multiple of pitch_mm {pitch}")
+    if (hi - lo) / pitch < 4:
+      raise ConfigError(f"{source}: [grid] {axis} spans fewer than 5 cells; the grid cannot hold a "
+                        "success set with a failing border around it")
+    lims[axis] = (lo, hi)
+  return pitch, lims["x_mm"], lims["y_mm"]
+
+
+def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
+  """Validate a sweep file already read into a dict (as stored in a run's sweep.json)."""
+  _check_sections(raw, source)
+  sw = raw.get("sweep", {})
+  pitch, x_mm, y_mm = _grid(raw.get("grid"), source)
+  name = sw.get("object", "cup")
+  if not isinstance(name, str):
+    raise ConfigError(f"{source}: [sweep] object must be a name, got {name!r}")
+  obj = _object(name, raw.get("object", {}), source)
+  controllers = tuple(sw.get("controllers", list(ctl.REGISTRY)))
+  if not controllers:
+    raise ConfigError(f"{source}: [sweep] controllers is empty")
+  for c in controllers:
+    try:
+      ctl.controller_index(c)
+    except ValueError as e:
+      raise ConfigError(f"{source}: [sweep] {e}") from None
+  if len(set(controllers)) != len(controllers):
+    raise ConfigError(f"{source}: [sweep] controllers lists a controller twice")
+  seeds = _seeds(sw, source)
+  engine = sw.get("engine", "auto")
+  if engine not in ENGINES:
+    raise ConfigError(f"{source}: [sweep] engine must be one of {ENGINES}, got {engine!r}")
+  batch = sw.get("batch_size", 1024)
+  if not ((isinstance(batch, int) and not isinstance(batch, bool) and batch >= 1)
+          or batch == "auto"):
+    raise ConfigError(f"{source}: [sweep] batch_size must be a positive integer or \"auto\" "
+                      f"(as large as the device memory allows), got {batch!r}")
+
+  reflex = _dataclass_from("reflex", rx.ReflexParams, raw.get("reflex", {}), source)
+  try:
+    reflex.validate()
+  except ValueError as e:
+    raise ConfigError(f"{source}: [reflex] {e}") from None
+  cparams = _dataclass_from("controller", ctl.ControllerParams, raw.get("controller", {}), source)
+  cparams = dataclasses.replace(cparams, reflex=reflex)
+  try:
+    cparams.check()
+  except ValueError as e:
+    raise ConfigError(f"{source}: [controller] {e}") from None
+  timing = _dataclass_from("timing", Timing, raw.get("timing", {}), source)
+  sensors = _dataclass_from("sensors", sn.SensorParams, raw.get("sensors", {}), source)
+  try:
+    sensors.check(timing.max_latency)
+  except ValueError as e:
+    raise ConfigError(f"{source}: [sensors] {e}") from None
+  cfg = SweepConfig(
+      name=sw.get("name", pathlib.Path(source).stem), object=obj, controllers=controllers,
+      seeds=seeds, engine=engine, batch_size=batch, pitch_mm=pitch, x_mm=x_mm, y_mm=y_mm,
+      timing=timing, task=_dataclass_from("task", Task, raw.get("task", {}), source),
+      hand=_dataclass_from("hand", HandParams, raw.get("hand", {}), source), sensors=sensors,
+      cparams=cparams, perturb=_dataclass_from("perturb", Perturb, raw.get("perturb", {}), source),
+      vary=_vary(raw, source) if "vary" in raw else None, raw=raw)
+  if cfg.vary is not None:
+    variants(cfg)  # every variant is validated before anything runs
+  return cfg
+
+
+def _object(name: str, table: dict, source: str) -> ObjectSpec:
+  """The [sweep] object with its [object] overrides; a new name declares a new object."""
+  defaults = dataclasses.asdict(OBJECTS[name]) if name in OBJECTS else {
+      "shape": "", "size": (), "proxy": False}
+  values = {k: _typed(f"{source}: [object] {k}", v, defaults.get(k)) for k, v in table.items()}
+  try:
+    return object_from(name, values)
+  except ValueError as e:
+    where = "[sweep] object" if not table and name not in OBJECTS else "[object]"
+    raise ConfigError(f"{source}: {where}: {e}") from None
+
+
+# ----------------------------------------------------------------------------- studies
+
+
+def _flatten(table: dict, prefix: str = "") -> list[tuple[str, object]]:
+  out = []
+  for k, v in table.items():
+    name = f"{prefix}{k}"
+    if isinstance(v, dict):
+      out += _flatten(v, name + ".")
+    else:
+      out.append((name, v))
+  return out
+
+
+def _vary(raw: dict, source: str) -> Vary:
+  table = dict(raw["vary"])
+  design = table.pop("design", "one-at-a-time")
+  if design not in DESIGNS:
+    raise ConfigError(f"{source}: [vary] design must be one of {DESIGNS}, got {design!r}")
+  params = []
+  for name, values in _flatten(table):
+    section, _, key = name.partition(".")
+    allowed = SECTIONS.get(section, ()) if section in PARAMETER_SECTIONS else (
+        ("object",) if section == "sweep" else ())
+    if key not in allowed:
+      raise ConfigError(
+          f"{source}: [vary] {name!r} is not a parameter a sweep file can set; use "
+          f"SECTION.KEY with a section of {sorted(PARAMETER_SECTIONS)} (or sweep.object) and one "
+          f"of its keys (mjx-reflex reference lists them)")
+    if not (isinstance(values, list) and values):
+      raise ConfigError(f"{source}: [vary] {name} must be a non-empty list of values")
+    if len({json.dumps(v) for v in values}) != len(values):
+      raise ConfigError(f"{source}: [vary] {name} lists a value twice")
+    params.append((name, tuple(values)))
+  if not params:
+    raise ConfigError(f"{source}: [vary] names no parameter to vary")
+  return Vary(design=design, params=tuple(params))
+
+
+@dataclasses.dataclass(frozen=True)
+class Variant:
+  """One sweep of a study: its id, the values it sets, and its whole validated config."""
+
+  id: str
+  values: dict  # dotted name -> value; empty for the base
+  config: SweepConfig
+
+
+def _with(raw: dict, values: dict) -> dict:
+  out = copy.deepcopy({k: v for k, v in raw.items() if k != "vary"})
+  for name, value in values.items():
+    section, _, key = name.partition(".")
+    out.setdefault(section, {})[key] = value
+  return out
+
+
+def base_value(cfg: SweepConfig, name: str):
+  """The value the base sweep gives the parameter ``name`` (the file's, or the default)."""
+  section, _, key = name.partition(".")
+  if section == "sweep":
+    return cfg.object.name
+  obj = {"object": cfg.object, "hand": cfg.hand, "timing": cfg.timing, "task": cfg.task,
+         "sensors": cfg.sensors, "controller": cfg.cparams, "reflex": cfg.cparams.reflex,
+         "perturb": cfg.perturb}[section]
+  value = getattr(obj, key)
+  return list(value) if isinstance(value, tuple) else value
+
+
+def variants(cfg: SweepConfig) -> list[Variant]:
+  """The sweeps of a study, each validated (a bad value is refused here, naming the variant).
+
+  ``one-at-a-time``: the base (the file without ``[vary]``), then each parameter over those of
+  its values that differ from the base's, the others at the base. ``grid``: every combination.
+  """
+  if cfg.vary is None:
+    return [Variant("base", {}, cfg)]
+  name = cfg.raw.get("sweep", {}).get("name", cfg.name)
+  if cfg.vary.design == "grid":
+    combos = [dict(zip(cfg.vary.names, vs))
+              for vs in itertools.product(*(v for _, v in cfg.vary.params))]
+  else:
+    combos = [{}]
+    for pname, values in cfg.vary.params:
+      combos += [{pname: v} for v in values if v != base_value(cfg, pname)]
+  out = []
+  for i, values in enumerate(combos):
+    vid = "base" if not values else f"v{i:03d}"
+    raw = _with(cfg.raw, values)
+    raw.setdefault("sweep", {})["name"] = f"{name}/{vid}"
+    where = ", ".join(f"{k} = {json.dumps(v)}" for k, v in values.items()) or "the base"
+    try:
+      out.append(Variant(vid, values, config_from_raw(raw, f"variant {vid} ({where})")))
+    except ConfigError as e:
+      raise ConfigError(f"[vary]: {e}") from None
+  return out

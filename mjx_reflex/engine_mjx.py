@@ -1,0 +1,250 @@
+"""Rollouts on MJX: one compiled function runs a whole batch of pick-and-place attempts.
+
+``MJXEngine`` steps the episode of ``episode.py`` with MJX: ``vmap`` over the batch, control ticks
+in a ``lax.while_loop`` over chunks of ``episode.DECIDE_TICKS`` (a ``lax.scan`` each), the physics
+substeps in a ``fori_loop`` inside, everything under one ``jit``, compiled once per scene and
+batch size. Which controller a rollout runs is data (its index), so one program serves all three.
+The loop ends when every rollout of the batch is decided or the horizon is reached; a decided
+rollout's state is frozen from its first check, so its outcome is the same as with the whole
+horizon. Recording a log or the controls runs the whole horizon.
+"""
+
+from __future__ import annotations
+
+import functools
+import time
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+
+from mjx_reflex import controllers as ctl
+from mjx_reflex import episode as ep
+from mjx_reflex import sensors as sn
+from mjx_reflex.scene import Scene, initial_qpos, start_contacts
+
+# How a rollout's first state is made from its start pose (MJXEngine(start=...)):
+# * "forward": a full mjx.forward, then the physics steps.
+# * "kinematics": positions only. The first mjx.step recomputes everything else from (qpos, qvel,
+#   ctrl, warm start), and the start pose touches nothing (scene.start_contacts), so d0's contact
+#   sensors (0) hold. The program loses its second copy of the collision and constraint code:
+#   on one H100 the paper sweep's trace + XLA compile went from 14.6 + 39.6 to 11.6 + 25.2 s at
+#   the same run time (BENCHMARKS.md); on a CPU the outcomes are bit-identical.
+# * "auto" (the default): "kinematics" on a GPU, "forward" on a CPU, where jaxlib 0.10.2 hung
+#   3 times in 6 on the kinematics program in a batched-LAPACK thread-pool deadlock and the
+#   forward program has a clean CI history.
+START_MODES = ("auto", "forward", "kinematics")
+
+
+def resolve_start(start: str, devices) -> str:
+  """The start mode ``start`` means on ``devices``: "auto" becomes "kinematics" on GPUs."""
+  if start not in START_MODES:
+    raise ValueError(f"unknown start {start!r}; use one of {START_MODES}")
+  if start != "auto":
+    return start
+  return "kinematics" if all(d.platform == "gpu" for d in devices) else "forward"
+
+
+class MJXEngine:
+  """Rollouts on MJX (JAX): the whole batch is one compiled program.
+
+  Args:
+    scene: the compiled scene.
+    log_every: if set, record a ``LogFrame`` every this many control ticks (the whole horizon).
+    chunk: if set, every batch runs as chunks of exactly this many rollouts (the last one
+      padded). XLA compiles a different program for every batch shape, and programs of
+      different shapes round differently in the last bits, which contact amplifies into other
+      outcomes near the edge of a success set. One fixed shape makes a rollout's result
+      independent of the batch it came in (tests/test_rollout.py checks this).
+    devices: the devices to split the rollout axis over (default: every local device). Each
+      chunk is cut into equal shares, one per device, and every device runs the same
+      one-device program on its share (dispatch is asynchronous, so they run at once). Sharding
+      by automatic partitioning or shard_map was tried and compiles a different program, whose
+      last-bit rounding moved outcomes; this way a k-device run equals a one-device run in
+      batches of the share, exactly (tests/test_sharding.py).
+    start: how a rollout's first state is made: "forward", "kinematics" or "auto" (the default:
+      "kinematics" on GPUs, "forward" on CPUs; START_MODES). ``self.start`` is the resolved
+      mode.
+  """
+
+  name = "mjx"
+
+  def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
+               devices=None, start: str = "auto"):
+    from mujoco import mjx  # imported here so the C engine needs no MJX
+
+    self.devices = list(devices) if devices is not None else jax.local_devices()
+    self.start = resolve_start(start, self.devices)
+    self.scene = scene
+    self.em = ep.EpisodeModel.from_scene(scene)
+    self.log_every = log_every
+    self.chunk = chunk
+    self._mjx = mjx
+    self.mx = mjx.put_model(scene.model)
+    data = mujoco.MjData(scene.model)
+    data.qpos[:] = initial_qpos(scene, 0.0, 0.0)  # the start pose: nothing touches the gripper
+    mujoco.mj_forward(scene.model, data)
+    self.d0 = mjx.put_data(scene.model, data)
+    self._clear = {}  # (dx, dy, yaw) -> start pose free of gripper contact, checked on the host
+    self._init, self._step = ctl.make_program(scene)
+    axes = (None, None, 0, 0, 0, 0, 0)
+    self._run = jax.jit(jax.vmap(self._single, in_axes=axes))
+    # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
+    self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
+
+  def kinematics(self, d) -> sn.Kinematics:
+    g = self.scene.object_geom
+    return sn.Kinematics(time=d.time, qpos=d.qpos, qvel=d.qvel, site_xpos=d.site_xpos,
+                         site_xmat=d.site_xmat.reshape(-1, 9), obj_pos=d.geom_xpos[g],
+                         obj_mat=d.geom_xmat[g].reshape(9), sensordata=d.sensordata)
+
+  def _start_data(self, dx, dy, yaw):
+    scene, oq = self.scene, self.scene.object_qpos
+    qpos = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
+    qpos = qpos.at[oq:oq + 2].add(jnp.stack([dx, dy]))
+    qpos = qpos.at[oq + 3:oq + 7].set(jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw,
+                                                 jnp.sin(yaw / 2)]))
+    start = self._mjx.kinematics if self.start == "kinematics" else self._mjx.forward
+    return start(self.mx, self.d0.replace(qpos=qpos))
+
+  def _single(self, cparams, sparams, variant, dx, dy, yaw, key, record: bool = False):
+    mjx, mx, em = self._mjx, self.mx, self.em
+    d = self._start_data(dx, dy, yaw)
+    cs, ss, tr, key = ep.begin(em, self._init, cparams, sparams, variant, key, self.kinematics(d))
+    substeps = self.scene.timing.control_substeps
+    n_ticks = self.scene.n_ticks
+
+    def tick(carry, _):
+      d, cs, ss, tr, key = carry
+      cs, ss, key, u = ep.control(em, self._step, cparams, sparams, cs, ss, key,
+                                  self.kinematics(d))
+      d = d.replace(ctrl=u.astype(d.ctrl.dtype))
+      d = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(mx, dd), d)
+      tr = ep.track(em, tr, self.kinematics(d), cs, ss.held)
+      return (d, cs, ss, tr, key), (u if record else None)
+
+    carry = (d, cs, ss, tr, key)
+    if record or self.log_every:
+      every = self.log_every or n_ticks
+
+      def frames(carry, _):
+        carry, us = jax.lax.scan(tick, carry, None, length=every)
+        d, cs, ss, _, _ = carry
+        frame = ep.log_frame(em, self.kinematics(d), cs, ss.held) if self.log_every else None
+        return carry, (frame, us)
+
+      carry, (log, us) = jax.lax.scan(frames, carry, None, length=-(-n_ticks // every))
+      _, cs, _, tr, _ = carry
+      out = ep.finish(tr, cs, self.scene.timing.horizon)
+      if record:  # (n_frames, every, nu) -> (n_ticks, nu)
+        return out, us.reshape(-1, us.shape[-1])[:n_ticks]
+      return out, log
+
+    # until decided: whole chunks of DECIDE_TICKS in a while loop, then the rest of the horizon
+    k = ep.DECIDE_TICKS
+    n_chunks, rest = divmod(n_ticks, k)
+
+    def undecided(c):
+      i, (_, _, _, tr, _) = c
+      return (i < n_chunks) & ~ep.decided(tr)
+
+    def chunk(c):
+      i, carry = c
+      return i + 1, jax.lax.scan(tick, carry, None, length=k)[0]
+
+    _, carry = jax.lax.while_loop(undecided, chunk, (jnp.int32(0), carry))
+    if rest:
+      stopped = ep.decided(carry[3])
+      after = jax.lax.scan(tick, carry, None, length=rest)[0]
+      carry = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), carry, after)
+    _, cs, _, tr, _ = carry
+    return ep.finish(tr, cs, self.scene.timing.horizon), None
+
+  def _check_start(self, batch: ep.Batch):
+    cells = list(zip(batch.dx.tolist(), batch.dy.tolist(), batch.yaw.tolist()))
+    new = sorted(set(cells) - set(self._clear))
+    if new:
+      dx, dy, yaw = map(np.array, zip(*new))
+      touching = start_contacts(self.scene, dx, dy, yaw)
+      self._clear.update({c: not t for c, t in zip(new, touching)})
+    bad = sorted({c[:2] for c in cells if not self._clear[c]})
+    if bad:
+      shown = ", ".join(f"({1000 * x:g}, {1000 * y:g})" for x, y in bad[:5])
+      raise ValueError(
+          f"the object displaced by (dx, dy) = {shown} mm already touches the gripper at the "
+          "start pose; shrink the grid's x_mm toward the palm or raise [task] approach_distance")
+
+  def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
+          sparams: sn.SensorParams | None = None):
+    """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
+    out, frames = self._dispatch(self._run, batch, cparams, sparams)
+    return out, (frames if self.log_every else None)
+
+  def controls(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
+               sparams: sn.SensorParams | None = None):
+    """Run a batch and record its commands: (Outcome, ctrl (n, n_ticks, nu) float32).
+
+    ``ctrl[:, k]`` is what the controller commanded at tick k, held for ``control_substeps``
+    physics steps: replaying it open loop (``mujoco.rollout``) repeats the physics without the
+    controller and sensors (the upper bound of ``mjx-reflex bench``).
+    """
+    return self._dispatch(self._run_ctrl, batch, cparams, sparams)
+
+  def _args(self, batch: ep.Batch, cparams, sparams, idx, device):
+    put = lambda a: jax.device_put(a, device)
+    return (put(cparams), put(sparams), put(batch.variant[idx]), put(batch.dx[idx]),
+            put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]))
+
+  def compile(self, n: int, cparams: ctl.ControllerParams | None = None,
+              sparams: sn.SensorParams | None = None, device=None, batch: ep.Batch | None = None):
+    """Trace and compile the one-device program for ``n`` rollouts, ahead of time.
+
+    Returns (compiled, args, trace_s, compile_s): ``compiled(*args)`` runs the n rollouts of
+    ``batch`` (default: the full controller at the displacement 0) on ``device`` (default: the
+    first), and ``compiled.memory_analysis()`` gives the device bytes the program needs (what
+    ``memory_per_rollout`` and ``bench`` report).
+    """
+    dev = device or self.devices[0]
+    if batch is None:
+      batch = ep.make_batch(np.full(n, ctl.FULL), np.zeros(n), np.zeros(n), np.arange(n))
+    if len(batch) != n:
+      raise ValueError(f"compile({n}) got a batch of {len(batch)}")
+    self._check_start(batch)
+    args = self._args(batch, cparams or ctl.ControllerParams(), sparams or sn.SensorParams(),
+                      np.arange(n), dev)
+    t0 = time.perf_counter()
+    lowered = self._run.lower(*args)
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    return compiled, args, t1 - t0, time.perf_counter() - t1
+
+  def memory_per_rollout(self, probe: int = 64) -> float:
+    """Device bytes one rollout of the program needs, from the compiled program of ``probe``.
+
+    Arguments, outputs and XLA's temporaries, divided by ``probe``: the fixed part of the
+    program is counted as if it grew with the batch, so this over-estimates and a chunk sized
+    from it fits. One compile (a minute on a CPU, cached on disk like any other).
+    """
+    compiled, *_ = self.compile(probe)
+    ma = compiled.memory_analysis()
+    total = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
+    return total / probe
+
+  def _dispatch(self, fn, batch: ep.Batch, cparams, sparams):
+    cparams = cparams or ctl.ControllerParams()
+    sparams = sparams or sn.SensorParams()
+    n = len(batch)
+    self._check_start(batch)
+    size = self.chunk or n
+    share = -(-size // len(self.devices))  # every device gets the same share of a chunk
+    parts = []
+    for start in range(0, n, size):
+      # committed inputs decide the device; the calls return at once and the devices overlap
+      pending = [fn(*self._args(batch, cparams, sparams,
+                                np.minimum(np.arange(lo, lo + share), n - 1), dev))
+                 for lo, dev in ((start + k * share, dev) for k, dev in enumerate(self.devices))]
+      result = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0), *pending)
+      keep = min(size, n - start)  # the padding repeats the last rollout
+      parts.append(jax.tree.map(lambda x: x[:keep], result))
+    return jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)

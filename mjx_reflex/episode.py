@@ -1,0 +1,369 @@
+"""One grasp attempt, engine-independent: its inputs, its per-tick bookkeeping and its outcome.
+
+The parts of an episode that both engines share are pure functions of one rollout:
+
+* ``begin``: a rollout's first controller, sensor and tracker state;
+* ``control``: one control tick (sample the sensors, step the controller, the ``ctrl`` vector);
+* ``track``: per-tick bookkeeping of what happened to the object (``Tracker``);
+* ``settled``: whether nothing that happens later can change the rollout's outcome (the tracker
+  notes the first tick at which it holds, and ``decided`` reads that note);
+* ``finish``: the ``Outcome`` of a rollout (success and why it failed).
+
+The engines (``engine_mjx.MJXEngine``, ``engine_c.CEngine``) step them in the same order: kinematics
+-> sensors -> controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new
+kinematics. Every ``DECIDE_TICKS`` ticks both stop the rollouts that are ``decided``: their state
+is frozen from there, so an outcome is the same with or without early stopping, on either
+engine.
+
+Rollout success (the paper's pick-and-place): after the controller has lifted the object and
+carried it to the place position (a fixed world point, ``Task.place_offset`` from the nominal
+grasp pose, ``Task.lift_height`` up), the object's centre must stay within
+``Task.place_tolerance`` of the place point (horizontally, from where the nominal grasp would
+leave it), above half the lift height, tilted less than ``Task.max_tilt``, for ``Task.hold_time``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from mjx_reflex import controllers as ctl
+from mjx_reflex import sensors as sn
+from mjx_reflex.scene import Scene
+
+# Failure reasons, by code
+REASONS = ("success", "missed", "knocked_over", "dropped", "timed_out", "unstable")
+SUCCESS, MISSED, KNOCKED_OVER, DROPPED, TIMED_OUT, UNSTABLE = range(6)
+KNOCK_TILT = 0.7854  # 45 deg: an object tilted this far before the lift has been knocked over
+LIFT_RISE = 0.02  # m: the object counts as lifted once this far above its start height
+TOUCH_FORCE = 0.5  # N: a controller that never pressed this hard on the object missed it
+# Control ticks between the engines' checks of ``decided`` (30 ms at 333 Hz): a decided rollout
+# stops at the next check
+DECIDE_TICKS = 10
+# Random stream of the start perturbations within a rollout's key (the sensor noise and the
+# controller use the key itself)
+PERTURB_STREAM = 0x5EED
+
+
+class Tracker(NamedTuple):
+  """Running record of one rollout (scalars).
+
+  Attributes:
+    peak_force: largest fingertip normal force seen, N.
+    knocked: the object tilted past KNOCK_TILT before the lift.
+    lifted: the object rose LIFT_RISE above its start during lift or transport.
+    lost: the hand reached the place position with the object back on the table.
+    placed_since: since when the object has been continuously placed, s (inf when not placed).
+    success: placed for at least hold_time.
+    tilted_at_place: at the place position but tilted past max_tilt.
+    nan: the physics produced a non-finite state.
+    decided_at: when the rollout's outcome was settled (``settled``), s; inf before. The peak
+      force stops there, so that a rollout stopped early and one run to the horizon agree.
+  """
+
+  peak_force: jax.Array
+  knocked: jax.Array
+  lifted: jax.Array
+  lost: jax.Array
+  placed_since: jax.Array
+  success: jax.Array
+  tilted_at_place: jax.Array
+  nan: jax.Array
+  decided_at: jax.Array
+
+
+class Outcome(NamedTuple):
+  """Per-rollout result, each () (or (batch,) from an engine).
+
+  Attributes:
+    success: bool.
+    reason: int32 index into REASONS.
+    t_trigger: time the grasp was triggered, s (inf if never).
+    t_success: time the controller declared success and lifted, s (inf if never).
+    t_end: time the rollout was decided, s (the horizon if it never was).
+    regrasps: int32 re-grasps started.
+    peak_force: largest fingertip normal force until the rollout was decided, N.
+    final_phase: int32 controller phase at the end.
+    nan: bool, the physics produced a non-finite state (the sweep refuses such results).
+  """
+
+  success: jax.Array
+  reason: jax.Array
+  t_trigger: jax.Array
+  t_success: jax.Array
+  t_end: jax.Array
+  regrasps: jax.Array
+  peak_force: jax.Array
+  final_phase: jax.Array
+  nan: jax.Array
+
+
+class LogFrame(NamedTuple):
+  """One decimated frame of a rollout's trajectory (world frame)."""
+
+  t: jax.Array
+  phase: jax.Array
+  tips: jax.Array  # (2, 3)
+  obj: jax.Array  # (3,)
+  tilt: jax.Array
+  wrist: jax.Array  # (3,) palm origin
+  contact: jax.Array  # (2,)
+  force: jax.Array  # (2, 3)
+  d: jax.Array  # (7,)
+  regrasps: jax.Array
+  qpos: jax.Array  # (nq,) the whole state's positions, for drawing the rollout
+  contact_pos: jax.Array  # (2, 3) each tip's contact point with the object (world, m)
+  contact_force: jax.Array  # (2, 3) the force each tip applies there (world, N; 0 without)
+
+
+@dataclasses.dataclass(frozen=True)
+class EpisodeModel:
+  """Static facts of an episode shared by every engine (resolved once from a Scene)."""
+
+  sensor: sn.SensorModel
+  finger_qpos: tuple
+  finger_qvel: tuple
+  wrist_qpos: tuple
+  wrist_qvel: tuple
+  object_qpos: int
+  kp: tuple
+  kd: tuple
+  object_home: tuple
+  place: tuple  # world point the object's centre should reach
+  place_tolerance: float
+  max_tilt: float
+  hold_time: float
+  sensor_period: float
+  sensor_buffer: int
+  lift_height: float
+
+  @classmethod
+  def from_scene(cls, scene: Scene) -> "EpisodeModel":
+    t = scene.task
+    home = scene.object_home
+    place = home + np.array([t.place_offset[0], t.place_offset[1], t.lift_height])
+    return cls(
+        sensor=sn.SensorModel.from_scene(scene),
+        finger_qpos=tuple(int(i) for i in scene.finger_qpos),
+        finger_qvel=tuple(int(i) for i in scene.finger_qvel),
+        wrist_qpos=tuple(int(i) for i in scene.wrist_qpos),
+        wrist_qvel=tuple(int(i) for i in scene.wrist_qvel),
+        object_qpos=int(scene.object_qpos),
+        kp=tuple(float(x) for x in scene.kp), kd=tuple(float(x) for x in scene.kd),
+        object_home=tuple(float(x) for x in home), place=tuple(float(x) for x in place),
+        place_tolerance=t.place_tolerance, max_tilt=t.max_tilt, hold_time=t.hold_time,
+        sensor_period=scene.timing.sensor_period, sensor_buffer=scene.timing.sensor_buffer,
+        lift_height=t.lift_height,
+    )
+
+
+# ----------------------------------------------------------------------------- a batch's inputs
+
+
+@dataclasses.dataclass(frozen=True)
+class Perturb:
+  """Small physical perturbations of each replica of a cell, drawn from the rollout's key (SI).
+
+  Attributes:
+    position: half-width of the uniform jitter of the object's start position along x and y, m
+      (keep it well inside the cell: the grid pitch is 12.5 mm).
+    yaw: half-width of the uniform turn of the object about the vertical at the start, rad.
+  """
+
+  position: float = 0.0
+  yaw: float = 0.0
+
+  def __post_init__(self):
+    for name in ("position", "yaw"):
+      v = getattr(self, name)
+      if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"perturb.{name} must be a finite number >= 0, got {v!r}")
+    if self.position > 0.005:
+      raise ValueError(f"perturb.position {self.position} m is not small: keep the jitter "
+                       f"within 5 mm, well inside a grid cell")
+    if self.yaw > math.pi:
+      raise ValueError(f"perturb.yaw must be at most pi rad, got {self.yaw}")
+
+
+@dataclasses.dataclass(frozen=True)
+class Batch:
+  """Inputs of a batch of rollouts, each (n,).
+
+  Attributes:
+    variant: int32 controller index (``controllers.REGISTRY``).
+    dx, dy: the object's start displacement from the nominal grasp location (its cell plus
+      any jitter), gripper frame, m.
+    yaw: the object's start turn about the vertical, rad.
+    key: (n, 2) uint32 PRNG keys (one per rollout: sensor noise and anything random).
+  """
+
+  variant: np.ndarray
+  dx: np.ndarray
+  dy: np.ndarray
+  yaw: np.ndarray
+  key: np.ndarray
+
+  def __post_init__(self):
+    n = len(self.variant)
+    if not (len(self.dx) == len(self.dy) == len(self.yaw) == len(self.key) == n):
+      raise ValueError("Batch fields must all have the batch length")
+
+  def __len__(self):
+    return len(self.variant)
+
+  def take(self, idx) -> "Batch":
+    """The rollouts ``idx`` (an index array) of this batch."""
+    return Batch(*(np.asarray(getattr(self, f.name))[idx] for f in dataclasses.fields(self)))
+
+
+def rollout_keys(seeds, base_key: int = 0) -> np.ndarray:
+  """(n, 2) PRNG keys that depend only on (base_key, seed)."""
+  root = jax.random.PRNGKey(base_key)
+  seeds = jnp.asarray(np.asarray(seeds, np.uint32))
+  return np.asarray(jax.vmap(lambda s: jax.random.fold_in(root, s))(seeds))
+
+
+def perturbations(keys: np.ndarray, perturb: Perturb):
+  """Per-rollout (jitter_x, jitter_y, yaw) of ``perturb`` drawn from each key; float32 (n,)."""
+  if perturb.position == 0 and perturb.yaw == 0:
+    z = np.zeros(len(keys), np.float32)
+    return z, z, z
+
+  def draw(key):
+    u = jax.random.uniform(jax.random.fold_in(key, PERTURB_STREAM), (3,), minval=-1.0, maxval=1.0)
+    return u * jnp.array([perturb.position, perturb.position, perturb.yaw])
+
+  u = np.asarray(jax.vmap(draw)(jnp.asarray(keys)), np.float32)
+  return u[:, 0], u[:, 1], u[:, 2]
+
+
+def make_batch(variants, dx, dy, seeds, base_key: int = 0,
+               perturb: Perturb | None = None) -> Batch:
+  """A Batch of rollouts at the cells (dx, dy) m; each rollout's key (and so its perturbation
+  and sensor noise) depends only on (base_key, seed)."""
+  keys = rollout_keys(seeds, base_key)
+  jx, jy, yaw = perturbations(keys, perturb or Perturb())
+  return Batch(variant=np.asarray(variants, np.int32),
+               dx=(np.asarray(dx, np.float32) + jx).astype(np.float32),
+               dy=(np.asarray(dy, np.float32) + jy).astype(np.float32), yaw=yaw, key=keys)
+
+
+# ----------------------------------------------------------------------------- the episode
+
+
+def observe(em: EpisodeModel, kin: sn.Kinematics, ss: sn.SensorState, sp: sn.SensorParams,
+            key: jax.Array):
+  """Sample the sensors at ``kin.time`` and build the controller's observation."""
+  ss = sn.sample(ss, em.sensor, kin, sp, em.sensor_period, key)
+  obs = ctl.Observation(
+      t=kin.time, q=kin.qpos[jnp.array(em.finger_qpos)], qd=kin.qvel[jnp.array(em.finger_qvel)],
+      wrist=kin.qpos[jnp.array(em.wrist_qpos)], wrist_vel=kin.qvel[jnp.array(em.wrist_qvel)],
+      sensors=ss.held)
+  return ss, obs
+
+
+def ctrl_of(em: EpisodeModel, cmd: ctl.Command) -> jax.Array:
+  """MuJoCo ctrl vector for a command."""
+  return ctl.command_to_ctrl(np.array(em.kp), np.array(em.kd), cmd)
+
+
+def begin(em: EpisodeModel, init, cparams, sparams, variant, key, kin: sn.Kinematics):
+  """A rollout's first state from its start kinematics: (controller, sensors, tracker, key)."""
+  key, kc, ks = jax.random.split(key, 3)
+  cs = init(variant, cparams, kc)
+  ss = sn.init_sensor_state(sn.measure(em.sensor, kin, sparams, ks), em.sensor_buffer)
+  return cs, ss, init_tracker(), key
+
+
+def control(em: EpisodeModel, step, cparams, sparams, cs, ss, key, kin: sn.Kinematics):
+  """One control tick: sample the sensors, step the controller. Returns (cs, ss, key, ctrl)."""
+  key, ks = jax.random.split(key)
+  ss, obs = observe(em, kin, ss, sparams, ks)
+  cs, cmd = step(cparams, cs, obs)
+  return cs, ss, key, ctrl_of(em, cmd)
+
+
+def _tilt(obj_mat: jax.Array) -> jax.Array:
+  return jnp.arccos(jnp.clip(obj_mat.reshape(3, 3)[2, 2], -1.0, 1.0))
+
+
+def init_tracker() -> Tracker:
+  f = jnp.bool_(False)
+  inf = jnp.float32(jnp.inf)
+  return Tracker(peak_force=jnp.float32(0.0), knocked=f, lifted=f, lost=f, placed_since=inf,
+                 success=f, tilted_at_place=f, nan=f, decided_at=inf)
+
+
+def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerState,
+          reading: sn.Reading) -> Tracker:
+  """Update the rollout record after a control tick."""
+  tilt = _tilt(kin.obj_mat)
+  home = jnp.array(em.object_home)
+  rise = kin.obj_pos[2] - home[2]
+  before_lift = cs.phase < ctl.LIFT
+  carrying = (cs.phase >= ctl.LIFT) & (cs.phase <= ctl.DONE)
+  done = cs.phase == ctl.DONE
+  at_place = done & (
+      jnp.linalg.norm(kin.obj_pos[:2] - jnp.array(em.place)[:2]) < em.place_tolerance) & (
+      rise > 0.5 * em.lift_height)
+  placed = at_place & (tilt < em.max_tilt)
+  placed_since = jnp.where(placed, jnp.minimum(tr.placed_since, kin.time), jnp.inf)
+  finite = jnp.all(jnp.isfinite(kin.qpos)) & jnp.all(jnp.isfinite(kin.qvel))
+  peak = jnp.maximum(tr.peak_force, jnp.max(jnp.where(finite, reading.force[:, 2], 0.0)))
+  new = Tracker(
+      peak_force=jnp.where(decided(tr), tr.peak_force, peak),
+      knocked=tr.knocked | (before_lift & (tilt > KNOCK_TILT)),
+      lifted=tr.lifted | (carrying & (rise > LIFT_RISE)),
+      # the hand waits at the place position from here on: an object on the table stays there
+      lost=tr.lost | (done & (rise < LIFT_RISE)),
+      placed_since=placed_since,
+      success=tr.success | (placed & (kin.time - placed_since >= em.hold_time - 1e-6)),
+      tilted_at_place=tr.tilted_at_place | (at_place & (tilt >= em.max_tilt)),
+      nan=tr.nan | ~finite,
+      decided_at=tr.decided_at,
+  )
+  first = ~decided(tr) & settled(new, cs)
+  return new._replace(decided_at=jnp.where(first, kin.time, tr.decided_at))
+
+
+def settled(tr: Tracker, cs: ctl.ControllerState) -> jax.Array:
+  """Whether nothing later can change the rollout's outcome: placed and held, failed by the
+  controller's own verdict (it then holds still), back on the table once the hand has gone to
+  the place position, or non-finite."""
+  return tr.success | tr.nan | (cs.phase == ctl.FAILED) | tr.lost
+
+
+def decided(tr: Tracker) -> jax.Array:
+  """Whether the rollout was settled at some earlier tick. Engines stop stepping such a rollout
+  at their next check (every ``DECIDE_TICKS`` ticks)."""
+  return jnp.isfinite(tr.decided_at)
+
+
+def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float) -> Outcome:
+  """The outcome of a finished rollout; the first matching reason wins."""
+  success = tr.success & ~tr.nan
+  touched = tr.peak_force > TOUCH_FORCE
+  reason = jnp.select(
+      [success, tr.nan, tr.knocked, (cs.phase == ctl.FAILED) & touched, tr.tilted_at_place,
+       tr.lifted],
+      [SUCCESS, UNSTABLE, KNOCKED_OVER, TIMED_OUT, UNSTABLE, DROPPED], MISSED)
+  return Outcome(success=success, reason=reason.astype(jnp.int32), t_trigger=cs.t_trigger,
+                 t_success=cs.t_success,
+                 t_end=jnp.where(decided(tr), tr.decided_at, jnp.float32(horizon)),
+                 regrasps=cs.regrasps, peak_force=tr.peak_force, final_phase=cs.phase,
+                 nan=tr.nan)
+
+
+def log_frame(em: EpisodeModel, kin: sn.Kinematics, cs: ctl.ControllerState,
+              reading: sn.Reading) -> LogFrame:
+  idx = jnp.array(em.sensor.tip_sites)
+  pos, force, _ = sn.contact_world(em.sensor, kin)
+  return LogFrame(t=kin.time, phase=cs.phase, tips=kin.site_xpos[idx], obj=kin.obj_pos,
+                  tilt=_tilt(kin.obj_mat), wrist=sn.palm_position(em.sensor, kin.qpos),
+                  contact=reading.contact, force=reading.force, d=reading.d,
+                  regrasps=cs.regrasps, qpos=kin.qpos, contact_pos=pos, contact_force=force)

@@ -1,0 +1,169 @@
+"""What a finished sweep reports: ``summary.json``, the end-of-run table, and where it came from.
+
+The summary holds, per controller, the counted and expected success areas with their 95 %
+intervals and the gains over the baseline (``areas.area_stats``), which grid edges the success set
+reaches, the failure reasons and the re-grasp count; and the provenance of the run (package and
+commit, JAX and MuJoCo versions, engine, device, wall time, and the settings that change a GPU
+program's last bits).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+from mjx_reflex import areas
+
+
+def summarize(cfg, df) -> dict:
+  """The summary.json dict (without provenance) of sweep ``cfg``'s results ``df``."""
+  counts = areas.counts(df, cfg.controllers, cfg.xs_mm, cfg.ys_mm)
+  base = counts.get("baseline")
+  ctrl = {}
+  for name, (k, n) in counts.items():
+    stats = areas.area_stats(k, n, cfg.pitch_mm, base=base if name != "baseline" else None)
+    sides = areas.border_sides(areas.success_cells(k, n))
+    sub = df[df.controller == name]
+    ctrl[name] = {
+        **stats, "touches_border": bool(sides), "border_sides": sides,
+        "success_rate": float(sub.success.mean()),
+        "reasons": {str(r): int(v) for r, v in sub.reason.value_counts().items()},
+        "mean_regrasps": float(sub.regrasps.mean()),
+    }
+  return {"grid": {"pitch_mm": cfg.pitch_mm, "x_mm": list(cfg.x_mm), "y_mm": list(cfg.y_mm)},
+          "object": cfg.object.name, "replicas": cfg.replicas, "seeds": list(cfg.seeds),
+          "controllers": ctrl}
+
+
+def warn_border(summary: dict, stream=None) -> None:
+  """A loud warning when a success set reaches the grid's edge: its area is truncated."""
+  stream = stream or sys.stderr
+  touching = {n: c.get("border_sides", []) for n, c in summary["controllers"].items()
+              if c["touches_border"]}
+  if touching:
+    line = "!" * 78
+    where = "; ".join(f"{n} at {', '.join(s)}" for n, s in touching.items())
+    print(f"\n{line}\nWARNING: success sets touch the grid border ({where}): their areas are "
+          f"truncated.\nWiden x_mm / y_mm in the sweep file so that every success set has failing "
+          f"cells around it\n(dx_min is the palm side: see the README, 'The palm-side "
+          f"border').\n{line}", file=stream)
+
+
+def _ci(c: dict, key: str, fmt: str = ".0f") -> str:
+  lo, hi = c.get(key, [None, None])
+  return "" if lo is None else f"[{lo:{fmt}}, {hi:{fmt}}]"
+
+
+def format_table(summary: dict) -> str:
+  """The end-of-sweep table: cells, areas with 95 % intervals, gains, the paper's numbers."""
+  ctrl = summary["controllers"]
+  pbase = areas.PAPER_AREAS["baseline"]
+  reps = summary.get("replicas", 1)
+  rows = [f"{'controller':<10} {'cells':>5} {'area mm2':>9} {'95% interval':>16} "
+          f"{'expected':>9} {'gain':>8} {'95% interval':>17} {'paper mm2':>9} {'paper gain':>10}"]
+  for name, c in ctrl.items():
+    gain = f"{c['gain_pct']:+.1f}%" if "gain_pct" in c else ""
+    gci = _ci(c, "gain_ci_pct", "+.1f") if "gain_ci_pct" in c else ""
+    paper = areas.PAPER_AREAS.get(name)
+    pgain = f"{100 * (paper / pbase - 1):+.1f}%" if paper and name != "baseline" else ""
+    rows.append(f"{name:<10} {c['cells']:>5} {c['area_mm2']:>9.0f} {_ci(c, 'area_ci_mm2'):>16} "
+                f"{c['expected_area_mm2']:>9.0f} {gain:>8} {gci:>17} "
+                f"{paper if paper else '':>9} {pgain:>10}")
+  rows.append(f"({reps} replica(s) per cell; a cell counts when at least half succeed; "
+              "intervals: bootstrap over replicas)")
+  return "\n".join(rows)
+
+
+def write_results(df, out: pathlib.Path) -> pathlib.Path:
+  try:
+    import pyarrow  # noqa: F401
+    path = out / "results.parquet"
+    df.to_parquet(path, index=False)
+  except ImportError:
+    path = out / "results.csv"
+    df.to_csv(path, index=False)
+  return path
+
+
+def read_results(run_dir: pathlib.Path):
+  """A finished run's results table (the file its summary names)."""
+  import pandas as pd
+  run_dir = pathlib.Path(run_dir)
+  summary = json.loads((run_dir / "summary.json").read_text())
+  path = run_dir / summary["results"]
+  return pd.read_parquet(path) if path.suffix == ".parquet" else pd.read_csv(path)
+
+
+def gpu_determinism() -> bool | None:
+  """Whether this run's GPU kernels are deterministic; None off a GPU, where the question is moot.
+
+  With atomics, the same GPU program can give different answers from run to run.
+  """
+  import jax
+  import mjx_reflex
+  return mjx_reflex.gpu_deterministic_ops() if jax.devices()[0].platform == "gpu" else None
+
+
+def nondeterminism_hint() -> str:
+  if gpu_determinism() is not False:
+    return ""
+  return (" This GPU run has nondeterministic kernels (XLA_FLAGS sets "
+          "--xla_gpu_deterministic_ops=false), so a rerun may or may not repeat it; drop that "
+          "flag to get the same answer every run.")
+
+
+def _commit() -> str | None:
+  # a copy of the tree names its commit in the environment, and that wins over a .git it carries
+  commit = os.environ.get("MJX_REFLEX_COMMIT")
+  if commit is None:
+    try:
+      proc = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                            cwd=pathlib.Path(__file__).parent, timeout=10)
+      head = proc.stdout.strip()
+      if proc.returncode == 0 and len(head) == 40:
+        commit = head
+    except (OSError, subprocess.SubprocessError):
+      pass
+  return commit
+
+
+def provenance(engine: str, wall: float, resumed: bool) -> dict:
+  import jax
+  import mujoco
+  from importlib import metadata
+  import mjx_reflex
+  try:
+    version = metadata.version("mjx-reflex")
+  except metadata.PackageNotFoundError:
+    version = mjx_reflex.__version__
+  dev = jax.devices()[0]
+  prov = {"package": version, "git_commit": _commit(), "jax": jax.__version__,
+          "mujoco": mujoco.__version__, "engine": engine,
+          "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
+          "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
+  if (det := gpu_determinism()) is not None:
+    prov["gpu_deterministic_ops"] = det
+  return prov
+
+
+REASON_LETTERS = {"success": "#", "missed": "m", "knocked_over": "k", "dropped": "d",
+                  "timed_out": "t", "unstable": "u"}
+
+
+def cell_map(run_dir) -> str:
+  """Each controller's grid of a finished run as text: per cell its most common outcome ('#'
+  success, a letter per failure reason), rows from the largest dx down."""
+  df = read_results(run_dir)
+  xs = sorted(df.dx_mm.unique())[::-1]
+  ys = sorted(df.dy_mm.unique())
+  lines = [" ".join(f"{k}={v}" for k, v in REASON_LETTERS.items())]
+  for name, sub in df.groupby("controller", sort=False):
+    top = sub.groupby(["dx_mm", "dy_mm"]).reason.agg(lambda r: r.value_counts().index[0])
+    lines.append(f"\n{name} (rows dx from {xs[0]:+g} down to {xs[-1]:+g} mm, columns dy from "
+                 f"{ys[0]:+g} to {ys[-1]:+g} mm)")
+    for x in xs:
+      lines.append(f"{x:7.1f} " + " ".join(REASON_LETTERS[top.loc[(x, y)]] for y in ys))
+  return "\n".join(lines)

@@ -1,0 +1,112 @@
+"""Parameter studies: one sweep per variant, resumable, gathered into study.parquet and figures.
+
+The physics is the fake engine of test_sweep.py (its success radius grows with the controller);
+here it also grows with the approach speed, so that a study has something to find.
+"""
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_reflex import cli, config, study, sweep
+from test_sweep import FakeEngine
+
+STUDY = """
+[sweep]
+name = "tiny_study"
+controllers = ["baseline", "full"]
+replicas = 2
+batch_size = 20
+[grid]
+pitch_mm = 12.5
+x_mm = [-50, 50]
+y_mm = [-50, 50]
+[vary]
+task.approach_speed = [0.2, 0.8]
+object.mass = [0.05]
+"""
+
+
+class SpeedEngine(FakeEngine):
+  """Succeeds within a radius that grows with the approach speed (0.4 m/s: the fake's own)."""
+
+  def run(self, batch, cparams=None, sparams=None):
+    out, frames = super().run(batch, cparams, sparams)
+    r = np.hypot(batch.dx, batch.dy)
+    reach = np.where(batch.variant == 0, 0.02, 0.035) * self.scene.task.approach_speed / 0.4
+    return out._replace(success=r < reach), frames
+
+
+@pytest.fixture
+def fake(monkeypatch):
+  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: SpeedEngine(scene))
+  FakeEngine.calls = FakeEngine.rollouts = 0
+  FakeEngine.fail_after = None
+  return FakeEngine
+
+
+def test_a_study_writes_one_row_per_variant_and_controller(tmp_path, fake):
+  cfg = config.parse_config(STUDY)
+  table = study.run_study(cfg, tmp_path, engine="c", quiet=True)
+  assert fake.rollouts == 4 * cfg.n_rollouts  # base, two speeds, one mass
+  on_disk = pd.read_parquet(tmp_path / "study.parquet")
+  pd.testing.assert_frame_equal(table, on_disk)
+  assert len(table) == 4 * 2
+  assert list(table.variant.unique()) == ["base", "v001", "v002", "v003"]
+  assert set(table.columns) >= {"task.approach_speed", "object.mass", "controller", "cells",
+                                "area_mm2", "area_lo_mm2", "area_hi_mm2", "expected_area_mm2",
+                                "gain_pct", "gain_lo_pct", "gain_hi_pct", "success_rate"}
+  full = table[(table.controller == "full") & (table["object.mass"] == 0.1)]
+  full = full.set_index("task.approach_speed")
+  assert full.loc[0.2, "cells"] < full.loc[0.4, "cells"] < full.loc[0.8, "cells"]
+  base = table[(table.variant == "base")].set_index("controller")
+  assert base.loc["full", "gain_pct"] > 0 and np.isnan(base.loc["baseline", "gain_pct"])
+  # the mass variant keeps the base speed, and the fake does not care about mass
+  mass = table[table["object.mass"] == 0.05].set_index("controller")
+  assert (mass.loc[:, "task.approach_speed"] == 0.4).all()
+  assert mass.loc["full", "cells"] == base.loc["full", "cells"]
+  for c in ("baseline", "full"):
+    assert (tmp_path / f"tornado_{c}.png").stat().st_size > 5000
+  meta = json.loads((tmp_path / "study.json").read_text())
+  assert [v["id"] for v in meta["variants"]] == ["base", "v001", "v002", "v003"]
+
+
+def test_a_stopped_study_resumes_where_it_stopped(tmp_path, fake):
+  cfg = config.parse_config(STUDY)
+  per_variant = -(-cfg.n_rollouts // 20)
+  fake.fail_after = per_variant + 3  # inside the second variant
+  with pytest.raises(KeyboardInterrupt):
+    study.run_study(cfg, tmp_path, engine="c", quiet=True, figures=False)
+  fake.fail_after = None
+  before = fake.rollouts
+  table = study.run_study(cfg, tmp_path, engine="c", quiet=True, figures=False)
+  assert fake.rollouts - before == 4 * cfg.n_rollouts - (cfg.n_rollouts + 3 * 20)
+  assert len(table) == 8
+  changed = config.parse_config(STUDY.replace("[0.2, 0.8]", "[0.2, 0.6]"))
+  with pytest.raises(config.ConfigError, match="different study"):
+    study.run_study(changed, tmp_path, engine="c", quiet=True)
+
+
+def test_grid_designs_draw_heat_maps_and_one_parameter_a_response(tmp_path, fake):
+  grid = STUDY.replace("[vary]", '[vary]\ndesign = "grid"')
+  study.run_study(config.parse_config(grid), tmp_path / "g", engine="c", quiet=True)
+  assert (tmp_path / "g" / "heatmap_full.png").exists()
+  one = STUDY.replace("object.mass = [0.05]\n", "")
+  study.run_study(config.parse_config(one), tmp_path / "o", engine="c", quiet=True)
+  assert (tmp_path / "o" / "response.png").exists()
+
+
+def test_the_cli_runs_a_vary_file_as_a_study(tmp_path, fake, capsys):
+  path = tmp_path / "s.toml"
+  path.write_text(STUDY)
+  assert cli.main(["sweep", str(path), "--out", str(tmp_path / "run"), "--engine", "c",
+                   "--quiet"]) == 0
+  assert (tmp_path / "run" / "study.parquet").exists()
+  assert cli.main(["study", str(path), "--out", str(tmp_path / "run"), "--engine", "c",
+                   "--quiet", "--no-figures"]) == 0  # resumed: nothing left to run
+  plain = tmp_path / "plain.toml"
+  plain.write_text(STUDY.split("[vary]")[0])
+  assert cli.main(["study", str(plain), "--out", str(tmp_path / "p")]) == 2
+  assert "no [vary] table" in capsys.readouterr().err
