@@ -88,6 +88,8 @@ class ControllerParams:
       ``close_speed``, past it by ``overshoot``, squeezing with ``f_grip``.
     closed_joint: (3,) the joint close's target (MCP, PIP, DIP) flexion, rad (positive curls
       toward the other finger).
+    open_ahead: with the pinch close, how far beyond the nominal object centre's x the
+      baseline's open fingertips sit, m (0: on the centre line).
     f_grip: squeezing force each fingertip adds along its inward axis while grasping, N.
     close_speed: fingertip target speed while closing and re-grasping, m/s.
     flex_speed: fingertip flexion target speed, rad/s.
@@ -112,6 +114,7 @@ class ControllerParams:
   clearance: float = 0.0075
   baseline_close: str = dataclasses.field(default="pinch", metadata=dict(static=True))
   closed_joint: tuple = (-0.2, 0.8, 0.8)
+  open_ahead: float = 0.0
   f_grip: float = 1.5
   close_speed: float = 0.25
   flex_speed: float = 4.0
@@ -334,7 +337,7 @@ def open_poses(st: Static, params: ControllerParams) -> tuple[jax.Array, jax.Arr
   """The baseline's and the reflex controllers' open-hand poses, (2, 3) each: per finger (x, y, flex).
 
   The baseline opens to the object's width plus ``clearance`` per side: with the pinch close its
-  fingertips sit on the nominal object centre's x; with the joint close the finger keeps the
+  fingertips sit ``open_ahead`` beyond the nominal object centre's x; with the joint close the finger keeps the
   lab's open shape (proximal link turned outward, middle and distal links pointing forward), so
   its tips sit beyond the centre line by as much as that shape puts them. The reflex controllers
   open by the rule of the contour-following field: each fingertip's inner surface at d_des_in
@@ -349,7 +352,7 @@ def open_poses(st: Static, params: ControllerParams) -> tuple[jax.Array, jax.Arr
     reach = jnp.sqrt(jnp.maximum(l1 * l1 - (y_base - float(k.mcp[0][1])) ** 2, 0.0))
     x_base = float(k.mcp[0][0]) + reach + l2 + l3
   else:
-    x_base = st.x_grasp
+    x_base = st.x_grasp + params.open_ahead
   pose = lambda x, y: jnp.stack([jnp.full(2, x), side * y, jnp.zeros(2)], -1).astype(jnp.float32)
   return pose(x_base, y_base), pose(st.x_grasp, y_reflex)
 

@@ -77,7 +77,7 @@ class ObjectSpec:
   friction: float
   solref: tuple[float, ...] = DEFAULT_SOLREF
   solimp: tuple[float, ...] = DEFAULT_SOLIMP
-  proxy: bool = False
+  proxy: bool = True
   note: str = ""
 
   def __post_init__(self):
