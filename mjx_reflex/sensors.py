@@ -54,7 +54,7 @@ class SensorParams:
   """
 
   range: float = TOF_RANGE
-  resolution_d: float = 0.0
+  resolution_d: float = 0.001
   noise_d: float = 0.0
   noise_f: float = 0.0
   latency: float = 0.0
