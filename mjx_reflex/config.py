@@ -35,8 +35,10 @@ from mjx_reflex.scene import HandParams, Scene, Task, Timing, build_scene
 
 ENGINES = ("mjx", "c", "auto")
 DESIGNS = ("one-at-a-time", "grid")
-SWEEP_KEYS = ("name", "object", "controllers", "replicas", "seeds", "engine", "batch_size")
-GRID_KEYS = ("pitch_mm", "x_mm", "y_mm")
+SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "engine",
+              "batch_size")
+GRID_KEYS = ("pitch_mm", "x_mm", "y_mm", "bounded")
+SIDES = ("dx_min", "dx_max", "dy_min", "dy_max")
 # The parameter sections: section name -> the dataclass whose fields are its keys
 PARAMETER_SECTIONS = {
     "object": ObjectSpec, "hand": HandParams, "timing": Timing, "task": Task,
@@ -81,6 +83,7 @@ class SweepConfig:
   pitch_mm: float
   x_mm: tuple[float, float]
   y_mm: tuple[float, float]
+  bounded: tuple[str, ...]  # grid edges that bound the experiment itself (no truncation warning)
   timing: Timing
   task: Task
   hand: HandParams
@@ -190,20 +193,48 @@ def _dataclass_from(section: str, cls, table: dict, source: str):
 # ----------------------------------------------------------------------------- the file
 
 
-def parse_config(text: str, source: str = "<sweep>") -> SweepConfig:
-  """Parse and validate a sweep file's text. Raises ``ConfigError`` saying what to fix."""
-  try:
-    raw = tomllib.loads(text)
-  except tomllib.TOMLDecodeError as e:
-    raise ConfigError(f"{source}: not valid TOML: {e}") from None
-  return config_from_raw(raw, source)
+def parse_config(text: str, source: str = "<sweep>", base_dir=None) -> SweepConfig:
+  """Parse and validate a sweep file's text. Raises ``ConfigError`` saying what to fix.
+
+  ``base_dir``: where a relative ``[sweep] extends`` path starts (the file's folder).
+  """
+  return config_from_raw(read_raw(text, source, base_dir), source)
 
 
 def load_config(path: str | os.PathLike) -> SweepConfig:
   path = pathlib.Path(path)
   if not path.is_file():
     raise ConfigError(f"sweep file {path} does not exist")
-  return parse_config(path.read_text(), str(path))
+  return parse_config(path.read_text(), str(path), path.parent)
+
+
+def _merge(base: dict, over: dict) -> dict:
+  out = copy.deepcopy(base)
+  for k, v in over.items():
+    out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+  return out
+
+
+def read_raw(text: str, source: str = "<sweep>", base_dir=None, _seen=()) -> dict:
+  """A sweep file's tables, with the file it ``extends`` (if any) underneath: the file's own
+  keys win, table by table. The result holds no ``extends`` (it is whole)."""
+  try:
+    raw = tomllib.loads(text)
+  except tomllib.TOMLDecodeError as e:
+    raise ConfigError(f"{source}: not valid TOML: {e}") from None
+  parent = raw.get("sweep", {}).pop("extends", None) if isinstance(raw.get("sweep"), dict) else None
+  if parent is None:
+    return raw
+  if not isinstance(parent, str):
+    raise ConfigError(f"{source}: [sweep] extends must be the path of a sweep file")
+  path = (pathlib.Path(base_dir or ".") / parent).resolve()
+  if not path.is_file():
+    raise ConfigError(f"{source}: [sweep] extends {parent!r}: no such file ({path})")
+  if path in _seen:
+    raise ConfigError(f"{source}: [sweep] extends {parent!r} goes round in a circle")
+  base = read_raw(path.read_text(), str(path), path.parent, _seen + (path,))
+  base.get("sweep", {}).pop("name", None)  # a run's name is its own file's
+  return _merge(base, raw)
 
 
 def _check_sections(raw: dict, source: str) -> None:
@@ -241,8 +272,13 @@ def _seeds(sw: dict, source: str) -> tuple[int, ...]:
 
 
 def _grid(grid, source: str):
-  if grid is None or set(grid) != set(GRID_KEYS):
+  if grid is None or not {"pitch_mm", "x_mm", "y_mm"} <= set(grid):
     raise ConfigError(f"{source}: [grid] needs pitch_mm, x_mm = [min, max] and y_mm = [min, max]")
+  bounded = grid.get("bounded", [])
+  if not (isinstance(bounded, list) and set(bounded) <= set(SIDES)
+          and len(set(bounded)) == len(bounded)):
+    raise ConfigError(f"{source}: [grid] bounded must list grid edges among {SIDES}, got "
+                      f"{bounded!r}")
   pitch = _number(f"{source}: [grid] pitch_mm", grid["pitch_mm"])
   if not pitch > 0:
     raise ConfigError(f"{source}: [grid] pitch_mm must be positive")
@@ -263,14 +299,14 @@ def _grid(grid, source: str):
       raise ConfigError(f"{source}: [grid] {axis} spans fewer than 5 cells; the grid cannot hold a "
                         "success set with a failing border around it")
     lims[axis] = (lo, hi)
-  return pitch, lims["x_mm"], lims["y_mm"]
+  return pitch, lims["x_mm"], lims["y_mm"], tuple(bounded)
 
 
 def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
   """Validate a sweep file already read into a dict (as stored in a run's sweep.json)."""
   _check_sections(raw, source)
   sw = raw.get("sweep", {})
-  pitch, x_mm, y_mm = _grid(raw.get("grid"), source)
+  pitch, x_mm, y_mm, bounded = _grid(raw.get("grid"), source)
   name = sw.get("object", "cup")
   if not isinstance(name, str):
     raise ConfigError(f"{source}: [sweep] object must be a name, got {name!r}")
@@ -315,7 +351,7 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
   cfg = SweepConfig(
       name=sw.get("name", pathlib.Path(source).stem), object=obj, controllers=controllers,
       seeds=seeds, engine=engine, batch_size=batch, pitch_mm=pitch, x_mm=x_mm, y_mm=y_mm,
-      timing=timing, task=_dataclass_from("task", Task, raw.get("task", {}), source),
+      bounded=bounded, timing=timing, task=_dataclass_from("task", Task, raw.get("task", {}), source),
       hand=_dataclass_from("hand", HandParams, raw.get("hand", {}), source), sensors=sensors,
       cparams=cparams, perturb=_dataclass_from("perturb", Perturb, raw.get("perturb", {}), source),
       vary=_vary(raw, source) if "vary" in raw else None, raw=raw)

@@ -18,6 +18,8 @@ from mjx_reflex import config
 # The sections that are not a parameter dataclass
 SWEEP_DOC = {
     "name": ("the file's stem", "the run's name (its default output folder is runs/NAME)"),
+    "extends": ("", "a sweep file (path relative to this one) whose tables this file starts "
+                "from; this file's keys win, table by table"),
     "object": ('"cup"', "a registered object (cup, can, apple, box), or a new name declared "
                "in [object]"),
     "controllers": ('["baseline", "partial", "full"]', "the controllers to run"),
@@ -34,6 +36,8 @@ GRID_DOC = {
     "x_mm": ("(required)", "[min, max] of the displacement along the gripper's forward axis, mm "
              "(min is the palm side); multiples of pitch_mm, at least 5 cells, enclosing 0"),
     "y_mm": ("(required)", "[min, max] of the displacement toward the left finger, mm"),
+    "bounded": ("[]", "grid edges (dx_min, dx_max, dy_min, dy_max) that bound the experiment "
+                "itself: a success set reaching one is cut there by design, not truncated"),
 }
 VARY_DOC = {
     "design": ('"one-at-a-time"', '"one-at-a-time" (each parameter over its values, the others '

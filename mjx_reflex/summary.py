@@ -28,12 +28,14 @@ def summarize(cfg, df) -> dict:
     sides = areas.border_sides(areas.success_cells(k, n))
     sub = df[df.controller == name]
     ctrl[name] = {
-        **stats, "touches_border": bool(sides), "border_sides": sides,
+        # reaching an edge the experiment declares as its bound is no truncation
+        **stats, "touches_border": bool(set(sides) - set(cfg.bounded)), "border_sides": sides,
         "success_rate": float(sub.success.mean()),
         "reasons": {str(r): int(v) for r, v in sub.reason.value_counts().items()},
         "mean_regrasps": float(sub.regrasps.mean()),
     }
-  return {"grid": {"pitch_mm": cfg.pitch_mm, "x_mm": list(cfg.x_mm), "y_mm": list(cfg.y_mm)},
+  return {"grid": {"pitch_mm": cfg.pitch_mm, "x_mm": list(cfg.x_mm), "y_mm": list(cfg.y_mm),
+                   "bounded": list(cfg.bounded)},
           "object": cfg.object.name, "replicas": cfg.replicas, "seeds": list(cfg.seeds),
           "controllers": ctrl}
 
@@ -41,8 +43,9 @@ def summarize(cfg, df) -> dict:
 def warn_border(summary: dict, stream=None) -> None:
   """A loud warning when a success set reaches the grid's edge: its area is truncated."""
   stream = stream or sys.stderr
-  touching = {n: c.get("border_sides", []) for n, c in summary["controllers"].items()
-              if c["touches_border"]}
+  bounded = set(summary.get("grid", {}).get("bounded", []))
+  touching = {n: [s for s in c.get("border_sides", []) if s not in bounded]
+              for n, c in summary["controllers"].items() if c["touches_border"]}
   if touching:
     line = "!" * 78
     where = "; ".join(f"{n} at {', '.join(s)}" for n, s in touching.items())

@@ -179,3 +179,32 @@ def test_the_reference_lists_every_key_of_every_section():
   # and it says what the keys mean, from the dataclasses' own docstrings
   assert "potential-field stiffnesses [N/m]" in text
   assert "whole millimetres" in text
+
+
+def test_a_file_can_extend_another_and_override_it(tmp_path):
+  (tmp_path / "base.toml").write_text(BASE + "\n[task]\napproach_speed = 0.2\ngrasp_height = 0.5\n")
+  (tmp_path / "sub").mkdir()
+  child = tmp_path / "sub" / "child.toml"
+  child.write_text('[sweep]\nname = "child"\nextends = "../base.toml"\nreplicas = 3\n'
+                   "[task]\napproach_speed = 0.1\n")
+  cfg = config.load_config(child)
+  assert cfg.name == "child" and cfg.replicas == 3 and cfg.controllers == ("baseline", "full")
+  assert cfg.task.approach_speed == 0.1 and cfg.task.grasp_height == 0.5  # table by table
+  assert "extends" not in cfg.raw["sweep"]
+  child.write_text('[sweep]\nextends = "missing.toml"\n')
+  with pytest.raises(ConfigError, match="no such file"):
+    config.load_config(child)
+  (tmp_path / "loop.toml").write_text('[sweep]\nextends = "loop.toml"\n')
+  with pytest.raises(ConfigError, match="circle"):
+    config.load_config(tmp_path / "loop.toml")
+
+
+def test_the_shipped_study_extends_the_paper_grid():
+  import pathlib
+  root = pathlib.Path(__file__).resolve().parents[1]
+  paper = config.load_config(root / "sweeps" / "paper_grid.toml")
+  study = config.load_config(root / "sweeps" / "studies" / "sensitivity.toml")
+  assert study.vary is not None and study.vary.design == "one-at-a-time"
+  base = config.variants(study)[0].config
+  assert (base.x_mm, base.y_mm, base.bounded, base.perturb, base.cparams) == (
+      paper.x_mm, paper.y_mm, paper.bounded, paper.perturb, paper.cparams)

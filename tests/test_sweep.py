@@ -77,7 +77,8 @@ def test_sweep_writes_results_and_summary(tmp_path, fake):
   # baseline: cells with r < 20 mm: (0,0), (+-12.5, 0), (0, +-12.5), and the 4 diagonals (17.7 mm)
   assert on_disk["controllers"]["baseline"]["cells"] == 9
   assert on_disk["controllers"]["baseline"]["area_mm2"] == 9 * 12.5**2
-  assert on_disk["grid"] == {"pitch_mm": 12.5, "x_mm": [-50.0, 50.0], "y_mm": [-37.5, 37.5]}
+  assert on_disk["grid"] == {"pitch_mm": 12.5, "x_mm": [-50.0, 50.0], "y_mm": [-37.5, 37.5],
+                            "bounded": []}
   for key in ("package", "git_commit", "jax", "mujoco", "device", "wall_s", "engine"):
     assert key in on_disk["provenance"]
   assert on_disk["provenance"]["mjx_start"] == "forward"  # what "auto" means on this CPU
@@ -171,7 +172,8 @@ def test_shipped_sweep_files_parse():
     assert cfg.pitch_mm == 12.5
     assert cfg.controllers == ("baseline", "partial", "full")
   paper = config.load_config(ROOT / "sweeps/paper_grid.toml")
-  assert len(paper.xs_mm) == len(paper.ys_mm) == 17
+  assert len(paper.ys_mm) == 17 and len(paper.xs_mm) == 18  # back to the finger bases
+  assert paper.bounded == ("dx_min",) and paper.replicas == 8
 
 
 def test_compare_draws_where_two_runs_disagree(tmp_path, fake, monkeypatch, capsys):
@@ -299,7 +301,18 @@ def test_seeds_can_be_a_count():
 def test_the_noise_sweep_is_the_paper_grid_with_100k_noisy_rollouts():
   paper = config.load_config(ROOT / "sweeps/paper_grid.toml")
   noise = config.load_config(ROOT / "sweeps/paper_grid_noise.toml")
-  assert noise.n_rollouts >= 100_000
+  assert noise.n_rollouts >= 100_000 and noise.replicas >= 100
   assert (list(noise.xs_mm), list(noise.ys_mm)) == (list(paper.xs_mm), list(paper.ys_mm))
   assert noise.cparams == paper.cparams and noise.controllers == paper.controllers
   assert noise.sensors.noise_d > 0 and noise.sensors.noise_f > 0
+
+
+def test_a_declared_bound_is_no_truncation(tmp_path, fake, capsys):
+  small = TOML.replace("x_mm = [-50, 50]", "x_mm = [-25, 25]\nbounded = [\"dx_min\", \"dx_max\"]")
+  summary = sweep.run_sweep(config.parse_config(small), tmp_path, engine="mjx", figures=False)
+  full = summary["controllers"]["full"]
+  assert full["border_sides"] == ["dx_min", "dx_max"]
+  assert not full["touches_border"]  # the sets reach only the declared bounds
+  assert "touch the grid border" not in capsys.readouterr().err
+  with pytest.raises(config.ConfigError, match="bounded must list grid edges"):
+    config.parse_config(TOML.replace("x_mm = [-50, 50]", "x_mm = [-50, 50]\nbounded = [\"x\"]"))
