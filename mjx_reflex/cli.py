@@ -139,6 +139,11 @@ def cmd_bench(args) -> int:
   return bench.main(args)
 
 
+def cmd_bandwidth(args) -> int:
+  from mjx_reflex import bandwidth
+  return bandwidth.main(args)
+
+
 def cmd_scale(args) -> int:
   from mjx_reflex import scaling
   return scaling.main(args)
@@ -181,6 +186,14 @@ def main(argv=None) -> int:
   s.add_argument("--grids", action="store_true", help="also draw each variant's success grid")
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_study)
+
+  s = sub.add_parser("bandwidth", help="run (or resume) the bandwidth study: every axis of "
+                     "sweeps/studies/bandwidth/, its findings and figures")
+  s.add_argument("--out", default="runs/bandwidth")
+  s.add_argument("--engine", choices=("mjx", "c", "auto"))
+  s.add_argument("--figures", help="also copy the figures into this directory")
+  s.add_argument("--quiet", action="store_true")
+  s.set_defaults(func=cmd_bandwidth)
 
   s = sub.add_parser("reference", help="print every sweep-file section and key, with defaults")
   s.set_defaults(func=cmd_reference)

@@ -34,7 +34,7 @@ from mjx_reflex.objects import FIELDS as OBJECT_FIELDS
 from mjx_reflex.scene import HandParams, Scene, Task, Timing, build_scene
 
 ENGINES = ("mjx", "c", "auto")
-DESIGNS = ("one-at-a-time", "grid")
+DESIGNS = ("one-at-a-time", "grid", "together")
 SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "engine",
               "batch_size")
 GRID_KEYS = ("pitch_mm", "x_mm", "y_mm", "bounded")
@@ -408,6 +408,10 @@ def _vary(raw: dict, source: str) -> Vary:
     params.append((name, tuple(values)))
   if not params:
     raise ConfigError(f"{source}: [vary] names no parameter to vary")
+  if design == "together" and len({len(v) for _, v in params}) != 1:
+    raise ConfigError(f"{source}: [vary] design \"together\" moves every parameter in step: "
+                      f"give each the same number of values, got "
+                      f"{ {n: len(v) for n, v in params} }")
   return Vary(design=design, params=tuple(params))
 
 
@@ -445,6 +449,7 @@ def variants(cfg: SweepConfig) -> list[Variant]:
 
   ``one-at-a-time``: the base (the file without ``[vary]``), then each parameter over those of
   its values that differ from the base's, the others at the base. ``grid``: every combination.
+  ``together``: the i-th values of every parameter together (equal-length lists), as one axis.
   """
   if cfg.vary is None:
     return [Variant("base", {}, cfg)]
@@ -452,6 +457,8 @@ def variants(cfg: SweepConfig) -> list[Variant]:
   if cfg.vary.design == "grid":
     combos = [dict(zip(cfg.vary.names, vs))
               for vs in itertools.product(*(v for _, v in cfg.vary.params))]
+  elif cfg.vary.design == "together":
+    combos = [dict(zip(cfg.vary.names, vs)) for vs in zip(*(v for _, v in cfg.vary.params))]
   else:
     combos = [{}]
     for pname, values in cfg.vary.params:

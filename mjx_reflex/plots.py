@@ -630,9 +630,10 @@ def _cell_str(v):
   return json.dumps(v) if isinstance(v, (list, tuple)) else v
 
 
-def response_figure(table, name: str, base=None, xlabel: str | None = None) -> Figure:
-  """Each controller's area (with its 95 % interval) against the one varied parameter; the
-  base (the paper's operating point) marked."""
+def response_figure(table, name: str, base=None, xlabel: str | None = None, log: bool = False,
+                    paper_label: str = "base") -> Figure:
+  """Each controller's area (with its 95 % interval) against the one varied parameter (a
+  column of ``table``); the base (the paper's operating point) marked; ``log``: a log x axis."""
   order = _tier_order(list(dict.fromkeys(table.controller)))
   vals = _ordered(list(table[name]))
   numeric = all(isinstance(v, (int, float, np.integer, np.floating)) for v in vals)
@@ -648,9 +649,14 @@ def response_figure(table, name: str, base=None, xlabel: str | None = None) -> F
   if base is not None:
     bx = float(base) if numeric else vals.index(base) if base in vals else None
     if bx is not None:
-      ax.axvline(bx, color="black", ls="--", lw=0.8, label=f"base ({base})")
+      shown = f"{base:.3g}" if numeric else base
+      ax.axvline(bx, color="black", ls="--", lw=0.8, label=f"{paper_label} ({shown})")
   if not numeric:
     ax.set_xticks(range(len(vals)), [str(v) for v in vals])
+  elif log:
+    ax.set_xscale("log")
+    ax.set_xticks(np.asarray(vals, float), [f"{v:.3g}" for v in vals])
+    ax.minorticks_off()
   ax.set_xlabel(xlabel or name)
   ax.set_ylabel("success area [mm²]")
   ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
@@ -660,10 +666,12 @@ def response_figure(table, name: str, base=None, xlabel: str | None = None) -> F
   return fig
 
 
-def heatmap_figure(table, x_name: str, y_name: str, title: str = "", lines=None) -> Figure:
+def heatmap_figure(table, x_name: str, y_name: str, title: str = "", lines=None,
+                   log_lines: bool = False) -> Figure:
   """One controller's area over a grid of two parameters, each cell annotated with its area.
 
-  ``lines``: optional [(label, xs, ys)] curves to draw over the map (in parameter units).
+  ``lines``: optional [(label, xs, ys)] curves to draw over the map, in parameter units, placed
+  between the cells by interpolation (of the values' logarithms with ``log_lines``).
   """
   xv, yv = _ordered(list(table[x_name])), _ordered(list(table[y_name]))
   grid = np.full((len(yv), len(xv)), np.nan)
@@ -677,10 +685,13 @@ def heatmap_figure(table, x_name: str, y_name: str, title: str = "", lines=None)
       if np.isfinite(grid[i, j]):
         ax.text(j, i, f"{grid[i, j]:,.0f}", ha="center", va="center", fontsize=7,
                 color="white" if grid[i, j] < np.nanmean(grid) else "black")
+  f = np.log if log_lines else np.asarray
   for label, lx, ly in (lines or []):
     # parameter units to cell coordinates, by interpolation along each axis
-    cx = np.interp(lx, np.asarray(xv, float), np.arange(len(xv)), left=np.nan, right=np.nan)
-    cy = np.interp(ly, np.asarray(yv, float), np.arange(len(yv)), left=np.nan, right=np.nan)
+    cx = np.interp(f(lx), f(np.asarray(xv, float)), np.arange(len(xv)), left=np.nan,
+                   right=np.nan)
+    cy = np.interp(f(ly), f(np.asarray(yv, float)), np.arange(len(yv)), left=np.nan,
+                   right=np.nan)
     ax.plot(cx, cy, color="white", lw=1.0, ls="--")
     ok = np.flatnonzero(np.isfinite(cx) & np.isfinite(cy))
     if ok.size:

@@ -41,7 +41,8 @@ GRID_DOC = {
 }
 VARY_DOC = {
     "design": ('"one-at-a-time"', '"one-at-a-time" (each parameter over its values, the others '
-               'at the base) or "grid" (every combination)'),
+               'at the base), "grid" (every combination) or "together" (the i-th values of '
+               'every parameter at once: one axis of several parameters)'),
     "SECTION.KEY": ("", "a list of values for any key below, e.g. task.approach_speed = "
                     "[0.1, 0.2, 0.4] (or sweep.object = [...]); each variant is a sweep of "
                     "its own"),

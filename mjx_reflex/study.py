@@ -120,7 +120,7 @@ def write_figures(cfg: SweepConfig, table, out, copy_to=None) -> list[pathlib.Pa
   from mjx_reflex import plots
   figs = {}
   names = list(cfg.vary.names)
-  if len(names) == 1:
+  if len(names) == 1 or cfg.vary.design == "together":
     figs["response"] = plots.response_figure(table, names[0], base=base_value(cfg, names[0]))
   elif cfg.vary.design == "grid" and len(names) == 2:
     for c in table.controller.unique():

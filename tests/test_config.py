@@ -134,6 +134,16 @@ def test_grid_design_takes_every_combination_and_quoted_names_work():
       (a, b) for a in (3, 30) for b in (0.1, 0.2, 0.4)}
 
 
+def test_together_design_moves_parameters_in_step():
+  cfg = parse_config(BASE + '\n[vary]\ndesign = "together"\nsensors.noise_d = [0.0, 0.002]\n'
+                     "sensors.noise_f = [0.0, 0.05]\n")
+  assert [(v.config.sensors.noise_d, v.config.sensors.noise_f)
+          for v in config.variants(cfg)] == [(0.0, 0.0), (0.002, 0.05)]
+  with pytest.raises(ConfigError, match="same number of values"):
+    parse_config(BASE + '\n[vary]\ndesign = "together"\nsensors.noise_d = [0.0, 0.002]\n'
+                 "sensors.noise_f = [0.05]\n")
+
+
 def test_the_object_itself_can_be_varied():
   vs = config.variants(parse_config(BASE + '\n[vary]\nsweep.object = ["cup", "apple"]\n'))
   assert [v.config.object.name for v in vs] == ["cup", "apple"]
