@@ -139,6 +139,11 @@ def cmd_bench(args) -> int:
   return bench.main(args)
 
 
+def cmd_calibrate(args) -> int:
+  from mjx_reflex import calibrate
+  return calibrate.main(args)
+
+
 def cmd_bandwidth(args) -> int:
   from mjx_reflex import bandwidth
   return bandwidth.main(args)
@@ -186,6 +191,14 @@ def main(argv=None) -> int:
   s.add_argument("--grids", action="store_true", help="also draw each variant's success grid")
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_study)
+
+  s = sub.add_parser("calibrate", help="run (or resume) a calibration against the paper's "
+                     "baseline, then the reflex controllers' predictions")
+  s.add_argument("config", help="calibration file, e.g. sweeps/calibration.toml")
+  s.add_argument("--out", default="runs/calibration")
+  s.add_argument("--engine", choices=("mjx", "c", "auto"))
+  s.add_argument("--quiet", action="store_true")
+  s.set_defaults(func=cmd_calibrate)
 
   s = sub.add_parser("bandwidth", help="run (or resume) the bandwidth study: every axis of "
                      "sweeps/studies/bandwidth/, its findings and figures")

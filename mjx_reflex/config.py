@@ -39,11 +39,29 @@ SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "
               "batch_size")
 GRID_KEYS = ("pitch_mm", "x_mm", "y_mm", "bounded")
 SIDES = ("dx_min", "dx_max", "dy_min", "dy_max")
+@dataclasses.dataclass(frozen=True)
+class Calibration:
+  """A calibration study's rule (``mjx-reflex calibrate``): which parameter sets it accepts.
+
+  Attributes:
+    tolerance: the largest relative distance of the baseline's counted area from the paper's
+      (11,250 mm^2, 72 cells) that accepts a parameter set; the accepted sets' partial and full
+      areas are the calibrated model's predictions.
+  """
+
+  tolerance: float = 0.10
+
+  def __post_init__(self):
+    if not (isinstance(self.tolerance, float) and 0 < self.tolerance < 1):
+      raise ValueError(f"calibration.tolerance must be a fraction in (0, 1), got "
+                       f"{self.tolerance!r}")
+
+
 # The parameter sections: section name -> the dataclass whose fields are its keys
 PARAMETER_SECTIONS = {
     "object": ObjectSpec, "hand": HandParams, "timing": Timing, "task": Task,
     "sensors": sn.SensorParams, "controller": ctl.ControllerParams, "reflex": rx.ReflexParams,
-    "perturb": Perturb,
+    "perturb": Perturb, "calibration": Calibration,
 }
 _PARAM_KEYS = {
     "object": tuple(f for f in OBJECT_FIELDS if f not in ("name", "note")),
@@ -91,6 +109,7 @@ class SweepConfig:
   cparams: ctl.ControllerParams
   perturb: Perturb
   vary: Vary | None
+  calibration: Calibration | None
   raw: dict
 
   @property
@@ -354,7 +373,9 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
       bounded=bounded, timing=timing, task=_dataclass_from("task", Task, raw.get("task", {}), source),
       hand=_dataclass_from("hand", HandParams, raw.get("hand", {}), source), sensors=sensors,
       cparams=cparams, perturb=_dataclass_from("perturb", Perturb, raw.get("perturb", {}), source),
-      vary=_vary(raw, source) if "vary" in raw else None, raw=raw)
+      vary=_vary(raw, source) if "vary" in raw else None,
+      calibration=(_dataclass_from("calibration", Calibration, raw["calibration"], source)
+                   if "calibration" in raw else None), raw=raw)
   if cfg.vary is not None:
     variants(cfg)  # every variant is validated before anything runs
   return cfg
@@ -394,8 +415,8 @@ def _vary(raw: dict, source: str) -> Vary:
   params = []
   for name, values in _flatten(table):
     section, _, key = name.partition(".")
-    allowed = SECTIONS.get(section, ()) if section in PARAMETER_SECTIONS else (
-        ("object",) if section == "sweep" else ())
+    allowed = SECTIONS.get(section, ()) if section in PARAMETER_SECTIONS and (
+        section != "calibration") else (("object",) if section == "sweep" else ())
     if key not in allowed:
       raise ConfigError(
           f"{source}: [vary] {name!r} is not a parameter a sweep file can set; use "

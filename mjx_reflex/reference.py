@@ -60,6 +60,7 @@ SECTION_INTRO = {
     "controller": "the controllers' tunable numbers (controllers.ControllerParams)",
     "reflex": "the paper's Table II in SI units (reflexes.ReflexParams)",
     "perturb": "each replica's perturbation of its cell (episode.Perturb)",
+    "calibration": "makes a study a calibration (mjx-reflex calibrate): its acceptance rule",
 }
 
 
