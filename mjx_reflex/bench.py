@@ -16,14 +16,18 @@ measures, on the machine it runs on and in this order:
 * **sweep**: the whole sweep file end to end in a fresh process (``mjx-reflex sweep``), as a
   user runs it: cold (empty XLA disk cache) and warm (the cache the cold run wrote), on MJX and on
   the C engine.
+* **floor**: MJX's physics alone, the bare ``jit(vmap(scan(mjx.step)))`` of the scene from the
+  sweep's start poses for the rollout's number of steps, with the commands that drive the hand
+  to its grasp pose held (contacts as in the real rollouts, no sensors or controller): how much
+  of a rollout's cost is the project's own code.
 * **rollout**: the open-loop upper bound of C MuJoCo, ``mujoco.rollout`` on every host core
   replaying controls recorded from MJX rollouts of the same cells (``MJXEngine.controls``): the
   physics alone, without sensors, controller or the Python loop. Run in blocks of
   ``ROLLOUT_BLOCK`` steps (all 5,001 states of thousands of rollouts would not fit in memory),
   each block starting from the last state of the one before.
 
-Writes ``bench.json`` into ``--out`` and prints the tables, the MJX / C ratios and the issue's
-targets for one H100 (TARGETS).
+Writes ``bench.json`` into ``--out`` after every section and prints the tables, the MJX / C
+ratios and the targets for one H100 with the same host's cores for the C peer (TARGETS).
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ import json
 import os
 import pathlib
 import resource
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -41,13 +46,15 @@ import numpy as np
 
 # batch sizes when none are given. On a GPU the curve runs from 256 up; MJX on a CPU manages a few
 # thousand env-steps/s, so there it stays small (a batch of 64 of 5 s rollouts takes minutes).
-DEFAULT_SIZES = {("mjx", True): (256, 1024, 4096, 16384, 65536), ("mjx", False): (8, 32),
+DEFAULT_SIZES = {("mjx", True): (1024, 4096, 16384, 32768), ("mjx", False): (8, 32),
+                 ("floor", True): (16384,), ("floor", False): (32,),
                  ("c", True): (1024, 4096), ("c", False): (256, 1024),
                  ("rollout", True): (1024, 4096), ("rollout", False): (256, 1024)}
 ROLLOUT_BLOCK = 250  # physics steps per mujoco.rollout call
 RECORDED = 64  # MJX rollouts whose controls the open-loop replay tiles
-# the issue's targets on one H100, for the paper's sweep
-TARGETS = {"sweep_cold_s": 60.0, "compile_s": 30.0, "env_steps_per_s": 3.0e6, "mjx_over_c": 3.0}
+# the targets on one H100, for the paper's sweep (the C peer on the same host's cores)
+TARGETS = {"sweep_cold_s": 30.0, "sweep_warm_s": 10.0, "compile_s": 20.0,
+           "env_steps_per_s": 2.0e6, "mjx_over_c": 3.0}
 
 
 def _grid_batch(cfg, n: int, variant: int):
@@ -161,6 +168,48 @@ def bench_c(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   return rows
 
 
+def bench_floor(cfg, scene, sizes, max_run_s: float) -> list[dict]:
+  """MJX's physics alone over the rollout's steps, per batch size (see the module's docstring)."""
+  import jax
+  import jax.numpy as jnp
+  import mujoco
+  from mujoco import mjx
+  from mjx_reflex.scene import initial_qpos
+  dev = jax.local_devices()[0]
+  steps = scene.n_ticks * scene.timing.control_substeps
+  mx = mjx.put_model(scene.model)
+  rows, last = [], None
+  for n in sizes:
+    row = {"engine": "floor", "batch": n, "steps": steps}
+    if _skip(row, last, max_run_s):
+      rows.append(row)
+      continue
+    jax.clear_caches()
+    batch = _grid_batch(cfg, n, 0)
+    d = mujoco.MjData(scene.model)
+    qpos = np.stack([initial_qpos(scene, float(x), float(y), float(a))
+                     for x, y, a in zip(batch.dx, batch.dy, batch.yaw)])
+    d.qpos[:] = qpos[0]
+    mujoco.mj_forward(scene.model, d)
+    d0 = mjx.put_data(scene.model, d)
+
+    def run(q):
+      dd = mjx.forward(mx, d0.replace(qpos=q))  # ctrl 0: the wrist's joint law pulls it to 0
+      return jax.lax.scan(lambda x, _: (mjx.step(mx, x), None), dd, None, length=steps)[0].qpos
+
+    t0 = time.perf_counter()
+    lowered = jax.jit(jax.vmap(run)).lower(jax.device_put(jnp.asarray(qpos, jnp.float32), dev))
+    t1 = time.perf_counter()
+    compiled = lowered.compile()
+    t2 = time.perf_counter()
+    q = jax.block_until_ready(compiled(jax.device_put(jnp.asarray(qpos, jnp.float32), dev)))
+    row.update(trace_s=round(t1 - t0, 2), compile_s=round(t2 - t1, 2),
+               run_s=round(time.perf_counter() - t2, 3), finite=bool(np.isfinite(q).all()))
+    rows.append(last := _rate(row))
+    _log(row)
+  return rows
+
+
 def record_controls(cfg, scene, n: int):
   """Controls (n, n_ticks, nu) and displacements of n MJX rollouts of the sweep's cells."""
   from mjx_reflex import controllers as ctl
@@ -237,10 +286,17 @@ def bench_sweep(config: str, engine: str, tmp: pathlib.Path,
     summary = json.loads((out / "summary.json").read_text())
     if keep is not None:
       (keep / f"sweep_{engine}_{label}.json").write_text(json.dumps(summary, indent=2))
-    rows.append({"engine": engine, "cache": label, "wall_s": round(wall, 2),
-                 "sweep_wall_s": summary["provenance"]["wall_s"],
-                 "batch_size": summary["provenance"].get("batch_size"),
-                 "cells": {k: v["cells"] for k, v in summary["controllers"].items()}})
+      shutil.copyfile(out / summary["results"], keep / f"sweep_{engine}_{label}{pathlib.Path(summary['results']).suffix}")
+    row = {"engine": engine, "cache": label, "wall_s": round(wall, 2),
+           "sweep_wall_s": summary["provenance"]["wall_s"],
+           "batch_size": summary["provenance"].get("batch_size"),
+           "cells": {k: v["cells"] for k, v in summary["controllers"].items()}}
+    if label == "warm":  # the same program from the disk cache must give the same rollouts
+      from mjx_reflex.summary import read_results
+      a, b = read_results(tmp / f"sweep_{engine}_cold"), read_results(out)
+      cols = ["success", "reason", "regrasps", "t_end_s"]
+      row["rollouts_differ_from_cold"] = int((a[cols] != b[cols]).any(axis=1).sum())
+    rows.append(row)
     _log(rows[-1])
   return rows
 
@@ -252,7 +308,8 @@ def _best(rows):
 
 def summarize(result: dict) -> dict:
   """Best rates, MJX / C ratios and the targets."""
-  best = {e: _best([r for r in result["rows"] if r["engine"] == e]) for e in ("mjx", "c", "rollout")}
+  best = {e: _best([r for r in result["rows"] if r["engine"] == e])
+          for e in ("mjx", "c", "rollout", "floor")}
   s = {f"best_{e}": ({"batch": r["batch"], "env_steps_per_s": r["env_steps_per_s"]} if r else None)
        for e, r in best.items()}
   if best["mjx"] and best["c"]:
@@ -261,11 +318,15 @@ def summarize(result: dict) -> dict:
     s["mjx_over_rollout"] = round(best["mjx"]["env_steps_per_s"] /
                                   best["rollout"]["env_steps_per_s"], 2)
   mjx = [r for r in result["rows"] if r["engine"] == "mjx" and "compile_s" in r]
-  cold = [r for r in result.get("sweeps", []) if r["engine"] == "mjx" and r["cache"] == "cold"]
-  got = {"sweep_cold_s": cold[0]["wall_s"] if cold else None,
+  sweeps = {r["cache"]: r for r in result.get("sweeps", []) if r["engine"] == "mjx"}
+  got = {"sweep_cold_s": sweeps.get("cold", {}).get("wall_s"),
+         "sweep_warm_s": sweeps.get("warm", {}).get("wall_s"),
          "compile_s": min((r["trace_s"] + r["compile_s"] for r in mjx), default=None),
          "env_steps_per_s": best["mjx"]["env_steps_per_s"] if best["mjx"] else None,
          "mjx_over_c": s.get("mjx_over_c")}
+  floor = _best([r for r in result["rows"] if r["engine"] == "floor"])
+  if floor and best["mjx"]:
+    s["mjx_over_floor"] = round(best["mjx"]["env_steps_per_s"] / floor["env_steps_per_s"], 2)
   s["targets"] = {}
   for k, goal in TARGETS.items():
     v = got[k]
@@ -293,10 +354,10 @@ def format_tables(result: dict) -> str:
     lines.append(f"sweep {r['engine']} ({r['cache']} cache): {r['wall_s']} s end to end "
                  f"(sweep {r['sweep_wall_s']} s, batch {r['batch_size']}), cells {r['cells']}")
   s = result["summary"]
-  for k in ("mjx_over_c", "mjx_over_rollout"):
+  for k in ("mjx_over_c", "mjx_over_rollout", "mjx_over_floor"):
     if k in s:
       lines.append(f"{k.replace('_', ' ')}: {s[k]}x (best env-steps/s of each)")
-  lines.append(f"the issue's targets are for one H100; this run: {result.get('device')}")
+  lines.append(f"the targets are for one H100; this run: {result.get('device')}")
   for k, t in s["targets"].items():
     mark = {True: "met", False: "NOT met", None: "not measured"}[t["met"]]
     lines.append(f"target {k}: {t['measured']} against {t['target']:g}: {mark}")
@@ -316,10 +377,11 @@ def main(args) -> int:
     raise config.ConfigError(f"{args.config} is a study ([vary]); bench a sweep file")
   scene = cfg.scene()
   gpu = any(d.platform == "gpu" for d in jax.devices())
-  engines = {"all": ("mjx", "c", "rollout")}.get(args.engine, tuple(args.engine.split(",")))
+  engines = {"all": ("mjx", "floor", "c", "rollout")}.get(args.engine,
+                                                          tuple(args.engine.split(",")))
   for e in engines:
-    if e not in ("mjx", "c", "rollout"):
-      raise ValueError(f"unknown bench engine {e!r}; use mjx, c, rollout or all")
+    if e not in ("mjx", "floor", "c", "rollout"):
+      raise ValueError(f"unknown bench engine {e!r}; use mjx, floor, c, rollout or all")
 
   def sizes(engine, text):
     return [int(v) for v in text.split(",")] if text else list(DEFAULT_SIZES[engine, gpu])
@@ -342,6 +404,10 @@ def main(args) -> int:
 
   if "mjx" in engines:
     result["rows"] += bench_mjx(cfg, scene, sizes("mjx", args.batch_sizes), args.max_run_s)
+    save()
+  if "floor" in engines:
+    result["rows"] += bench_floor(cfg, scene, sizes("floor", args.floor_batch_sizes),
+                                  args.max_run_s)
     save()
   if "c" in engines:
     result["rows"] += bench_c(cfg, scene, sizes("c", args.c_batch_sizes), args.max_run_s)

@@ -236,10 +236,11 @@ def main(argv=None) -> int:
   s.add_argument("config")
   s.add_argument("--out", default="runs/bench")
   s.add_argument("--engine", default="all",
-                 help="comma-separated of mjx, c (closed-loop C MuJoCo peer), rollout (open-loop "
-                      "mujoco.rollout bound), or all")
+                 help="comma-separated of mjx, floor (MJX's physics alone), c (closed-loop C "
+                      "MuJoCo peer), rollout (open-loop mujoco.rollout bound), or all")
   s.add_argument("--batch-sizes", help="MJX batch sizes, comma-separated (default: by device)")
   s.add_argument("--c-batch-sizes", help="C MuJoCo (c, rollout) batch sizes, comma-separated")
+  s.add_argument("--floor-batch-sizes", help="batch sizes of MJX's physics alone (floor)")
   s.add_argument("--max-run-s", type=float, default=300.0,
                  help="skip a batch size whose run would take longer at the last rate")
   g = s.add_mutually_exclusive_group()

@@ -74,6 +74,8 @@ def test_c_engine_bench_writes_rows_sweeps_and_summary(tiny, tmp_path):
     assert row["wall_s"] >= summary["provenance"]["wall_s"] == row["sweep_wall_s"] > 0
     assert row["cells"] == {k: v["cells"] for k, v in summary["controllers"].items()}
   assert kept[0]["controllers"] == kept[1]["controllers"]  # a warm cache changes no outcome
+  assert result["sweeps"][1]["rollouts_differ_from_cold"] == 0
+  assert (out / "sweep_c_cold.parquet").exists()  # the rollouts too, for cell-by-cell checks
   assert result["summary"]["targets"]["sweep_cold_s"]["measured"] is None  # an MJX target
 
 
@@ -91,8 +93,8 @@ def test_summary_ratios_and_targets_follow_the_rows():
   assert s["mjx_over_c"] == 3.5 and s["mjx_over_rollout"] == 2.5
   t = s["targets"]
   assert t["env_steps_per_s"]["met"] and t["mjx_over_c"]["met"]
-  assert t["compile_s"] == {"target": 30.0, "measured": 25.0, "met": True}
-  assert t["sweep_cold_s"]["met"] is False
+  assert t["compile_s"] == {"target": 20.0, "measured": 25.0, "met": False}
+  assert t["sweep_cold_s"]["met"] is False and t["sweep_warm_s"]["met"] is None
 
 
 def test_table_header_says_whether_gpu_kernels_were_deterministic():
@@ -107,11 +109,13 @@ def test_table_header_says_whether_gpu_kernels_were_deterministic():
 @pytest.mark.slow
 def test_mjx_and_open_loop_bench(tiny, tmp_path):
   out = tmp_path / "bench"
-  _bench(str(tiny), "--engine", "mjx,rollout", "--batch-sizes", "2", "--c-batch-sizes", "4",
-         "--no-sweep", "--out", str(out))
+  _bench(str(tiny), "--engine", "mjx,floor,rollout", "--batch-sizes", "2", "--c-batch-sizes",
+         "4", "--floor-batch-sizes", "2", "--no-sweep", "--out", str(out))
   result = json.loads((out / "bench.json").read_text())
-  mjx, rollout = result["rows"]
-  _rows_are_measurements([mjx, rollout], steps=600)
+  mjx, floor, rollout = result["rows"]
+  _rows_are_measurements([mjx, floor, rollout], steps=600)
+  assert floor["engine"] == "floor" and floor["finite"]
+  assert result["summary"]["mjx_over_floor"] > 0
   assert mjx["compile_s"] > 0 and mjx["bytes_per_rollout"] > 0
   assert rollout["finite"] and rollout["recorded_from"] == 8
   assert result["summary"]["mjx_over_rollout"] > 0
