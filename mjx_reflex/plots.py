@@ -70,6 +70,12 @@ def _tier_color(name: str, order: list[str]) -> str:
   return _SPARE_COLORS[order.index(name) % len(_SPARE_COLORS)]
 
 
+def _whiskers(v, lo, hi):
+  """Error-bar lengths below and above ``v`` reaching ``lo`` and ``hi`` (a percentile interval
+  need not hold its point estimate: a side beyond the value gets no whisker)."""
+  return [[max(v - lo, 0.0)], [max(hi - v, 0.0)]]
+
+
 def _fmt_area(a: float) -> str:
   return f"{a:,.0f}"
 
@@ -288,11 +294,11 @@ def area_bar_figure(summary: dict) -> Figure:
     gain = f"\n{100 * (a / base - 1):+.1f}%" if base and name != "baseline" else ""
     lo, hi = c.get("area_ci_mm2", [a, a])
     ax.bar(x[k] - w / 2, a, w, color=_tier_color(name, order), edgecolor="#555555")
-    ax.errorbar([x[k] - w / 2], [a], yerr=[[a - lo], [hi - a]], color="black", capsize=4, lw=1)
+    ax.errorbar([x[k] - w / 2], [a], yerr=_whiskers(a, lo, hi), color="black", capsize=4, lw=1)
     if "expected_area_mm2" in c:
       e = c["expected_area_mm2"]
       elo, ehi = c.get("expected_area_ci_mm2", [e, e])
-      ax.errorbar([x[k] - w / 2 + 0.09], [e], yerr=[[e - elo], [ehi - e]], fmt="D", ms=4,
+      ax.errorbar([x[k] - w / 2 + 0.09], [e], yerr=_whiskers(e, elo, ehi), fmt="D", ms=4,
                   color="#333333", mfc="white", capsize=2, lw=0.8)
     ax.annotate(f"{_fmt_area(a)}{gain}", (x[k] - w / 2, max(a, hi)), xytext=(0, 3),
                 textcoords="offset points", ha="center", va="bottom", fontsize=8)
@@ -599,12 +605,13 @@ def tornado_figure(table, names, base: dict, title: str = "") -> Figure:
   fig = _new_figure(figsize=(8.0, 1.0 + 0.55 * max(len(effects), 1)), layout="constrained")
   ax = fig.add_subplot()
   for y, (n, lo, hi, _) in enumerate(effects):
-    for r, color, side in ((lo, "#4c72b0", "low"), (hi, "#dd8452", "high")):
+    one = lo.variant == hi.variant  # a single value beside the base: one bar
+    for r, color, side in ((lo, "#4c72b0", "low"), (hi, "#dd8452", "high"))[:1 if one else 2]:
       a = float(r.area_mm2)
       ax.barh(y + (-0.18 if side == "low" else 0.18), a - a0, left=a0, height=0.34, color=color,
               edgecolor="#444444", lw=0.5)
       ax.errorbar([a], [y + (-0.18 if side == "low" else 0.18)],
-                  xerr=[[a - r.area_lo_mm2], [r.area_hi_mm2 - a]], color="black", lw=0.8,
+                  xerr=_whiskers(a, r.area_lo_mm2, r.area_hi_mm2), color="black", lw=0.8,
                   capsize=2)
       ax.annotate(f"{r[n]}", (a, y + (-0.18 if side == "low" else 0.18)),
                   xytext=(4 if a >= a0 else -4, 0), textcoords="offset points", va="center",

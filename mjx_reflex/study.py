@@ -100,10 +100,14 @@ def run_study(cfg: SweepConfig, out, engine: str | None = None, quiet: bool = Fa
 def format_study(cfg: SweepConfig, table) -> str:
   """A text table of the study: per variant, each controller's cells and area with interval."""
   names = list(cfg.vary.names)
+  base = {n: _cell(base_value(cfg, n)) for n in names}
   lines = []
   for vid, sub in table.groupby("variant", sort=False):
     first = sub.iloc[0]
-    head = ", ".join(f"{n}={first[n]}" for n in names)
+    # the values this variant sets (a one-at-a-time variant differs from the base in one)
+    head = ", ".join(f"{n}={first[n]}" for n in names
+                     if cfg.vary.design != "one-at-a-time" or str(first[n]) != str(base[n]))
+    head = head or "(the base)"
     cols = []
     for _, r in sub.iterrows():
       gain = "" if np.isnan(r.gain_pct) else f" {r.gain_pct:+.0f}%"
