@@ -62,7 +62,7 @@ def run(cfg: SweepConfig, out, engine=None, quiet=False) -> dict:
     sets.append({"id": v.id, "values": v.values, "baseline_cells": int(row.cells),
                  "baseline_ci_cells": [row.area_lo_mm2 / cfg.pitch_mm ** 2,
                                        row.area_hi_mm2 / cfg.pitch_mm ** 2],
-                 "accepted": abs(row.cells - target["baseline"]) <= tol * target["baseline"]})
+                 "accepted": bool(abs(row.cells - target["baseline"]) <= tol * target["baseline"])})
   accepted = [s for s in sets if s["accepted"]]
   result = {"target_cells": target, "tolerance": tol, "sets": sets, "predictions": {}}
   if not accepted:
