@@ -129,8 +129,14 @@ class SweepConfig:
     return len(self.controllers) * len(self.xs_mm) * len(self.ys_mm) * len(self.seeds)
 
   def digest(self) -> str:
-    """Hash of everything that changes results (the engine, batch size and name excluded)."""
-    return digest_of(self.raw)
+    """Hash of everything that changes results, resolved (two files that say the same thing in
+    other words share it; the engine, batch size and name are left out)."""
+    keep = {"controllers": self.controllers, "seeds": self.seeds,
+            "grid": [self.pitch_mm, self.x_mm, self.y_mm, self.bounded]}
+    for name in ("object", "timing", "task", "hand", "sensors", "cparams", "perturb"):
+      keep[name] = dataclasses.asdict(getattr(self, name))
+    keep["object"].pop("note")
+    return _hash(keep)
 
   def scene(self) -> Scene:
     """The compiled scene of this sweep (one per sweep: pass it down rather than rebuild it)."""
@@ -139,16 +145,12 @@ class SweepConfig:
 
   def scene_key(self) -> str:
     """What the scene depends on: variants with the same key can share a compiled engine."""
-    keep = {s: self.raw.get(s, {}) for s in ("object", "hand", "timing", "task")}
-    keep["name"] = self.object.name
-    return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
+    return _hash({n: dataclasses.asdict(getattr(self, n)) for n in ("object", "timing", "task",
+                                                                   "hand")})
 
 
-def digest_of(raw: dict) -> str:
-  keep = {k: v for k, v in raw.items() if k != "sweep"}
-  keep["sweep"] = {k: v for k, v in raw.get("sweep", {}).items()
-                   if k not in ("engine", "batch_size", "name")}
-  return hashlib.sha256(json.dumps(keep, sort_keys=True).encode()).hexdigest()[:16]
+def _hash(value) -> str:
+  return hashlib.sha256(json.dumps(value, sort_keys=True, default=list).encode()).hexdigest()[:16]
 
 
 def _axis(lim, pitch):

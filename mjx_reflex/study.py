@@ -11,6 +11,7 @@ a single parameter, a heat map for a grid of two.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pathlib
 import sys
@@ -18,7 +19,7 @@ import sys
 import numpy as np
 
 from mjx_reflex import areas
-from mjx_reflex.config import ConfigError, SweepConfig, Variant, base_value, digest_of, variants
+from mjx_reflex.config import ConfigError, SweepConfig, Variant, base_value, variants
 from mjx_reflex.sweep import run_sweep
 
 STUDY_FILE = "study.json"
@@ -53,7 +54,9 @@ def rows_of(cfg: SweepConfig, variant: Variant, summary: dict) -> list[dict]:
 def _bind(out: pathlib.Path, cfg: SweepConfig, vs: list[Variant]) -> None:
   """Tie ``out`` to this study, or refuse a directory that holds another one."""
   stamp = out / STUDY_FILE
-  meta = {"digest": digest_of(cfg.raw), "design": cfg.vary.design,
+  # the study is its variants: their configs (resolved) and what each varies
+  key = json.dumps([[v.id, v.values, v.config.digest()] for v in vs], sort_keys=True)
+  meta = {"digest": hashlib.sha256(key.encode()).hexdigest()[:16], "design": cfg.vary.design,
           "variants": [{"id": v.id, "values": v.values} for v in vs], "config": cfg.raw}
   if stamp.exists():
     old = json.loads(stamp.read_text())

@@ -216,5 +216,27 @@ def test_the_shipped_study_extends_the_paper_grid():
   study = config.load_config(root / "sweeps" / "studies" / "sensitivity.toml")
   assert study.vary is not None and study.vary.design == "one-at-a-time"
   base = config.variants(study)[0].config
-  assert (base.x_mm, base.y_mm, base.bounded, base.perturb, base.cparams) == (
-      paper.x_mm, paper.y_mm, paper.bounded, paper.perturb, paper.cparams)
+  assert (base.x_mm, base.y_mm, base.bounded, base.perturb, base.hand, base.timing) == (
+      paper.x_mm, paper.y_mm, paper.bounded, paper.perturb, paper.hand, paper.timing)
+  # the study ran before the calibration, which it informed: the four calibrated numbers sit at
+  # their prior values in its base
+  calibration = config.load_config(root / "sweeps" / "calibration.toml")
+  assert set(calibration.vary.names) == {"controller.open_ahead", "controller.overshoot",
+                                         "object.friction", "task.grasp_height"}
+  prior = {"controller.open_ahead": 0.0, "controller.overshoot": 0.01, "object.friction": 0.35,
+           "task.grasp_height": 0.55}
+  for name, value in prior.items():
+    assert config.base_value(base, name) == value
+    assert config.base_value(paper, name) != value
+
+
+def test_the_digest_is_of_what_a_file_means_not_how_it_says_it():
+  plain = parse_config(BASE)
+  spelled = parse_config(BASE + "\n[controller]\noverscoot = 1\n".replace("overscoot = 1", "overshoot = 0.01")
+                         + "\n[task]\napproach_speed = 0.4\n")
+  assert spelled.digest() == plain.digest()  # the defaults, written out
+  assert parse_config(BASE.replace("replicas = 2", "replicas = 3")).digest() != plain.digest()
+  assert parse_config(BASE + "\n[reflex]\nk_in = 13.0\n").digest() != plain.digest()
+  # engine, batch size and name do not change results
+  assert parse_config(BASE.replace("[sweep]", '[sweep]\nengine = "mjx"\nbatch_size = 7\n'
+                                   'name = "x"')).digest() == plain.digest()
