@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench show figures clean
+.PHONY: sweep test test-all bench study calibrate bandwidth clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,8 +26,21 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m ''
 
+## MJX against the C MuJoCo peer on the paper's rollouts (BENCHMARKS.md)
 bench: $(STAMP)
 	$(PY) -m mjx_reflex.cli bench sweeps/paper_grid.toml --out runs/bench
+
+## which unpublished numbers move which area (README, "What the paper does not give")
+study: $(STAMP)
+	$(PY) -m mjx_reflex.cli study sweeps/studies/sensitivity.toml --out runs/sensitivity --engine $(ENGINE) --figures figures/sensitivity
+
+## the calibration against the paper's baseline, then the predictions (README, "Calibration")
+calibrate: $(STAMP)
+	$(PY) -m mjx_reflex.cli calibrate sweeps/calibration.toml --out runs/calibration --engine $(ENGINE)
+
+## how much sensing and control bandwidth the reflexes need (README, "How fast must reflexes be?")
+bandwidth: $(STAMP)
+	$(PY) -m mjx_reflex.cli bandwidth --out runs/bandwidth --engine $(ENGINE) --figures figures/bandwidth
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

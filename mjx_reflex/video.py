@@ -4,8 +4,9 @@ MuJoCo's renderer needs an OpenGL back end, which MuJoCo picks when it is first 
 (a GPU host's driver, or Mesa's software EGL on a CPU host: Debian's ``libegl1`` and
 ``libegl-mesa0``) or OSMesa (Debian's ``libosmesa6``). So ``write`` renders in a child process
 started with ``MUJOCO_GL`` set, trying EGL and then OSMesa (or only the one the user set), and
-where neither works it draws a top and side view with matplotlib instead. Either way the
-fingertip contact forces are drawn as arrows, 1 cm per newton, and a phase label tells what the
+where neither works it draws a top and side view with matplotlib instead. Either way each
+fingertip's contact force is drawn as an arrow, 1 cm per newton, whose head is at the contact
+point (so that it lies outside the tip and the object), and a phase label tells what the
 controller is doing. GIFs need nothing more (Pillow comes with matplotlib); MP4s need ``ffmpeg``
 on the PATH (Debian's ``ffmpeg``).
 """
@@ -83,16 +84,16 @@ def write(frames, scene, path, title: str = "", config_path: str | None = None,
   return str(path), "matplotlib"
 
 
-def _arrow(scene_v, start, force):
-  """Append an arrow for ``force`` (N) at ``start`` to a MuJoCo ``MjvScene``."""
+def _arrow(scene_v, head, force):
+  """Append an arrow for ``force`` (N) that ends at ``head`` to a MuJoCo ``MjvScene``."""
   import mujoco
   if scene_v.ngeom >= scene_v.maxgeom or np.linalg.norm(force) < 1e-3:
     return
   g = scene_v.geoms[scene_v.ngeom]
   mujoco.mjv_initGeom(g, mujoco.mjtGeom.mjGEOM_ARROW, np.zeros(3), np.zeros(3), np.zeros(9),
                       np.array([0.9, 0.1, 0.1, 1.0], np.float32))
-  mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, 0.004, start,
-                       start + ARROW_M_PER_N * np.asarray(force))
+  mujoco.mjv_connector(g, mujoco.mjtGeom.mjGEOM_ARROW, 0.006,
+                       head - ARROW_M_PER_N * np.asarray(force), head)
   scene_v.ngeom += 1
 
 
@@ -241,7 +242,7 @@ def animate(data: dict, scene, out: pathlib.Path, title: str, phases) -> None:
       for k in range(2):
         p, f = data["contact_pos"][i, k], ARROW_M_PER_N * data["contact_force"][i, k]
         if np.linalg.norm(f) > 1e-5:
-          ax.annotate("", (p[a] + f[a], p[b] + f[b]), (p[a], p[b]),
+          ax.annotate("", (p[a], p[b]), (p[a] - f[a], p[b] - f[b]),
                       arrowprops=dict(arrowstyle="->", color="#c0392b", lw=1.5))
       if b == 2:
         ax.axhline(0.0, color="#8b6d4c", lw=2)
