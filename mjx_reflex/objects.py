@@ -62,10 +62,10 @@ class ObjectSpec:
     mass: kg.
     friction: sliding friction coefficient against the table.
     solref, solimp: MuJoCo contact softness of the object-table contact.
-    proxy: for a cylinder, let the gripper collide with a capsule of the same radius inside it
-      wherever the capsule's straight side covers every height a gripper geom can touch
-      (``scene.build_scene`` checks this for the task; the proximity model always sees the
-      cylinder). Sphere- and capsule-capsule contacts are closed-form in MJX and C MuJoCo,
+    proxy: for a cylinder, let the gripper collide with a capsule of the same radius whose
+      straight side is the cylinder's side, wherever every height a gripper geom can touch lies
+      on that side (``scene.build_scene`` checks this for the task; the proximity model and the
+      table always see the cylinder). Sphere- and capsule-capsule contacts are closed-form in MJX and C MuJoCo,
       where sphere- and capsule-cylinder contacts are iterative searches.
     note: where the numbers came from.
   """

@@ -38,8 +38,8 @@ TIP_SITES = ("l_tip", "r_tip")
 TIP_GEOMS = ("l_tip", "r_tip")
 LINK_GEOMS = ("palm_front", "l_prox", "l_mid", "l_dist", "r_prox", "r_mid", "r_dist")
 # Half-height of the band around the fingertips' height in which gripper geoms touch an upright
-# object (the largest gripper geom radius, the palm's 12 mm, plus 3 mm for tilt): the collision
-# proxy's straight side must cover it.
+# object (the largest gripper geom radius, the palm's 12 mm, plus 3 mm for tilt): it must lie on
+# the collision proxy's straight side.
 PROXY_BAND = 0.015
 # A horizon long enough for the slowest rollout, beyond approach, t_fail, lift, transport, hold
 HORIZON_MARGIN = 0.3
@@ -284,16 +284,17 @@ class Scene:
 def proxy_half_length(obj: ObjectSpec, task: Task) -> float | None:
   """Half-length of the straight side of the object's capsule proxy, m, or None where none fits.
 
-  The capsule has the cylinder's radius and lies inside it (its caps end at the cylinder's
-  caps). It stands in for the cylinder wherever its straight side covers the band of heights,
-  ``PROXY_BAND`` either side of the fingertips, in which gripper geoms touch the object.
+  The capsule has the cylinder's radius and axis, and its straight side is the cylinder's whole
+  side; its round caps reach past the cylinder's flat ends, into the table below (which it does
+  not touch) and above the rim. It stands in for the cylinder wherever the band of heights in
+  which gripper geoms touch the object, ``PROXY_BAND`` either side of the fingertips, lies on
+  that side, so that no gripper geom comes near a cap.
   """
   if obj.shape != "cylinder" or not obj.proxy:
     return None
-  radius, half_height = obj.size[0] / 2, obj.size[1] / 2
-  half = half_height - radius
+  half_height = obj.size[1] / 2
   tips = task.grasp_height * obj.size[1] - half_height  # fingertip height, object frame
-  return half if abs(tips) + PROXY_BAND <= half else None
+  return half_height if abs(tips) + PROXY_BAND <= half_height else None
 
 
 def _object_body(spec: mujoco.MjSpec, obj: ObjectSpec, task: Task, home: np.ndarray) -> str:

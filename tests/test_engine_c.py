@@ -131,14 +131,16 @@ def test_show_refuses_a_video_format_it_cannot_write(tmp_path, capsys):
   assert "write a .gif or an .mp4" in capsys.readouterr().err
 
 
-def test_the_cup_proxy_holds_every_gripper_contact_on_its_straight_side():
+@pytest.mark.parametrize("height", [0.55, 0.7])  # the default, the calibrated paper sweep's
+def test_the_cup_proxy_holds_every_gripper_contact_on_its_straight_side(height):
   """Through approach, pushes, grasps, re-grasps, lift and place, every contact of a gripper geom
   with the cup's capsule proxy lies on the capsule's straight side, where it is the cylinder:
   the proxy changes nothing there."""
   import dataclasses
-  import mujoco
   from mjx_reflex.objects import OBJECTS
-  scene = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=True))
+  from mjx_reflex.scene import Task
+  scene = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=True),
+                      task=Task(grasp_height=height))
   m = scene.model
   half = m.geom_size[scene.contact_geom][1]
   cases = [("baseline", 0.0, 0.0), ("full", 0.0, -50.0), ("full", -62.5, -62.5),

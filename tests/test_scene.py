@@ -405,16 +405,18 @@ def test_hand_params_reach_the_model_and_govern_gripper_contacts():
     S.HandParams(wrist_kd=float("nan"))
 
 
-def test_cup_proxy_is_a_capsule_inside_the_cylinder_covering_the_grasp_band():
-  sc = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=True))
+@pytest.mark.parametrize("height", [0.3, 0.55, 0.7, 0.8])
+def test_cup_proxy_is_a_capsule_whose_side_is_the_cylinders(height):
+  sc = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=True),
+                   task=S.Task(grasp_height=height))
   m = sc.model
   assert sc.proxy == "capsule" and sc.contact_geom != sc.object_geom
   r, half = m.geom_size[sc.contact_geom][:2]
   cyl_r, cyl_half = m.geom_size[sc.object_geom][:2]
-  assert r == pytest.approx(cyl_r)
-  assert half + r <= cyl_half + 1e-12  # the caps stay inside the cylinder
+  assert r == pytest.approx(cyl_r) and half == pytest.approx(cyl_half)  # the same side
+  np.testing.assert_allclose(m.geom_pos[sc.contact_geom], m.geom_pos[sc.object_geom])
   tips_z = sc.task.grasp_height * sc.obj.height - sc.obj.height / 2
-  assert abs(tips_z) + S.PROXY_BAND <= half  # the straight side covers the grasp band
+  assert abs(tips_z) + S.PROXY_BAND <= half  # the grasp band lies on the side
   assert m.body_mass[sc.object_body] == pytest.approx(sc.obj.mass)
   # the tips' contact sensors watch the proxy
   for adr_name in ("l_tip_contact", "r_tip_contact"):
@@ -424,7 +426,7 @@ def test_cup_proxy_is_a_capsule_inside_the_cylinder_covering_the_grasp_band():
 
 def test_proxy_falls_back_to_the_cylinder_where_it_would_not_be_exact():
   cup = dataclasses.replace(OBJECTS["cup"], proxy=True)
-  low = build_scene(cup, task=S.Task(grasp_height=0.3))
+  low = build_scene(cup, task=S.Task(grasp_height=0.1))  # the band would reach the bottom cap
   assert low.proxy == "none" and low.contact_geom == low.object_geom
   off = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=False))
   assert off.proxy == "none"
