@@ -5,8 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from mjx_reflex import bandwidth, cli, sweep
-from test_sweep import FakeEngine
+from mjx_reflex import bandwidth, cli
+from fakes import FakeEngine, install
 
 
 class SlowReflexEngine(FakeEngine):
@@ -25,9 +25,7 @@ class SlowReflexEngine(FakeEngine):
 
 @pytest.fixture
 def fake(monkeypatch):
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: SlowReflexEngine(scene))
-  FakeEngine.calls = FakeEngine.rollouts = 0
-  FakeEngine.fail_after = None
+  return install(monkeypatch, SlowReflexEngine)
 
 
 def test_the_bandwidth_study_runs_every_axis_and_finds_the_half_gain_points(tmp_path, fake):

@@ -4,9 +4,9 @@ import json
 
 import pytest
 
-from mjx_reflex import calibrate, config, sweep
+from mjx_reflex import calibrate, config
+from fakes import install
 from test_study import SpeedEngine
-from test_sweep import FakeEngine
 
 CALIBRATION = """
 [sweep]
@@ -27,9 +27,7 @@ task.approach_speed = [0.8, 1.2, 1.6]
 
 @pytest.fixture
 def fake(monkeypatch):
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: SpeedEngine(scene))
-  FakeEngine.calls = FakeEngine.rollouts = 0
-  FakeEngine.fail_after = None
+  return install(monkeypatch, SpeedEngine)
 
 
 def test_calibration_accepts_by_the_baseline_and_predicts_the_rest(tmp_path, fake):

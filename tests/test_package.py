@@ -87,3 +87,14 @@ def test_no_module_imports_one_that_imports_it_back():
   # the layers a newcomer reads upward: the physics and reflexes know nothing of sweeps or plots
   for low in ("objects", "scene", "sensors", "reflexes", "controllers", "episode"):
     assert not graph[low] & {"config", "sweep", "study", "summary", "plots", "cli", "bench"}, low
+
+
+def test_the_readme_reference_is_the_generated_one():
+  """The README's sweep-file reference is what `mjx-reflex reference` prints: regenerate it with
+  python -c 'from mjx_reflex import reference; print(reference.markdown())' when a field moves."""
+  from mjx_reflex import reference
+  text = (ROOT / "README.md").read_text()
+  start, end = "<!-- reference:start -->\n", "<!-- reference:end -->"
+  assert start in text and end in text
+  block = text.split(start, 1)[1].split(end, 1)[0]
+  assert block == reference.markdown()

@@ -1,6 +1,6 @@
 """Parameter studies: one sweep per variant, resumable, gathered into study.parquet and figures.
 
-The physics is the fake engine of test_sweep.py (its success radius grows with the controller);
+The physics is the fake engine of fakes.py (its success radius grows with the controller);
 here it also grows with the approach speed, so that a study has something to find.
 """
 
@@ -10,8 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import cli, config, study, sweep
-from test_sweep import FakeEngine
+from mjx_reflex import cli, config, study
+from fakes import FakeEngine, install
 
 STUDY = """
 [sweep]
@@ -41,10 +41,7 @@ class SpeedEngine(FakeEngine):
 
 @pytest.fixture
 def fake(monkeypatch):
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: SpeedEngine(scene))
-  FakeEngine.calls = FakeEngine.rollouts = 0
-  FakeEngine.fail_after = None
-  return FakeEngine
+  return install(monkeypatch, SpeedEngine)
 
 
 def test_a_study_writes_one_row_per_variant_and_controller(tmp_path, fake):

@@ -1,0 +1,42 @@
+"""A fake engine for the bookkeeping tests (sweeps, studies, calibration, bandwidth): it succeeds
+inside a controller-dependent radius of the nominal location and counts what it runs, so that
+those tests need no physics. Subclasses make its success depend on a parameter."""
+
+import numpy as np
+
+from mjx_reflex import episode as ep
+from mjx_reflex import sweep
+
+
+class FakeEngine:
+  """Succeeds inside a controller-dependent radius; counts the rollouts it runs."""
+
+  name = "fake"
+  calls = 0
+  rollouts = 0
+  fail_after = None
+
+  def __init__(self, scene, **kw):
+    self.scene = scene
+
+  def run(self, batch, cparams=None, sparams=None):
+    FakeEngine.calls += 1
+    if FakeEngine.fail_after is not None and FakeEngine.calls > FakeEngine.fail_after:
+      raise KeyboardInterrupt("stopped half-way")
+    FakeEngine.rollouts += len(batch)
+    r = np.hypot(batch.dx, batch.dy)
+    success = r < np.where(batch.variant == 0, 0.02, 0.035)
+    n = len(batch)
+    out = ep.Outcome(success=success, reason=np.where(success, 0, 1).astype(np.int32),
+                     t_trigger=np.full(n, 0.5), t_success=np.full(n, 0.8), t_end=np.full(n, 2.0),
+                     regrasps=(batch.variant == 2).astype(np.int32), peak_force=np.ones(n),
+                     final_phase=np.full(n, 6, np.int32), nan=np.zeros(n, bool))
+    return out, None
+
+
+def install(monkeypatch, cls=FakeEngine):
+  """Make every sweep run on ``cls`` (FakeEngine or a subclass), its counters reset."""
+  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: cls(scene))
+  FakeEngine.calls = FakeEngine.rollouts = 0
+  FakeEngine.fail_after = None
+  return FakeEngine
