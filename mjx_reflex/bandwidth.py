@@ -9,7 +9,9 @@ Each axis is a study file in ``sweeps/studies/bandwidth/`` (``AXES``); ``run`` r
   value at which the controller has lost half of its gain at the paper's operating point
   (interpolated, on a log scale for rates; None where the range never loses half);
 * which failure reasons take over where the loops are slowest;
-* that the baseline, which senses nothing, stays flat (the study's own check);
+* how far the baseline moves: it senses nothing, so on the sensing axes it must stay flat (the
+  study's own check); on the control-rate axis its commanded trajectory is sampled at that rate
+  too, so it moves, and every gain is taken against the baseline at the same setting;
 * on the speed x control-rate map, whether the distance the hand travels per control tick
   explains the full controller's area better than the rate or the speed alone (the R^2 of a
   straight-line fit of the area on the logarithm of each).
@@ -22,6 +24,7 @@ from __future__ import annotations
 import json
 import math
 import pathlib
+import sys
 
 import numpy as np
 
@@ -40,6 +43,7 @@ AXES = {
 }
 MAP = ("speed_rate.toml", "task.approach_speed", "timing.control_substeps")
 REFLEX = ("partial", "full")
+SENSING = ("sensor_rate", "latency", "noise")  # the axes the baseline does not see
 
 
 def _study_cfg(name: str):
@@ -195,6 +199,11 @@ def main(args) -> int:
   (pathlib.Path(args.out) / "findings.json").write_text(json.dumps(found, indent=2))
   for path in figures(args.out, copy_to=args.figures):
     print(f"figure: {path}")
+  for axis in SENSING:
+    moved = found.get(axis, {}).get("baseline", {}).get("largest_move", 0)
+    if moved:  # the baseline reads no sensor: the study itself is wrong if this happens
+      print(f"warning: the baseline's area moved by {moved:.0f} cells on the {axis} axis, where "
+            "it reads no sensor; check the study's base", file=sys.stderr)
   print(json.dumps({a: {c: v.get("half_gain_at") for c, v in f.get("controllers", {}).items()}
                     for a, f in found.items() if "controllers" in f}, indent=1))
   if "speed_rate" in found:

@@ -159,3 +159,29 @@ def test_the_cup_proxy_holds_every_gripper_contact_on_its_straight_side(height):
   out, _ = CEngine(scene).run(_batch(cases), on_tick=audit)
   assert out.success.sum() >= 4 and len(heights) > 1000  # the cases really held the cup
   assert max(abs(h) for h in heights) <= half, (max(heights), min(heights), half)
+
+
+def test_a_slower_control_rate_holds_each_command_over_more_1khz_steps():
+  """At 100 Hz commands (10 substeps) the physics still steps at 1 kHz, and each tick's state is
+  exactly ten 1 ms steps of the previous tick's state under that tick's command, held: the
+  zero-order hold the bandwidth study's control-rate axis rests on."""
+  import mujoco
+  from mjx_reflex.scene import Timing
+  sc = build_scene("cup", timing=Timing(control_substeps=10))
+  m = sc.model
+  assert m.opt.timestep == 0.001
+  snaps = []
+  CEngine(sc).run(_batch([("full", 0.0, 0.0), ("full", 25.0, 0.0)]), ticks=40,
+                  on_tick=lambda b, active: snaps.append(b.get_data(1)))
+  assert [round(s.time, 6) for s in snaps] == [round(0.01 * (k + 1), 6) for k in range(40)]
+  assert np.ptp([s.ctrl for s in snaps], axis=0).max() > 0  # the commands do change tick to tick
+  spec = mujoco.mjtState.mjSTATE_INTEGRATION
+  state = np.empty(mujoco.mj_stateSize(m, spec))
+  for before, after in zip(snaps, snaps[1:]):
+    d = mujoco.MjData(m)
+    mujoco.mj_getState(m, before, state, spec)
+    mujoco.mj_setState(m, d, state, spec)
+    d.ctrl[:] = after.ctrl
+    for _ in range(10):
+      mujoco.mj_step(m, d)
+    np.testing.assert_array_equal(d.qpos, after.qpos)
