@@ -386,7 +386,7 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
 def _object(name: str, table: dict, source: str) -> ObjectSpec:
   """The [sweep] object with its [object] overrides; a new name declares a new object."""
   defaults = dataclasses.asdict(OBJECTS[name]) if name in OBJECTS else {
-      "shape": "", "size": (), "proxy": True}
+      **_defaults(ObjectSpec), "shape": "", "size": ()}
   values = {k: _typed(f"{source}: [object] {k}", v, defaults.get(k)) for k, v in table.items()}
   try:
     return object_from(name, values)

@@ -326,7 +326,8 @@ def static_of(scene: Scene) -> Static:
                    side=scene.fingers.side.copy(), tip_radius=scene.fingers.tip_radius,
                    kp=scene.kp.copy(), kd=scene.kd.copy())
   t = scene.task
-  return Static(k=k, dt=scene.timing.control_dt, x_grasp=t.x_grasp, r_obj=scene.obj.radius,
+  return Static(k=k, dt=scene.timing.control_dt, x_grasp=t.x_grasp,
+                r_obj=scene.obj.radius_at(t.grasp_height),  # the width a planner would measure
                 approach_distance=t.approach_distance, approach_speed=t.approach_speed,
                 lift_height=t.lift_height, lift_time=t.lift_time, transport_time=t.transport_time,
                 place_offset=tuple(t.place_offset),

@@ -79,12 +79,12 @@ class CEngine:
     self._finish = jax.jit(jax.vmap(functools.partial(ep.finish, horizon=scene.timing.horizon)))
 
   def _kinematics(self, b) -> sn.Kinematics:
-    g = self.scene.object_geom
+    g = self.scene.object_body  # its frame, not the geom's: a mesh's geom frame is turned
     f32 = lambda a: jnp.asarray(a, jnp.float32)
     return sn.Kinematics(
         time=f32(b.bind("time")), qpos=f32(b.bind("qpos")), qvel=f32(b.bind("qvel")),
         site_xpos=f32(b.bind("site_xpos")), site_xmat=f32(b.bind("site_xmat")),
-        obj_pos=f32(b.bind("geom_xpos")[:, g]), obj_mat=f32(b.bind("geom_xmat")[:, g]),
+        obj_pos=f32(b.bind("xpos")[:, g]), obj_mat=f32(b.bind("xmat")[:, g]),
         sensordata=f32(b.bind("sensordata")))
 
   def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,

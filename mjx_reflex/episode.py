@@ -20,6 +20,7 @@ carried it to the place position (a fixed world point, ``Task.place_offset`` fro
 grasp pose, ``Task.lift_height`` up), the object's centre must stay within
 ``Task.place_tolerance`` of the place point (horizontally, from where the nominal grasp would
 leave it), above half the lift height, tilted less than ``Task.max_tilt``, for ``Task.hold_time``.
+A sphere has no upright: its tilt is never checked, here or for ``knocked_over``.
 """
 
 from __future__ import annotations
@@ -137,6 +138,7 @@ class EpisodeModel:
   place: tuple  # world point the object's centre should reach
   place_tolerance: float
   max_tilt: float
+  upright: bool  # whether the object has an upright to keep: a sphere's tilt is not checked
   hold_time: float
   sensor_period: float
   sensor_buffer: int
@@ -156,7 +158,8 @@ class EpisodeModel:
         object_qpos=int(scene.object_qpos),
         kp=tuple(float(x) for x in scene.kp), kd=tuple(float(x) for x in scene.kd),
         object_home=tuple(float(x) for x in home), place=tuple(float(x) for x in place),
-        place_tolerance=t.place_tolerance, max_tilt=t.max_tilt, hold_time=t.hold_time,
+        place_tolerance=t.place_tolerance, max_tilt=t.max_tilt,
+        upright=scene.obj.shape != "sphere", hold_time=t.hold_time,
         sensor_period=scene.timing.sensor_period, sensor_buffer=scene.timing.sensor_buffer,
         lift_height=t.lift_height,
     )
@@ -302,7 +305,8 @@ def init_tracker() -> Tracker:
 def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerState,
           reading: sn.Reading) -> Tracker:
   """Update the rollout record after a control tick."""
-  tilt = _tilt(kin.obj_mat)
+  # a sphere that rolls is neither knocked over nor badly placed: only its position counts
+  tilt = _tilt(kin.obj_mat) if em.upright else jnp.float32(0.0)
   home = jnp.array(em.object_home)
   rise = kin.obj_pos[2] - home[2]
   before_lift = cs.phase < ctl.LIFT

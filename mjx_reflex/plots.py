@@ -350,8 +350,8 @@ def _object_outline(ax, obj, centre_mm, **kw):
   if obj.shape == "box":
     lx, ly = obj.size[0] * 1000, obj.size[1] * 1000
     ax.add_patch(Rectangle((cy - ly / 2, cx - lx / 2), ly, lx, fill=False, **kw))
-  else:
-    ax.add_patch(Circle((cy, cx), obj.radius * 1000, fill=False, **kw))
+  else:  # seen from above: a frustum shows its widest end
+    ax.add_patch(Circle((cy, cx), obj.width * 500, fill=False, **kw))
 
 
 def _unstack_labels(fig, labels, step=11.0, tries=40):
@@ -377,7 +377,7 @@ def _unstack_labels(fig, labels, step=11.0, tries=40):
 def _object_extent_mm(obj) -> float:
   if obj.shape == "box":
     return 500.0 * float(np.hypot(obj.size[0], obj.size[1]))
-  return obj.radius * 1000
+  return obj.width * 500
 
 
 def rollout_figure(frames, scene, title: str = "") -> Figure:

@@ -267,14 +267,14 @@ class Scene:
   # sites and geoms
   tip_sites: np.ndarray
   palm_site: int
-  object_geom: int  # the object's true shape: its pose is the object's pose
+  object_geom: int  # the object's true shape
   contact_geom: int  # the geom the gripper collides with: object_geom, or its proxy
-  object_body: int
+  object_body: int  # its frame (origin at the centre of mass, z up) is the object's pose
   tip_geoms: np.ndarray
   contact_adr: np.ndarray  # sensordata address of each tip's contact sensor
   palm_origin: np.ndarray  # world position of the palm when the wrist slides read zero
-  object_home: np.ndarray  # world position of the object's centre at zero displacement
-  proxy: str  # "capsule" or "none": what the gripper collides with (see ObjectSpec.proxy)
+  object_home: np.ndarray  # world position of the object's centre of mass at zero displacement
+  proxy: str  # "capsule", "grip" or "none": what the gripper collides with (_object_body)
 
   @property
   def n_ticks(self) -> int:
@@ -297,25 +297,38 @@ def proxy_half_length(obj: ObjectSpec, task: Task) -> float | None:
   return half_height if abs(tips) + PROXY_BAND <= half_height else None
 
 
-def _object_body(spec: mujoco.MjSpec, obj: ObjectSpec, task: Task, home: np.ndarray) -> str:
-  shape = {"cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
-           "box": mujoco.mjtGeom.mjGEOM_BOX}[obj.shape]
+def _object_body(spec: mujoco.MjSpec, obj: ObjectSpec, task: Task, hand: HandParams,
+                 home: np.ndarray) -> str:
+  """Add the object's body at ``home`` (its centre of mass); returns what the gripper collides
+  with: "none" (the object's geom), "capsule" (a cylinder's capsule proxy) or "grip" (a copy of
+  the geom that carries a soft object's own gripper-contact softness)."""
+  if obj.shape == "frustum":  # a convex mesh, its vertices in the body frame
+    spec.add_mesh(name="object_mesh", uservert=obj.mesh_vertices())
+    shape = dict(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh")
+  else:
+    shape = dict(type={"cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
+                       "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
+                       "box": mujoco.mjtGeom.mjGEOM_BOX}[obj.shape], size=list(obj.mujoco_size))
   body = spec.worldbody.add_body(name="object", pos=home.tolist())
   body.add_freejoint(name="object")
   half = proxy_half_length(obj, task)
+  separate = half is not None or obj.soft_grip
   # contype 1 meets the table's conaffinity; conaffinity 1 the table's contype, 2 the gripper's
-  body.add_geom(
-      name="object", type=shape, size=list(obj.mujoco_size), mass=obj.mass,
-      friction=[obj.friction, 0.005, 0.0001], condim=3, solref=list(obj.solref),
-      solimp=list(obj.solimp), priority=1, contype=1, conaffinity=3 if half is None else 1,
-      material="object")
-  if half is None:
+  table = dict(friction=[obj.friction, 0.005, 0.0001], condim=3, solref=list(obj.solref),
+               solimp=list(obj.solimp), priority=1)
+  body.add_geom(name="object", **shape, mass=obj.mass, **table, contype=1,
+                conaffinity=1 if separate else 3, material="object")
+  if not separate:
     return "none"
-  body.add_geom(
-      name="object_proxy", type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[obj.size[0] / 2, half, 0],
-      mass=0, friction=[obj.friction, 0.005, 0.0001], condim=3, solref=list(obj.solref),
-      solimp=list(obj.solimp), priority=1, contype=0, conaffinity=2, group=3)
-  return "capsule"
+  if half is not None:
+    shape = dict(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[obj.size[0] / 2, half, 0])
+  grip = table
+  if obj.soft_grip:  # above the fingertips' priority: the object's softness, the tips' friction
+    grip = dict(friction=[hand.tip_friction, hand.tip_torsional, 0.0001], condim=hand.tip_condim,
+                solref=list(obj.grip_solref or hand.tip_solref),
+                solimp=list(obj.grip_solimp or hand.tip_solimp), priority=3)
+  body.add_geom(name="object_proxy", **shape, mass=0, **grip, contype=0, conaffinity=2, group=3)
+  return "capsule" if half is not None else "grip"
 
 
 def _apply_hand(spec: mujoco.MjSpec, hand: HandParams) -> None:
@@ -369,14 +382,14 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
   spec.option.ls_iterations = timing.ls_iterations
   _apply_hand(spec, hand)
 
-  object_home = np.array([0.0, 0.0, obj.height / 2])
+  object_home = np.array([0.0, 0.0, obj.com_height])
   grasp_z = task.grasp_height * obj.height
   # palm origin such that the fingertips (in the finger bases' plane) are at grasp_z
   finger_z = float(spec.body("l_base").pos[2])
   palm_origin = np.array([-task.x_grasp, 0.0, grasp_z - finger_z])
   spec.body("wrist").pos = palm_origin.tolist()
-  proxy = _object_body(spec, obj, task, object_home)
-  contact_name = "object_proxy" if proxy == "capsule" else "object"
+  proxy = _object_body(spec, obj, task, hand, object_home)
+  contact_name = "object" if proxy == "none" else "object_proxy"
   for sensor in spec.sensors:  # the fingertip contact sensors watch what the tips touch
     sensor.refname = contact_name
   model = spec.compile()

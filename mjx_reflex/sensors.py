@@ -32,6 +32,7 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
+from mjx_reflex.objects import frustum_com
 from mjx_reflex.scene import Scene
 
 # The real sensors' cut-off (shared/notes/platform-facts.md).
@@ -182,6 +183,44 @@ def ray_box(p, v, center, mat, half_sizes):
   return jnp.where(hit, jnp.maximum(tmin, 0.0), _INF)
 
 
+def ray_frustum(p, v, center, mat, r_bottom, r_top, z_bottom, z_top):
+  """Ray against a closed frustum whose axis is the third column of ``mat`` (3, 3): radius
+  ``r_bottom`` at height ``z_bottom`` and ``r_top`` at ``z_top`` above ``center`` (the round
+  frustum, which the scene's polygonal mesh approximates)."""
+  lp = (p - center) @ mat
+  lv = v @ mat
+  k = (r_top - r_bottom) / (z_top - z_bottom)  # radius gained per metre of height
+  w = r_bottom - k * z_bottom  # the side's radius at z is w + k z
+  rz = w + k * lp[..., 2]
+  # |xy(t)|^2 = (w + k z(t))^2: a t^2 + 2 b t + c = 0
+  a = lv[..., 0] ** 2 + lv[..., 1] ** 2 - (k * lv[..., 2]) ** 2
+  b = lp[..., 0] * lv[..., 0] + lp[..., 1] * lv[..., 1] - k * lv[..., 2] * rz
+  c = lp[..., 0] ** 2 + lp[..., 1] ** 2 - rz ** 2
+  disc = b * b - a * c
+  sq = jnp.sqrt(jnp.maximum(disc, 0.0))
+  quad = jnp.abs(a) > 1e-12
+  safe_a = jnp.where(quad, a, 1.0)
+  safe_b = jnp.where(jnp.abs(b) > 1e-12, b, 1.0)
+  roots = [jnp.where(quad, (-b - sq) / safe_a, -c / (2 * safe_b)),
+           jnp.where(quad, (-b + sq) / safe_a, _INF)]
+  sides = []
+  for t in roots:
+    z = lp[..., 2] + t * lv[..., 2]
+    ok = (disc >= 0) & (t >= 0) & (z >= z_bottom) & (z <= z_top) & (w + k * z >= 0)
+    sides.append(jnp.where(ok, t, _INF))
+  safe_vz = jnp.where(jnp.abs(lv[..., 2]) > 1e-12, lv[..., 2], 1.0)
+  caps = []
+  for zc, rc in ((z_top, r_top), (z_bottom, r_bottom)):
+    t = (zc - lp[..., 2]) / safe_vz
+    x = lp[..., 0] + t * lv[..., 0]
+    y = lp[..., 1] + t * lv[..., 1]
+    ok = (jnp.abs(lv[..., 2]) > 1e-12) & (t >= 0) & (x * x + y * y <= rc ** 2)
+    caps.append(jnp.where(ok, t, _INF))
+  inside = (c <= 0) & (lp[..., 2] >= z_bottom) & (lp[..., 2] <= z_top)
+  hit = jnp.minimum(jnp.minimum(*sides), jnp.minimum(*caps))
+  return jnp.where(inside, 0.0, hit)
+
+
 def ray_plane_z0(p, v):
   """Ray against the table top, the plane z = 0, seen from above."""
   safe = jnp.where(v[..., 2] < -1e-12, v[..., 2], -1.0)
@@ -197,6 +236,9 @@ def ray_object(shape: str, size, p, v, obj_pos, obj_mat):
     return ray_cylinder(p, v, obj_pos, obj_mat, size[0], size[1])
   if shape == "box":
     return ray_box(p, v, obj_pos, obj_mat, jnp.asarray(size))
+  if shape == "frustum":  # size: (bottom radius, top radius, half height); origin at the COM
+    zb = -frustum_com(size[0], size[1], 2 * size[2])
+    return ray_frustum(p, v, obj_pos, obj_mat, size[0], size[1], zb, zb + 2 * size[2])
   raise ValueError(f"the proximity model has no ray cast for shape {shape!r}")
 
 

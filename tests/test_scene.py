@@ -36,15 +36,90 @@ def test_every_registered_object_compiles(name):
   spec = OBJECTS[name]
   m = sc.model
   gtype = {"cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER, "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
-           "box": mujoco.mjtGeom.mjGEOM_BOX}[spec.shape]
+           "box": mujoco.mjtGeom.mjGEOM_BOX, "frustum": mujoco.mjtGeom.mjGEOM_MESH}[spec.shape]
   assert m.geom_type[sc.object_geom] == gtype
-  n = {"cylinder": 2, "sphere": 1, "box": 3}[spec.shape]
-  full = np.array(spec.size)
-  np.testing.assert_allclose(2 * m.geom_size[sc.object_geom][:n], full, rtol=1e-12)
+  if spec.shape != "frustum":
+    n = {"cylinder": 2, "sphere": 1, "box": 3}[spec.shape]
+    np.testing.assert_allclose(2 * m.geom_size[sc.object_geom][:n], spec.size, rtol=1e-12)
   assert m.body_mass[sc.object_body] == pytest.approx(spec.mass, rel=1e-9)
   assert m.geom_friction[sc.object_geom][0] == pytest.approx(spec.friction)
-  # object resting on the table at the origin
-  np.testing.assert_allclose(sc.object_home, [0.0, 0.0, spec.height / 2])
+  # the body frame is the centre of mass, resting on the table at the origin
+  np.testing.assert_allclose(m.body_ipos[sc.object_body], 0.0, atol=1e-6)
+  np.testing.assert_allclose(sc.object_home, [0.0, 0.0, spec.com_height])
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)
+  pos, mat = d.geom_xpos[sc.object_geom], d.geom_xmat[sc.object_geom].reshape(3, 3)
+  if spec.shape == "frustum":  # the mesh's lowest vertex
+    verts = m.mesh_vert[m.mesh_vertadr[0]:m.mesh_vertadr[0] + m.mesh_vertnum[0]]
+    lowest = (verts @ mat.T)[:, 2].min() + pos[2]
+  else:
+    lowest = pos[2] - spec.height / 2
+  assert lowest == pytest.approx(0.0, abs=1e-6)  # standing on the table
+
+
+def test_the_frustum_mesh_is_the_declared_frustum():
+  """The bowl's mesh has the declared foot, rim and height, and MuJoCo's own mass properties of
+  it agree with the closed forms the scene and the proximity model use: its centre of mass at
+  ``frustum_com`` (the geom sits at the body origin) and its moment about the axis that of the
+  round frustum, (3 / 10) m (r2^5 - r1^5) / (r2^3 - r1^3), to within the 32-gon's 1 %."""
+  bowl = OBJECTS["bowl"]
+  r1, r2, h = bowl.size[0] / 2, bowl.size[1] / 2, bowl.size[2]
+  verts = np.array(bowl.mesh_vertices()).reshape(-1, 3)
+  assert len(verts) == 2 * objects.FRUSTUM_SIDES
+  assert verts[:, 2].max() - verts[:, 2].min() == pytest.approx(h)
+  assert -verts[:, 2].min() == pytest.approx(objects.frustum_com(r1, r2, h))
+  np.testing.assert_allclose(sorted(set(np.round(np.hypot(verts[:, 0], verts[:, 1]), 9))),
+                             [r1, r2])
+  sc = build_scene("bowl")
+  m = sc.model
+  np.testing.assert_allclose(m.geom_pos[sc.object_geom], 0.0, atol=1e-6)
+  assert m.body_mass[sc.object_body] == pytest.approx(bowl.mass)
+  izz = 0.3 * bowl.mass * (r2 ** 5 - r1 ** 5) / (r2 ** 3 - r1 ** 3)
+  assert max(m.body_inertia[sc.object_body]) == pytest.approx(izz, rel=0.01)
+  assert objects.frustum_com(0.05, 0.05, 0.1) == pytest.approx(0.05)  # a cylinder: half way
+  # a cone (no top) has its centre of mass a quarter of the way up
+  assert objects.frustum_com(0.05, 1e-9, 0.1) == pytest.approx(0.025)
+
+
+def test_radius_at_is_the_width_a_planner_measures():
+  assert OBJECTS["cup"].radius_at(0.7) == OBJECTS["cup"].size[0] / 2
+  apple = OBJECTS["apple"]
+  r = apple.size[0] / 2
+  assert apple.radius_at(0.5) == pytest.approx(r)
+  assert apple.radius_at(0.7) == pytest.approx(math.sqrt(r * r - (0.4 * r) ** 2))
+  bowl = OBJECTS["bowl"]
+  assert bowl.radius_at(0.0) == pytest.approx(bowl.size[0] / 2)
+  assert bowl.radius_at(1.0) == pytest.approx(bowl.size[1] / 2)
+  assert OBJECTS["coffee"].radius_at(0.3) == OBJECTS["coffee"].size[1] / 2
+
+
+def test_a_soft_object_governs_its_gripper_contacts():
+  """The coffee bag's gripper contacts take its own softness and the fingertips' friction; its
+  table contact keeps its own friction and the rigid default softness."""
+  sc = build_scene("coffee")
+  bag = sc.obj
+  m = sc.model
+  assert sc.proxy == "grip"
+  assert m.geom_priority[sc.contact_geom] > max(m.geom_priority[g] for g in sc.tip_geoms)
+  np.testing.assert_allclose(m.geom_solref[sc.contact_geom], bag.grip_solref)
+  np.testing.assert_allclose(m.geom_solimp[sc.contact_geom], bag.grip_solimp)
+  assert m.geom_friction[sc.contact_geom][0] == sc.hand.tip_friction
+  assert m.geom_conaffinity[sc.contact_geom] == 2 and m.geom_contype[sc.contact_geom] == 0
+  assert m.geom_conaffinity[sc.object_geom] == 1  # the table's only
+  d = mujoco.MjData(m)
+  mujoco.mj_forward(m, d)
+  tip = d.site_xpos[sc.tip_sites[0]].copy()
+  o = sc.object_qpos
+  d.qpos[o:o + 3] = (tip[0], tip[1] - 0.01 - bag.radius + 0.002, bag.height / 2 - 1e-4)
+  mujoco.mj_forward(m, d)
+  pairs = {frozenset((int(c.geom1), int(c.geom2))): c for c in d.contact[:d.ncon]}
+  touch = pairs[frozenset((int(sc.tip_geoms[0]), int(sc.contact_geom)))]
+  np.testing.assert_allclose(touch.solref, bag.grip_solref)
+  assert touch.friction[0] == pytest.approx(sc.hand.tip_friction)
+  floor = [c for k, c in pairs.items() if int(sc.object_geom) in k]
+  assert floor and floor[0].friction[0] == pytest.approx(bag.friction)
+  rigid = build_scene("box")
+  assert rigid.proxy == "none" and rigid.contact_geom == rigid.object_geom
 
 
 def test_unknown_object_lists_the_known_ones():
@@ -78,6 +153,11 @@ def test_unknown_object_lists_the_known_ones():
     (dict(solref=(0.02,)), "solref"),
     (dict(solimp=(0.95, 0.9, 0.001, 0.5, 2.0)), "solimp"),
     (dict(solimp=(0.9, 0.95, 0.001, 0.5, float("inf"))), "solimp"),
+    (dict(shape="frustum", size=(0.07, 0.12)), "takes 3 size.*bottom diameter"),
+    (dict(shape="frustum", size=(0.07, 0.21, 0.06)), "wide"),
+    (dict(shape="frustum", size=(0.0, 0.12, 0.06)), "at least"),
+    (dict(grip_solref=(-0.05, 1.0)), "grip_solref"),
+    (dict(grip_solimp=(0.5, 0.9, 0.01)), "grip_solimp"),
 ])
 def test_impossible_objects_are_rejected(kwargs, match):
   args = dict(name="bad", shape="cylinder", size=(0.05, 0.1), mass=0.1, friction=0.5) | kwargs
@@ -247,7 +327,7 @@ def test_only_object_contacts_are_possible(name):
   sc = build_scene(name)
   m = sc.model
   grip = _name(m, mujoco.mjtObj.mjOBJ_GEOM, sc.contact_geom)
-  assert (grip == "object_proxy") == (sc.proxy == "capsule")
+  assert (grip == "object_proxy") == (sc.proxy in ("capsule", "grip"))
   assert m.nexclude == 0
   assert m.npair == 1
   tip_pair = {mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_GEOM, int(m.pair_geom1[0])),
@@ -449,3 +529,34 @@ def test_default_horizon_fits_the_slowest_rollout():
   slow = build_scene("cup", task=S.Task(approach_speed=0.1), t_fail=2.0)
   assert slow.timing.horizon == pytest.approx(2.0 + 2.0 + 1.2 + S.HORIZON_MARGIN)
   assert build_scene("cup", timing=Timing(horizon=1.0)).n_ticks == 333
+
+
+@pytest.mark.parametrize("name, knocked", [("cup", True), ("apple", False)])
+def test_a_rolled_sphere_is_not_knocked_over(name, knocked):
+  """Turned on its side before the lift, a cup has been knocked over; an apple has only rolled."""
+  import jax
+  import jax.numpy as jnp
+  from mjx_reflex import controllers as ctl
+  from mjx_reflex import episode as ep
+  from mjx_reflex import sensors as sn
+  sc = build_scene(name)
+  em = ep.EpisodeModel.from_scene(sc)
+  init, _ = ctl.make_program(sc)
+  cs = init(ctl.BASELINE, ctl.ControllerParams(), jax.random.PRNGKey(0))
+  m = sc.model
+  d = mujoco.MjData(m)
+  d.qpos[:] = initial_qpos(sc, 0.0, 0.0)
+  d.qpos[sc.object_qpos + 3:sc.object_qpos + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4),
+                                                    0.0, 0.0]  # 90 deg about x
+  mujoco.mj_forward(m, d)
+  b = sc.object_body
+  kin = sn.Kinematics(time=jnp.float32(0.1), qpos=jnp.asarray(d.qpos, jnp.float32),
+                      qvel=jnp.asarray(d.qvel, jnp.float32),
+                      site_xpos=jnp.asarray(d.site_xpos, jnp.float32),
+                      site_xmat=jnp.asarray(d.site_xmat, jnp.float32),
+                      obj_pos=jnp.asarray(d.xpos[b], jnp.float32),
+                      obj_mat=jnp.asarray(d.xmat[b], jnp.float32),
+                      sensordata=jnp.asarray(d.sensordata, jnp.float32))
+  reading = sn.read(sn.SensorModel.from_scene(sc), kin, sn.SensorParams())
+  tr = ep.track(em, ep.init_tracker(), kin, cs, reading)
+  assert bool(tr.knocked) == knocked

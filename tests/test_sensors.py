@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 
 from mjx_reflex import sensors as sn
-from mjx_reflex.scene import build_scene
+from mjx_reflex.scene import build_scene, initial_qpos
 
 RANGE = sn.TOF_RANGE
 TIP_R = 0.01
@@ -180,6 +180,61 @@ HALF = np.array([0.1, 0.2, 0.3])
 def test_ray_box(p, v, mat, half, want):
   got = _num(sn.ray_box(f32(p), f32(v), f32((0, 0, 0)), f32(mat), f32(half)))
   assert got == pytest.approx(want, abs=1e-6)
+
+
+@pytest.mark.parametrize("p, v, want", [
+    ((-1, 0, 0), X, 1 - 0.075),                        # level, at the side's mid height
+    ((-1, 0, 0.03), X, 1 - 0.09),                      # level, at the rim
+    ((-1, 0, -0.03), X, 1 - 0.06),                     # level, at the foot
+    ((0, 0, 1), -Z, 1 - 0.03),                         # down onto the rim's disc
+    ((0, 0, -1), Z, 1 - 0.03),                         # up onto the foot
+    ((-1, 0, 0.031), X, math.inf),                     # level, just above the rim
+    ((0.08, 0, 1), -Z, 1 - 0.03),                      # down, inside the rim's 0.09 radius
+    ((0.1, 0, 1), -Z, math.inf),                       # down, outside it
+    ((0, 0, 0), X, 0.0),                               # origin inside
+])
+def test_ray_frustum(p, v, want):
+  """A frustum of radius 0.06 at z = -0.03 widening to 0.09 at z = 0.03."""
+  got = _num(sn.ray_frustum(f32(p), f32(v), f32((0, 0, 0)), f32(I3), 0.06, 0.09, -0.03, 0.03))
+  assert got == pytest.approx(want, abs=1e-6)
+
+
+def test_ray_frustum_agrees_with_mujocos_ray_on_the_bowl_mesh():
+  """Random rays from around the (turned) bowl: the proximity model's hits lie on the round
+  frustum, MuJoCo's hits on the physics' 32-gon mesh lie between that frustum and its
+  inscribed polygon (radii down by cos(pi / 32), 0.4 mm at the rim), and the two distances
+  agree to a millimetre except on grazing rays."""
+  from mjx_reflex.objects import FRUSTUM_SIDES
+  sc = build_scene("bowl")
+  m = sc.model
+  d = mujoco.MjData(m)
+  d.qpos[:] = initial_qpos(sc, 0.0, 0.0, 0.3)
+  mujoco.mj_forward(m, d)
+  r1, r2, half = sc.obj.mujoco_size
+  zb = -sc.obj.com_height
+  radius = lambda z: r1 + (r2 - r1) * (z - zb) / (2 * half)
+  rng = np.random.default_rng(0)
+  centre, mat = d.xpos[sc.object_body], d.xmat[sc.object_body].reshape(3, 3)
+  p = centre + rng.uniform(-0.2, 0.2, (300, 3))
+  p[:, 2] = np.abs(p[:, 2]) + 0.001
+  v = centre + rng.uniform(-0.04, 0.04, (300, 3)) - p
+  v /= np.linalg.norm(v, axis=1, keepdims=True)
+  got = np.asarray(sn.ray_object("frustum", sc.obj.mujoco_size, f32(p), f32(v), f32(centre),
+                                 f32(mat)))
+  close, both = 0, 0
+  for i in range(len(p)):
+    if got[i] == 0:
+      continue  # inside: the proximity model reads 0, MuJoCo's ray the way out
+    want = mujoco.mj_rayMesh(m, d, sc.object_geom, p[i], v[i])
+    for t, low in ((got[i], 1.0), (want, math.cos(math.pi / FRUSTUM_SIDES))):
+      if t >= 0 and np.isfinite(t):
+        q = (p[i] + t * v[i] - centre) @ mat
+        if zb + 1e-5 < q[2] < zb + 2 * half - 1e-5:  # on the side, not a cap
+          assert low * radius(q[2]) - 2e-5 <= math.hypot(q[0], q[1]) <= radius(q[2]) + 2e-5
+    if want >= 0 and np.isfinite(got[i]):
+      both += 1
+      close += abs(want - got[i]) < 1e-3
+  assert both > 250 and close >= 0.95 * both, (both, close)
 
 
 @pytest.mark.parametrize("p, v, want", [
