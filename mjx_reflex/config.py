@@ -426,7 +426,8 @@ def _vary(raw: dict, source: str) -> Vary:
           f"of its keys (mjx-reflex reference lists them)")
     if not (isinstance(values, list) and values):
       raise ConfigError(f"{source}: [vary] {name} must be a non-empty list of values")
-    if len({json.dumps(v) for v in values}) != len(values):
+    # in step with others, one parameter may repeat a value; alone or in a grid it is a typo
+    if design != "together" and len({json.dumps(v) for v in values}) != len(values):
       raise ConfigError(f"{source}: [vary] {name} lists a value twice")
     params.append((name, tuple(values)))
   if not params:
@@ -435,6 +436,10 @@ def _vary(raw: dict, source: str) -> Vary:
     raise ConfigError(f"{source}: [vary] design \"together\" moves every parameter in step: "
                       f"give each the same number of values, got "
                       f"{ {n: len(v) for n, v in params} }")
+  if design == "together":
+    steps = [json.dumps([v[i] for _, v in params]) for i in range(len(params[0][1]))]
+    if len(set(steps)) != len(steps):
+      raise ConfigError(f"{source}: [vary] two steps of design \"together\" set the same values")
   return Vary(design=design, params=tuple(params))
 
 

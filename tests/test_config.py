@@ -78,6 +78,12 @@ def test_a_sweep_file_can_declare_a_new_object():
                      '\n[object]\nshape = "cylinder"\nsize = [0.08, 0.095]\nmass = 0.3\n'
                      'friction = 0.4\n')
   assert cfg.object.name == "mug" and cfg.object.radius == pytest.approx(0.04)
+  # a new soft, sloped object, its contact parameters as lists
+  cfg = parse_config(BASE.replace('object = "cup"', 'object = "tub"') +
+                     '\n[object]\nshape = "frustum"\nsize = [0.08, 0.1, 0.07]\nmass = 0.2\n'
+                     'friction = 0.4\nsolref = [0.01, 1.0]\ngrip_solref = [0.04, 1.0]\n')
+  assert cfg.object.shape == "frustum" and cfg.object.grip_solref == (0.04, 1.0)
+  assert cfg.object.solref == (0.01, 1.0) and cfg.scene().proxy == "grip"
   with pytest.raises(ConfigError, match=r"new object must declare \['friction', 'mass'\]"):
     parse_config(BASE.replace('object = "cup"', 'object = "mug"') +
                  '\n[object]\nshape = "cylinder"\nsize = [0.08, 0.095]\n')
@@ -147,6 +153,11 @@ def test_together_design_moves_parameters_in_step():
 def test_the_object_itself_can_be_varied():
   vs = config.variants(parse_config(BASE + '\n[vary]\nsweep.object = ["cup", "apple"]\n'))
   assert [v.config.object.name for v in vs] == ["cup", "apple"]
+  # in step, one parameter may repeat a value where another moves
+  cfg = parse_config(BASE + '\n[vary]\ndesign = "together"\n"sweep.object" = ["cup", "can", '
+                     '"apple"]\n"object.friction" = [0.2, 0.4, 0.4]\n')
+  assert [(v.config.object.name, v.config.object.friction)
+          for v in config.variants(cfg)] == [("cup", 0.2), ("can", 0.4), ("apple", 0.4)]
 
 
 @pytest.mark.parametrize("vary, message", [
@@ -156,6 +167,8 @@ def test_the_object_itself_can_be_varied():
     ("task.approach_speed = 0.1", "must be a non-empty list"),
     ("task.approach_speed = []", "must be a non-empty list"),
     ("task.approach_speed = [0.1, 0.1]", "lists a value twice"),
+    ('design = "together"\ntask.approach_speed = [0.1, 0.1]\ntask.lift_height = [0.05, 0.05]',
+     "two steps of design \"together\" set the same values"),
     ('design = "random"\ntask.approach_speed = [0.1]', "design must be one of"),
     ('design = "grid"', "names no parameter"),
     # a bad value is refused before anything runs, naming the variant
