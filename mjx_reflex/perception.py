@@ -1,0 +1,161 @@
+"""The grasp target a depth camera gives: the mean of the object's visible surface.
+
+The paper's second experiment (Sec. V.B) finds an object with an RGB-D camera (an Intel RealSense
+D435i), takes the depth points on it, drops the points with the top and bottom 10 % of depth as
+outliers and sends the mean (x, y, z) of the rest as the grasp target. That mean is the centroid
+of the surface the camera sees, not the object's centre: for a cup seen from the side it lies
+toward the camera, by 0.82 of the radius after the trimming (``side_bias`` gives the closed
+form). This module makes such targets on the host with C MuJoCo's ray casts against the scene's
+geoms (the object's true shape, never its collision proxy), plus the camera's depth noise.
+
+Everything is in metres and radians; ``Camera`` holds the numbers, ``estimate`` is the pipeline.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from mjx_reflex.scene import Scene
+
+# geom groups the camera sees: all but group 3, where the scene keeps collision proxies
+VISIBLE_GROUPS = np.array([1, 1, 1, 0, 1, 1], np.uint8)
+MAX_RANGE = 100.0  # m: rays see nothing farther
+
+
+@dataclasses.dataclass(frozen=True)
+class Camera:
+  """A depth camera looking at the nominal object position.
+
+  Attributes:
+    offset: the camera's position from the nominal object centre, m (world axes: x the
+      gripper's approach direction, z up). The paper does not give its pose; the default puts
+      it 0.35 m back along the approach, as far as the grasp trajectory starts from the object,
+      and 0.25 m up, looking down at the object.
+    fov: horizontal and vertical field of view, rad (the D435i's depth stream: 87 x 58 deg).
+    pixels: the depth image's width and height (the D435i's 848 x 480).
+    stride: one ray per ``stride`` pixels each way (4: 212 x 120 rays, about a thousand on a
+      cup at the default pose).
+    noise_1m: standard deviation of the depth error at 1 m, m; it grows with the square of the
+      depth, as a stereo camera's does. 0.01 m is the D435's rated 2 % at 2 m scaled to 1 m.
+    trim: the fraction of points dropped at each end of the depth range (the paper's 10 %).
+  """
+
+  offset: tuple[float, float, float] = (-0.35, 0.0, 0.25)
+  fov: tuple[float, float] = (math.radians(87.0), math.radians(58.0))
+  pixels: tuple[int, int] = (848, 480)
+  stride: int = 4
+  noise_1m: float = 0.01
+  trim: float = 0.10
+
+  def __post_init__(self):
+    if len(self.offset) != 3 or not all(math.isfinite(v) for v in self.offset):
+      raise ValueError(f"camera.offset must be three finite numbers (m), got {self.offset}")
+    if math.hypot(*self.offset) < 0.05:
+      raise ValueError(f"camera.offset {self.offset} puts the camera inside the object")
+    if len(self.fov) != 2 or not all(0 < f < math.pi for f in self.fov):
+      raise ValueError(f"camera.fov must be two angles in (0, pi) rad, got {self.fov}")
+    if len(self.pixels) != 2 or not all(isinstance(p, int) and p >= 2 for p in self.pixels):
+      raise ValueError(f"camera.pixels must be two integers >= 2, got {self.pixels}")
+    if not (isinstance(self.stride, int) and self.stride >= 1):
+      raise ValueError(f"camera.stride must be an integer >= 1, got {self.stride}")
+    if not (math.isfinite(self.noise_1m) and self.noise_1m >= 0):
+      raise ValueError(f"camera.noise_1m must be a finite number >= 0 (m), got {self.noise_1m}")
+    if not 0 <= self.trim < 0.5:
+      raise ValueError(f"camera.trim must be in [0, 0.5), got {self.trim}: it drops that "
+                       "fraction at each end of the depth range")
+
+
+class Estimate(NamedTuple):
+  """One target estimate.
+
+  Attributes:
+    target: (3,) the trimmed mean of the visible points, world frame, m (NaN without points).
+    n_points: points on the object before trimming.
+    points: (n_points, 3) those points, world frame, m.
+  """
+
+  target: np.ndarray
+  n_points: int
+  points: np.ndarray
+
+
+def camera_frame(position, look_at) -> np.ndarray:
+  """(3, 3) rows: the camera's right, down and forward (optical axis) unit vectors, world frame."""
+  forward = np.asarray(look_at, float) - np.asarray(position, float)
+  forward /= np.linalg.norm(forward)
+  up = np.array([0.0, 0.0, 1.0])
+  if abs(forward @ up) > 0.999:  # looking straight down or up: any right will do
+    up = np.array([1.0, 0.0, 0.0])
+  right = np.cross(forward, up)
+  right /= np.linalg.norm(right)
+  return np.stack([right, np.cross(forward, right), forward])
+
+
+def pixel_rays(cam: Camera, frame: np.ndarray) -> np.ndarray:
+  """(n, 3) unit ray directions, world frame, through every ``stride``-th pixel's centre of a
+  pinhole image with ``cam.fov`` and ``cam.pixels``."""
+  w, h = cam.pixels
+  u = (np.arange(0, w, cam.stride) + 0.5) / w * 2 - 1  # -1 .. 1 across the image
+  v = (np.arange(0, h, cam.stride) + 0.5) / h * 2 - 1
+  uu, vv = np.meshgrid(u * math.tan(cam.fov[0] / 2), v * math.tan(cam.fov[1] / 2))
+  d = np.stack([uu.ravel(), vv.ravel(), np.ones(uu.size)], 1) @ frame
+  return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
+def cast(model: mujoco.MjModel, data: mujoco.MjData, origin, dirs) -> tuple[np.ndarray, np.ndarray]:
+  """First hit of each ray from ``origin`` along ``dirs`` (n, 3) among the visible geoms:
+  (geom id (n,) int, -1 for none; distance (n,) m, inf for none)."""
+  n = len(dirs)
+  geom = np.full(n, -1, np.int32)
+  dist = np.full(n, -1.0)
+  mujoco.mj_multiRay(model, data, np.asarray(origin, float), np.ascontiguousarray(dirs).ravel(),
+                     VISIBLE_GROUPS, True, -1, geom, dist, None, n, MAX_RANGE)
+  return geom, np.where(geom >= 0, dist, np.inf)
+
+
+def trimmed_mean(points: np.ndarray, depth: np.ndarray, trim: float) -> np.ndarray:
+  """The mean of ``points`` (n, 3) whose ``depth`` (n,) lies between its ``trim`` and
+  ``1 - trim`` quantiles; NaN where no point is left."""
+  if len(points) == 0:
+    return np.full(3, np.nan)
+  lo, hi = np.quantile(depth, [trim, 1 - trim])
+  keep = (depth >= lo) & (depth <= hi)
+  return points[keep].mean(0) if keep.any() else np.full(3, np.nan)
+
+
+def estimate(scene: Scene, data: mujoco.MjData, cam: Camera, rng: np.random.Generator,
+             origin=None, look_at=None) -> Estimate:
+  """The camera's grasp target for the object of ``scene`` in the state ``data`` (after
+  ``mj_forward``): ray casts through the image, the hits on the object, depth noise along each
+  ray, the paper's trimming and the mean.
+
+  ``origin`` and ``look_at`` (world, m) default to ``cam.offset`` from, and the look at, the
+  nominal object centre ``scene.object_home``.
+  """
+  home = np.asarray(scene.object_home, float)
+  origin = home + np.asarray(cam.offset) if origin is None else np.asarray(origin, float)
+  frame = camera_frame(origin, home if look_at is None else look_at)
+  dirs = pixel_rays(cam, frame)
+  geom, dist = cast(scene.model, data, origin, dirs)
+  on = geom == scene.object_geom
+  dirs, dist = dirs[on], dist[on]
+  depth = dist * (dirs @ frame[2])  # along the optical axis, as a depth image stores it
+  sigma = cam.noise_1m * depth ** 2
+  noisy = depth + sigma * rng.standard_normal(len(depth))
+  points = origin + dirs * (noisy / (dirs @ frame[2]))[:, None]
+  return Estimate(target=trimmed_mean(points, noisy, cam.trim), n_points=int(on.sum()),
+                  points=points)
+
+
+def side_bias(radius: float, trim: float) -> float:
+  """How far toward the camera the trimmed mean of a cylinder's visible side lies from its axis,
+  m, for a camera far away, level with the side: the visible half-cylinder at x = -sqrt(r^2 -
+  y^2), sampled evenly across y; the trimming drops the nearest and farthest ``trim`` of it,
+  |y| / r below ``trim`` and above ``1 - trim``; the mean of sqrt(1 - u^2) over what is left."""
+  f = lambda u: (u * math.sqrt(1 - u * u) + math.asin(u)) / 2  # integral of sqrt(1 - u^2)
+  return radius * (f(1 - trim) - f(trim)) / (1 - 2 * trim)
