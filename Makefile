@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study calibrate bandwidth clean
+.PHONY: sweep test test-all bench study calibrate bandwidth objects targets clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -41,6 +41,14 @@ calibrate: $(STAMP)
 ## how much sensing and control bandwidth the reflexes need (README, "How fast must reflexes be?")
 bandwidth: $(STAMP)
 	$(PY) -m mjx_reflex.cli bandwidth --out runs/bandwidth --engine $(ENGINE) --figures figures/bandwidth
+
+## the second experiment's objects on the paper grid (README, "The paper's objects")
+objects: $(STAMP)
+	$(PY) -m mjx_reflex.cli study sweeps/studies/objects.toml --out runs/objects --engine $(ENGINE) --figures figures/objects
+
+## grasps aimed at a depth camera's target, each object on a clear table (README, "The paper's objects")
+targets: $(STAMP)
+	$(PY) -m mjx_reflex.cli targets sweeps/studies/objects.toml --out runs/targets --engine $(ENGINE)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

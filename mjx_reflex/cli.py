@@ -149,6 +149,19 @@ def cmd_bandwidth(args) -> int:
   return bandwidth.main(args)
 
 
+def cmd_targets(args) -> int:
+  from mjx_reflex import config, perception, targets
+  try:
+    cam = perception.Camera() if args.camera_offset is None else perception.Camera(
+        offset=tuple(float(v) for v in args.camera_offset.split(",")))
+  except ValueError as e:
+    raise config.ConfigError(f"--camera-offset {args.camera_offset!r}: {e} (three numbers, m, "
+                             "e.g. -0.35,0,0.25)") from None
+  targets.run(config.load_config(args.config), args.out, trials=args.trials, engine=args.engine,
+              cam=cam, quiet=args.quiet)
+  return 0
+
+
 def cmd_scale(args) -> int:
   from mjx_reflex import scaling
   return scaling.main(args)
@@ -207,6 +220,18 @@ def main(argv=None) -> int:
   s.add_argument("--figures", help="also copy the figures into this directory")
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_bandwidth)
+
+  s = sub.add_parser("targets", help="run (or resume) grasps aimed at a depth camera's target, "
+                     "each object of a study on a clear table")
+  s.add_argument("config", nargs="?", default="sweeps/studies/objects.toml",
+                 help="a study whose variants are the objects (default %(default)s)")
+  s.add_argument("--out", default="runs/targets")
+  s.add_argument("--trials", type=int, default=100, help="placements per object")
+  s.add_argument("--camera-offset", help="the camera's position from the nominal object "
+                 "centre, x,y,z in m (default -0.35,0,0.25: behind the hand and above)")
+  s.add_argument("--engine", choices=("mjx", "c", "auto"))
+  s.add_argument("--quiet", action="store_true")
+  s.set_defaults(func=cmd_targets)
 
   s = sub.add_parser("reference", help="print every sweep-file section and key, with defaults")
   s.set_defaults(func=cmd_reference)
