@@ -646,20 +646,25 @@ def response_figure(table, name: str, base=None, xlabel: str | None = None, log:
   numeric = all(isinstance(v, (int, float, np.integer, np.floating)) for v in vals)
   fig = _new_figure(figsize=(7.0, 4.4), layout="constrained")
   ax = fig.add_subplot()
-  for c in order:
+  width = 0.8 / len(order)
+  for k, c in enumerate(order):
     sub = table[table.controller == c]
     sub = sub.set_index(sub[name].astype(str)).loc[[str(v) for v in vals]]
-    x = np.asarray(vals, float) if numeric else np.arange(len(vals))
     color = _tier_color(c, order) if c != "baseline" else "#777777"
-    ax.plot(x, sub.area_mm2, "o-", color=color, label=c, lw=1.5, mec="#333333", mew=0.5)
-    ax.fill_between(x, sub.area_lo_mm2, sub.area_hi_mm2, color=color, alpha=0.25, lw=0)
-  if base is not None:
-    bx = float(base) if numeric else vals.index(base) if base in vals else None
-    if bx is not None:
-      shown = f"{base:.3g}" if numeric else base
-      ax.axvline(bx, color="black", ls="--", lw=0.8, label=f"{paper_label} ({shown})")
-  if not numeric:
-    ax.set_xticks(range(len(vals)), [str(v) for v in vals])
+    if numeric:  # a response curve with its band
+      x = np.asarray(vals, float)
+      ax.plot(x, sub.area_mm2, "o-", color=color, label=c, lw=1.5, mec="#333333", mew=0.5)
+      ax.fill_between(x, sub.area_lo_mm2, sub.area_hi_mm2, color=color, alpha=0.25, lw=0)
+    else:  # categories (objects, controller variants): grouped bars with error bars
+      x = np.arange(len(vals)) + (k - (len(order) - 1) / 2) * width
+      err = np.clip([sub.area_mm2 - sub.area_lo_mm2, sub.area_hi_mm2 - sub.area_mm2], 0, None)
+      ax.bar(x, sub.area_mm2, width, yerr=err, color=color, label=c, edgecolor="#333333",
+             lw=0.5, error_kw=dict(lw=0.8, capsize=2))
+  if base is not None and numeric:
+    ax.axvline(float(base), color="black", ls="--", lw=0.8, label=f"{paper_label} ({base:.3g})")
+  if not numeric:  # the base is named in its tick
+    ax.set_xticks(range(len(vals)), [f"{v}\n({paper_label})" if v == base else str(v)
+                                     for v in vals])
   elif log:
     ax.set_xscale("log")
     ax.set_xticks(np.asarray(vals, float), [f"{v:.3g}" for v in vals])
@@ -669,7 +674,8 @@ def response_figure(table, name: str, base=None, xlabel: str | None = None, log:
   ax.yaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:,.0f}"))
   ax.grid(color="#eeeeee")
   ax.legend(fontsize=8, frameon=False)
-  ax.set_title(f"Success area against {name} (bands: 95 % intervals)", fontsize=10)
+  ax.set_title(f"Success area against {name} "
+               f"({'bands' if numeric else 'error bars'}: 95 % intervals)", fontsize=10)
   return fig
 
 
