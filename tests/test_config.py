@@ -253,3 +253,19 @@ def test_the_digest_is_of_what_a_file_means_not_how_it_says_it():
   # engine, batch size and name do not change results
   assert parse_config(BASE.replace("[sweep]", '[sweep]\nengine = "mjx"\nbatch_size = 7\n'
                                    'name = "x"')).digest() == plain.digest()
+
+
+def test_every_shipped_sweep_and_study_file_loads():
+  """Each file under sweeps/ parses and, for a study, every variant validates: a file that a
+  user would run is never the first to find its own mistake."""
+  import pathlib
+  root = pathlib.Path(__file__).resolve().parents[1] / "sweeps"
+  files = sorted(root.rglob("*.toml"))
+  assert len(files) >= 10
+  for path in files:
+    cfg = config.load_config(path)
+    if cfg.vary is not None:
+      assert len(config.variants(cfg)) >= 1, path
+  objects = config.load_config(root / "studies" / "objects.toml")
+  assert [v.config.object.name for v in config.variants(objects)] == [
+      "cup", "can", "apple", "bowl", "coffee"]
