@@ -166,7 +166,8 @@ def _geom_outlines(scene, d):
   m = scene.model
   out = []
   kind = {int(mujoco.mjtGeom.mjGEOM_SPHERE): "circle", int(mujoco.mjtGeom.mjGEOM_CAPSULE): "seg",
-          int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cyl", int(mujoco.mjtGeom.mjGEOM_BOX): "box"}
+          int(mujoco.mjtGeom.mjGEOM_CYLINDER): "cyl", int(mujoco.mjtGeom.mjGEOM_BOX): "box",
+          int(mujoco.mjtGeom.mjGEOM_MESH): "mesh"}
   for g in range(m.ngeom):
     if (m.geom_contype[g] == 0 and m.geom_conaffinity[g] == 0) or m.geom_group[g] == 3:
       continue  # visual geoms and the object's collision proxy
@@ -180,6 +181,9 @@ def _geom_outlines(scene, d):
       out.append(("seg", pos - axis, pos + axis, size[0]))
     elif what in ("box", "cyl"):
       out.append((what, pos, mat, size))
+    elif what == "mesh":  # its vertices (a convex mesh: the hull of their projection is exact)
+      adr, n = m.mesh_vertadr[m.geom_dataid[g]], m.mesh_vertnum[m.geom_dataid[g]]
+      out.append(("mesh", pos, mat, m.mesh_vert[adr:adr + n]))
   return out
 
 
@@ -229,9 +233,11 @@ def animate(data: dict, scene, out: pathlib.Path, title: str, phases) -> None:
           ax.add_collection(LineCollection([[(s[1][a], s[1][b]), (s[2][a], s[2][b])]],
                                            linewidths=max(1.0, 2 * s[3] * 400), colors="#999999",
                                            alpha=0.8, capstyle="round"))
-        else:  # boxes, and cylinders as their 12-sided prism: the hull of the corners
+        else:  # boxes, cylinders as their 12-sided prism, meshes: the hull of the corners
           pos, mat, size = s[1:]
-          if s[0] == "box":
+          if s[0] == "mesh":
+            local = size
+          elif s[0] == "box":
             local = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)]) * size
           else:
             ang = np.linspace(0, 2 * np.pi, 12, endpoint=False)

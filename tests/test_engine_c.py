@@ -185,3 +185,20 @@ def test_a_slower_control_rate_holds_each_command_over_more_1khz_steps():
     for _ in range(10):
       mujoco.mj_step(m, d)
     np.testing.assert_array_equal(d.qpos, after.qpos)
+
+
+def test_the_video_fallback_outlines_a_mesh_object():
+  """The matplotlib video draws the bowl: its outline is the mesh's vertices, as wide as the rim."""
+  import mujoco
+  from mjx_reflex import video
+  from mjx_reflex.scene import initial_qpos
+  sc = build_scene("bowl")
+  d = mujoco.MjData(sc.model)
+  d.qpos[:] = initial_qpos(sc, 0.0, 0.0)
+  mujoco.mj_kinematics(sc.model, d)
+  meshes = [s for s in video._geom_outlines(sc, d) if s[0] == "mesh"]
+  assert len(meshes) == 1
+  _, pos, mat, verts = meshes[0]
+  world = pos + verts @ mat.T
+  assert np.ptp(world[:, 1]) == pytest.approx(sc.obj.size[1], rel=0.01)
+  assert world[:, 2].min() == pytest.approx(0.0, abs=1e-6)
