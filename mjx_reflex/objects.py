@@ -173,6 +173,8 @@ class ObjectSpec:
 
   def mesh_vertices(self) -> list[float]:
     """A frustum's mesh vertices in its body frame (origin at the centre of mass), flattened."""
+    if self.shape != "frustum":
+      raise ValueError(f"object {self.name!r} is a {self.shape}, a MuJoCo primitive: no mesh")
     r1, r2, h = self.size[0] / 2, self.size[1] / 2, self.size[2]
     zb = -self.com_height
     verts = []

@@ -144,10 +144,10 @@ def estimate(scene: Scene, data: mujoco.MjData, cam: Camera, rng: np.random.Gene
   geom, dist = cast(scene.model, data, origin, dirs)
   on = geom == scene.object_geom
   dirs, dist = dirs[on], dist[on]
-  depth = dist * (dirs @ frame[2])  # along the optical axis, as a depth image stores it
-  sigma = cam.noise_1m * depth ** 2
-  noisy = depth + sigma * rng.standard_normal(len(depth))
-  points = origin + dirs * (noisy / (dirs @ frame[2]))[:, None]
+  cos = dirs @ frame[2]
+  depth = dist * cos  # along the optical axis, as a depth image stores it
+  noisy = depth + cam.noise_1m * depth ** 2 * rng.standard_normal(len(depth))
+  points = origin + dirs * (noisy / cos)[:, None]
   return Estimate(target=trimmed_mean(points, noisy, cam.trim), n_points=int(on.sum()),
                   points=points)
 

@@ -27,7 +27,7 @@ import numpy as np
 from mjx_reflex.config import ConfigError, variants
 
 SCATTER = 0.03  # m: each way, where on the table the object stands before the camera sees it
-TARGET_SEED = 20230529  # of the placements; the rollouts' own keys come from the trial index
+TARGET_SEED = 20230529  # of the placements and the camera noise; each rollout's key folds in its trial
 RESULTS, SUMMARY, STAMP = "targets.parquet", "targets.json", "targets_run.json"
 
 
@@ -78,7 +78,7 @@ def _trials(v, cam, n: int, engine_name: str):
   trial = np.tile(np.arange(n), len(names))
   batch = ep.Batch(variant=idx.astype(np.int32), dx=err[trial, 0].astype(np.float32),
                    dy=err[trial, 1].astype(np.float32), yaw=place[trial, 2].astype(np.float32),
-                   key=ep.rollout_keys(trial, cfg.seeds[0] if cfg.seeds else 0))
+                   key=ep.rollout_keys(trial, TARGET_SEED))
   eng = make_engine(engine_name, scene)
   res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
   res = {k: np.asarray(x) for k, x in res._asdict().items()}
