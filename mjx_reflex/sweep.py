@@ -284,11 +284,14 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
                    cfg.name, not (progress_bar if progress_bar is not None else not quiet))
     for i in todo:
       sl = slice(i * bs, min((i + 1) * bs, n))
+      t_batch = time.perf_counter()
       # the engine runs every batch at the compiled size bs (the last one padded)
       batch = table_batch(cfg, table, sl)
       res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
       res = {k: np.asarray(v) for k, v in res._asdict().items()}
       _check_finite(cfg, table, sl, i, res)
+      # the batch's own run time, kept beside it: a resumed sweep still knows what it cost
+      path_of(i).with_suffix(".s").write_text(f"{time.perf_counter() - t_batch:.3f}\n")
       tmp = path_of(i).with_suffix(".tmp")
       _frame(cfg, table, sl, batch, res).to_csv(tmp, index=False)
       os.replace(tmp, path_of(i))  # a chunk is either whole or absent
@@ -313,7 +316,12 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   results_path = sm.write_results(df, out)
   summary = sm.summarize(cfg, df)
   prov = sm.provenance(engine_name, wall, resumed=bool(done))
-  prov.update(batch_size=bs, processes=n_proc)
+  # wall_s is this process's; batches_s the run time of every batch, whichever run made it
+  # (batches made before their times were kept count as unknown)
+  times = [path_of(i).with_suffix(".s") for i in range(n_chunks)]
+  prov.update(batch_size=bs, processes=n_proc,
+              batches_s=round(sum(float(t.read_text()) for t in times if t.exists()), 2),
+              batches_timed=sum(t.exists() for t in times))
   if engine_name == "mjx":  # the start mode changes the program, hence last-bit outcomes
     import jax
     from mjx_reflex.engine_mjx import resolve_start

@@ -69,6 +69,16 @@ def test_stopped_sweep_resumes_without_rerunning(tmp_path, fake):
   df = pd.read_parquet(tmp_path / "results.parquet")
   assert len(df) == cfg.n_rollouts
   assert not df.duplicated(["controller", "dx_mm", "dy_mm", "seed"]).any()
+  # every batch's run time is kept beside it, so the resumed run still reports the whole cost
+  times = sorted((tmp_path / "chunks").glob("chunk_*.s"))
+  prov = json.loads((tmp_path / "summary.json").read_text())["provenance"]
+  assert len(times) == len(list((tmp_path / "chunks").glob("chunk_*.csv")))
+  assert prov["batches_timed"] == len(times) and prov["resumed"]
+  assert prov["batches_s"] == pytest.approx(sum(float(t.read_text()) for t in times), abs=0.01)
+  # a rerun with nothing left to do keeps that sum
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  again = json.loads((tmp_path / "summary.json").read_text())["provenance"]
+  assert again["batches_s"] == prov["batches_s"]
 
 
 def test_changed_config_in_same_dir_is_refused(tmp_path, fake):
