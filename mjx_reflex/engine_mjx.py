@@ -94,10 +94,7 @@ class MJXEngine:
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
 
   def kinematics(self, d) -> sn.Kinematics:
-    b = self.scene.object_body  # its frame, not the geom's: a mesh's geom frame is turned
-    return sn.Kinematics(time=d.time, qpos=d.qpos, qvel=d.qvel, site_xpos=d.site_xpos,
-                         site_xmat=d.site_xmat.reshape(-1, 9), obj_pos=d.xpos[b],
-                         obj_mat=d.xmat[b].reshape(9), sensordata=d.sensordata)
+    return sn.kinematics_of(self.scene, d)
 
   def _start_data(self, dx, dy, yaw):
     scene, oq = self.scene, self.scene.object_qpos

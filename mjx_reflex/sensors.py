@@ -100,6 +100,18 @@ class Kinematics(NamedTuple):
   sensordata: jax.Array
 
 
+def kinematics_of(scene: Scene, d) -> Kinematics:
+  """The ``Kinematics`` of one simulation, from a C MuJoCo ``MjData`` or an MJX ``Data`` (their
+  fields share names). The object's pose is its body frame's, not its geom's: MuJoCo turns a
+  mesh geom to the mesh's principal axes."""
+  f32 = lambda a: jnp.asarray(a, jnp.float32)
+  b = scene.object_body
+  return Kinematics(time=f32(d.time), qpos=f32(d.qpos), qvel=f32(d.qvel),
+                    site_xpos=f32(d.site_xpos), site_xmat=f32(d.site_xmat).reshape(-1, 9),
+                    obj_pos=f32(d.xpos[b]), obj_mat=f32(d.xmat[b]).reshape(9),
+                    sensordata=f32(d.sensordata))
+
+
 class Reading(NamedTuple):
   """One sample of every sensor, gripper frame.
 

@@ -549,14 +549,7 @@ def test_a_rolled_sphere_is_not_knocked_over(name, knocked):
   d.qpos[sc.object_qpos + 3:sc.object_qpos + 7] = [math.cos(math.pi / 4), math.sin(math.pi / 4),
                                                     0.0, 0.0]  # 90 deg about x
   mujoco.mj_forward(m, d)
-  b = sc.object_body
-  kin = sn.Kinematics(time=jnp.float32(0.1), qpos=jnp.asarray(d.qpos, jnp.float32),
-                      qvel=jnp.asarray(d.qvel, jnp.float32),
-                      site_xpos=jnp.asarray(d.site_xpos, jnp.float32),
-                      site_xmat=jnp.asarray(d.site_xmat, jnp.float32),
-                      obj_pos=jnp.asarray(d.xpos[b], jnp.float32),
-                      obj_mat=jnp.asarray(d.xmat[b], jnp.float32),
-                      sensordata=jnp.asarray(d.sensordata, jnp.float32))
+  kin = sn.kinematics_of(sc, d)._replace(time=jnp.float32(0.1))
   reading = sn.read(sn.SensorModel.from_scene(sc), kin, sn.SensorParams())
   tr = ep.track(em, ep.init_tracker(), kin, cs, reading)
   assert bool(tr.knocked) == knocked

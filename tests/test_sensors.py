@@ -39,13 +39,7 @@ def scenes():
   return {name: build_scene(name) for name in ("cup", "apple", "box")}
 
 
-def kinematics(scene, d):
-  """A sensors.Kinematics record from a C MuJoCo MjData."""
-  g = scene.object_geom
-  return sn.Kinematics(
-      time=f32(d.time), qpos=f32(d.qpos), qvel=f32(d.qvel), site_xpos=f32(d.site_xpos),
-      site_xmat=f32(d.site_xmat.reshape(-1, 9)), obj_pos=f32(d.geom_xpos[g]),
-      obj_mat=f32(d.geom_xmat[g].reshape(9)), sensordata=f32(d.sensordata))
+kinematics = sn.kinematics_of  # from a C MuJoCo MjData, as the engines read it
 
 
 def posed(scene, obj_pos, obj_quat=(1.0, 0.0, 0.0, 0.0), wrist=(0.0, 0.0, 0.0), fingers=None):
@@ -626,11 +620,7 @@ def test_mjx_forward_gives_the_same_readings(scenes):
   d = posed(sc, (l_tip[0], TIP_Y - TIP_R - R + 0.001, sc.obj.height / 2))
   m = sc.model
   dx = jax.jit(mjx.forward)(mjx.put_model(m), mjx.put_data(m, d))
-  g = sc.object_geom
-  kin_mjx = sn.Kinematics(
-      time=dx.time, qpos=dx.qpos, qvel=dx.qvel, site_xpos=dx.site_xpos,
-      site_xmat=dx.site_xmat.reshape(-1, 9), obj_pos=dx.geom_xpos[g],
-      obj_mat=dx.geom_xmat[g].reshape(9), sensordata=dx.sensordata)
+  kin_mjx = sn.kinematics_of(sc, dx)
   kin_c = kinematics(sc, d)
   sm = sn.SensorModel.from_scene(sc)
   r_mjx = sn.read(sm, kin_mjx, sn.SensorParams())
