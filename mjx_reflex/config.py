@@ -186,6 +186,10 @@ def _typed(where: str, value, default):
       raise ConfigError(f"{where} must be a string, got {value!r}")
     return value
   if isinstance(default, tuple):
+    if default and all(isinstance(d, str) for d in default):  # a list of names
+      if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
+        raise ConfigError(f"{where} must be a list of names, got {value!r}")
+      return tuple(value)
     if not isinstance(value, list):
       raise ConfigError(f"{where} must be a list of numbers, got {value!r}")
     return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))

@@ -80,12 +80,15 @@ class CEngine:
 
   def _kinematics(self, b) -> sn.Kinematics:
     g = self.scene.object_body  # its frame, not the geom's: a mesh's geom frame is turned
+    nb = self.scene.neighbour_body
     f32 = lambda a: jnp.asarray(a, jnp.float32)
+    xpos, xmat = b.bind("xpos"), b.bind("xmat")
     return sn.Kinematics(
         time=f32(b.bind("time")), qpos=f32(b.bind("qpos")), qvel=f32(b.bind("qvel")),
         site_xpos=f32(b.bind("site_xpos")), site_xmat=f32(b.bind("site_xmat")),
-        obj_pos=f32(b.bind("xpos")[:, g]), obj_mat=f32(b.bind("xmat")[:, g]),
-        sensordata=f32(b.bind("sensordata")))
+        obj_pos=f32(xpos[:, g]), obj_mat=f32(xmat[:, g]),
+        sensordata=f32(b.bind("sensordata")), nb_pos=f32(xpos[:, nb]).reshape(len(xpos), -1, 3),
+        nb_mat=f32(xmat[:, nb]).reshape(len(xmat), -1, 9))
 
   def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
           sparams: sn.SensorParams | None = None, ticks: int | None = None, on_tick=None):
@@ -114,6 +117,9 @@ class CEngine:
     qpos[:, oq:oq + 2] += np.stack([batch.dx, batch.dy], 1).astype(np.float32)
     qpos[:, oq + 3:oq + 7] = np.stack([yaw_quat(float(a)) for a in
                                        np.asarray(batch.yaw, np.float32)])
+    if batch.poses is not None:  # a shelf scene: every object's pose as given
+      for j, adr in enumerate(scene.objects_qpos):
+        qpos[:, adr:adr + 7] = np.asarray(batch.poses[:, j], np.float32)
     b.bind("qpos")[:] = qpos
     b.forward()
     kin = self._kinematics(b)

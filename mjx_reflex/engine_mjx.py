@@ -22,7 +22,7 @@ import numpy as np
 from mjx_reflex import controllers as ctl
 from mjx_reflex import episode as ep
 from mjx_reflex import sensors as sn
-from mjx_reflex.scene import Scene, initial_qpos, start_contacts
+from mjx_reflex.scene import Scene, initial_qpos, pose_qpos, start_contacts, touching_gripper
 
 # How a rollout's first state is made from its start pose (MJXEngine(start=...)):
 # * "forward": a full mjx.forward, then the physics steps.
@@ -88,7 +88,7 @@ class MJXEngine:
     self.d0 = mjx.put_data(scene.model, data)
     self._clear = {}  # (dx, dy, yaw) -> start pose free of gripper contact, checked on the host
     self._init, self._step = ctl.make_program(scene)
-    axes = (None, None, 0, 0, 0, 0, 0)
+    axes = (None, None, 0, 0, 0, 0, 0, 0)
     self._run = jax.jit(jax.vmap(self._single, in_axes=axes))
     # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
@@ -96,18 +96,21 @@ class MJXEngine:
   def kinematics(self, d) -> sn.Kinematics:
     return sn.kinematics_of(self.scene, d)
 
-  def _start_data(self, dx, dy, yaw):
+  def _start_data(self, dx, dy, yaw, poses=None):
     scene, oq = self.scene, self.scene.object_qpos
     qpos = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
     qpos = qpos.at[oq:oq + 2].add(jnp.stack([dx, dy]))
     qpos = qpos.at[oq + 3:oq + 7].set(jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw,
                                                  jnp.sin(yaw / 2)]))
+    if poses is not None:  # a shelf scene: every object's pose as given (Batch.poses)
+      for j, adr in enumerate(scene.objects_qpos):
+        qpos = qpos.at[adr:adr + 7].set(poses[j].astype(qpos.dtype))
     start = self._mjx.kinematics if self.start == "kinematics" else self._mjx.forward
     return start(self.mx, self.d0.replace(qpos=qpos))
 
-  def _single(self, cparams, sparams, variant, dx, dy, yaw, key, record: bool = False):
+  def _single(self, cparams, sparams, variant, dx, dy, yaw, key, poses, record: bool = False):
     mjx, mx, em = self._mjx, self.mx, self.em
-    d = self._start_data(dx, dy, yaw)
+    d = self._start_data(dx, dy, yaw, poses)
     cs, ss, tr, key = ep.begin(em, self._init, cparams, sparams, variant, key, self.kinematics(d))
     substeps = self.scene.timing.control_substeps
     n_ticks = self.scene.n_ticks
@@ -159,6 +162,16 @@ class MJXEngine:
     return ep.finish(tr, cs, self.scene.timing.horizon), None
 
   def _check_start(self, batch: ep.Batch):
+    if batch.poses is not None:  # a shelf scene: each rollout's whole start, no cache
+      data = mujoco.MjData(self.scene.model)
+      for j, poses in enumerate(batch.poses):
+        data.qpos[:] = pose_qpos(self.scene, poses)
+        mujoco.mj_forward(self.scene.model, data)
+        if touching_gripper(self.scene, data):
+          raise ValueError(f"rollout {j} of the batch starts with the gripper touching an "
+                           "object; a shelf's trial must start clear (clutter picks such targets "
+                           "later)")
+      return
     cells = list(zip(batch.dx.tolist(), batch.dy.tolist(), batch.yaw.tolist()))
     new = sorted(set(cells) - set(self._clear))
     if new:
@@ -190,8 +203,9 @@ class MJXEngine:
 
   def _args(self, batch: ep.Batch, cparams, sparams, idx, device):
     put = lambda a: jax.device_put(a, device)
+    poses = None if batch.poses is None else put(np.asarray(batch.poses[idx], np.float32))
     return (put(cparams), put(sparams), put(batch.variant[idx]), put(batch.dx[idx]),
-            put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]))
+            put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]), poses)
 
   def compile(self, n: int, cparams: ctl.ControllerParams | None = None,
               sparams: sn.SensorParams | None = None, device=None, batch: ep.Batch | None = None):

@@ -65,6 +65,8 @@ class Tracker(NamedTuple):
     nan: the physics produced a non-finite state.
     decided_at: when the rollout's outcome was settled (``settled``), s; inf before. The peak
       force stops there, so that a rollout stopped early and one run to the horizon agree.
+    poses: (1 + K, 7) every object's free-joint qpos, the grasped object first, frozen once
+      decided (for the same reason).
   """
 
   peak_force: jax.Array
@@ -76,6 +78,7 @@ class Tracker(NamedTuple):
   tilted_at_place: jax.Array
   nan: jax.Array
   decided_at: jax.Array
+  poses: jax.Array | None = None
 
 
 class Outcome(NamedTuple):
@@ -91,6 +94,9 @@ class Outcome(NamedTuple):
     peak_force: largest fingertip normal force until the rollout was decided, N.
     final_phase: int32 controller phase at the end.
     nan: bool, the physics produced a non-finite state (the sweep refuses such results).
+    poses: (1 + K, 7) every object's free-joint position and quaternion when the rollout was
+      decided (at the horizon if never), the grasped object first: where a shelf's next
+      trial finds them.
   """
 
   success: jax.Array
@@ -102,6 +108,7 @@ class Outcome(NamedTuple):
   peak_force: jax.Array
   final_phase: jax.Array
   nan: jax.Array
+  poses: jax.Array | None = None
 
 
 class LogFrame(NamedTuple):
@@ -132,6 +139,7 @@ class EpisodeModel:
   wrist_qpos: tuple
   wrist_qvel: tuple
   object_qpos: int
+  objects_qpos: tuple  # every object's free-joint qpos address, the grasped one first
   kp: tuple
   kd: tuple
   object_home: tuple
@@ -156,6 +164,7 @@ class EpisodeModel:
         wrist_qpos=tuple(int(i) for i in scene.wrist_qpos),
         wrist_qvel=tuple(int(i) for i in scene.wrist_qvel),
         object_qpos=int(scene.object_qpos),
+        objects_qpos=tuple(int(a) for a in scene.objects_qpos),
         kp=tuple(float(x) for x in scene.kp), kd=tuple(float(x) for x in scene.kd),
         object_home=tuple(float(x) for x in home), place=tuple(float(x) for x in place),
         place_tolerance=t.place_tolerance, max_tilt=t.max_tilt,
@@ -203,6 +212,9 @@ class Batch:
       any jitter), gripper frame, m.
     yaw: the object's start turn about the vertical, rad.
     key: (n, 2) uint32 PRNG keys (one per rollout: sensor noise and anything random).
+    poses: None, or for a shelf scene (``Scene.neighbours``) (n, 1 + K, 7) every object's
+      start pose (position m, unit quaternion) in the rollout's frame, the grasped object
+      first: it replaces the pose that dx, dy and yaw give, which then only label the rollout.
   """
 
   variant: np.ndarray
@@ -210,18 +222,24 @@ class Batch:
   dy: np.ndarray
   yaw: np.ndarray
   key: np.ndarray
+  poses: np.ndarray | None = None
 
   def __post_init__(self):
     n = len(self.variant)
     if not (len(self.dx) == len(self.dy) == len(self.yaw) == len(self.key) == n):
       raise ValueError("Batch fields must all have the batch length")
+    if self.poses is not None and (np.ndim(self.poses) != 3 or len(self.poses) != n
+                                   or np.shape(self.poses)[2] != 7):
+      raise ValueError(f"Batch.poses must be (n, objects, 7) with n = {n}, got "
+                       f"{np.shape(self.poses)}")
 
   def __len__(self):
     return len(self.variant)
 
   def take(self, idx) -> "Batch":
     """The rollouts ``idx`` (an index array) of this batch."""
-    return Batch(*(np.asarray(getattr(self, f.name))[idx] for f in dataclasses.fields(self)))
+    pick = lambda v: None if v is None else np.asarray(v)[idx]
+    return Batch(*(pick(getattr(self, f.name)) for f in dataclasses.fields(self)))
 
 
 def rollout_keys(seeds, base_key: int = 0) -> np.ndarray:
@@ -280,7 +298,7 @@ def begin(em: EpisodeModel, init, cparams, sparams, variant, key, kin: sn.Kinema
   key, kc, ks = jax.random.split(key, 3)
   cs = init(variant, cparams, kc)
   ss = sn.init_sensor_state(sn.measure(em.sensor, kin, sparams, ks), em.sensor_buffer)
-  return cs, ss, init_tracker(), key
+  return cs, ss, init_tracker(object_poses(em, kin.qpos)), key
 
 
 def control(em: EpisodeModel, step, cparams, sparams, cs, ss, key, kin: sn.Kinematics):
@@ -295,11 +313,16 @@ def _tilt(obj_mat: jax.Array) -> jax.Array:
   return jnp.arccos(jnp.clip(obj_mat.reshape(3, 3)[2, 2], -1.0, 1.0))
 
 
-def init_tracker() -> Tracker:
+def object_poses(em: EpisodeModel, qpos: jax.Array) -> jax.Array:
+  """(1 + K, 7) every object's free-joint qpos, the grasped object first."""
+  return jnp.stack([qpos[a:a + 7] for a in em.objects_qpos])
+
+
+def init_tracker(poses: jax.Array | None = None) -> Tracker:
   f = jnp.bool_(False)
   inf = jnp.float32(jnp.inf)
   return Tracker(peak_force=jnp.float32(0.0), knocked=f, lifted=f, lost=f, placed_since=inf,
-                 success=f, tilted_at_place=f, nan=f, decided_at=inf)
+                 success=f, tilted_at_place=f, nan=f, decided_at=inf, poses=poses)
 
 
 def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerState,
@@ -330,6 +353,8 @@ def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerS
       tilted_at_place=tr.tilted_at_place | (at_place & (tilt >= em.max_tilt)),
       nan=tr.nan | ~finite,
       decided_at=tr.decided_at,
+      poses=None if tr.poses is None else jnp.where(decided(tr), tr.poses,
+                                                    object_poses(em, kin.qpos)),
   )
   first = ~decided(tr) & settled(new, cs)
   return new._replace(decided_at=jnp.where(first, kin.time, tr.decided_at))
@@ -360,7 +385,7 @@ def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float) -> Outcome:
                  t_success=cs.t_success,
                  t_end=jnp.where(decided(tr), tr.decided_at, jnp.float32(horizon)),
                  regrasps=cs.regrasps, peak_force=tr.peak_force, final_phase=cs.phase,
-                 nan=tr.nan)
+                 nan=tr.nan, poses=tr.poses)
 
 
 def log_frame(em: EpisodeModel, kin: sn.Kinematics, cs: ctl.ControllerState,

@@ -128,6 +128,45 @@ def trimmed_mean(points: np.ndarray, depth: np.ndarray, trim: float) -> np.ndarr
   return points[keep].mean(0) if keep.any() else np.full(3, np.nan)
 
 
+class View(NamedTuple):
+  """One noiseless depth image as rays: where the camera is and what each ray hit first.
+
+  Attributes:
+    origin: (3,) the camera's position, world, m; axis: (3,) its optical axis.
+    dirs: (n, 3) unit ray directions; geom: (n,) the geom each ray hit (-1: none); dist: (n,)
+      the distance along the ray, m (inf: none).
+  """
+
+  origin: np.ndarray
+  axis: np.ndarray
+  dirs: np.ndarray
+  geom: np.ndarray
+  dist: np.ndarray
+
+
+def look(model: mujoco.MjModel, data: mujoco.MjData, cam: Camera, origin, look_at) -> View:
+  """Cast the camera's rays from ``origin`` (world, m) toward ``look_at`` in the state ``data``
+  (after ``mj_forward``): one image of every visible geom, each occluding what lies behind it."""
+  origin = np.asarray(origin, float)
+  frame = camera_frame(origin, look_at)
+  dirs = pixel_rays(cam, frame)
+  geom, dist = cast(model, data, origin, dirs)
+  return View(origin=origin, axis=frame[2], dirs=dirs, geom=geom, dist=dist)
+
+
+def points_on(view: View, geom: int, cam: Camera, rng: np.random.Generator) -> Estimate:
+  """The depth points that ``view`` has on ``geom``, with the camera's depth noise, and their
+  target: the paper's trimming and mean."""
+  on = view.geom == geom
+  dirs, dist = view.dirs[on], view.dist[on]
+  cos = dirs @ view.axis
+  depth = dist * cos  # along the optical axis, as a depth image stores it
+  noisy = depth + cam.noise_1m * depth ** 2 * rng.standard_normal(len(depth))
+  points = view.origin + dirs * (noisy / cos)[:, None]
+  return Estimate(target=trimmed_mean(points, noisy, cam.trim), n_points=int(on.sum()),
+                  points=points)
+
+
 def estimate(scene: Scene, data: mujoco.MjData, cam: Camera, rng: np.random.Generator,
              origin=None, look_at=None) -> Estimate:
   """The camera's grasp target for the object of ``scene`` in the state ``data`` (after
@@ -139,17 +178,8 @@ def estimate(scene: Scene, data: mujoco.MjData, cam: Camera, rng: np.random.Gene
   """
   home = np.asarray(scene.object_home, float)
   origin = home + np.asarray(cam.offset) if origin is None else np.asarray(origin, float)
-  frame = camera_frame(origin, home if look_at is None else look_at)
-  dirs = pixel_rays(cam, frame)
-  geom, dist = cast(scene.model, data, origin, dirs)
-  on = geom == scene.object_geom
-  dirs, dist = dirs[on], dist[on]
-  cos = dirs @ frame[2]
-  depth = dist * cos  # along the optical axis, as a depth image stores it
-  noisy = depth + cam.noise_1m * depth ** 2 * rng.standard_normal(len(depth))
-  points = origin + dirs * (noisy / cos)[:, None]
-  return Estimate(target=trimmed_mean(points, noisy, cam.trim), n_points=int(on.sum()),
-                  points=points)
+  view = look(scene.model, data, cam, origin, home if look_at is None else look_at)
+  return points_on(view, scene.object_geom, cam, rng)
 
 
 def side_bias(radius: float, trim: float) -> float:

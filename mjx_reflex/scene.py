@@ -43,6 +43,10 @@ LINK_GEOMS = ("palm_front", "l_prox", "l_mid", "l_dist", "r_prox", "r_mid", "r_d
 PROXY_BAND = 0.015
 # A horizon long enough for the slowest rollout, beyond approach, t_fail, lift, transport, hold
 HORIZON_MARGIN = 0.3
+# Where a neighbour waits while it is not on the table in front of the hand (a shelf's object
+# already picked, or a one-object rollout of a shelf scene): this far behind the nominal object
+# position, 1 m apart, out of every sensor's range and behind the camera
+PARK_X = -10.0
 
 
 def _finite(owner: str, obj) -> None:
@@ -275,59 +279,102 @@ class Scene:
   palm_origin: np.ndarray  # world position of the palm when the wrist slides read zero
   object_home: np.ndarray  # world position of the object's centre of mass at zero displacement
   proxy: str  # "capsule", "grip" or "none": what the gripper collides with (_object_body)
+  # the other objects of a shelf scene (build_scene's neighbours), each (K,) in their order
+  neighbours: tuple = ()
+  neighbour_qpos: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
+  neighbour_body: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
+  neighbour_geom: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
+  neighbour_contact_geom: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(0, int))
+  neighbour_home: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((0, 3)))
 
   @property
   def n_ticks(self) -> int:
     return self.timing.n_ticks
 
+  @property
+  def objects(self) -> tuple:
+    """Every object of the scene, the grasped one first."""
+    return (self.obj, *self.neighbours)
 
-def proxy_half_length(obj: ObjectSpec, task: Task) -> float | None:
+  @property
+  def objects_qpos(self) -> np.ndarray:
+    """(1 + K,) first qpos address of each object's free joint, the grasped one first."""
+    return np.concatenate([[self.object_qpos], self.neighbour_qpos]).astype(int)
+
+  @property
+  def objects_geom(self) -> np.ndarray:
+    """(1 + K,) each object's true geom (what a camera sees), the grasped one first."""
+    return np.concatenate([[self.object_geom], self.neighbour_geom]).astype(int)
+
+
+def proxy_half_length(obj: ObjectSpec, task: Task, tip_z: float | None = None) -> float | None:
   """Half-length of the straight side of the object's capsule proxy, m, or None where none fits.
 
   The capsule has the cylinder's radius and axis, and its straight side is the cylinder's whole
   side; its round caps reach past the cylinder's flat ends, into the table below (which it does
   not touch) and above the rim. It stands in for the cylinder wherever the band of heights in
   which gripper geoms touch the object, ``PROXY_BAND`` either side of the fingertips, lies on
-  that side, so that no gripper geom comes near a cap.
+  that side, so that no gripper geom comes near a cap. ``tip_z`` is the fingertips' height
+  above the table, m (default: the task's grasp height on this object; a neighbour on a shelf
+  meets the fingertips at the grasped object's).
   """
   if obj.shape != "cylinder" or not obj.proxy:
     return None
   half_height = obj.size[1] / 2
-  tips = task.grasp_height * obj.size[1] - half_height  # fingertip height, object frame
+  tip_z = task.grasp_height * obj.size[1] if tip_z is None else tip_z
+  tips = tip_z - half_height  # fingertip height, object frame
   return half_height if abs(tips) + PROXY_BAND <= half_height else None
 
 
 def _object_body(spec: mujoco.MjSpec, obj: ObjectSpec, task: Task, hand: HandParams,
-                 home: np.ndarray) -> str:
-  """Add the object's body at ``home`` (its centre of mass); returns what the gripper collides
-  with: "none" (the object's geom), "capsule" (a cylinder's capsule proxy) or "grip" (a copy of
-  the geom that carries a soft object's own gripper-contact softness)."""
+                 home: np.ndarray, name: str = "object", tip_z: float | None = None,
+                 bumps: bool = False) -> str:
+  """Add an object's body, ``name``, at ``home`` (its centre of mass); returns what the gripper
+  collides with: "none" (the object's geom), "capsule" (a cylinder's capsule proxy) or "grip" (a
+  copy of the geom that carries a soft object's own gripper-contact softness).
+
+  ``bumps``: the scene holds other objects, which this one must collide with (collision bit 4).
+  Objects meet each other through their true geoms, except a cylinder, which meets them
+  through a capsule of its radius whose straight side is its side (MJX has no cylinder-box
+  pair, and the capsule's pairs are closed-form); the true geoms then lose their contype, so
+  that no two of them meet. Without ``bumps`` the model is what a one-object scene always was.
+  """
   if obj.shape == "frustum":  # a convex mesh, its vertices in the body frame
-    spec.add_mesh(name="object_mesh", uservert=obj.mesh_vertices())
-    shape = dict(type=mujoco.mjtGeom.mjGEOM_MESH, meshname="object_mesh")
+    spec.add_mesh(name=f"{name}_mesh", uservert=obj.mesh_vertices())
+    shape = dict(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=f"{name}_mesh")
   else:
     shape = dict(type={"cylinder": mujoco.mjtGeom.mjGEOM_CYLINDER,
                        "sphere": mujoco.mjtGeom.mjGEOM_SPHERE,
                        "box": mujoco.mjtGeom.mjGEOM_BOX}[obj.shape], size=list(obj.mujoco_size))
-  body = spec.worldbody.add_body(name="object", pos=home.tolist())
-  body.add_freejoint(name="object")
-  half = proxy_half_length(obj, task)
+  body = spec.worldbody.add_body(name=name, pos=home.tolist())
+  body.add_freejoint(name=name)
+  half = proxy_half_length(obj, task, tip_z)
   separate = half is not None or obj.soft_grip
+  capsule = dict(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[obj.size[0] / 2, obj.height / 2, 0])
+  # which collision bits the true geom and the gripper's proxy carry: 1 the table, 2 the
+  # gripper, 4 the other objects (a cylinder's bumps go through a capsule)
+  bump_true = 4 if bumps and obj.shape != "cylinder" else 0
+  bump_proxy = 4 if bumps and half is not None else 0
   # contype 1 meets the table's conaffinity; conaffinity 1 the table's contype, 2 the gripper's
   table = dict(friction=[obj.friction, 0.005, 0.0001], condim=3, solref=list(obj.solref),
                solimp=list(obj.solimp), priority=1)
-  body.add_geom(name="object", **shape, mass=obj.mass, **table, contype=1,
-                conaffinity=1 if separate else 3, material="object")
+  body.add_geom(name=name, **shape, mass=obj.mass, **table,
+                contype=bump_true if bumps else 1,
+                conaffinity=(1 if separate else 3) | bump_true, material="object")
+  if bumps and obj.shape == "cylinder" and half is None:  # the capsule for bumps alone
+    body.add_geom(name=f"{name}_bump", **capsule, mass=0, **table, contype=4, conaffinity=4,
+                  group=3)
   if not separate:
     return "none"
   if half is not None:
-    shape = dict(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[obj.size[0] / 2, half, 0])
+    shape = dict(capsule, size=[obj.size[0] / 2, half, 0])
   grip = table
   if obj.soft_grip:  # above the fingertips' priority: the object's softness, the tips' friction
     grip = dict(friction=[hand.tip_friction, hand.tip_torsional, 0.0001], condim=hand.tip_condim,
                 solref=list(obj.grip_solref or hand.tip_solref),
                 solimp=list(obj.grip_solimp or hand.tip_solimp), priority=3)
-  body.add_geom(name="object_proxy", **shape, mass=0, **grip, contype=0, conaffinity=2, group=3)
+  body.add_geom(name=f"{name}_proxy", **shape, mass=0, **grip, contype=bump_proxy,
+                conaffinity=2 | bump_proxy, group=3)
   return "capsule" if half is not None else "grip"
 
 
@@ -355,7 +402,7 @@ def _apply_hand(spec: mujoco.MjSpec, hand: HandParams) -> None:
 
 def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
                 task: Task | None = None, hand: HandParams | None = None,
-                t_fail: float = 3.0) -> Scene:
+                t_fail: float = 3.0, neighbours=()) -> Scene:
   """Compile the scene for ``obj`` and resolve its static facts.
 
   Args:
@@ -364,12 +411,17 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
     task: grasp and place layout (defaults: ``Task()``).
     hand: the platform's parameters (defaults: ``HandParams()``).
     t_fail: the controllers' grasp time limit, s, which a horizon of None makes room for.
+    neighbours: other objects (``ObjectSpec`` or names) that share the table with ``obj``, a
+      shelf's clutter: bodies ``nb0``, ``nb1``, ... that collide with the table, the gripper and
+      every other object, are seen by the proximity sensors, the fingertip contact sensors and
+      the camera, and wait at ``PARK_X`` until a rollout places them (``Batch.poses``).
 
   Returns:
     The ``Scene``.
   """
   if isinstance(obj, str):
     obj = get_object(obj)
+  neighbours = tuple(get_object(o) if isinstance(o, str) else o for o in neighbours)
   timing = timing or Timing()
   task = task or Task()
   hand = hand or HandParams()
@@ -388,10 +440,22 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
   finger_z = float(spec.body("l_base").pos[2])
   palm_origin = np.array([-task.x_grasp, 0.0, grasp_z - finger_z])
   spec.body("wrist").pos = palm_origin.tolist()
-  proxy = _object_body(spec, obj, task, hand, object_home)
+  bumps = bool(neighbours)
+  proxy = _object_body(spec, obj, task, hand, object_home, bumps=bumps)
   contact_name = "object" if proxy == "none" else "object_proxy"
   for sensor in spec.sensors:  # the fingertip contact sensors watch what the tips touch
     sensor.refname = contact_name
+  parked = np.array([[PARK_X - k, 0.0, o.com_height] for k, o in enumerate(neighbours)])
+  nb_contact = []
+  for k, o in enumerate(neighbours):
+    name = f"nb{k}"
+    p = _object_body(spec, o, task, hand, parked[k], name=name, tip_z=grasp_z, bumps=True)
+    nb_contact.append(name if p == "none" else f"{name}_proxy")
+    for tip in TIP_GEOMS:  # each fingertip feels the neighbour too
+      ref = spec.sensor(f"{tip}_contact")
+      spec.add_sensor(name=f"{tip}_{name}_contact", type=ref.type, objtype=ref.objtype,
+                      objname=tip, reftype=ref.reftype, refname=nb_contact[-1],
+                      intprm=list(ref.intprm))
   model = spec.compile()
 
   def jid(name):
@@ -425,12 +489,15 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
                            side=np.array([1.0, -1.0]))
 
   obj_joint = jid("object")
+  # the grasped object's two sensors, then each neighbour's (left tip, right tip)
+  names = [f"{tip}_contact" for tip in TIP_GEOMS] + [
+      f"{tip}_nb{k}_contact" for k in range(len(neighbours)) for tip in TIP_GEOMS]
   contact_adr = np.array([
-      model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)]
-      for n in ("l_tip_contact", "r_tip_contact")
-  ])
+      model.sensor_adr[mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SENSOR, n)] for n in names])
   kp = -model.actuator_biasprm[:, 1].copy()
   kd = -model.actuator_biasprm[:, 2].copy()
+  for a in (object_home, palm_origin, parked):  # static facts: a caller's edit must not leak
+    a.flags.writeable = False
 
   return Scene(
       model=model, obj=obj, timing=timing, task=task, hand=hand, fingers=fingers,
@@ -451,6 +518,13 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
       palm_origin=palm_origin,
       object_home=object_home,
       proxy=proxy,
+      neighbours=neighbours,
+      neighbour_qpos=np.array([model.jnt_qposadr[jid(f"nb{k}")] for k in range(len(neighbours))],
+                              int),
+      neighbour_body=np.array([bid(f"nb{k}") for k in range(len(neighbours))], int),
+      neighbour_geom=np.array([gid(f"nb{k}") for k in range(len(neighbours))], int),
+      neighbour_contact_geom=np.array([gid(n) for n in nb_contact], int),
+      neighbour_home=parked.reshape(-1, 3),
   )
 
 
@@ -472,6 +546,27 @@ def initial_qpos(scene: Scene, dx: float, dy: float, yaw: float = 0.0) -> np.nda
   return q
 
 
+def pose_qpos(scene: Scene, poses) -> np.ndarray:
+  """qpos at the start of a rollout with every object's free-joint pose given: ``poses`` (1 + K,
+  7) positions (m) and unit quaternions, the grasped object first, in the rollout's frame
+  (the nominal grasp location at the origin)."""
+  q = initial_qpos(scene, 0.0, 0.0)
+  for adr, pose in zip(scene.objects_qpos, np.asarray(poses, float)):
+    q[adr:adr + 7] = pose
+  return q
+
+
+def touching_gripper(scene: Scene, data: mujoco.MjData) -> bool:
+  """Whether any gripper geom touches any object in ``data`` (after ``mj_forward``)."""
+  m = scene.model
+  objects = {g for g in range(m.ngeom)
+             if m.geom_bodyid[g] in {scene.object_body, *scene.neighbour_body.tolist()}}
+  gripper = {g for g in range(m.ngeom) if m.geom_bodyid[g] != 0} - objects
+  c = data.contact
+  return any({int(a), int(b)} & gripper and {int(a), int(b)} & objects
+             for a, b in zip(c.geom1[:data.ncon], c.geom2[:data.ncon]))
+
+
 def start_contacts(scene: Scene, dx, dy, yaw=None) -> np.ndarray:
   """For each displacement (m) and yaw (rad), arrays of one shape, whether the start pose already
   has the gripper touching the object (C MuJoCo collision on the host, one ``mj_forward`` each).
@@ -481,15 +576,10 @@ def start_contacts(scene: Scene, dx, dy, yaw=None) -> np.ndarray:
   """
   m = scene.model
   data = mujoco.MjData(m)
-  objects = {scene.object_geom, scene.contact_geom}
-  gripper = {g for g in range(m.ngeom) if m.geom_bodyid[g] != 0} - objects
   yaw = np.zeros(np.shape(dx)) if yaw is None else yaw
   hits = []
   for x, y, a in zip(np.ravel(dx), np.ravel(dy), np.ravel(yaw)):
     data.qpos[:] = initial_qpos(scene, float(x), float(y), float(a))
     mujoco.mj_forward(m, data)
-    c = data.contact
-    hits.append(any(
-        {int(a), int(b)} & gripper and {int(a), int(b)} & objects
-        for a, b in zip(c.geom1[:data.ncon], c.geom2[:data.ncon])))
+    hits.append(touching_gripper(scene, data))
   return np.array(hits, bool).reshape(np.shape(dx))

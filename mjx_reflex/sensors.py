@@ -86,8 +86,9 @@ class Kinematics(NamedTuple):
     time: (), s.
     qpos: (nq,), qvel: (nv,).
     site_xpos: (nsite, 3) world positions; site_xmat: (nsite, 9) row-major rotation matrices.
-    obj_pos: (3,) object geom centre; obj_mat: (9,) object geom rotation.
-    sensordata: (nsensordata,) MuJoCo's sensor values (the two contact sensors).
+    obj_pos: (3,) the grasped object's body origin; obj_mat: (9,) its rotation.
+    sensordata: (nsensordata,) MuJoCo's sensor values (the fingertip contact sensors).
+    nb_pos: (K, 3), nb_mat: (K, 9): the same for each neighbour of a shelf scene (K may be 0).
   """
 
   time: jax.Array
@@ -98,6 +99,8 @@ class Kinematics(NamedTuple):
   obj_pos: jax.Array
   obj_mat: jax.Array
   sensordata: jax.Array
+  nb_pos: jax.Array
+  nb_mat: jax.Array
 
 
 def kinematics_of(scene: Scene, d) -> Kinematics:
@@ -105,11 +108,12 @@ def kinematics_of(scene: Scene, d) -> Kinematics:
   fields share names). The object's pose is its body frame's, not its geom's: MuJoCo turns a
   mesh geom to the mesh's principal axes."""
   f32 = lambda a: jnp.asarray(a, jnp.float32)
-  b = scene.object_body
+  b, nb = scene.object_body, scene.neighbour_body
   return Kinematics(time=f32(d.time), qpos=f32(d.qpos), qvel=f32(d.qvel),
                     site_xpos=f32(d.site_xpos), site_xmat=f32(d.site_xmat).reshape(-1, 9),
                     obj_pos=f32(d.xpos[b]), obj_mat=f32(d.xmat[b]).reshape(9),
-                    sensordata=f32(d.sensordata))
+                    sensordata=f32(d.sensordata), nb_pos=f32(d.xpos[nb]).reshape(-1, 3),
+                    nb_mat=f32(d.xmat[nb]).reshape(-1, 9))
 
 
 class Reading(NamedTuple):
@@ -266,9 +270,10 @@ class SensorModel(NamedTuple):
   palm_site: int
   tip_radius: float
   side: tuple
-  contact_adr: tuple
+  contact_adr: tuple  # left and right tip on the grasped object, then on each neighbour
   palm_origin: tuple
   wrist_qpos: tuple
+  neighbours: tuple = ()  # (shape, size) of each neighbour
 
   @classmethod
   def from_scene(cls, scene: Scene) -> "SensorModel":
@@ -282,6 +287,8 @@ class SensorModel(NamedTuple):
         contact_adr=tuple(int(a) for a in scene.contact_adr),
         palm_origin=tuple(float(x) for x in scene.palm_origin),
         wrist_qpos=tuple(int(i) for i in scene.wrist_qpos),
+        neighbours=tuple((o.shape, tuple(float(x) for x in o.mujoco_size))
+                         for o in scene.neighbours),
     )
 
 
@@ -316,24 +323,31 @@ def proximity(sm: SensorModel, kin: Kinematics, range_: float | jax.Array = TOF_
   ])
   obj_mat = kin.obj_mat.reshape(3, 3)
   t = ray_object(sm.shape, sm.size, origins, dirs, kin.obj_pos, obj_mat)
+  for k, (shape, size) in enumerate(sm.neighbours):  # a sensor cannot tell its objects apart
+    t = jnp.minimum(t, ray_object(shape, size, origins, dirs, kin.nb_pos[k],
+                                  kin.nb_mat[k].reshape(3, 3)))
   t = jnp.minimum(t, ray_plane_z0(origins, dirs))
   return jnp.minimum(t, range_)
 
 
 def contact_world(sm: SensorModel, kin: Kinematics):
-  """Each fingertip's contact with the object in the world frame, from MuJoCo's contact sensors.
+  """Each fingertip's contact in the world frame, from MuJoCo's contact sensors.
+
+  A tip that touches several objects of a shelf scene (the grasped one and neighbours) feels
+  their net force, located at the strongest contact: the real sensor cannot tell them apart.
 
   Returns:
-    pos (2, 3) contact points, m; force (2, 3) the force the tip applies to the object, N (zero
-    without contact); found (2,) bool.
+    pos (2, 3) contact points, m; force (2, 3) the force the tip applies, N (zero without
+    contact); found (2,) bool.
   """
   centre, e_fwd, _, _ = tip_frames(sm, kin)
-  adr = jnp.array(sm.contact_adr)
-  raw = jax.vmap(lambda a: jax.lax.dynamic_slice(kin.sensordata, (a,), (13,)))(adr)
-  found = raw[:, 0] > 0
-  f_frame, pos, normal, tangent = raw[:, 1:4], raw[:, 4:7], raw[:, 7:10], raw[:, 10:13]
+  adr = jnp.array(sm.contact_adr).reshape(-1, 2)  # (objects, tips)
+  raw = jax.vmap(jax.vmap(lambda a: jax.lax.dynamic_slice(kin.sensordata, (a,), (13,))))(adr)
+  found = raw[..., 0] > 0
+  f_frame, pos, normal, tangent = raw[..., 1:4], raw[..., 4:7], raw[..., 7:10], raw[..., 10:13]
   bitangent = jnp.cross(normal, tangent)
-  f_world = (f_frame[:, 0:1] * normal + f_frame[:, 1:2] * tangent + f_frame[:, 2:3] * bitangent)
+  f_world = (f_frame[..., 0:1] * normal + f_frame[..., 1:2] * tangent
+             + f_frame[..., 2:3] * bitangent)
   # The engines disagree on which way a contact frame faces (C MuJoCo orients it from geom1 to
   # geom2, MJX by geom type order). The normal force is always a push, so orient the force by
   # making it push away from the fingertip's centre.
@@ -341,7 +355,12 @@ def contact_world(sm: SensorModel, kin: Kinematics):
   dist = jnp.linalg.norm(rel, axis=-1, keepdims=True)
   z_c = jnp.where(dist > 1e-9, rel / jnp.maximum(dist, 1e-9), e_fwd)
   sign = jnp.where(jnp.sum(f_world * z_c, -1, keepdims=True) < 0, -1.0, 1.0)
-  return pos, jnp.where(found[:, None], sign * f_world, 0.0), found
+  f_world = jnp.where(found[..., None], sign * f_world, 0.0)
+  if adr.shape[0] == 1:  # one object: its sensors as they are
+    return pos[0], f_world[0], found[0]
+  strongest = jnp.argmax(jnp.where(found, jnp.linalg.norm(f_world, axis=-1), -1.0), axis=0)
+  pos = jnp.take_along_axis(pos, strongest[None, :, None], 0)[0]
+  return pos, f_world.sum(0), found.any(0)
 
 
 def contact(sm: SensorModel, kin: Kinematics):

@@ -263,6 +263,10 @@ def test_every_shipped_sweep_and_study_file_loads():
   files = sorted(root.rglob("*.toml"))
   assert len(files) >= 10
   for path in files:
+    if "[shelf]" in path.read_text():  # a clutter file: a sweep file plus [shelf] and [camera]
+      from mjx_reflex import clutter
+      assert clutter.load(path).shelf.scenes >= 1, path
+      continue
     cfg = config.load_config(path)
     if cfg.vary is not None:
       assert len(config.variants(cfg)) >= 1, path
