@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study calibrate bandwidth objects targets clean
+.PHONY: sweep test test-all bench study calibrate bandwidth objects targets clutter clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +49,10 @@ objects: $(STAMP)
 ## grasps aimed at a depth camera's target, each object on a clear table (README, "The paper's objects")
 targets: $(STAMP)
 	$(PY) -m mjx_reflex.cli targets sweeps/studies/objects.toml --out runs/targets --engine $(ENGINE)
+
+## the second experiment: clearing cluttered shelves by camera targets (README, "Clearing a shelf")
+clutter: $(STAMP)
+	$(PY) -m mjx_reflex.cli clutter sweeps/clutter.toml --out runs/clutter --engine $(ENGINE)
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

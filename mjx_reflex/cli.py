@@ -162,6 +162,15 @@ def cmd_targets(args) -> int:
   return 0
 
 
+def cmd_clutter(args) -> int:
+  from mjx_reflex import clutter
+  if args.show:
+    print(json.dumps(clutter.show(args.out, args.show, args.video)))
+    return 0
+  clutter.run(args.config, args.out, engine=args.engine, quiet=args.quiet)
+  return 0
+
+
 def cmd_scale(args) -> int:
   from mjx_reflex import scaling
   return scaling.main(args)
@@ -232,6 +241,19 @@ def main(argv=None) -> int:
   s.add_argument("--engine", choices=("mjx", "c", "auto"))
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_targets)
+
+  s = sub.add_parser("clutter", help="run (or resume) the clearing of cluttered shelves: camera "
+                     "targets, the full-reflex controller and the baseline")
+  s.add_argument("config", nargs="?", default="sweeps/clutter.toml",
+                 help="a clutter file (default %(default)s)")
+  s.add_argument("--out", default="runs/clutter")
+  s.add_argument("--engine", choices=("mjx", "c", "auto"))
+  s.add_argument("--show", metavar="SCENE:ROUND[:CONTROLLER]",
+                 help="instead of running, draw one trial of the finished run in --out "
+                 "(controller: the lead's by default)")
+  s.add_argument("--video", help="with --show, also write the trial as a video (.mp4 or .gif)")
+  s.add_argument("--quiet", action="store_true")
+  s.set_defaults(func=cmd_clutter)
 
   s = sub.add_parser("reference", help="print every sweep-file section and key, with defaults")
   s.set_defaults(func=cmd_reference)

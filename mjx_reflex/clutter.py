@@ -1,0 +1,652 @@
+"""The paper's second experiment: a camera-aimed hand clears a cluttered shelf, object by object.
+
+In the paper's Section V.B a depth camera looks at a shelf holding several of five everyday
+objects, close together; the closest graspable object's visible surface gives the grasp target
+(``perception``), the full-reflex controller picks the object and places it elsewhere, and the
+next trial starts from whatever the last one left. This module runs that loop for many random
+shelves at once:
+
+* **A scene** (``layout``): ``Shelf.per_scene`` of the shelf's objects, placed uniformly at
+  random on a ``depth`` x ``width`` board around the nominal grasp location, their footprints at
+  least ``gap`` apart, each round object turned by any angle and a box by at most ``box_yaw``.
+* **A round**: every unfinished scene settles (C MuJoCo, the hand out of the way), the camera
+  takes one picture of it (neighbours occlude one another), and its target object is the one
+  closest to the camera whose points number at least ``min_points``, that stands upright on
+  the board, that has had fewer than ``attempts`` trials, and whose approach starts clear of
+  every object. The hand is sent to that target: seen from the hand, every object is displaced
+  by its true position less the target, so one rollout of the target's scene
+  (``scene.build_scene`` with the others as neighbours) is the trial. The trials of a round run
+  as one batch per target object on either engine.
+* **Pairs**: every trial runs the lead controller (``Shelf.lead``, the paper's full-reflex
+  controller) and every other controller of the sweep from the same start, the same target and
+  the same sensor noise. The shelf evolves with the lead's outcome: a success takes the object
+  off the shelf, a failure leaves everything where the rollout left it.
+* **The end**: a scene ends when no object is left to try.
+
+``run(path, out)`` resumes round by round and writes ``clutter.parquet`` (one row per trial and
+controller), ``scenes.parquet`` (one row per scene and object: tried, cleared, why not) and
+``clutter.json`` (per object and controller: trials, successes, the success rate with its 95 %
+Wilson interval, the mean pick and place times of the successes, the failure reasons; per
+scene: how much of it was cleared).
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+
+import numpy as np
+
+from mjx_reflex.config import ConfigError, SweepConfig
+
+CLUTTER_SEED = 20230601  # of the layouts, the camera noise and every rollout's key
+RESULTS, SCENES, SUMMARY, STAMP = "clutter.parquet", "scenes.parquet", "clutter.json", "clutter_run.json"
+# what each object of a scene is at the end: still on the shelf, picked, never tried and why
+ABSENT, ON_SHELF, PICKED = 0, 1, 2
+# the hand waits here while the camera looks: wrist x at its joint limit, behind the camera
+HAND_AWAY = -1.0
+
+
+@dataclasses.dataclass(frozen=True)
+class Shelf:
+  """The shelf experiment's numbers (SI units); the paper gives none but the objects.
+
+  Attributes:
+    objects: the objects that may stand on the shelf (registered names, each once).
+    per_scene: how many of them stand on it in each scene, a random subset (0: all).
+    scenes: random scenes to clear.
+    depth, width: the board's usable size along x (the approach) and y, m, centred on the
+      nominal grasp location: every footprint lies inside it.
+    gap: the smallest distance between two objects' footprint circles, m (clutter: a
+      fingertip, 14 mm across, barely fits between them).
+    box_yaw: a box's largest turn from square to the approach, rad (round objects take any).
+    attempts: trials one object gets in a scene before it is left on the shelf.
+    min_points: depth points an object must show the camera to be detected.
+    settle: how long a scene settles under gravity before each picture, s.
+    lead: the controller whose outcome the shelf follows; the others are tried from the same
+      starts, for comparison.
+    seed: of the layouts, the camera noise and every rollout's key.
+  """
+
+  objects: tuple[str, ...] = ("apple", "bowl", "can", "coffee", "cup")
+  per_scene: int = 0
+  scenes: int = 40
+  depth: float = 0.24
+  width: float = 0.40
+  gap: float = 0.015
+  box_yaw: float = 0.1
+  attempts: int = 2
+  min_points: int = 30
+  settle: float = 0.5
+  lead: str = "full"
+  seed: int = CLUTTER_SEED
+
+  def __post_init__(self):
+    from mjx_reflex.objects import get_object
+    if not self.objects or len(set(self.objects)) != len(self.objects):
+      raise ValueError(f"shelf.objects must name each object once, got {list(self.objects)}")
+    for name in self.objects:
+      get_object(name)  # a clear error names the known ones
+    if not (isinstance(self.per_scene, int) and 0 <= self.per_scene <= len(self.objects)):
+      raise ValueError(f"shelf.per_scene must be 0 (all) to {len(self.objects)}, got "
+                       f"{self.per_scene!r}")
+    for name in ("scenes", "attempts", "min_points"):
+      v = getattr(self, name)
+      if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
+        raise ValueError(f"shelf.{name} must be a positive integer, got {v!r}")
+    for name in ("depth", "width", "gap", "box_yaw", "settle"):
+      v = getattr(self, name)
+      if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+        raise ValueError(f"shelf.{name} must be a finite number >= 0, got {v!r}")
+    if min(self.depth, self.width) <= 0:
+      raise ValueError("shelf.depth and shelf.width must be positive (m)")
+
+  @property
+  def n_per_scene(self) -> int:
+    return self.per_scene or len(self.objects)
+
+
+@dataclasses.dataclass(frozen=True)
+class ClutterConfig:
+  """A parsed clutter file: a sweep file (everything but the grid) plus [shelf] and [camera]."""
+
+  sweep: SweepConfig
+  shelf: Shelf
+  camera: object  # perception.Camera
+  specs: tuple  # the ObjectSpec of each shelf object, in shelf order
+
+  @property
+  def name(self) -> str:
+    return self.sweep.name
+
+  def digest(self) -> str:
+    from mjx_reflex.config import _hash
+    return _hash({"sweep": self.sweep.digest(), "shelf": dataclasses.asdict(self.shelf),
+                  "camera": dataclasses.asdict(self.camera),
+                  "objects": [dataclasses.asdict(o) for o in self.specs]})
+
+
+def load(path) -> ClutterConfig:
+  """Read a clutter file (``sweeps/clutter.toml``). Raises ``ConfigError`` saying what to fix."""
+  from mjx_reflex import config, perception
+  from mjx_reflex.objects import get_object
+  path = pathlib.Path(path)
+  if not path.is_file():
+    raise ConfigError(f"clutter file {path} does not exist")
+  raw = config.read_raw(path.read_text(), str(path), path.parent)
+  shelf_t, cam_t = raw.pop("shelf", {}), raw.pop("camera", {})
+  if "vary" in raw:
+    raise ConfigError(f"{path}: a clutter file has no [vary]")
+  cfg = config.config_from_raw(raw, str(path))
+  shelf = config._dataclass_from("shelf", Shelf, shelf_t, str(path))
+  camera = config._dataclass_from("camera", perception.Camera, cam_t, str(path))
+  if shelf.lead not in cfg.controllers:
+    raise ConfigError(f"{path}: [shelf] lead {shelf.lead!r} is not one of the sweep's "
+                      f"controllers {list(cfg.controllers)}")
+  # the sweep's own object keeps its [object] overrides (the cup's calibrated table friction)
+  specs = tuple(cfg.object if n == cfg.object.name else get_object(n) for n in shelf.objects)
+  return ClutterConfig(sweep=cfg, shelf=shelf, camera=camera, specs=specs)
+
+
+# ----------------------------------------------------------------------------- layouts
+
+
+def footprint(obj) -> float:
+  """The radius of the smallest circle about the object's axis that holds its footprint, m."""
+  if obj.shape == "box":
+    return math.hypot(obj.size[0], obj.size[1]) / 2
+  if obj.shape == "frustum":
+    return max(obj.size[0], obj.size[1]) / 2
+  return obj.size[0] / 2
+
+
+def layout(cc: ClutterConfig, scene: int, tries: int = 20000):
+  """One scene's objects on the board: (on (N,) bool, xy (N, 2) m, yaw (N,) rad), shelf order;
+  random and reproducible from (``Shelf.seed``, ``scene``)."""
+  sh = cc.shelf
+  rng = np.random.default_rng([sh.seed, scene, 0])
+  n = len(sh.objects)
+  on = np.zeros(n, bool)
+  on[rng.choice(n, sh.n_per_scene, replace=False)] = True
+  r = np.array([footprint(o) for o in cc.specs])
+  xy = np.zeros((n, 2))
+  for _ in range(tries):
+    lim = np.stack([sh.depth / 2 - r, sh.width / 2 - r], 1)
+    if (lim < 0).any():
+      break
+    xy = rng.uniform(-1, 1, (n, 2)) * lim
+    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - r[:, None] - r[None]
+    clash = (d < sh.gap) & on[:, None] & on[None] & ~np.eye(n, dtype=bool)
+    if not clash.any():
+      yaw = np.where([o.shape == "box" for o in cc.specs], sh.box_yaw, math.pi)
+      return on, xy, rng.uniform(-1, 1, n) * yaw
+  raise ConfigError(
+      f"a {sh.depth:g} x {sh.width:g} m shelf cannot hold {sh.n_per_scene} of "
+      f"{list(sh.objects)} at least {sh.gap:g} m apart: widen [shelf] depth or width, lower gap "
+      "or per_scene")
+
+
+# ----------------------------------------------------------------------------- the scenes
+
+
+class World:
+  """The compiled scenes of one clutter run: one per target object (the others its
+  neighbours), and a view of the whole shelf for the camera and the settling, on the host."""
+
+  def __init__(self, cc: ClutterConfig):
+    import mujoco
+    from mjx_reflex.scene import build_scene
+    cfg = cc.sweep
+    n = len(cc.specs)
+    self.cc = cc
+    self.order = [[i] + [j for j in range(n) if j != i] for i in range(n)]  # scene -> shelf
+    self.scenes = [build_scene(cc.specs[i], cfg.timing, cfg.task, cfg.hand,
+                               t_fail=cfg.cparams.reflex.t_fail,
+                               neighbours=[cc.specs[j] for j in self.order[i][1:]])
+                   for i in range(n)]
+    self.view = self.scenes[0]  # its object order is the shelf's
+    settle = copy.deepcopy(self.view.model)
+    gripper = [g for g in range(settle.ngeom) if settle.geom_bodyid[g] != 0
+               and settle.geom_bodyid[g] not in self.bodies]
+    settle.geom_contype[gripper] = 0  # the hand has gone: nothing of it touches the shelf
+    settle.geom_conaffinity[gripper] = 0
+    self.settle_model = settle
+    self.data = mujoco.MjData(self.view.model)
+    self.parked = np.array([[-10.0 - 1.0 * i, 0.0, o.com_height, 1, 0, 0, 0]
+                            for i, o in enumerate(cc.specs)])
+
+  @property
+  def bodies(self) -> set:
+    v = self.view
+    return {int(v.object_body), *v.neighbour_body.tolist()}
+
+  def shelf_qpos(self, poses: np.ndarray) -> np.ndarray:
+    """The view scene's qpos with the shelf's objects at ``poses`` (N, 7) and the hand away."""
+    from mjx_reflex.scene import pose_qpos
+    q = pose_qpos(self.view, poses)
+    q[self.view.wrist_qpos[0]] = HAND_AWAY
+    return q
+
+  def settle(self, poses: np.ndarray) -> np.ndarray:
+    """The shelf's objects after ``Shelf.settle`` s of gravity from ``poses`` at rest (N, 7)."""
+    import mujoco
+    m = self.settle_model
+    d = mujoco.MjData(m)
+    d.qpos[:] = self.shelf_qpos(poses)
+    for _ in range(int(round(self.cc.shelf.settle / m.opt.timestep))):
+      mujoco.mj_step(m, d)
+    return np.stack([d.qpos[a:a + 7] for a in self.view.objects_qpos])
+
+  def picture(self, poses: np.ndarray, rng):
+    """What the camera makes of the shelf at ``poses``: one ``perception.Estimate`` per object."""
+    import mujoco
+    from mjx_reflex import perception
+    cam = self.cc.camera
+    d = self.data
+    d.qpos[:] = self.shelf_qpos(poses)
+    mujoco.mj_forward(self.view.model, d)
+    home = np.array([*self.view.object_home[:2], 0.0])  # the camera looks at the board's centre
+    view = perception.look(self.view.model, d, cam, home + np.asarray(cam.offset), home)
+    return view.origin, [perception.points_on(view, int(g), cam, rng)
+                         for g in self.view.objects_geom]
+
+  def rollout_poses(self, target: int, poses: np.ndarray, aim_xy) -> np.ndarray:
+    """(N, 7) the shelf's poses as the target's scene orders them, in the frame of a hand
+    aimed at ``aim_xy`` (the nominal grasp location moved there)."""
+    out = poses[self.order[target]].copy()
+    out[:, :2] -= np.asarray(aim_xy)
+    return out
+
+  def clear_start(self, target: int, rposes: np.ndarray) -> bool:
+    """Whether the hand's start pose, aimed as ``rposes`` says, touches no object."""
+    import mujoco
+    from mjx_reflex.scene import pose_qpos, touching_gripper
+    sc = self.scenes[target]
+    d = mujoco.MjData(sc.model)
+    d.qpos[:] = pose_qpos(sc, rposes)
+    mujoco.mj_forward(sc.model, d)
+    return not touching_gripper(sc, d)
+
+
+def _tilt(quat) -> float:
+  w, x, y, z = quat
+  return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))
+
+
+def upright_on_board(obj, pose) -> bool:
+  """Whether an object stands as it was placed: on the board and (unless a sphere) upright."""
+  from mjx_reflex.episode import KNOCK_TILT
+  standing = obj.shape == "sphere" or _tilt(pose[3:]) < KNOCK_TILT
+  return standing and abs(pose[2] - obj.com_height) < 0.01
+
+
+# ----------------------------------------------------------------------------- rounds
+
+
+@dataclasses.dataclass
+class State:
+  """Every scene's shelf between rounds (host arrays, shelf order, S scenes x N objects).
+
+  Attributes:
+    poses: (S, N, 7) each object's pose on the board (shelf frame, m), or its park position.
+    status: (S, N) ABSENT, ON_SHELF or PICKED.
+    tries: (S, N) trials each object has had.
+    left: (S, N) why an object was left on the shelf when its scene ended ("" otherwise).
+    done: (S,) the scene has ended.
+    round: rounds run so far.
+  """
+
+  poses: np.ndarray
+  status: np.ndarray
+  tries: np.ndarray
+  left: np.ndarray
+  done: np.ndarray
+  round: int = 0
+
+  def save(self, path: pathlib.Path) -> None:
+    tmp = path.with_suffix(".tmp.npz")
+    np.savez(tmp, poses=self.poses, status=self.status, tries=self.tries, left=self.left,
+             done=self.done, round=self.round)
+    tmp.replace(path)
+
+  @classmethod
+  def load(cls, path: pathlib.Path) -> "State":
+    z = np.load(path)
+    return cls(poses=z["poses"], status=z["status"], tries=z["tries"], left=z["left"],
+               done=z["done"], round=int(z["round"]))
+
+
+def first_state(world: World) -> State:
+  cc = world.cc
+  n_s, n = cc.shelf.scenes, len(cc.specs)
+  poses = np.repeat(world.parked[None], n_s, 0)
+  status = np.zeros((n_s, n), int)
+  for s in range(n_s):
+    on, xy, yaw = layout(cc, s)
+    for i in np.flatnonzero(on):
+      poses[s, i] = [xy[i, 0], xy[i, 1], cc.specs[i].com_height, math.cos(yaw[i] / 2), 0, 0,
+                     math.sin(yaw[i] / 2)]
+    status[s, on] = ON_SHELF
+  return State(poses=poses, status=status, tries=np.zeros((n_s, n), int),
+               left=np.full((n_s, n), "", dtype="<U16"), done=np.zeros(n_s, bool))
+
+
+def _gap(world: World, poses, status, i) -> float:
+  """The smallest footprint gap between object ``i`` and another on the shelf, m (inf: none)."""
+  r = [footprint(o) for o in world.cc.specs]
+  gaps = [np.linalg.norm(poses[i, :2] - poses[j, :2]) - r[i] - r[j]
+          for j in range(len(r)) if j != i and status[j] == ON_SHELF]
+  return float(min(gaps)) if gaps else math.inf
+
+
+def plan(world: World, st: State, s: int):
+  """Scene ``s``'s next trial after it settles: (target, estimate) or None, the scene done.
+  Updates the scene's poses (settled) and, when it ends, why each object was left."""
+  sh = world.cc.shelf
+  st.poses[s] = world.settle(st.poses[s])
+  rng = np.random.default_rng([sh.seed, s, st.round + 1])
+  origin, ests = world.picture(st.poses[s], rng)
+  why = {}
+  for i, o in enumerate(world.cc.specs):
+    if st.status[s, i] != ON_SHELF:
+      continue
+    why[i] = ("tries used" if st.tries[s, i] >= sh.attempts else
+              "fallen" if not upright_on_board(o, st.poses[s, i]) else
+              "unseen" if ests[i].n_points < sh.min_points else "")
+  ready = sorted((i for i, w in why.items() if not w),
+                 key=lambda i: np.linalg.norm(ests[i].target - origin))
+  for i in ready:
+    if world.clear_start(i, world.rollout_poses(i, st.poses[s], ests[i].target[:2])):
+      return i, ests[i]
+    why[i] = "blocked"
+  st.done[s] = True
+  for i, w in why.items():
+    st.left[s, i] = w
+  return None
+
+
+def _bucket(n: int) -> int:
+  """Rollouts a C batch is padded to: the next power of two (few jitted shapes)."""
+  return max(8, 1 << (n - 1).bit_length())
+
+
+def run_trials(world: World, engines: dict, st: State, trials: list, engine_name: str):
+  """Every trial of a round on every controller: the rows, and the lead's outcome per trial."""
+  import pandas as pd
+  from mjx_reflex import controllers as ctl
+  from mjx_reflex import episode as ep
+  from mjx_reflex.sweep import make_engine
+  cc = world.cc
+  names = list(cc.sweep.controllers)
+  frames, lead = [], {}
+  for target in sorted({t for _, t, _ in trials}):
+    group = [(s, e) for s, t, e in trials if t == target]
+    n = len(group) * len(names)
+    if target not in engines:
+      kw = {"chunk": cc.shelf.scenes * len(names)} if engine_name == "mjx" else {}
+      engines[target] = make_engine(engine_name, world.scenes[target], **kw)
+    rp = np.stack([world.rollout_poses(target, st.poses[s], e.target[:2]) for s, e in group])
+    size = n if engine_name == "mjx" else _bucket(n)
+    row = np.minimum(np.arange(size), n - 1)  # padding repeats the last rollout
+    trial, ci = row // len(names), row % len(names)
+    yaw = [2 * math.atan2(q[6], q[3]) for q in rp[:, 0]]
+    batch = ep.Batch(
+        variant=np.array([ctl.controller_index(names[c]) for c in ci], np.int32),
+        dx=rp[trial, 0, 0].astype(np.float32), dy=rp[trial, 0, 1].astype(np.float32),
+        yaw=np.asarray(yaw, np.float32)[trial],
+        key=ep.rollout_keys([group[t][0] * 1000 + st.round for t in trial], cc.shelf.seed),
+        poses=rp[trial].astype(np.float32))
+    out, _ = engines[target].run(batch, cc.sweep.cparams, cc.sweep.sensors)
+    out = {k: np.asarray(v)[:n] for k, v in out._asdict().items()}
+    if out["nan"].any():
+      bad = sorted({group[t][0] for t in trial[:n][out["nan"]]})
+      raise RuntimeError(f"the physics went NaN in scene(s) {bad[:5]} of round {st.round} "
+                         f"({cc.specs[target].name} the target); rerun on the C engine or with "
+                         "a smaller [timing] dt")
+    frames.append(_rows(world, st, target, group, names, out, rp))
+    k = names.index(cc.shelf.lead)
+    for t, (s, e) in enumerate(group):
+      lead[s] = (target, e, {f: v[t * len(names) + k] for f, v in out.items()})
+  return pd.concat(frames, ignore_index=True), lead
+
+
+def _rows(world, st, target, group, names, out, rp):
+  import pandas as pd
+  from mjx_reflex.episode import REASONS
+  cc, nc = world.cc, len(names)
+  order = world.order[target]
+  rows = []
+  for t, (s, e) in enumerate(group):
+    true = st.poses[s, target]
+    others = [j for j in range(1, len(order)) if st.status[s, order[j]] == ON_SHELF]
+    for c in range(nc):
+      j = t * nc + c
+      end = out["poses"][j]
+      knocked = sum(upright_on_board(cc.specs[order[m]], rp[t, m])
+                    and not upright_on_board(cc.specs[order[m]], end[m]) for m in others)
+      moved = max((float(np.linalg.norm(end[m, :2] - rp[t, m, :2])) for m in others), default=0.0)
+      rows.append({
+          "scene": s, "round": st.round, "object": cc.specs[target].name, "controller": names[c],
+          "lead": names[c] == cc.shelf.lead, "success": bool(out["success"][j]),
+          "reason": REASONS[int(out["reason"][j])], "t_trigger": float(out["t_trigger"][j]),
+          "t_success": float(out["t_success"][j]), "t_end": float(out["t_end"][j]),
+          "regrasps": int(out["regrasps"][j]), "peak_force": float(out["peak_force"][j]),
+          "err_x": float(true[0] - e.target[0]), "err_y": float(true[1] - e.target[1]),
+          "err_z": float(e.target[2] - true[2]), "n_points": e.n_points,
+          "neighbours": len(others), "gap": _gap(world, st.poses[s], st.status[s], target),
+          "neighbours_knocked": int(knocked), "neighbour_moved": moved})
+  return pd.DataFrame(rows)
+
+
+def advance(world: World, st: State, lead: dict) -> None:
+  """The shelf after the lead controller's trials: a success takes the object away, and every
+  object is where the rollout left it."""
+  for s, (target, e, out) in lead.items():
+    order = world.order[target]
+    end = np.array(out["poses"], float)
+    end[:, :2] += e.target[:2]
+    for m, i in enumerate(order):
+      if st.status[s, i] == ON_SHELF:
+        st.poses[s, i] = end[m]
+    st.tries[s, target] += 1
+    if out["success"]:
+      st.status[s, target] = PICKED
+      st.poses[s, target] = world.parked[target]
+
+
+# ----------------------------------------------------------------------------- the run
+
+
+def _stamp(cc: ClutterConfig, engine_name: str) -> dict:
+  return {"digest": cc.digest(), "engine": engine_name}
+
+
+def _state_at(world: World, rounds: pathlib.Path, r: int) -> State:
+  """The shelves as round ``r`` found them (before they settled)."""
+  return State.load(rounds / f"state_{r:03d}.npz") if r else first_state(world)
+
+
+def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
+  """Run (or resume, round by round) the clearing of every scene of the clutter file ``path``."""
+  import time
+  import pandas as pd
+  from mjx_reflex.sweep import pick_engine
+  cc = load(path)
+  out = pathlib.Path(out)
+  rounds = out / "rounds"
+  rounds.mkdir(parents=True, exist_ok=True)
+  engine_name = pick_engine(engine or cc.sweep.engine)
+  stamp = _stamp(cc, engine_name)
+  if (out / STAMP).exists():
+    old = json.loads((out / STAMP).read_text())
+    if {k: old.get(k) for k in stamp} != stamp:
+      raise ConfigError(f"{out} holds a clutter run of another file or engine; use another "
+                        "--out directory, or delete it to start over")
+  (out / STAMP).write_text(json.dumps({**stamp, "config": str(path)}, indent=1))
+  world = World(cc)
+  done = sorted(rounds.glob("state_*.npz"))
+  st = State.load(done[-1]) if done else first_state(world)
+  engines: dict = {}
+  t0 = time.perf_counter()
+  while not st.done.all():
+    trials = [(s, *pick) for s in np.flatnonzero(~st.done) if (pick := plan(world, st, s))]
+    if trials:
+      rows, lead = run_trials(world, engines, st, trials, engine_name)
+      advance(world, st, lead)
+      rows.to_parquet(rounds / f"trials_{st.round:03d}.parquet", index=False)
+    if not quiet:
+      print(f"clutter: round {st.round}, {len(trials)} trials, {int(st.done.sum())} of "
+            f"{len(st.done)} scenes ended, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    st.round += 1
+    st.save(rounds / f"state_{st.round:03d}.npz")  # a round is whole or absent
+  files = sorted(rounds.glob("trials_*.parquet"))
+  df = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True) if files else None
+  if df is None:
+    raise RuntimeError("no trial ran: the camera found no graspable object on any shelf; "
+                       "check [camera] and [shelf] min_points")
+  df.to_parquet(out / RESULTS, index=False)
+  scenes = scene_table(world, st)
+  scenes.to_parquet(out / SCENES, index=False)
+  summary = summarize(df, scenes, cc.shelf.lead)
+  summary["run_s"] = round(time.perf_counter() - t0, 1)
+  (out / SUMMARY).write_text(json.dumps(summary, indent=2))
+  if not quiet:
+    print(format_table(summary))
+  return summary
+
+
+def scene_table(world: World, st: State):
+  """One row per scene and object that stood on its shelf: tried, picked, or why it was left."""
+  import pandas as pd
+  rows = []
+  for s in range(len(st.done)):
+    for i, o in enumerate(world.cc.specs):
+      if st.status[s, i] == ABSENT:
+        continue
+      rows.append({"scene": s, "object": o.name, "tries": int(st.tries[s, i]),
+                   "picked": bool(st.status[s, i] == PICKED), "left": str(st.left[s, i])})
+  return pd.DataFrame(rows)
+
+
+def _mm(v) -> float | None:
+  """Metres as millimetres to 0.1 mm; None for what is not a number (the spread of one trial)."""
+  return round(1000 * float(v), 1) if np.isfinite(v) else None
+
+
+def summarize(df, scenes, lead: str) -> dict:
+  """Per object and controller: the success rate with its Wilson interval, times, reasons; and
+  per scene, how much of it the lead controller cleared."""
+  from mjx_reflex.areas import wilson
+  out = {"objects": {}}
+  for (obj, c), g in df.groupby(["object", "controller"], sort=True):
+    k, n = int(g.success.sum()), len(g)
+    lo, hi = wilson(k, n)
+    ok = g[g.success]
+    o = out["objects"].setdefault(obj, {
+        "target_error_mm": {"mean_x": _mm(g.err_x.mean()), "mean_y": _mm(g.err_y.mean()),
+                            "sd_x": _mm(g.err_x.std()), "sd_y": _mm(g.err_y.std())},
+        "gap_mm_median": round(1000 * float(np.median(g.gap[np.isfinite(g.gap)])), 1)
+        if np.isfinite(g.gap).any() else None,
+        "controllers": {}})
+    o["controllers"][c] = {
+        "trials": n, "successes": k, "rate": round(k / n, 3),
+        "rate_95": [round(float(lo), 3), round(float(hi), 3)],
+        "pick_s": round(float(ok.t_success.mean()), 2) if k else None,
+        "place_s": round(float((ok.t_end - ok.t_success).mean()), 2) if k else None,
+        "reasons": {r: int(x) for r, x in g.reason.value_counts().items()},
+        "neighbours_knocked": int(g.neighbours_knocked.sum())}
+  for obj, g in scenes.groupby("object"):
+    out["objects"].setdefault(obj, {"controllers": {}})["on_shelves"] = {
+        "scenes": len(g), "picked": int(g.picked.sum()),
+        "left": {r: int(x) for r, x in g.left[g.left != ""].value_counts().items()}}
+  per = scenes.groupby("scene")
+  cleared = per.picked.mean()
+  out["scenes"] = {"scenes": int(per.ngroups), "lead": lead,
+                   "cleared_fraction_mean": round(float(cleared.mean()), 3),
+                   "fully_cleared": int((cleared == 1).sum()),
+                   "trials_per_scene": round(float(df[df.lead].groupby("scene").size().mean()), 2)}
+  return out
+
+
+def format_table(summary: dict) -> str:
+  lines = [f"{'object':<8} {'controller':<9} {'success':>9} {'[95 %]':>13} {'pick s':>7} "
+           f"{'place s':>8}  failures"]
+  for obj, s in summary["objects"].items():
+    for i, (c, r) in enumerate(s["controllers"].items()):
+      fails = ", ".join(f"{k} {v}" for k, v in r["reasons"].items() if k != "success")
+      lines.append(f"{obj if i == 0 else '':<8} {c:<9} {r['successes']:>4}/{r['trials']:<4} "
+                   f"[{r['rate_95'][0]:.2f}, {r['rate_95'][1]:.2f}] "
+                   f"{r['pick_s'] or float('nan'):>7.2f} {r['place_s'] or float('nan'):>8.2f}  "
+                   f"{fails}")
+  sc = summary["scenes"]
+  lines.append(f"{sc['scenes']} scenes: the {sc['lead']} controller cleared "
+               f"{100 * sc['cleared_fraction_mean']:.0f} % of each shelf on average, "
+               f"{sc['fully_cleared']} shelves whole, {sc['trials_per_scene']} trials a shelf")
+  return "\n".join(lines)
+
+
+def show(out, which: str, video: str | None = None) -> dict:
+  """Draw one trial of the finished run in ``out``: ``which`` is "SCENE:ROUND[:CONTROLLER]".
+
+  The trial is run again on the C engine from the shelf as its round found it (settled, seen
+  and aimed as then), with a log: a figure of the rollout from above (``show_*.png`` in
+  ``out``) and, with ``video``, the whole scene with its neighbours as a video and a still at
+  the moment the rollout was decided. Returns what happened, beside what the run recorded.
+  """
+  import pandas as pd
+  from mjx_reflex import controllers as ctl
+  from mjx_reflex import episode as ep
+  from mjx_reflex import plots
+  from mjx_reflex.engine_c import CEngine
+  out = pathlib.Path(out)
+  if not (out / STAMP).exists():
+    raise ConfigError(f"{out} holds no clutter run: run mjx-reflex clutter --out {out} first")
+  cc = load(json.loads((out / STAMP).read_text())["config"])
+  parts = which.split(":")
+  try:
+    s, r = int(parts[0]), int(parts[1])
+  except (ValueError, IndexError):
+    raise ConfigError(f"--show {which!r}: give SCENE:ROUND or SCENE:ROUND:CONTROLLER, e.g. 3:1")
+  controller = parts[2] if len(parts) > 2 else cc.shelf.lead
+  if controller not in cc.sweep.controllers:
+    raise ConfigError(f"--show: {controller!r} is not one of {list(cc.sweep.controllers)}")
+  world = World(cc)
+  rounds = out / "rounds"
+  if not (r == 0 or (rounds / f"state_{r:03d}.npz").exists()) or not 0 <= s < cc.shelf.scenes:
+    raise ConfigError(f"--show {which!r}: the run in {out} has no round {r} of scene {s}")
+  st = _state_at(world, rounds, r)
+  pick = None if st.done[s] else plan(world, st, s)
+  if pick is None:
+    raise ConfigError(f"--show {which!r}: scene {s} had ended before round {r}")
+  target, e = pick
+  rp = world.rollout_poses(target, st.poses[s], e.target[:2])
+  batch = ep.Batch(variant=np.array([ctl.controller_index(controller)], np.int32),
+                   dx=np.float32([rp[0, 0]]), dy=np.float32([rp[0, 1]]),
+                   yaw=np.float32([2 * math.atan2(rp[0, 6], rp[0, 3])]),
+                   key=ep.rollout_keys([s * 1000 + r], cc.shelf.seed),
+                   poses=rp[None].astype(np.float32))
+  scene = world.scenes[target]
+  res, frames = CEngine(scene, log_every=2).run(batch, cc.sweep.cparams, cc.sweep.sensors)
+  one = ep.LogFrame(*(np.asarray(f)[0] for f in frames))
+  reason = ep.REASONS[int(res.reason[0])]
+  name = cc.specs[target].name
+  title = (f"shelf {s}, trial {r}: {controller} on the {name} "
+           f"(target {1000 * (rp[0, 0]):+.1f} / {1000 * rp[0, 1]:+.1f} mm off): {reason}")
+  path = out / f"show_{s}_{r}_{controller}.png"
+  plots.rollout_figure(one, scene, title=title).savefig(path, dpi=150)
+  report = {"scene": s, "round": r, "object": name, "controller": controller,
+            "reason": reason, "regrasps": int(res.regrasps[0]), "figure": str(path)}
+  f = out / RESULTS
+  if f.exists():
+    df = pd.read_parquet(f)
+    row = df[(df.scene == s) & (df["round"] == r) & (df.controller == controller)]
+    report["recorded_reason"] = str(row.reason.iloc[0]) if len(row) else None
+  if video:
+    from mjx_reflex import video as vid
+    report["video"], report["renderer"] = vid.write(one, scene, video, title=title,
+                                                    still=float(res.t_end[0]))
+  return report
