@@ -50,9 +50,10 @@ objects: $(STAMP)
 targets: $(STAMP)
 	$(PY) -m mjx_reflex.cli targets sweeps/studies/objects.toml --out runs/targets --engine $(ENGINE)
 
-## the second experiment: clearing cluttered shelves by camera targets (README, "Clearing a shelf")
+## the second experiment: clearing cluttered shelves by camera targets (README, "Clearing a shelf");
+## on the C engine unless ENGINE names another: its rounds are faster there than on MJX (BENCHMARKS.md)
 clutter: $(STAMP)
-	$(PY) -m mjx_reflex.cli clutter sweeps/clutter.toml --out runs/clutter --engine $(ENGINE)
+	$(PY) -m mjx_reflex.cli clutter sweeps/clutter.toml --out runs/clutter --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
