@@ -173,15 +173,12 @@ def layout(cc: ClutterConfig, scene: int, tries: int = 20000):
   on = np.zeros(n, bool)
   on[rng.choice(n, sh.n_per_scene, replace=False)] = True
   r = np.array([footprint(o) for o in cc.specs])
-  xy = np.zeros((n, 2))
-  for _ in range(tries):
-    lim = np.stack([sh.depth / 2 - r, sh.width / 2 - r], 1)
-    if (lim < 0).any():
-      break
+  lim = np.stack([sh.depth / 2 - r, sh.width / 2 - r], 1)  # where each centre may stand
+  pairs = on[:, None] & on[None] & ~np.eye(n, dtype=bool)
+  for _ in range(tries if (lim >= 0).all() else 0):
     xy = rng.uniform(-1, 1, (n, 2)) * lim
     d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - r[:, None] - r[None]
-    clash = (d < sh.gap) & on[:, None] & on[None] & ~np.eye(n, dtype=bool)
-    if not clash.any():
+    if not ((d < sh.gap) & pairs).any():
       yaw = np.where([o.shape == "box" for o in cc.specs], sh.box_yaw, math.pi)
       return on, xy, rng.uniform(-1, 1, n) * yaw
   raise ConfigError(
@@ -199,7 +196,7 @@ class World:
 
   def __init__(self, cc: ClutterConfig):
     import mujoco
-    from mjx_reflex.scene import build_scene
+    from mjx_reflex.scene import PARK_X, build_scene, gripper_geoms
     cfg = cc.sweep
     n = len(cc.specs)
     self.cc = cc
@@ -210,19 +207,14 @@ class World:
                    for i in range(n)]
     self.view = self.scenes[0]  # its object order is the shelf's
     settle = copy.deepcopy(self.view.model)
-    gripper = [g for g in range(settle.ngeom) if settle.geom_bodyid[g] != 0
-               and settle.geom_bodyid[g] not in self.bodies]
+    gripper = sorted(gripper_geoms(self.view))
     settle.geom_contype[gripper] = 0  # the hand has gone: nothing of it touches the shelf
     settle.geom_conaffinity[gripper] = 0
     self.settle_model = settle
     self.data = mujoco.MjData(self.view.model)
-    self.parked = np.array([[-10.0 - 1.0 * i, 0.0, o.com_height, 1, 0, 0, 0]
+    # each shelf object's own park position (two parked in one place would collide)
+    self.parked = np.array([[PARK_X - 1.0 * i, 0.0, o.com_height, 1, 0, 0, 0]
                             for i, o in enumerate(cc.specs)])
-
-  @property
-  def bodies(self) -> set:
-    v = self.view
-    return {int(v.object_body), *v.neighbour_body.tolist()}
 
   def shelf_qpos(self, poses: np.ndarray) -> np.ndarray:
     """The view scene's qpos with the shelf's objects at ``poses`` (N, 7) and the hand away."""
@@ -263,13 +255,8 @@ class World:
 
   def clear_start(self, target: int, rposes: np.ndarray) -> bool:
     """Whether the hand's start pose, aimed as ``rposes`` says, touches no object."""
-    import mujoco
-    from mjx_reflex.scene import pose_qpos, touching_gripper
-    sc = self.scenes[target]
-    d = mujoco.MjData(sc.model)
-    d.qpos[:] = pose_qpos(sc, rposes)
-    mujoco.mj_forward(sc.model, d)
-    return not touching_gripper(sc, d)
+    from mjx_reflex.scene import starts_clear
+    return bool(starts_clear(self.scenes[target], rposes[None])[0])
 
 
 def _tilt(quat) -> float:
@@ -423,6 +410,7 @@ def _rows(world, st, target, group, names, out, rp):
   for t, (s, e) in enumerate(group):
     true = st.poses[s, target]
     others = [j for j in range(1, len(order)) if st.status[s, order[j]] == ON_SHELF]
+    gap = _gap(world, st.poses[s], st.status[s], target)
     for c in range(nc):
       j = t * nc + c
       end = out["poses"][j]
@@ -437,7 +425,7 @@ def _rows(world, st, target, group, names, out, rp):
           "regrasps": int(out["regrasps"][j]), "peak_force": float(out["peak_force"][j]),
           "err_x": float(true[0] - e.target[0]), "err_y": float(true[1] - e.target[1]),
           "err_z": float(e.target[2] - true[2]), "n_points": e.n_points,
-          "neighbours": len(others), "gap": _gap(world, st.poses[s], st.status[s], target),
+          "neighbours": len(others), "gap": gap,
           "neighbours_knocked": int(knocked), "neighbour_moved": moved})
   return pd.DataFrame(rows)
 
@@ -540,25 +528,16 @@ def _mm(v) -> float | None:
 def summarize(df, scenes, lead: str) -> dict:
   """Per object and controller: the success rate with its Wilson interval, times, reasons; and
   per scene, how much of it the lead controller cleared."""
-  from mjx_reflex.areas import wilson
+  from mjx_reflex.targets import rates
   out = {"objects": {}}
   for (obj, c), g in df.groupby(["object", "controller"], sort=True):
-    k, n = int(g.success.sum()), len(g)
-    lo, hi = wilson(k, n)
-    ok = g[g.success]
     o = out["objects"].setdefault(obj, {
         "target_error_mm": {"mean_x": _mm(g.err_x.mean()), "mean_y": _mm(g.err_y.mean()),
                             "sd_x": _mm(g.err_x.std()), "sd_y": _mm(g.err_y.std())},
         "gap_mm_median": round(1000 * float(np.median(g.gap[np.isfinite(g.gap)])), 1)
         if np.isfinite(g.gap).any() else None,
         "controllers": {}})
-    o["controllers"][c] = {
-        "trials": n, "successes": k, "rate": round(k / n, 3),
-        "rate_95": [round(float(lo), 3), round(float(hi), 3)],
-        "pick_s": round(float(ok.t_success.mean()), 2) if k else None,
-        "place_s": round(float((ok.t_end - ok.t_success).mean()), 2) if k else None,
-        "reasons": {r: int(x) for r, x in g.reason.value_counts().items()},
-        "neighbours_knocked": int(g.neighbours_knocked.sum())}
+    o["controllers"][c] = {**rates(g), "neighbours_knocked": int(g.neighbours_knocked.sum())}
   for obj, g in scenes.groupby("object"):
     out["objects"].setdefault(obj, {"controllers": {}})["on_shelves"] = {
         "scenes": len(g), "picked": int(g.picked.sum()),

@@ -22,7 +22,7 @@ import numpy as np
 from mjx_reflex import controllers as ctl
 from mjx_reflex import episode as ep
 from mjx_reflex import sensors as sn
-from mjx_reflex.scene import Scene, initial_qpos, pose_qpos, start_contacts, touching_gripper
+from mjx_reflex.scene import Scene, initial_qpos, start_contacts, starts_clear
 
 # How a rollout's first state is made from its start pose (MJXEngine(start=...)):
 # * "forward": a full mjx.forward, then the physics steps.
@@ -163,14 +163,11 @@ class MJXEngine:
 
   def _check_start(self, batch: ep.Batch):
     if batch.poses is not None:  # a shelf scene: each rollout's whole start, no cache
-      data = mujoco.MjData(self.scene.model)
-      for j, poses in enumerate(batch.poses):
-        data.qpos[:] = pose_qpos(self.scene, poses)
-        mujoco.mj_forward(self.scene.model, data)
-        if touching_gripper(self.scene, data):
-          raise ValueError(f"rollout {j} of the batch starts with the gripper touching an "
-                           "object; a shelf's trial must start clear (clutter picks such targets "
-                           "later)")
+      touching = np.flatnonzero(~starts_clear(self.scene, batch.poses))
+      if len(touching):
+        raise ValueError(f"rollout {touching[0]} of the batch starts with the gripper touching "
+                         "an object; a shelf's trial must start clear (clutter picks such "
+                         "targets later)")
       return
     cells = list(zip(batch.dx.tolist(), batch.dy.tolist(), batch.yaw.tolist()))
     new = sorted(set(cells) - set(self._clear))

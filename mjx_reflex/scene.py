@@ -556,15 +556,34 @@ def pose_qpos(scene: Scene, poses) -> np.ndarray:
   return q
 
 
+def gripper_geoms(scene: Scene) -> set:
+  """The gripper's geoms: every geom of a body that is neither the world nor an object."""
+  m = scene.model
+  objects = {int(scene.object_body), *scene.neighbour_body.tolist()}
+  return {g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and m.geom_bodyid[g] not in objects}
+
+
 def touching_gripper(scene: Scene, data: mujoco.MjData) -> bool:
   """Whether any gripper geom touches any object in ``data`` (after ``mj_forward``)."""
   m = scene.model
-  objects = {g for g in range(m.ngeom)
-             if m.geom_bodyid[g] in {scene.object_body, *scene.neighbour_body.tolist()}}
-  gripper = {g for g in range(m.ngeom) if m.geom_bodyid[g] != 0} - objects
+  gripper = gripper_geoms(scene)
+  objects = {g for g in range(m.ngeom) if m.geom_bodyid[g] != 0} - gripper
   c = data.contact
   return any({int(a), int(b)} & gripper and {int(a), int(b)} & objects
              for a, b in zip(c.geom1[:data.ncon], c.geom2[:data.ncon]))
+
+
+def starts_clear(scene: Scene, poses) -> np.ndarray:
+  """For each rollout of a shelf scene, every object's start pose given (``poses`` (n, 1 + K,
+  7), as ``pose_qpos`` takes them), whether the hand's start pose touches no object (C MuJoCo
+  on the host, one ``mj_forward`` each): (n,) bool."""
+  data = mujoco.MjData(scene.model)
+  clear = []
+  for p in np.asarray(poses, float):
+    data.qpos[:] = pose_qpos(scene, p)
+    mujoco.mj_forward(scene.model, data)
+    clear.append(not touching_gripper(scene, data))
+  return np.array(clear, bool)
 
 
 def start_contacts(scene: Scene, dx, dy, yaw=None) -> np.ndarray:
