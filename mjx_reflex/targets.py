@@ -96,25 +96,31 @@ def _trials(v, cam, n: int, engine_name: str):
 
 def summarize(df) -> dict:
   """Per object and controller: the success rate with its Wilson interval, times, reasons."""
-  from mjx_reflex.areas import wilson
   out = {}
   for (obj, c), g in df.groupby(["object", "controller"], sort=False):
-    k, n = int(g.success.sum()), len(g)
-    lo, hi = wilson(k, n)
-    ok = g[g.success]
     out.setdefault(obj, {"target_error_mm": {
         "mean_x": round(1000 * float(g.err_x.mean()), 1),
         "mean_y": round(1000 * float(g.err_y.mean()), 1),
         "sd_x": round(1000 * float(g.err_x.std()), 1), "sd_y": round(1000 * float(g.err_y.std()), 1),
         "mean_height": round(1000 * float(g.err_z.mean()), 1)},
         "points": int(g.n_points.median()), "controllers": {}})
-    out[obj]["controllers"][c] = {
-        "trials": n, "successes": k, "rate": round(k / n, 3),
-        "rate_95": [round(float(lo), 3), round(float(hi), 3)],
-        "pick_s": round(float(ok.t_success.mean()), 2) if k else None,
-        "place_s": round(float((ok.t_end - ok.t_success).mean()), 2) if k else None,
-        "reasons": {r: int(x) for r, x in g.reason.value_counts().items()}}
+    out[obj]["controllers"][c] = rates(g)
   return out
+
+
+def rates(g) -> dict:
+  """One object and controller's trials (rows with success, reason, t_success, t_end): the
+  success rate with its 95 % Wilson interval, the mean pick and place times of the successes
+  (s), the failure reasons."""
+  from mjx_reflex.areas import wilson
+  k, n = int(g.success.sum()), len(g)
+  lo, hi = wilson(k, n)
+  ok = g[g.success]
+  return {"trials": n, "successes": k, "rate": round(k / n, 3),
+          "rate_95": [round(float(lo), 3), round(float(hi), 3)],
+          "pick_s": round(float(ok.t_success.mean()), 2) if k else None,
+          "place_s": round(float((ok.t_end - ok.t_success).mean()), 2) if k else None,
+          "reasons": {r: int(x) for r, x in g.reason.value_counts().items()}}
 
 
 def format_table(summary: dict) -> str:
