@@ -78,7 +78,7 @@ class Tracker(NamedTuple):
   tilted_at_place: jax.Array
   nan: jax.Array
   decided_at: jax.Array
-  poses: jax.Array | None = None
+  poses: jax.Array
 
 
 class Outcome(NamedTuple):
@@ -138,7 +138,6 @@ class EpisodeModel:
   finger_qvel: tuple
   wrist_qpos: tuple
   wrist_qvel: tuple
-  object_qpos: int
   objects_qpos: tuple  # every object's free-joint qpos address, the grasped one first
   kp: tuple
   kd: tuple
@@ -163,7 +162,6 @@ class EpisodeModel:
         finger_qvel=tuple(int(i) for i in scene.finger_qvel),
         wrist_qpos=tuple(int(i) for i in scene.wrist_qpos),
         wrist_qvel=tuple(int(i) for i in scene.wrist_qvel),
-        object_qpos=int(scene.object_qpos),
         objects_qpos=tuple(int(a) for a in scene.objects_qpos),
         kp=tuple(float(x) for x in scene.kp), kd=tuple(float(x) for x in scene.kd),
         object_home=tuple(float(x) for x in home), place=tuple(float(x) for x in place),
@@ -318,7 +316,8 @@ def object_poses(em: EpisodeModel, qpos: jax.Array) -> jax.Array:
   return jnp.stack([qpos[a:a + 7] for a in em.objects_qpos])
 
 
-def init_tracker(poses: jax.Array | None = None) -> Tracker:
+def init_tracker(poses: jax.Array) -> Tracker:
+  """A rollout's record before its first tick; ``poses`` (1 + K, 7) its objects' start."""
   f = jnp.bool_(False)
   inf = jnp.float32(jnp.inf)
   return Tracker(peak_force=jnp.float32(0.0), knocked=f, lifted=f, lost=f, placed_since=inf,
@@ -353,8 +352,7 @@ def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerS
       tilted_at_place=tr.tilted_at_place | (at_place & (tilt >= em.max_tilt)),
       nan=tr.nan | ~finite,
       decided_at=tr.decided_at,
-      poses=None if tr.poses is None else jnp.where(decided(tr), tr.poses,
-                                                    object_poses(em, kin.qpos)),
+      poses=jnp.where(decided(tr), tr.poses, object_poses(em, kin.qpos)),
   )
   first = ~decided(tr) & settled(new, cs)
   return new._replace(decided_at=jnp.where(first, kin.time, tr.decided_at))
