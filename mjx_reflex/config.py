@@ -138,15 +138,23 @@ class SweepConfig:
     keep["object"].pop("note")
     return _hash(keep)
 
+  def scene_args(self) -> dict:
+    """The arguments of ``scene.build_scene`` for this sweep: everything its compiled scene (and
+    so an engine's program) is made from, the rollout horizon's ``t_fail`` included."""
+    return dict(obj=self.object, timing=self.timing, task=self.task, hand=self.hand,
+                t_fail=self.cparams.reflex.t_fail)
+
   def scene(self) -> Scene:
     """The compiled scene of this sweep (one per sweep: pass it down rather than rebuild it)."""
-    return build_scene(self.object, self.timing, self.task, self.hand,
-                       t_fail=self.cparams.reflex.t_fail)
+    return build_scene(**self.scene_args())
 
   def scene_key(self) -> str:
-    """What the scene depends on: variants with the same key can share a compiled engine."""
-    return _hash({n: dataclasses.asdict(getattr(self, n)) for n in ("object", "timing", "task",
-                                                                   "hand")})
+    """A hash of ``scene_args``: variants with the same key can share a compiled engine. It is
+    derived from the very arguments the scene is built from, so a new argument cannot be left
+    out of it."""
+    args = self.scene_args()
+    return _hash({k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
+                  for k, v in args.items()})
 
 
 def _hash(value) -> str:
