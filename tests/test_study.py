@@ -107,3 +107,68 @@ def test_the_cli_runs_a_vary_file_as_a_study(tmp_path, fake, capsys):
   plain.write_text(STUDY.split("[vary]")[0])
   assert cli.main(["study", str(plain), "--out", str(tmp_path / "p")]) == 2
   assert "no [vary] table" in capsys.readouterr().err
+
+
+class RecordingEngine(FakeEngine):
+  """The fake engine, keeping what each batch ran with: the engine's scene and the parameters."""
+
+  runs: list = []
+
+  def run(self, batch, cparams=None, sparams=None):
+    RecordingEngine.runs.append((self.scene, cparams, sparams))
+    return super().run(batch, cparams, sparams)
+
+
+def _another(value, ok):
+  """A value of the field's type other than ``value`` that ``ok`` accepts (a number moved by
+  10 %, up or else down; an integer by one; a choice among strings, the next)."""
+  from mjx_reflex.controllers import BASELINE_CLOSES
+  if isinstance(value, str):
+    return BASELINE_CLOSES[(BASELINE_CLOSES.index(value) + 1) % len(BASELINE_CLOSES)]
+  for f in (1.1, 0.9):
+    move = lambda v: v + 1 if isinstance(v, int) else round(v * f, 9) if v else 0.001
+    new = [move(v) for v in value] if isinstance(value, tuple) else move(value)
+    if ok(new):
+      return new
+  raise AssertionError(f"no other value of {value!r} passes validation: give one by hand")
+
+
+def test_every_variant_runs_its_own_scene_and_parameters(tmp_path, monkeypatch):
+  """Vary every timing, controller, reflex and sensor parameter: each variant's rollouts run on
+  the scene its own file builds (its horizon included) with its own parameters, whatever the
+  engines that variants share."""
+  import dataclasses
+  from mjx_reflex import controllers as ctl, reflexes as rx, scene as scn, sensors as sn
+  install(monkeypatch, RecordingEngine)
+  RecordingEngine.runs = []
+  head = ('[sweep]\nname = "every"\ncontrollers = ["full"]\nbatch_size = 25\n'
+          "[grid]\npitch_mm = 12.5\nx_mm = [-25, 25]\ny_mm = [-25, 25]\n")
+  vary = []
+  for section, cls in (("timing", scn.Timing), ("controller", ctl.ControllerParams),
+                       ("reflex", rx.ReflexParams), ("sensors", sn.SensorParams)):
+    for f in dataclasses.fields(cls):
+      default = getattr(cls(), f.name)
+      if f.name == "reflex" or default is None:  # the nested table; a horizon the scene derives
+        continue
+      def ok(v, section=section, name=f.name):
+        value = json.dumps(list(v) if isinstance(v, tuple) else v)
+        try:
+          config.parse_config(head + f"[{section}]\n{name} = {value}\n")
+          return True
+        except config.ConfigError:
+          return False
+      new = _another(default, ok)
+      vary.append(f"{section}.{f.name} = [{json.dumps(list(new) if isinstance(new, list) else new)}]")
+  cfg = config.parse_config(head + "[vary]\n" + "\n".join(vary) + "\n")
+  vs = config.variants(cfg)
+  assert len(vs) == 1 + len(vary) and len(vary) > 40
+  study.run_study(cfg, tmp_path, engine="c", quiet=True, figures=False)
+  assert len(RecordingEngine.runs) == len(vs)  # one batch each
+  for v, (scene, cparams, sparams) in zip(vs, RecordingEngine.runs):
+    want = v.config.scene()
+    where = f"variant {v.id} {v.values}"
+    assert scene.timing == want.timing and scene.n_ticks == want.n_ticks, where
+    assert (scene.task, scene.hand, scene.obj) == (want.task, want.hand, want.obj), where
+    assert cparams == v.config.cparams and sparams == v.config.sensors, where
+  t_fail = next(v for v in vs if "reflex.t_fail" in v.values)
+  assert RecordingEngine.runs[vs.index(t_fail)][0].timing.horizon > vs[0].config.scene().timing.horizon
