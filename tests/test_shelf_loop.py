@@ -1,0 +1,393 @@
+"""The shelf loop of mjx_reflex/clutter.py: how ``plan`` picks a scene's next target, how
+``run_trials`` batches a round's trials, how ``advance`` carries the lead's outcome back onto the
+shelf, and how ``run`` resumes. The physics of a grasp is a recording fake engine throughout;
+only the settling, the camera and the hand's start-pose check are real where a test needs them.
+
+Shelf objects here are the cup (0) and the can (1): the can's scene orders them [can, cup], so
+shelf order and scene order differ for it.
+"""
+
+import math
+import pathlib
+
+import mujoco
+import numpy as np
+import pandas as pd
+import pytest
+
+from mjx_reflex import clutter, sweep
+from mjx_reflex import controllers as ctl
+from mjx_reflex import episode as ep
+from mjx_reflex.perception import Estimate
+from mjx_reflex.scene import pose_qpos
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+# two objects, one scene, a short settle: a World of two scenes, built in milliseconds
+SMALL = """
+[sweep]
+name = "small"
+extends = "{root}/sweeps/clutter.toml"
+[shelf]
+objects = ["cup", "can"]
+scenes = 1
+attempts = 1
+settle = 0.1
+"""
+CUP, CAN = 0, 1
+CAMERA = np.array([-0.15, 0.0, 0.7])  # where a fake picture says the camera stands, m
+UPRIGHT = (1.0, 0.0, 0.0, 0.0)
+
+
+@pytest.fixture(scope="module")
+def small_file(tmp_path_factory):
+  p = tmp_path_factory.mktemp("shelf") / "small.toml"
+  p.write_text(SMALL.format(root=ROOT))
+  return p
+
+
+@pytest.fixture(scope="module")
+def world(small_file):
+  return clutter.World(clutter.load(small_file))
+
+
+def _pose(world, i, x, y, quat=UPRIGHT):
+  return [x, y, world.cc.specs[i].com_height, *quat]
+
+
+def _state(world, xy, status=None):
+  """One scene per row of ``xy`` (S, N, 2) m, every object upright there, untried."""
+  xy = np.asarray(xy, float)
+  n_s, n = xy.shape[:2]
+  poses = np.array([[_pose(world, i, *xy[s, i]) for i in range(n)] for s in range(n_s)])
+  status = np.full((n_s, n), clutter.ON_SHELF) if status is None else np.asarray(status)
+  return clutter.State(poses=poses, status=status, tries=np.zeros((n_s, n), int),
+                       left=np.full((n_s, n), "", dtype="<U16"), done=np.zeros(n_s, bool))
+
+
+def _est(xyz, n_points=200):
+  return Estimate(target=np.asarray(xyz, float), n_points=n_points, points=np.zeros((0, 3)))
+
+
+def _fake_camera(monkeypatch, world, ests, blocked=()):
+  """Make ``plan`` see ``ests`` (one per object) without physics: the shelf stays as it stands,
+  the picture is ``ests``, and the targets in ``blocked`` have a hand start that touches."""
+  monkeypatch.setattr(world, "settle", lambda poses: poses)
+  monkeypatch.setattr(world, "picture", lambda poses, rng: (CAMERA, list(ests)))
+  monkeypatch.setattr(world, "clear_start", lambda i, rposes: i not in blocked)
+
+
+# a cup 0.2 m and a can 0.4 m from the camera: the cup is the closer
+NEAR_CUP = [_est(CAMERA + [0.0, 0.0, -0.2]), _est(CAMERA + [0.0, 0.0, -0.4])]
+NEAR_CAN = [_est(CAMERA + [0.0, 0.0, -0.4]), _est(CAMERA + [0.0, 0.0, -0.2])]
+
+
+# ----------------------------------------------------------------------------- plan
+
+
+@pytest.mark.parametrize("ests, closest", [(NEAR_CUP, CUP), (NEAR_CAN, CAN)],
+                         ids=["cup nearer", "can nearer"])
+def test_plan_targets_the_object_closest_to_the_camera(monkeypatch, world, ests, closest):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  _fake_camera(monkeypatch, world, ests)
+  target, e = clutter.plan(world, st, 0)
+  assert target == closest and e is ests[closest]
+  assert not st.done[0] and (st.left[0] == "").all()
+
+
+def _make_ineligible(st, i, reason, ests, blocked):
+  """Give object ``i`` of scene 0 the stated reason to be skipped."""
+  if reason == "tries used":
+    st.tries[0, i] = 1  # SMALL's attempts
+  elif reason == "fallen":
+    st.poses[0, i, 3:] = [math.cos(math.pi / 4), math.sin(math.pi / 4), 0, 0]  # on its side
+  elif reason == "unseen":
+    ests[i] = _est(ests[i].target, n_points=29)  # one short of min_points
+  elif reason == "blocked":
+    blocked.add(i)
+
+
+REASONS = ["tries used", "fallen", "unseen", "blocked"]
+
+
+@pytest.mark.parametrize("reason", REASONS)
+def test_plan_skips_an_ineligible_closest_object(monkeypatch, world, reason):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  ests, blocked = list(NEAR_CUP), set()
+  _make_ineligible(st, CUP, reason, ests, blocked)
+  _fake_camera(monkeypatch, world, ests, blocked)
+  target, _ = clutter.plan(world, st, 0)
+  # the farther can is the next choice; the scene goes on, so no reason is written yet
+  assert target == CAN
+  assert not st.done[0] and (st.left[0] == "").all()
+
+
+@pytest.mark.parametrize("reason", REASONS)
+def test_plan_ends_a_scene_with_nothing_eligible_and_says_why(monkeypatch, world, reason):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  ests, blocked = list(NEAR_CUP), set()
+  _make_ineligible(st, CUP, reason, ests, blocked)
+  st.tries[0, CAN] = 1
+  _fake_camera(monkeypatch, world, ests, blocked)
+  assert clutter.plan(world, st, 0) is None
+  assert st.done[0]
+  assert list(st.left[0]) == [reason, "tries used"]
+
+
+def test_a_picked_object_is_neither_tried_nor_given_a_reason(monkeypatch, world):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]],
+              status=[[clutter.PICKED, clutter.ON_SHELF]])
+  st.poses[0, CUP] = world.parked[CUP]
+  st.tries[0, CAN] = 1
+  # the parked cup is the closest estimate: it must not be chosen
+  _fake_camera(monkeypatch, world, NEAR_CUP)
+  assert clutter.plan(world, st, 0) is None
+  assert list(st.left[0]) == ["", "tries used"]
+
+
+def _left_tip_xy(world, target):
+  """The left fingertip's (x, y) at the hand's start pose, rollout frame, m."""
+  sc = world.scenes[target]
+  d = mujoco.MjData(sc.model)
+  d.qpos[:] = pose_qpos(sc, world.rollout_poses(target, world.parked, (0.0, 0.0)))
+  mujoco.mj_forward(sc.model, d)
+  return d.site_xpos[sc.tip_sites[0]][:2].copy()
+
+
+def test_a_neighbour_where_the_hand_starts_blocks_the_target(monkeypatch, world):
+  """The real start-pose check: the can stands on the open left fingertip of a hand aimed at
+  the cup, so the cup is blocked (and the can, unseen, is no target either)."""
+  aim = np.array([0.03, -0.02])
+  can_xy = _left_tip_xy(world, CUP) + aim  # rollout frame to shelf frame
+  st = _state(world, [[aim, can_xy]])
+  ests = [_est([*aim, 0.1]), _est([*can_xy, 0.1], n_points=0)]
+  monkeypatch.setattr(world, "settle", lambda poses: poses)
+  monkeypatch.setattr(world, "picture", lambda poses, rng: (CAMERA, ests))
+  assert clutter.plan(world, st, 0) is None
+  assert list(st.left[0]) == ["blocked", "unseen"]
+  # with the can 0.1 m aside (it stays unseen) the same aim is clear
+  st = _state(world, [[aim, can_xy + [0.0, 0.1]]])
+  assert clutter.plan(world, st, 0)[0] == CUP
+
+
+def test_plan_on_a_real_shelf_settles_it_and_aims_at_the_nearer_object(world):
+  """Real settling and camera on scene 0's layout: the objects stay upright on the board, and
+  the target is the object whose true centre is nearer the camera, within 20 mm of it."""
+  st = clutter.first_state(world)
+  start = st.poses[0].copy()
+  target, e = clutter.plan(world, st, 0)
+  for i, o in enumerate(world.cc.specs):
+    assert clutter.upright_on_board(o, st.poses[0, i])
+    assert abs(st.poses[0, i, 2] - o.com_height) < 0.001  # settled onto the board, not far
+  np.testing.assert_allclose(st.poses[0, :, :2], start[:, :2], atol=1e-3)
+  cam = np.asarray(world.cc.camera.offset)  # from the board's centre, the shelf frame's origin
+  dist = [np.linalg.norm(start[i, :3] - cam) for i in range(2)]
+  assert target == int(np.argmin(dist)) and abs(dist[0] - dist[1]) > 0.02
+  assert np.linalg.norm(e.target[:2] - st.poses[0, target, :2]) < 0.02
+  assert not st.done[0]
+
+
+# ----------------------------------------------------------------------------- advance
+
+
+def _lead(target, aim, end, success):
+  """``advance``'s input for scene 0: the lead's rollout ended with the objects at ``end``
+  (scene order, rollout frame)."""
+  return {0: (target, _est([*aim, 0.1]), {"poses": np.asarray(end, float), "success": success})}
+
+
+def test_a_failed_trial_leaves_every_object_where_the_rollout_left_it(world):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  # the can (scene [can, cup]) was aimed at (-0.08, -0.03); the rollout pushed it and the cup
+  end = [_pose(world, CAN, 0.01, -0.02), _pose(world, CUP, 0.05, 0.03, (0.6, 0, 0, 0.8))]
+  clutter.advance(world, st, _lead(CAN, (-0.08, -0.03), end, False))
+  # back on the shelf: the aim point added to each, the poses in shelf order
+  np.testing.assert_allclose(st.poses[0, CAN], _pose(world, CAN, -0.07, -0.05), atol=1e-12)
+  np.testing.assert_allclose(st.poses[0, CUP], _pose(world, CUP, -0.03, 0.0, (0.6, 0, 0, 0.8)),
+                             atol=1e-12)
+  assert list(st.status[0]) == [clutter.ON_SHELF, clutter.ON_SHELF]
+  assert list(st.tries[0]) == [0, 1]
+
+
+def test_a_success_parks_the_target_and_moves_its_neighbours(world):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  # the cup (scene [cup, can]) aimed at (0.04, 0.07): lifted away, the can nudged
+  end = [_pose(world, CUP, 0.0, 0.0), _pose(world, CAN, -0.08, -0.16)]
+  clutter.advance(world, st, _lead(CUP, (0.04, 0.07), end, True))
+  assert st.status[0, CUP] == clutter.PICKED
+  np.testing.assert_array_equal(st.poses[0, CUP], world.parked[CUP])
+  np.testing.assert_allclose(st.poses[0, CAN], _pose(world, CAN, -0.04, -0.09), atol=1e-12)
+  assert st.status[0, CAN] == clutter.ON_SHELF
+  assert list(st.tries[0]) == [1, 0]
+
+
+def test_a_picked_neighbour_stays_parked(world):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]],
+              status=[[clutter.PICKED, clutter.ON_SHELF]])
+  st.poses[0, CUP] = world.parked[CUP]
+  # the rollout reports the parked cup wherever its scene parked it: not a shelf position
+  end = [_pose(world, CAN, 0.0, 0.0), _pose(world, CUP, -5.0, 1.0)]
+  clutter.advance(world, st, _lead(CAN, (-0.05, -0.08), end, False))
+  np.testing.assert_array_equal(st.poses[0, CUP], world.parked[CUP])
+  assert st.status[0, CUP] == clutter.PICKED and st.tries[0, CUP] == 0
+
+
+@pytest.mark.parametrize("target", [CUP, CAN])
+def test_a_trial_that_moves_nothing_leaves_the_shelf_as_it_was(world, target):
+  """rollout_poses takes the shelf into the hand's frame, advance takes it back."""
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  st.poses[0, CAN, 3:] = [math.cos(0.3), 0, 0, math.sin(0.3)]
+  before = st.poses[0].copy()
+  aim = st.poses[0, target, :2] + [-0.004, 0.006]  # a camera target a few mm off
+  rp = world.rollout_poses(target, st.poses[0], aim)
+  # in the hand's frame the target stands where the camera error puts it
+  np.testing.assert_allclose(rp[0, :2], [0.004, -0.006], atol=1e-12)
+  clutter.advance(world, st, _lead(target, aim, rp, False))
+  np.testing.assert_allclose(st.poses[0], before, atol=1e-12)
+
+
+# ----------------------------------------------------------------------------- run_trials
+
+
+class RecordingEngine:
+  """Records each batch; every row reports its index as t_end and the start poses as its end,
+  the full controller succeeds and the others fail."""
+
+  def __init__(self):
+    self.batches = []
+
+  def run(self, batch, cparams=None, sparams=None):
+    self.batches.append(batch)
+    n = len(batch)
+    success = batch.variant == ctl.controller_index("full")
+    out = ep.Outcome(success=success, reason=np.where(success, 0, 1).astype(np.int32),
+                     t_trigger=np.full(n, 0.5), t_success=np.where(success, 0.8, np.inf),
+                     t_end=np.arange(n, dtype=float), regrasps=np.zeros(n, np.int32),
+                     peak_force=np.ones(n), final_phase=np.full(n, 6, np.int32),
+                     nan=np.zeros(n, bool), poses=np.array(batch.poses))
+    return out, None
+
+
+# three scenes: the can is the target of scenes 0 and 2, the cup of scene 1
+XY3 = [[(0.05, 0.08), (-0.05, -0.08)], [(0.06, -0.1), (-0.07, 0.05)], [(-0.02, 0.1), (0.08, 0.0)]]
+AIMS = {0: (-0.053, -0.077), 1: (0.062, -0.098), 2: (0.081, 0.004)}
+
+
+def _round(world, engine_name):
+  st = _state(world, XY3)
+  st.round = 4
+  ests = {s: _est([*AIMS[s], 0.1]) for s in AIMS}
+  trials = [(0, CAN, ests[0]), (1, CUP, ests[1]), (2, CAN, ests[2])]
+  engines = {CUP: RecordingEngine(), CAN: RecordingEngine()}
+  rows, lead = clutter.run_trials(world, engines, st, trials, engine_name)
+  return st, ests, engines, rows, lead
+
+
+def test_run_trials_batches_each_target_once_with_every_controller(world):
+  _, _, engines, rows, _ = _round(world, "c")
+  assert len(engines[CAN].batches) == 1 and len(engines[CUP].batches) == 1
+  b = engines[CAN].batches[0]
+  full, base = ctl.controller_index("full"), ctl.controller_index("baseline")
+  # two trials x two controllers, padded to the C engine's bucket of 8
+  assert len(b) == 8 and list(b.variant[:4]) == [base, full, base, full]
+  # both controllers of a trial share its sensor noise; two trials do not
+  np.testing.assert_array_equal(b.key[0], b.key[1])
+  assert not np.array_equal(b.key[0], b.key[2])
+  # the rows are the real rollouts only: one per trial and controller
+  assert len(rows) == 3 * 2
+  assert sorted(rows.groupby(["scene", "controller"]).size().items()) == [
+      ((s, c), 1) for s in range(3) for c in ("baseline", "full")]
+
+
+def test_run_trials_pads_by_repeating_the_last_rollout(world):
+  _, _, engines, _, _ = _round(world, "c")
+  b = engines[CAN].batches[0]
+  for f in ("variant", "dx", "dy", "yaw", "key", "poses"):
+    v = np.asarray(getattr(b, f))
+    for j in range(4, 8):
+      np.testing.assert_array_equal(v[j], v[3], err_msg=f)
+
+
+def test_run_trials_does_not_pad_for_mjx(world):
+  _, _, engines, _, _ = _round(world, "mjx")
+  assert len(engines[CAN].batches[0]) == 4 and len(engines[CUP].batches[0]) == 2
+
+
+def test_run_trials_starts_in_the_target_scenes_order_and_the_hands_frame(world):
+  st, _, engines, _, _ = _round(world, "c")
+  b = engines[CAN].batches[0]
+  # scene 2: the can at (0.08, 0.0), the cup at (-0.02, 0.1), aimed at (0.081, 0.004);
+  # the can's scene puts the can first
+  np.testing.assert_allclose(b.poses[2, :, :2], [[-0.001, -0.004], [-0.101, 0.096]], atol=1e-6)
+  np.testing.assert_allclose(b.poses[2, :, 2], [st.poses[2, CAN, 2], st.poses[2, CUP, 2]],
+                             atol=1e-6)
+  # dx, dy label the target's start offset from the nominal grasp location
+  np.testing.assert_allclose([b.dx[2], b.dy[2]], [-0.001, -0.004], atol=1e-6)
+  c = engines[CUP].batches[0]
+  np.testing.assert_allclose(c.poses[0, :, :2], [[-0.002, -0.002], [-0.132, 0.148]], atol=1e-6)
+
+
+def test_run_trials_follows_the_lead_controllers_rows(world):
+  _, ests, _, rows, lead = _round(world, "c")
+  assert sorted(lead) == [0, 1, 2]
+  # rows of the can's batch: scene 0 -> 0 baseline, 1 full; scene 2 -> 2 baseline, 3 full
+  assert lead[0][0] == CAN and lead[0][1] is ests[0] and lead[0][2]["t_end"] == 1.0
+  assert lead[2][0] == CAN and lead[2][2]["t_end"] == 3.0
+  assert lead[1][0] == CUP and lead[1][2]["t_end"] == 1.0
+  assert all(bool(lead[s][2]["success"]) for s in lead)  # the full controller's
+  assert lead[2][2]["poses"].shape == (2, 7)
+  assert rows[rows.lead].controller.unique().tolist() == ["full"]
+
+
+# ----------------------------------------------------------------------------- run
+
+
+class _Stop(Exception):
+  """Stands for a run killed half-way."""
+
+
+class CountingEngine(RecordingEngine):
+  """A RecordingEngine per scene that counts, over all of them, the calls of one run."""
+
+  calls: list = []
+  stop_at = None  # raise _Stop at this call (1-based)
+
+  def __init__(self, scene, **kw):
+    super().__init__()
+    self.scene = scene
+
+  def run(self, batch, cparams=None, sparams=None):
+    CountingEngine.calls.append(self.scene.obj.name)
+    if CountingEngine.stop_at == len(CountingEngine.calls):
+      raise _Stop
+    return super().run(batch, cparams, sparams)
+
+
+def _counted_run(monkeypatch, path, out, stop_at=None):
+  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: CountingEngine(scene))
+  CountingEngine.calls, CountingEngine.stop_at = [], stop_at
+  if stop_at is None:
+    summary = clutter.run(path, out, engine="c", quiet=True)
+    summary.pop("run_s")
+    return summary, list(CountingEngine.calls)
+  with pytest.raises(_Stop):
+    clutter.run(path, out, engine="c", quiet=True)
+  return None, list(CountingEngine.calls)
+
+
+def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tmp_path):
+  # uninterrupted: the full controller picks the can, then the cup; the third round ends
+  whole, calls = _counted_run(monkeypatch, small_file, tmp_path / "whole")
+  assert calls == ["can", "cup"]
+  # killed in round 1's rollouts: round 0 is saved, round 1 is absent
+  out = tmp_path / "cut"
+  _counted_run(monkeypatch, small_file, out, stop_at=2)
+  assert sorted(p.name for p in (out / "rounds").iterdir()) == ["state_001.npz",
+                                                                 "trials_000.parquet"]
+  resumed, calls = _counted_run(monkeypatch, small_file, out)
+  assert calls == ["cup"]  # round 1 only
+  assert resumed == whole
+  df = pd.read_parquet(out / clutter.RESULTS)
+  assert sorted(df["round"].unique()) == [0, 1] and len(df) == 2 * 2
+  # a finished run resumes to its end at once
+  again, calls = _counted_run(monkeypatch, small_file, out)
+  assert calls == [] and again == whole
