@@ -30,28 +30,31 @@ test-all: $(STAMP)
 bench: $(STAMP)
 	$(PY) -m mjx_reflex.cli bench sweeps/paper_grid.toml --out runs/bench
 
-## which unpublished numbers move which area (README, "What the paper does not give")
+## which unpublished numbers move which area (docs/calibration.md, "The sensitivity study")
 study: $(STAMP)
 	$(PY) -m mjx_reflex.cli study sweeps/studies/sensitivity.toml --out runs/sensitivity --engine $(ENGINE) --figures figures/sensitivity
 
-## the calibration against the paper's baseline, then the predictions (README, "Calibration")
+## the calibration against the paper's baseline, then the predictions
+## (docs/calibration.md, "The calibration protocol")
 calibrate: $(STAMP)
 	$(PY) -m mjx_reflex.cli calibrate sweeps/calibration.toml --out runs/calibration --engine $(ENGINE)
 
-## how much sensing and control bandwidth the reflexes need (README, "How fast must reflexes be?")
+## how much sensing and control bandwidth the reflexes need (docs/bandwidth.md)
 bandwidth: $(STAMP)
 	$(PY) -m mjx_reflex.cli bandwidth --out runs/bandwidth --engine $(ENGINE) --figures figures/bandwidth
 
-## the second experiment's objects on the paper grid (README, "The paper's objects")
+## the second experiment's objects on the paper grid (docs/objects-and-shelf.md, "The objects")
 objects: $(STAMP)
 	$(PY) -m mjx_reflex.cli study sweeps/studies/objects.toml --out runs/objects --engine $(ENGINE) --figures figures/objects
 
-## grasps aimed at a depth camera's target, each object on a clear table (README, "The paper's objects")
+## grasps aimed at a depth camera's target, each object on a clear table
+## (docs/objects-and-shelf.md, "Targets from a camera")
 targets: $(STAMP)
 	$(PY) -m mjx_reflex.cli targets sweeps/studies/objects.toml --out runs/targets --engine $(ENGINE)
 
-## the second experiment: clearing cluttered shelves by camera targets (README, "Clearing a shelf");
-## on the C engine unless ENGINE names another: its rounds are faster there than on MJX (BENCHMARKS.md)
+## the second experiment: clearing cluttered shelves by camera targets (docs/objects-and-shelf.md,
+## "Clearing a shelf"); on the C engine unless ENGINE names another: its rounds are faster there
+## than on MJX (BENCHMARKS.md, "The shelf experiment on MJX")
 clutter: $(STAMP)
 	$(PY) -m mjx_reflex.cli clutter sweeps/clutter.toml --out runs/clutter --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
 

@@ -2,8 +2,8 @@
 
 ``markdown()`` lists every section a sweep file may hold and every key of it with its default and
 its description (units included), read from the ``Attributes:`` (or ``Fields:``) part of each
-dataclass's docstring. ``mjx-reflex reference`` prints it; the README carries a copy, which a
-test keeps equal to it.
+dataclass's docstring. ``mjx-reflex reference`` prints it; docs/reference.md carries a copy, which
+a test keeps equal to it.
 """
 
 from __future__ import annotations

@@ -186,8 +186,8 @@ class HandParams:
   """The platform's numbers that the paper does not publish (SI units).
 
   The defaults are the values of ``assets/gripper.xml`` (a test keeps the two equal), which
-  ``build_scene`` overwrites with these. Sources are in the README ("Where the numbers come
-  from"); the fidelity study varies them.
+  ``build_scene`` overwrites with these. Sources are in docs/modelling.md, "Where the numbers
+  come from"; the sensitivity study varies them (docs/calibration.md, "The sensitivity study").
 
   Attributes:
     finger_kp, finger_kd: joint-law gains of the MCP, PIP and DIP joints, N m/rad, N m s/rad.

@@ -51,8 +51,9 @@ def warn_border(summary: dict, stream=None) -> None:
     where = "; ".join(f"{n} at {', '.join(s)}" for n, s in touching.items())
     print(f"\n{line}\nWARNING: success sets touch the grid border ({where}): their areas are "
           f"truncated.\nWiden x_mm / y_mm in the sweep file so that every success set has failing "
-          f"cells around it\n(dx_min is the palm side: see the README, 'The palm-side "
-          f"border').\n{line}", file=stream)
+          f"cells around it\n"
+          f'(dx_min is the palm side: see docs/calibration.md, "The palm-side border").\n{line}',
+          file=stream)
 
 
 def _ci(c: dict, key: str, fmt: str = ".0f") -> str:

@@ -89,12 +89,17 @@ def test_no_module_imports_one_that_imports_it_back():
     assert not graph[low] & {"config", "sweep", "study", "summary", "plots", "cli", "bench"}, low
 
 
-def test_the_readme_reference_is_the_generated_one():
-  """The README's sweep-file reference is what `mjx-reflex reference` prints: regenerate it with
-  python -c 'from mjx_reflex import reference; print(reference.markdown())' when a field moves."""
+def test_the_docs_reference_is_the_generated_one():
+  """docs/reference.md's sweep-file reference is what `mjx-reflex reference` prints: regenerate it
+  with python -c 'from mjx_reflex import reference; print(reference.markdown())' when a field
+  moves. The markers appear once each, in order, and nowhere else carries a copy."""
   from mjx_reflex import reference
-  text = (ROOT / "README.md").read_text()
   start, end = "<!-- reference:start -->\n", "<!-- reference:end -->"
-  assert start in text and end in text
+  text = (ROOT / "docs" / "reference.md").read_text()
+  assert text.count(start) == 1 and text.count(end) == 1
+  assert text.index(start) < text.index(end)
   block = text.split(start, 1)[1].split(end, 1)[0]
   assert block == reference.markdown()
+  for other in [ROOT / "README.md", ROOT / "BENCHMARKS.md", *(ROOT / "docs").glob("*.md")]:
+    if other != ROOT / "docs" / "reference.md":
+      assert "reference:start" not in other.read_text(), other

@@ -3,8 +3,9 @@
 
   Every dimension of the gripper lives in this file and nowhere else: the Python side reads link
   lengths, tip radius, sensor sites and actuator gains back from the compiled model. Sources
-  (README "Where the numbers come from"): the lab's public MuJoCo model of a later revision of the
-  hand (saloutos/brl_gripper, via shared/notes/platform-facts.md) and the ICRA 2023 paper.
+  (docs/modelling.md, "Where the numbers come from"): the lab's public MuJoCo model of a later
+  revision of the hand (saloutos/brl_gripper, via shared/notes/platform-facts.md) and the ICRA
+  2023 paper.
   Frame: the palm frame is the gripper frame, x from the palm toward the fingertips, y toward the
   left finger, z up. Units: metres, kilograms, radians.
 -->
