@@ -79,8 +79,8 @@ class Timing:
     c_solver_iterations: the same caps for the C MuJoCo engine. With elliptic cones and 8
       iterations C MuJoCo's solver stops short on the pinch contacts (a fingertip sinks 8 mm into
       the cup and squeezes it out) where MJX's converges; at 50 the engines agree on the checked
-      cells (BENCHMARKS.md, "Two engines"). C MuJoCo stops early once converged, so the cap costs
-      little.
+      cells (BENCHMARKS.md, "Run-to-run, batch-shape and engine variation"). C MuJoCo stops early
+      once converged, so the cap costs little.
   """
 
   dt: float = 0.001

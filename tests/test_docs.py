@@ -1,0 +1,223 @@
+"""Citations of a section and relative links in the docs point at something that exists.
+
+A citation names a file and a heading of it in double quotes, as the code and the pages write
+them: `BENCHMARKS.md, "Some heading"`, `README, "Some heading"`, `(README "Some heading")`,
+`docs/calibration.md, "Some heading"`, or, inside a markdown page, `"Some heading" (below)`;
+one in single quotes is refused, since a heading's apostrophe would end it. The
+heading must be one of the cited file's headings, word for word (backticks aside), or that
+heading without a trailing parenthesis: "The shelf experiment on MJX" cites "The shelf experiment
+on MJX (one NVIDIA H100, 16 host cores)". A link `[text](path#anchor)` in a page must point at
+a file that exists and, with an anchor, at a heading of that page.
+"""
+
+from __future__ import annotations
+
+import pathlib
+import re
+
+import pytest
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+PAGES = ["README.md", "BENCHMARKS.md", "docs/*.md"]
+CITING = PAGES + ["Makefile", "mjx_reflex/**/*.py", "mjx_reflex/assets/*.xml",
+                  "sweeps/**/*.toml", "scripts/*.sh"]
+
+# A file (README, with or without .md, or any path ending in .md), then a comma or a space and an
+# optional opening parenthesis, then the heading in double quotes.
+CITATION = re.compile(r'(?<![\w/.-])(?P<file>README(?:\.md)?|[\w./-]+\.md)(?:,\s*|\s+)\(?'
+                      r'"(?P<heading>[^"\n]+)"')
+# The same in single quotes, which a heading's apostrophe would cut short: refused.
+SINGLE_QUOTED = re.compile(r"(?<![\w/.-])(?:README(?:\.md)?|[\w./-]+\.md)(?:,\s*|\s+)\(?'")
+# A heading of the same page, cited from a markdown page as "Heading" (below) or (above).
+SAME_PAGE = re.compile(r'"(?P<heading>[^"\n]+)"\s+\((?:below|above)\)')
+LINK = re.compile(r"!?\[(?P<text>[^\]]*)\]\((?P<target>[^)\s]+)\)")
+FENCE = re.compile(r"^```.*?^```[^\n]*$", re.S | re.M)
+HEADING = re.compile(r"^#{1,6}[ \t]+(?P<text>.+?)[ \t#]*$", re.M)
+
+
+def _files(patterns):
+  out = []
+  for pattern in patterns:
+    out += sorted(p for p in ROOT.glob(pattern) if p.is_file() and ".venv" not in p.parts)
+  return out
+
+
+def _name(path: pathlib.Path) -> str:
+  return str(path.relative_to(ROOT)) if path.is_relative_to(ROOT) else path.name
+
+
+def _flat(text: str) -> str:
+  """The text with each line break, its indentation and a leading comment marker made one
+  space, so that a citation wrapped over two lines of a docstring or comment reads whole."""
+  return re.sub(r"[ \t]*\n[ \t]*(?:#+[ \t]*)?", " ", text)
+
+
+def headings(path: pathlib.Path) -> list[str]:
+  """The page's headings, as written, outside fenced code."""
+  text = FENCE.sub("", path.read_text())
+  return [m.group("text").strip() for m in HEADING.finditer(text)]
+
+
+def _plain(heading: str) -> str:
+  return heading.replace("`", "").strip()
+
+
+def heading_matches(cited: str, page_headings: list[str]) -> bool:
+  cited = _plain(cited)
+  for h in map(_plain, page_headings):
+    if cited == h or cited == re.sub(r"\s*\([^()]*\)$", "", h):
+      return True
+  return False
+
+
+def slugs(page_headings: list[str]) -> set[str]:
+  """GitHub's anchors of a page's headings: lower case, punctuation dropped, spaces to hyphens,
+  a repeated anchor numbered -1, -2, ..."""
+  seen, out = {}, set()
+  for h in page_headings:
+    base = re.sub(r"[^\w\- ]", "", _plain(h).lower()).replace(" ", "-")
+    n = seen.get(base, 0)
+    seen[base] = n + 1
+    out.add(base if n == 0 else f"{base}-{n}")
+  return out
+
+
+def resolve(name: str, citing: pathlib.Path) -> pathlib.Path | None:
+  """The cited file: README is README.md at the root; a path is taken from the citing file's
+  folder, then from the root."""
+  if name == "README":
+    name = "README.md"
+  for base in (citing.parent, ROOT):
+    p = (base / name).resolve()
+    if p.is_file():
+      return p
+  return None
+
+
+def citations(path: pathlib.Path) -> list[tuple[str, str]]:
+  """(file, heading) of every citation in one file."""
+  text = _flat(path.read_text())
+  found = [(m.group("file"), m.group("heading")) for m in CITATION.finditer(text)]
+  if path.suffix == ".md":
+    found += [(path.name, m.group("heading")) for m in SAME_PAGE.finditer(text)]
+  return found
+
+
+def broken_citations(path: pathlib.Path) -> list[str]:
+  out = [f"{_name(path)}: {m.group(0)}...: cite a heading in double quotes"
+         for m in SINGLE_QUOTED.finditer(_flat(path.read_text()))]
+  for name, heading in citations(path):
+    target = resolve(name, path)
+    if target is None:
+      out.append(f'{_name(path)}: {name}, "{heading}": no such file')
+    elif not heading_matches(heading, headings(target)):
+      out.append(f'{_name(path)}: {name}, "{heading}": no such heading in '
+                 f"{_name(target)}")
+  return out
+
+
+def links(path: pathlib.Path, text: str | None = None) -> list[str]:
+  """Every link target of a page (or of ``text`` read as that page), outside fenced code and
+  code spans."""
+  text = FENCE.sub("", path.read_text() if text is None else text)
+  text = re.sub(r"`[^`\n]*`", "", text)
+  return [m.group("target") for m in LINK.finditer(text)]
+
+
+def broken_links(path: pathlib.Path, text: str | None = None) -> list[str]:
+  out = []
+  for target in links(path, text):
+    if re.match(r"[a-z][a-z0-9+.-]*:", target):  # https:, mailto:
+      continue
+    file, _, anchor = target.partition("#")
+    dest = (path.parent / file).resolve() if file else path
+    where = f"{_name(path)}: ({target})"
+    if not dest.exists():
+      out.append(f"{where}: no such file")
+    elif anchor and (dest.suffix != ".md" or anchor not in slugs(headings(dest))):
+      out.append(f"{where}: no heading with the anchor #{anchor}")
+  return out
+
+
+def test_the_files_that_cite_exist_and_cite_something():
+  files = _files(CITING)
+  assert {"README.md", "BENCHMARKS.md", "Makefile", "scene.py", "calibration.md",
+          "reference.md"} <= {p.name for p in files}
+  found = [(p, c) for p in files for c in citations(p)]
+  # the extraction finds the citations known to be there, wrapped lines included
+  assert (ROOT / "mjx_reflex/scene.py",
+          ("BENCHMARKS.md", "Run-to-run, batch-shape and engine variation")) in found
+  assert (ROOT / "mjx_reflex/scene.py",
+          ("docs/modelling.md", "Where the numbers come from")) in found
+  assert (ROOT / "Makefile", ("docs/calibration.md", "The sensitivity study")) in found
+  assert len(found) >= 15
+
+
+def test_every_cited_section_exists():
+  broken = [b for p in _files(CITING) for b in broken_citations(p)]
+  assert not broken, "\n".join(broken)
+
+
+def test_every_relative_link_points_at_a_file_and_heading():
+  pages = _files(PAGES)
+  assert len([p for p in pages if p.parent.name == "docs"]) >= 5
+  assert sum(len(links(p)) for p in pages) >= 20
+  broken = [b for p in pages for b in broken_links(p)]
+  assert not broken, "\n".join(broken)
+
+
+def test_the_readme_links_every_docs_page():
+  readme = set(links(ROOT / "README.md"))
+  for page in (ROOT / "docs").glob("*.md"):
+    assert any(t.partition("#")[0] == f"docs/{page.name}" for t in readme), page.name
+
+
+@pytest.mark.parametrize("text, broken", [
+    # the citation the engines' section had before BENCHMARKS.md was reorganised
+    ('agree on the checked cells (BENCHMARKS.md, "Two engines").', True),
+    ('cells (BENCHMARKS.md, "Run-to-run, batch-shape and engine\n      variation").', False),
+    # a typo in the heading, in the file, a heading of another file
+    ('cells (BENCHMARKS.md, "Run-to-run, batch shape and engine variation").', True),
+    ('(BENCHMARK.md, "Run-to-run, batch-shape and engine variation")', True),
+    ('(docs/calibration.md, "Clearing a shelf")', True),
+    ('# comment (docs/objects-and-shelf.md,\n# "Clearing a shelf")', False),
+    ('(README "Calibration")', True),
+    ('(README, "The experiments")', False),
+    ('(BENCHMARKS.md, "The shelf experiment on MJX")', False),
+    ('(BENCHMARKS.md, "The shelf experiment on MJX (one NVIDIA H100)")', True),
+    ('see the README, "The palm-side border"', True),
+    ('see docs/calibration.md, "The palm-side border"', False),
+])
+def test_a_citation_that_points_nowhere_fails(tmp_path, text, broken):
+  citing = tmp_path / "cites.py"
+  citing.write_text(text + "\n")
+  assert len(citations(citing)) == 1
+  problems = []
+  for name, heading in citations(citing):
+    target = resolve(name, citing)
+    problems += [] if target and heading_matches(heading, headings(target)) else [name]
+  assert bool(problems) is broken
+
+
+def test_a_citation_in_single_quotes_is_refused(tmp_path):
+  citing = tmp_path / "summary.py"
+  citing.write_text("""print(f"(dx_min is the palm side: see the README, 'The palm-side "\n"""
+                    """      f"border').")\nopen('README.md', 'w')\n""")
+  assert broken_citations(citing) == [
+      "summary.py: README, '...: cite a heading in double quotes"]
+
+
+def test_a_link_with_a_wrong_anchor_or_path_fails():
+  page = ROOT / "docs" / "bandwidth.md"
+  assert "the-palm-side-border" in slugs(headings(ROOT / "docs" / "calibration.md"))
+  assert "make-bench-on-this-cpu" in slugs(headings(ROOT / "BENCHMARKS.md"))
+  assert slugs(["A", "A", "`x` y"]) == {"a", "a-1", "x-y"}
+  # read as if it were a line of docs/bandwidth.md
+  text = ("[a](calibration.md#the-palm-side-borders) [b](calibraton.md) [c](#cells-counted) "
+          "[d](#cells-count) [e](calibration.md#the-palm-side-border) "
+          "![f](../figures/regrasp.png) ![g](figures/regrasp.png) `[h](nowhere.md)`\n")
+  assert [b.split(": ", 1)[1] for b in broken_links(page, text)] == [
+      "(calibration.md#the-palm-side-borders): no heading with the anchor #the-palm-side-borders",
+      "(calibraton.md): no such file",
+      "(#cells-count): no heading with the anchor #cells-count",
+      "(figures/regrasp.png): no such file"]
