@@ -20,8 +20,7 @@ SWEEP_DOC = {
     "name": ("the file's stem", "the run's name (its default output folder is runs/NAME)"),
     "extends": ("", "a sweep file (path relative to this one) whose tables this file starts "
                 "from; this file's keys win, table by table"),
-    "object": ('"cup"', "a registered object (cup, can, apple, box), or a new name declared "
-               "in [object]"),
+    "object": ('"cup"', "a registered object ({objects}), or a new name declared in [object]"),
     "controllers": ('["baseline", "partial", "full"]', "the controllers to run"),
     "replicas": ("1", "rollouts per cell, each with its own perturbation ([perturb]) and "
                  "sensor-noise seed; a cell counts when at least half succeed"),
@@ -103,7 +102,10 @@ def _default(value) -> str:
 def rows(section: str) -> list[tuple[str, str, str]]:
   """(key, default, description) of every key of ``section``."""
   if section == "sweep":
-    return [(k, *SWEEP_DOC[k]) for k in config.SWEEP_KEYS]
+    from mjx_reflex.objects import OBJECTS
+    names = ", ".join(OBJECTS)
+    return [(k, SWEEP_DOC[k][0], SWEEP_DOC[k][1].format(objects=names))
+            for k in config.SWEEP_KEYS]
   if section == "grid":
     return [(k, *GRID_DOC[k]) for k in config.GRID_KEYS]
   if section == "vary":
