@@ -6,7 +6,8 @@ jitted sensor, controller and bookkeeping functions as the MJX engine's (``episo
 ``episode.control``, ``episode.track``) run on them, vmapped over the batch, and the
 resulting ``ctrl`` is written back. The joint law stays inside the engine through the actuators.
 No controller, sensor or sweep code knows which engine runs it; the interface is
-``MJXEngine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``.
+``engine_base.Engine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``, after
+the same check of the batch's start poses.
 
 The order of operations matches ``MJXEngine._single`` exactly: kinematics -> sensors ->
 controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new kinematics,
@@ -30,10 +31,11 @@ import numpy as np
 from mjx_reflex import controllers as ctl
 from mjx_reflex import episode as ep
 from mjx_reflex import sensors as sn
+from mjx_reflex.engine_base import Engine
 from mjx_reflex.scene import Scene, initial_qpos, yaw_quat
 
 
-class CEngine:
+class CEngine(Engine):
   """Rollouts on ``mujoco.batch.Batch``.
 
   Args:
@@ -45,10 +47,11 @@ class CEngine:
   """
 
   name = "c"
+  batch_invariant = True
 
   def __init__(self, scene: Scene, log_every: int | None = None, nthread: int = 0,
                chunk: int | None = None):
-    self.scene = scene
+    super().__init__(scene)
     self.model = copy.deepcopy(scene.model)
     self.model.opt.iterations = scene.timing.c_solver_iterations
     self.model.opt.ls_iterations = scene.timing.c_solver_iterations
@@ -99,6 +102,7 @@ class CEngine:
     every tick's physics with the ``mujoco.batch.Batch`` and which rollouts were stepped: a
     window for audits of the physics (``get_data`` gives a simulation's contacts).
     """
+    self.check_start(batch)
     # the controller runs on the host's CPU even where JAX also sees a GPU: the physics is on
     # the CPU, and a round trip to a GPU every tick would only add latency
     with jax.default_device(jax.local_devices(backend="cpu")[0]):

@@ -22,7 +22,8 @@ import numpy as np
 from mjx_reflex import controllers as ctl
 from mjx_reflex import episode as ep
 from mjx_reflex import sensors as sn
-from mjx_reflex.scene import Scene, initial_qpos, start_contacts, starts_clear
+from mjx_reflex.engine_base import Engine
+from mjx_reflex.scene import Scene, initial_qpos
 
 # How a rollout's first state is made from its start pose (MJXEngine(start=...)):
 # * "forward": a full mjx.forward, then the physics steps.
@@ -46,7 +47,7 @@ def resolve_start(start: str, devices) -> str:
   return "kinematics" if all(d.platform == "gpu" for d in devices) else "forward"
 
 
-class MJXEngine:
+class MJXEngine(Engine):
   """Rollouts on MJX (JAX): the whole batch is one compiled program.
 
   Args:
@@ -76,7 +77,7 @@ class MJXEngine:
 
     self.devices = list(devices) if devices is not None else jax.local_devices()
     self.start = resolve_start(start, self.devices)
-    self.scene = scene
+    super().__init__(scene)
     self.em = ep.EpisodeModel.from_scene(scene)
     self.log_every = log_every
     self.chunk = chunk
@@ -86,7 +87,6 @@ class MJXEngine:
     data.qpos[:] = initial_qpos(scene, 0.0, 0.0)  # the start pose: nothing touches the gripper
     mujoco.mj_forward(scene.model, data)
     self.d0 = mjx.put_data(scene.model, data)
-    self._clear = {}  # (dx, dy, yaw) -> start pose free of gripper contact, checked on the host
     self._init, self._step = ctl.make_program(scene)
     axes = (None, None, 0, 0, 0, 0, 0, 0)
     self._run = jax.jit(jax.vmap(self._single, in_axes=axes))
@@ -161,27 +161,6 @@ class MJXEngine:
     _, cs, _, tr, _ = carry
     return ep.finish(tr, cs, self.scene.timing.horizon), None
 
-  def _check_start(self, batch: ep.Batch):
-    if batch.poses is not None:  # a shelf scene: each rollout's whole start, no cache
-      touching = np.flatnonzero(~starts_clear(self.scene, batch.poses))
-      if len(touching):
-        raise ValueError(f"rollout {touching[0]} of the batch starts with the gripper touching "
-                         "an object; a shelf's trial must start clear (clutter picks such "
-                         "targets later)")
-      return
-    cells = list(zip(batch.dx.tolist(), batch.dy.tolist(), batch.yaw.tolist()))
-    new = sorted(set(cells) - set(self._clear))
-    if new:
-      dx, dy, yaw = map(np.array, zip(*new))
-      touching = start_contacts(self.scene, dx, dy, yaw)
-      self._clear.update({c: not t for c, t in zip(new, touching)})
-    bad = sorted({c[:2] for c in cells if not self._clear[c]})
-    if bad:
-      shown = ", ".join(f"({1000 * x:g}, {1000 * y:g})" for x, y in bad[:5])
-      raise ValueError(
-          f"the object displaced by (dx, dy) = {shown} mm already touches the gripper at the "
-          "start pose; shrink the grid's x_mm toward the palm or raise [task] approach_distance")
-
   def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
           sparams: sn.SensorParams | None = None):
     """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
@@ -218,7 +197,7 @@ class MJXEngine:
       batch = ep.make_batch(np.full(n, ctl.FULL), np.zeros(n), np.zeros(n), np.arange(n))
     if len(batch) != n:
       raise ValueError(f"compile({n}) got a batch of {len(batch)}")
-    self._check_start(batch)
+    self.check_start(batch)
     args = self._args(batch, cparams or ctl.ControllerParams(), sparams or sn.SensorParams(),
                       np.arange(n), dev)
     t0 = time.perf_counter()
@@ -243,7 +222,7 @@ class MJXEngine:
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
     n = len(batch)
-    self._check_start(batch)
+    self.check_start(batch)
     size = self.chunk or n
     share = -(-size // len(self.devices))  # every device gets the same share of a chunk
     parts = []

@@ -422,19 +422,26 @@ def test_straight_finger_tips_where_the_links_put_them(cup):
   assert d.site_xpos[cup.tip_sites][0, 2] == pytest.approx(cup.task.grasp_height * cup.obj.height)
 
 
-def test_start_pose_contacts_are_found_and_refused():
-  from mjx_reflex import episode as ro
-  from mjx_reflex.engine_mjx import MJXEngine
+def test_start_pose_contacts_are_found():
   scene = build_scene("cup")
   # the paper grid's start poses are clear: the gripper starts approach_distance behind
   xs, ys = np.meshgrid(np.arange(-0.1, 0.1001, 0.0125), np.arange(-0.1, 0.1001, 0.0125))
   assert not start_contacts(scene, xs, ys).any()
   # a cup displaced 0.3 m toward the palm starts inside the fingers
   assert start_contacts(scene, np.array([-0.3]), np.array([0.0])).all()
-  engine = MJXEngine(scene)  # refused on the host, before anything compiles
-  batch = ro.make_batch([0, 0], [0.0, -0.3], [0.0, 0.0], [0, 0])
-  with pytest.raises(ValueError, match=r"\(-300, 0\) mm already touches the gripper"):
-    engine.run(batch)
+
+
+@pytest.mark.parametrize("engine", ["mjx", "c"])
+def test_every_engine_refuses_a_cup_that_starts_inside_the_hand(engine):
+  """The one start check every engine goes through: refused on the host, before anything runs
+  (the C engine once scored such a cup, even as a success), with the same message."""
+  from mjx_reflex import episode as ro
+  from mjx_reflex.engine_base import StartError, make_engine
+  eng = make_engine(engine, build_scene("cup"))
+  batch = ro.make_batch([0, 2], [0.0, -0.3], [0.0, 0.0], [0, 0])
+  with pytest.raises(StartError, match=r"^the object displaced by \(dx, dy\) = \(-300, 0\) mm "
+                     r"already touches the gripper at the start pose; shrink the grid's x_mm"):
+    eng.run(batch)
 
 
 # --------------------------------------------------------------- platform parameters and proxy
