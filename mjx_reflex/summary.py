@@ -150,6 +150,8 @@ def provenance(engine: str, wall: float, resumed: bool) -> dict:
           "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
   if (det := gpu_determinism()) is not None:
     prov["gpu_deterministic_ops"] = det
+  from mjx_reflex.golden import fingerprint
+  prov["fingerprint"] = fingerprint(engine)  # what a golden's exact check compares
   return prov
 
 
