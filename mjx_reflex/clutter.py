@@ -23,11 +23,12 @@ shelves at once:
   off the shelf, a failure leaves everything where the rollout left it.
 * **The end**: a scene ends when no object is left to try.
 
-``run(path, out)`` resumes round by round and writes ``clutter.parquet`` (one row per trial and
-controller), ``scenes.parquet`` (one row per scene and object: tried, cleared, why not) and
-``clutter.json`` (per object and controller: trials, successes, the success rate with its 95 %
-Wilson interval, the mean pick and place times of the successes, the failure reasons; per
-scene: how much of it was cleared).
+``run(path, out)`` resumes round by round (from the last saved round whose files check out:
+``resume``) and writes ``clutter.parquet`` (one row per trial and controller),
+``scenes.parquet`` (one row per scene and object: tried, cleared, why not) and ``clutter.json``
+(per object and controller: trials, successes, the success rate with its 95 % Wilson interval,
+the mean pick and place times of the successes, the failure reasons; per scene: how much of it
+was cleared).
 """
 
 from __future__ import annotations
@@ -37,6 +38,7 @@ import dataclasses
 import json
 import math
 import pathlib
+import re
 import sys
 
 import numpy as np
@@ -295,16 +297,17 @@ class State:
   round: int = 0
 
   def save(self, path: pathlib.Path) -> None:
-    tmp = path.with_suffix(".tmp.npz")
+    # a name the resume never reads as a round (it reads state_NNN.npz only)
+    tmp = path.with_name(f".{path.stem}.tmp.npz")
     np.savez(tmp, poses=self.poses, status=self.status, tries=self.tries, left=self.left,
              done=self.done, round=self.round)
     tmp.replace(path)
 
   @classmethod
   def load(cls, path: pathlib.Path) -> "State":
-    z = np.load(path)
-    return cls(poses=z["poses"], status=z["status"], tries=z["tries"], left=z["left"],
-               done=z["done"], round=int(z["round"]))
+    with np.load(path) as z:
+      return cls(poses=z["poses"], status=z["status"], tries=z["tries"], left=z["left"],
+                 done=z["done"], round=int(z["round"]))
 
 
 def first_state(world: World) -> State:
@@ -453,9 +456,107 @@ def _stamp(cc: ClutterConfig, engine_name: str) -> dict:
   return {"digest": cc.digest(), "engine": engine_name}
 
 
+def state_path(rounds: pathlib.Path, r: int) -> pathlib.Path:
+  """The shelves after ``r`` rounds."""
+  return rounds / f"state_{r:03d}.npz"
+
+
+def trials_path(rounds: pathlib.Path, r: int) -> pathlib.Path:
+  """The trials of round ``r`` (0-based), one row per trial and controller."""
+  return rounds / f"trials_{r:03d}.parquet"
+
+
+def _numbered(rounds: pathlib.Path, stem: str, suffix: str) -> list[int]:
+  """The round numbers of the files ``{stem}_NNN{suffix}`` in ``rounds``."""
+  pattern = re.compile(rf"{stem}_(\d{{3,}}){re.escape(suffix)}")
+  return sorted(int(m.group(1)) for p in rounds.iterdir() if (m := pattern.fullmatch(p.name)))
+
+
+def state_problem(first: State, st: State, r: int) -> str | None:
+  """Why ``st``, read from ``state_path(r)``, is not the shelves of this run after ``r`` rounds
+  (``first``: the run's shelves before any round); None if it can be."""
+  for name in ("poses", "status", "tries", "left", "done"):
+    want, got = getattr(first, name).shape, np.shape(getattr(st, name))
+    if got != want:
+      return (f"its {name} has the shape {got}, not {want} (the file's {want[0]} scenes of "
+              f"{first.poses.shape[1]} objects)")
+  if st.round != r:
+    return f"it holds the shelves after {st.round} rounds, not {r}"
+  if not np.isfinite(st.poses).all():
+    return "its poses are not all finite"
+  if not np.isin(st.status, (ABSENT, ON_SHELF, PICKED)).all():
+    return "its object status holds values other than absent, on the shelf and picked"
+  if ((st.status == ABSENT) != (first.status == ABSENT)).any():
+    return "its shelves hold other objects than the file's layouts"
+  return None
+
+
+def step_problem(prev: State, st: State) -> str | None:
+  """Why ``st`` cannot follow ``prev`` by one round; None if it can."""
+  if (st.tries < prev.tries).any() or (prev.done & ~st.done).any():
+    return f"it has fewer trials or more open scenes than the shelves after {prev.round} rounds"
+  return None
+
+
+def trials_problem(rounds: pathlib.Path, prev: State, st: State, n_controllers: int):
+  """Why the trials of the round between ``prev`` and ``st`` are not whole; None if they are.
+
+  The round ran one trial per try it added, each on every controller; it wrote its trials file
+  before ``st``, so the file must be there, holding that round's rows only.
+  """
+  import pandas as pd
+  r, path = prev.round, trials_path(rounds, prev.round)
+  n = int(st.tries.sum() - prev.tries.sum())
+  if n == 0:
+    return f"{path.name} is there, though round {r} ran no trial" if path.exists() else None
+  if not path.exists():
+    return f"{path.name} is missing, though round {r} ran {n} trial(s)"
+  try:
+    df = pd.read_parquet(path)
+    rows, lead, seen = len(df), int(df["lead"].sum()), sorted(set(df["round"].tolist()))
+  except Exception as e:  # any failure to read it (a cut file, a missing column) is damage
+    return f"{path.name} cannot be read ({type(e).__name__}: {str(e)[:120]})"
+  if seen != [r]:
+    return f"{path.name} holds rows of round(s) {seen}, not of round {r} only"
+  if rows != n * n_controllers or lead != n:
+    return (f"{path.name} holds {rows} rows ({lead} of the lead controller), not {n} trial(s) "
+            f"x {n_controllers} controllers")
+  return None
+
+
+def resume(world: World, rounds: pathlib.Path, say) -> State:
+  """The shelves after the last round whose state and trials files check out, every round
+  before it checked too; the files of later rounds are deleted (``say`` tells why), so that
+  they are run again from there."""
+  first = first_state(world)
+  st, names = first, len(world.cc.sweep.controllers)
+  for r in range(1, max(_numbered(rounds, "state", ".npz"), default=0) + 1):
+    path = state_path(rounds, r)
+    try:
+      nxt = State.load(path)
+    except FileNotFoundError:
+      why = f"{path.name} is missing"
+    except Exception as e:  # any failure to load it (a cut file, a missing array) is damage
+      why = f"{path.name} cannot be read ({type(e).__name__}: {str(e)[:120]})"
+    else:
+      why = state_problem(first, nxt, r) or step_problem(st, nxt)
+      why = f"{path.name} is damaged: {why}" if why else trials_problem(rounds, st, nxt, names)
+    if why:
+      say(f"clutter: {why}: running round {r - 1} and every later round again")
+      break
+    st = nxt
+  for r in _numbered(rounds, "state", ".npz"):
+    if r > st.round:
+      state_path(rounds, r).unlink()
+  for r in _numbered(rounds, "trials", ".parquet"):
+    if r >= st.round:  # of a round that runs again
+      trials_path(rounds, r).unlink()
+  return st
+
+
 def _state_at(world: World, rounds: pathlib.Path, r: int) -> State:
   """The shelves as round ``r`` found them (before they settled)."""
-  return State.load(rounds / f"state_{r:03d}.npz") if r else first_state(world)
+  return State.load(state_path(rounds, r)) if r else first_state(world)
 
 
 def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
@@ -476,8 +577,8 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
                         "--out directory, or delete it to start over")
   (out / STAMP).write_text(json.dumps({**stamp, "config": str(path)}, indent=1))
   world = World(cc)
-  done = sorted(rounds.glob("state_*.npz"))
-  st = State.load(done[-1]) if done else first_state(world)
+  # even when quiet: rounds the run would otherwise have trusted are being run again
+  st = resume(world, rounds, lambda msg: print(msg, file=sys.stderr))
   engines: dict = {}
   t0 = time.perf_counter()
   while not st.done.all():
@@ -485,13 +586,15 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
     if trials:
       rows, lead = run_trials(world, engines, st, trials, engine_name)
       advance(world, st, lead)
-      rows.to_parquet(rounds / f"trials_{st.round:03d}.parquet", index=False)
+      tmp = rounds / f".trials_{st.round:03d}.tmp.parquet"
+      rows.to_parquet(tmp, index=False)
+      tmp.replace(trials_path(rounds, st.round))  # whole or absent, and before the round's state
     if not quiet:
       print(f"clutter: round {st.round}, {len(trials)} trials, {int(st.done.sum())} of "
             f"{len(st.done)} scenes ended, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     st.round += 1
-    st.save(rounds / f"state_{st.round:03d}.npz")  # a round is whole or absent
-  files = sorted(rounds.glob("trials_*.parquet"))
+    st.save(state_path(rounds, st.round))  # a round is whole or absent
+  files = [f for r in range(st.round) if (f := trials_path(rounds, r)).exists()]
   df = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True) if files else None
   if df is None:
     raise RuntimeError("no trial ran: the camera found no graspable object on any shelf; "
@@ -595,7 +698,7 @@ def show(out, which: str, video: str | None = None) -> dict:
     raise ConfigError(f"--show: {controller!r} is not one of {list(cc.sweep.controllers)}")
   world = World(cc)
   rounds = out / "rounds"
-  if not (r == 0 or (rounds / f"state_{r:03d}.npz").exists()) or not 0 <= s < cc.shelf.scenes:
+  if not (r == 0 or state_path(rounds, r).exists()) or not 0 <= s < cc.shelf.scenes:
     raise ConfigError(f"--show {which!r}: the run in {out} has no round {r} of scene {s}")
   st = _state_at(world, rounds, r)
   pick = None if st.done[s] else plan(world, st, s)

@@ -5,6 +5,12 @@ compile), writes each finished batch to ``DIR/chunks/`` at once, and on a rerun 
 ``DIR`` skips the chunks already there, so a sweep stopped half-way loses at most one batch. A
 different sweep file in the same ``DIR`` is refused.
 
+A chunk is reused only once it is checked (``check_chunk``): each ``chunk_NNNNN.csv`` has a
+stamp ``chunk_NNNNN.json`` beside it, written before the chunk is renamed into place, naming the
+sweep (config digest, engine, batch size), the batch and the SHA-256 of the chunk's bytes; and
+its rows must be the rollouts that batch was to hold, in order, with every column filled. A chunk
+that fails is run again, and the run says which and why on stderr.
+
 Outputs in ``DIR``: ``sweep.json`` (the config, engine and batch size the run is bound to),
 ``results.parquet`` (CSV without pyarrow), one row per rollout; ``summary.json`` with the areas
 and their intervals (``summary.py``); the figures (``plots.py``).
@@ -12,9 +18,12 @@ and their intervals (``summary.py``); the figures (``plots.py``).
 
 from __future__ import annotations
 
+import hashlib
+import io
 import json
 import os
 import pathlib
+import socket
 import sys
 import time
 
@@ -139,9 +148,11 @@ def progress(total: int, done: int, label: str, quiet: bool):
               disable=True if quiet else None, dynamic_ncols=True, smoothing=0.3)
 
 
-def _write_atomic(path: pathlib.Path, text: str) -> None:
-  tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-  tmp.write_text(text)
+def _write_atomic(path: pathlib.Path, data: str | bytes) -> None:
+  """Write ``path`` whole or not at all (a temporary file renamed over it)."""
+  # host and pid in the name: processes on several hosts may write the same chunk at once
+  tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")
+  tmp.write_bytes(data.encode() if isinstance(data, str) else data)
   os.replace(tmp, path)
 
 
@@ -155,6 +166,138 @@ def _wait_for(what: str, ready, timeout_s: float, poll_s: float = 1.0):
     if time.monotonic() > t_end:
       raise TimeoutError(f"gave up after {timeout_s:.0f} s waiting for {what}")
     time.sleep(poll_s)
+
+
+# the columns of a chunk, in order (``_frame``); none may be empty (times never reached are inf)
+CHUNK_COLUMNS = ("controller", "dx_mm", "dy_mm", "seed", "x0_mm", "y0_mm", "yaw_rad", "success",
+                 "reason", "t_grasp_s", "t_success_s", "t_end_s", "regrasps", "peak_force_n",
+                 "final_phase")
+# sweep.json's mark that every chunk of the run has a stamp beside it (runs begun before chunks
+# had stamps lack it)
+CHUNK_STAMPS = 1
+
+
+def chunk_stamp(sweep: dict, batch: int, rows: int, data: bytes) -> dict:
+  """The stamp of chunk ``batch``: the sweep's identity (``sweep``: digest, engine, batch_size),
+  the batch index, its number of rows and the SHA-256 of its CSV bytes ``data``."""
+  return {**sweep, "batch": batch, "rows": rows, "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def expected_keys(cfg: SweepConfig, table: dict, sl: slice) -> list[tuple]:
+  """The (controller, dx_mm, dy_mm, seed) of each rollout of the batch ``sl``, in order."""
+  return list(zip([cfg.controllers[j] for j in table["controller"][sl]],
+                  table["dx_mm"][sl].tolist(), table["dy_mm"][sl].tolist(),
+                  table["seed"][sl].tolist()))
+
+
+def _stamp_problem(stamp: dict | None, want: dict, stamped: bool) -> str | None:
+  """Why a chunk's stamp says it is not batch ``want['batch']`` of this sweep; None if it is."""
+  if stamp is None:
+    # a run begun before chunks had stamps: its chunks are checked by their rows alone, which
+    # catches a cut file or another batch's rows, if not another sweep's chunk of the same grid
+    return "has no stamp beside it" if stamped else None
+  if stamp.get("digest") != want["digest"]:
+    return (f"was written by another sweep (config digest {stamp.get('digest')}, not "
+            f"{want['digest']})")
+  if stamp.get("batch") != want["batch"]:
+    return f"was written as batch {stamp.get('batch')}"
+  for key in ("engine", "batch_size", "rows"):
+    if stamp.get(key) != want[key]:
+      return f"was written with {key} = {stamp.get(key)!r}, not {want[key]!r}"
+  return None
+
+
+def _rows_problem(df, keys: list[tuple]) -> str | None:
+  """Why the parsed chunk ``df`` does not hold the rollouts ``keys``; None if it does."""
+  if tuple(df.columns) != CHUNK_COLUMNS:
+    lost = [c for c in CHUNK_COLUMNS if c not in df.columns]
+    return (f"lacks the column(s) {lost}" if lost else
+            f"has the columns {list(df.columns)}, not {list(CHUNK_COLUMNS)}")
+  if len(df) != len(keys):
+    return f"holds {len(df)} rows, not {len(keys)}"
+  empty = [c for c in CHUNK_COLUMNS if df[c].isna().any()]
+  if empty:
+    return f"has empty values in the column(s) {empty}"
+  got = df[["dx_mm", "dy_mm", "seed"]].to_numpy(float)
+  # CSV's decimal text may lose a float's last bit; cells are millimetres apart
+  same = ((df.controller.to_numpy() == np.array([k[0] for k in keys]))
+          & (np.abs(got - np.array([k[1:] for k in keys], float)) < 1e-6).all(axis=1))
+  if not same.all():
+    j = int(np.flatnonzero(~same)[0])
+    return (f"holds other rollouts than its batch's: its row {j} is (controller, dx_mm, dy_mm, "
+            f"seed) = {(df.controller.iloc[j], *got[j, :2].tolist(), int(got[j, 2]))}, not "
+            f"{keys[j]}")
+  return None
+
+
+def check_chunk(data: bytes, stamp: dict | None, want: dict, keys: list[tuple], stamped: bool):
+  """A chunk's table if it can be reused as batch ``want['batch']`` of this sweep.
+
+  Args:
+    data: the chunk file's bytes.
+    stamp: the stamp beside it (``chunk_stamp``), or None when there is none.
+    want: what the stamp must say: the sweep's digest, engine and batch_size, the batch, its
+      number of rows.
+    keys: the batch's (controller, dx_mm, dy_mm, seed) rows (``expected_keys``).
+    stamped: the sweep stamps its chunks, so a chunk without a stamp is not trusted.
+
+  Returns:
+    (the parsed table, None), or (None, why it cannot be reused).
+  """
+  import pandas as pd
+  why = _stamp_problem(stamp, want, stamped)
+  if why:
+    return None, why
+  try:
+    df = pd.read_csv(io.BytesIO(data))
+  except ValueError as e:  # pandas' parse errors, an empty file, undecodable bytes
+    return None, f"cannot be parsed as CSV ({type(e).__name__}: {str(e).strip()[:120]})"
+  why = _rows_problem(df, keys)
+  if why:
+    return None, why
+  if stamp is not None and stamp.get("sha256") != hashlib.sha256(data).hexdigest():
+    return None, "is not the file its stamp was written for (its SHA-256 differs)"
+  return df, None
+
+
+def read_stamp(path: pathlib.Path) -> tuple[dict | None, str | None]:
+  """The JSON object in ``path``: (it, None); (None, None) when there is no such file; (None,
+  why) when it cannot be read or holds no JSON object (a cut or garbled file)."""
+  try:
+    value = json.loads(path.read_text())
+  except FileNotFoundError:
+    return None, None
+  except (OSError, ValueError) as e:
+    return None, f"{type(e).__name__}: {e}"
+  return (value, None) if isinstance(value, dict) else (None, "it holds no JSON object")
+
+
+def read_chunk(path: pathlib.Path, want: dict, keys: list[tuple], stamped: bool):
+  """The chunk at ``path`` and its stamp, checked (``check_chunk``): (its table, None); (None,
+  why it cannot be reused); (None, None) when there is no chunk."""
+  try:
+    data = path.read_bytes()
+  except FileNotFoundError:
+    return None, None
+  except OSError as e:
+    return None, f"cannot be read ({e})"
+  stamp, bad = read_stamp(path.with_suffix(".json"))
+  if bad:
+    return None, f"has a stamp that cannot be read ({bad})"
+  return check_chunk(data, stamp, want, keys, stamped)
+
+
+def _say(msg: str) -> None:
+  # even when quiet: the run is replacing a result it would otherwise have trusted
+  print(msg, file=sys.stderr)
+
+
+def _batch_seconds(path: pathlib.Path) -> float | None:
+  """A batch's run time kept beside its chunk, s; None if it was not kept or cannot be read."""
+  try:
+    return float(path.read_text())
+  except (OSError, ValueError):
+    return None
 
 
 def _frame(cfg: SweepConfig, table: dict, sl: slice, batch: ep.Batch, res: dict):
@@ -217,9 +360,13 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   n = len(table["controller"])
   # chunk files are numbered by batch, and results must not mix engines: both are part of the stamp
   stamp = out / "sweep.json"
-  if rank > 0 and not stamp.exists():  # process 0 decides the batch size
-    _wait_for(f"process 0 to start the sweep in {out}", stamp.exists, wait_s)
-  old = json.loads(stamp.read_text()) if stamp.exists() else None
+  if rank > 0:  # process 0 decides the batch size
+    old = _wait_for(f"process 0 to start the sweep in {out}", lambda: read_stamp(stamp)[0],
+                    wait_s)
+  else:
+    old, bad = read_stamp(stamp)
+    if bad:  # written atomically, so damaged from outside: every chunk is checked against it
+      _say(f"sweep {cfg.name}: {stamp} cannot be read ({bad}): writing it again")
   if old is not None and old.get("digest") != cfg.digest():
     raise ConfigError(
         f"{out} holds a different sweep (config digest {old.get('digest')} != "
@@ -232,6 +379,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   engines = {} if engines is None else engines
   scene = None
   eng = None
+  start_mode = None
   auto = cfg.batch_size == "auto"
   how = None
   if old is not None:
@@ -246,17 +394,36 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     bs, how = auto_batch(eng, n)
   else:
     bs = min(cfg.batch_size, n)
-  if old is None:
-    meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw}
+  meta = old
+  if meta is None:
+    meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw,
+            "chunk_stamps": CHUNK_STAMPS}
     if how:
       meta["batch_size_auto"] = how
     _write_atomic(stamp, json.dumps(meta, indent=1, sort_keys=True))
+  ident = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs}
+  stamped = meta.get("chunk_stamps") == CHUNK_STAMPS
 
   n_chunks = -(-n // bs)
   path_of = lambda i: chunks / f"chunk_{i:05d}.csv"
+  slice_of = lambda i: slice(i * bs, min((i + 1) * bs, n))
+  frames = {}  # batch -> its table, checked or just run
+
+  def reuse(i: int, whose: str = "", who_runs: str = "running it again") -> bool:
+    """Whether chunk i holds what batch i was to hold (its table then kept in ``frames``)."""
+    sl = slice_of(i)
+    df, why = read_chunk(path_of(i), {**ident, "batch": i, "rows": sl.stop - sl.start},
+                         expected_keys(cfg, table, sl), stamped)
+    if why:
+      _say(f"sweep {cfg.name}: chunk {i} ({path_of(i)}){whose} {why}: {who_runs}")
+    if df is not None:
+      frames[i] = df
+    return df is not None
+
   mine = [i for i in range(n_chunks) if i % n_proc == rank]
-  todo = [i for i in mine if not path_of(i).exists()]
-  done = n_chunks - sum(not path_of(i).exists() for i in range(n_chunks))
+  todo = [i for i in mine if not reuse(i)]
+  done = len(mine) - len(todo) + sum(path_of(i).exists() for i in range(n_chunks)
+                                     if i % n_proc != rank)
   t0 = time.perf_counter()
   if not quiet:
     who = f" [process {rank} of {n_proc}: {len(mine)} of the batches]" if n_proc > 1 else ""
@@ -267,8 +434,10 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
           + f", batches of {bs}" + (f" ({how['rule']})" if how else "") + who
           + (f", resuming: {done}/{n_chunks} batches done" if done else ""),
           file=sys.stderr)
-  start_mode = None
-  if todo:
+
+  def run_batch(i: int) -> int:
+    """Run batch i, write its chunk and stamp, keep its table; returns its rollouts."""
+    nonlocal eng, scene, start_mode
     key = (engine_name, cfg.scene_key(), bs)
     if key not in engines:
       if eng is None:
@@ -279,23 +448,29 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     eng = engines[key]
     scene = eng.scene
     start_mode = getattr(eng, "start", None)
-    size_of = lambda i: min((i + 1) * bs, n) - i * bs
+    sl = slice_of(i)
+    t_batch = time.perf_counter()
+    # the engine runs every batch at the compiled size bs (the last one padded)
+    batch = table_batch(cfg, table, sl)
+    res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
+    res = {k: np.asarray(v) for k, v in res._asdict().items()}
+    _check_finite(cfg, table, sl, i, res)
+    # the batch's own run time, kept beside it: a resumed sweep still knows what it cost
+    path_of(i).with_suffix(".s").write_text(f"{time.perf_counter() - t_batch:.3f}\n")
+    data = _frame(cfg, table, sl, batch, res).to_csv(index=False).encode()
+    # the stamp first: a chunk in place always has the stamp it was written with beside it
+    _write_atomic(path_of(i).with_suffix(".json"),
+                  json.dumps(chunk_stamp(ident, i, sl.stop - sl.start, data), sort_keys=True))
+    _write_atomic(path_of(i), data)  # a chunk is either whole or absent
+    frames[i] = pd.read_csv(io.BytesIO(data))  # as a resume would read it
+    return sl.stop - sl.start
+
+  if todo:
+    size_of = lambda i: slice_of(i).stop - slice_of(i).start
     bar = progress(sum(map(size_of, mine)), sum(size_of(i) for i in mine if i not in todo),
                    cfg.name, not (progress_bar if progress_bar is not None else not quiet))
     for i in todo:
-      sl = slice(i * bs, min((i + 1) * bs, n))
-      t_batch = time.perf_counter()
-      # the engine runs every batch at the compiled size bs (the last one padded)
-      batch = table_batch(cfg, table, sl)
-      res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
-      res = {k: np.asarray(v) for k, v in res._asdict().items()}
-      _check_finite(cfg, table, sl, i, res)
-      # the batch's own run time, kept beside it: a resumed sweep still knows what it cost
-      path_of(i).with_suffix(".s").write_text(f"{time.perf_counter() - t_batch:.3f}\n")
-      tmp = path_of(i).with_suffix(".tmp")
-      _frame(cfg, table, sl, batch, res).to_csv(tmp, index=False)
-      os.replace(tmp, path_of(i))  # a chunk is either whole or absent
-      bar.update(sl.stop - sl.start)
+      bar.update(run_batch(i))
     bar.close()
   wall = time.perf_counter() - t0
   if rank > 0:
@@ -310,18 +485,23 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     except TimeoutError as e:
       raise TimeoutError(f"{e}: {len(missing())} batches missing (e.g. {missing()[:5]}); rerun "
                          "the sweep to run them") from None
-    wall = time.perf_counter() - t0
+  # the other processes' chunks: process 0 runs again any that fails its check
+  for i in range(n_chunks):
+    if i not in frames and not reuse(i, f", written by process {i % n_proc},",
+                                     "process 0 runs it again"):
+      run_batch(i)
+  wall = time.perf_counter() - t0
 
-  df = pd.concat([pd.read_csv(path_of(i)) for i in range(n_chunks)], ignore_index=True)
+  df = pd.concat([frames[i] for i in range(n_chunks)], ignore_index=True)
   results_path = sm.write_results(df, out)
   summary = sm.summarize(cfg, df)
   prov = sm.provenance(engine_name, wall, resumed=bool(done))
   # wall_s is this process's; batches_s the run time of every batch, whichever run made it
   # (batches made before their times were kept count as unknown)
-  times = [path_of(i).with_suffix(".s") for i in range(n_chunks)]
-  prov.update(batch_size=bs, processes=n_proc,
-              batches_s=round(sum(float(t.read_text()) for t in times if t.exists()), 2),
-              batches_timed=sum(t.exists() for t in times))
+  times = [t for i in range(n_chunks)
+           if (t := _batch_seconds(path_of(i).with_suffix(".s"))) is not None]
+  prov.update(batch_size=bs, processes=n_proc, batches_s=round(sum(times), 2),
+              batches_timed=len(times))
   if engine_name == "mjx":  # the start mode changes the program, hence last-bit outcomes
     import jax
     from mjx_reflex.engine_mjx import resolve_start

@@ -9,6 +9,7 @@ shelf order and scene order differ for it.
 
 import math
 import pathlib
+import shutil
 
 import mujoco
 import numpy as np
@@ -391,3 +392,79 @@ def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tm
   # a finished run resumes to its end at once
   again, calls = _counted_run(monkeypatch, small_file, out)
   assert calls == [] and again == whole
+
+
+# ----------------------------------------------------------------------------- damaged rounds
+
+
+@pytest.fixture(scope="module")
+def whole_run(small_file, tmp_path_factory):
+  """An undamaged run of the small file: its directory and summary (rounds 0 and 1 pick the
+  can and the cup; round 2 finds nothing left and ends the scene)."""
+  out = tmp_path_factory.mktemp("whole") / "run"
+  with pytest.MonkeyPatch.context() as mp:
+    summary, calls = _counted_run(mp, small_file, out)
+  assert calls == ["can", "cup"]
+  assert sorted(p.name for p in (out / "rounds").iterdir()) == [
+      "state_001.npz", "state_002.npz", "state_003.npz", "trials_000.parquet",
+      "trials_001.parquet"]
+  return out, summary
+
+
+def _cut(path):
+  path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
+
+
+def _copy(src, dest):
+  dest.write_bytes(src.read_bytes())
+
+
+def _two_shelves(rounds):
+  """state_002 with its one scene twice: the shelves of another file."""
+  st = clutter.State.load(rounds / "state_002.npz")
+  twice = lambda a: np.concatenate([a, a])
+  clutter.State(poses=twice(st.poses), status=twice(st.status), tries=twice(st.tries),
+                left=twice(st.left), done=twice(st.done), round=st.round).save(
+                    rounds / "state_002.npz")
+
+
+def _a_row_short(rounds):
+  path = rounds / "trials_001.parquet"
+  pd.read_parquet(path).iloc[:1].to_parquet(path, index=False)
+
+
+@pytest.mark.parametrize("damage, said, rerun", [
+    (lambda d: _cut(d / "state_002.npz"), "state_002.npz cannot be read", ["cup"]),
+    (lambda d: _copy(d / "state_001.npz", d / "state_002.npz"),
+     "state_002.npz is damaged: it holds the shelves after 1 rounds, not 2", ["cup"]),
+    (_two_shelves, "state_002.npz is damaged: its poses has the shape (2, 2, 7), not (1, 2, 7)",
+     ["cup"]),
+    (lambda d: (d / "state_001.npz").unlink(), "state_001.npz is missing", ["can", "cup"]),
+    (lambda d: _cut(d / "state_003.npz"), "state_003.npz cannot be read", []),
+    (lambda d: (d / "trials_000.parquet").unlink(),
+     "trials_000.parquet is missing, though round 0 ran 1 trial(s)", ["can", "cup"]),
+    (lambda d: _cut(d / "trials_001.parquet"), "trials_001.parquet cannot be read", ["cup"]),
+    (_a_row_short, "trials_001.parquet holds 1 rows (0 of the lead controller), not 1 trial(s) "
+                   "x 2 controllers", ["cup"]),
+    (lambda d: _copy(d / "trials_000.parquet", d / "trials_001.parquet"),
+     "trials_001.parquet holds rows of round(s) [0], not of round 1 only", ["cup"]),
+], ids=["state cut", "state of another round", "state of another shelf", "state missing",
+        "last state cut", "trials missing", "trials cut", "trials short",
+        "trials of another round"])
+def test_a_damaged_round_runs_again_with_every_later_one(monkeypatch, small_file, tmp_path,
+                                                          capsys, whole_run, damage, said, rerun):
+  whole_dir, whole = whole_run
+  out = tmp_path / "run"
+  shutil.copytree(whole_dir, out)
+  damage(out / "rounds")
+  capsys.readouterr()
+  resumed, calls = _counted_run(monkeypatch, small_file, out)
+  lines = capsys.readouterr().err.splitlines()
+  first = len(["can", "cup"]) - len(rerun)  # the first round that runs again
+  assert len(lines) == 1 and lines[0].startswith(f"clutter: {said}")
+  assert lines[0].endswith(f": running round {first} and every later round again")
+  assert calls == rerun and resumed == whole
+  pd.testing.assert_frame_equal(pd.read_parquet(out / clutter.RESULTS),
+                                pd.read_parquet(whole_dir / clutter.RESULTS))
+  assert sorted(p.name for p in (out / "rounds").iterdir()) == sorted(
+      p.name for p in (whole_dir / "rounds").iterdir())

@@ -172,3 +172,32 @@ def test_every_variant_runs_its_own_scene_and_parameters(tmp_path, monkeypatch):
     assert cparams == v.config.cparams and sparams == v.config.sensors, where
   t_fail = next(v for v in vs if "reflex.t_fail" in v.values)
   assert RecordingEngine.runs[vs.index(t_fail)][0].timing.horizon > vs[0].config.scene().timing.horizon
+
+
+def test_a_damaged_variant_is_run_again_not_trusted(tmp_path, fake, capsys):
+  """A variant is a sweep: a cut chunk of it runs again, and its summary and results, cut or
+  garbled, are made again from its checked chunks."""
+  cfg = config.parse_config(STUDY)
+  clean = study.run_study(cfg, tmp_path / "clean", engine="c", quiet=True, figures=False)
+  out = tmp_path / "run"
+  study.run_study(cfg, out, engine="c", quiet=True, figures=False)
+  v1, v2 = out / "variants" / "v001", out / "variants" / "v002"
+  chunk = v1 / "chunks" / "chunk_00003.csv"
+  chunk.write_text("".join(chunk.read_text().splitlines(keepends=True)[:5]))
+  (v1 / "summary.json").write_text('{"controllers": {"full": {"cells": 99')
+  (v1 / "results.parquet").write_bytes(b"PAR1")
+  (v2 / "summary.json").write_text(json.dumps({"controllers": {}}))  # whole, but wrong
+  capsys.readouterr()
+  before = fake.rollouts
+  table = study.run_study(cfg, out, engine="c", quiet=True, figures=False)
+  said = capsys.readouterr().err.splitlines()
+  assert said == [f"sweep tiny_study/v001: chunk 3 ({chunk}) holds 4 rows, not 20: running it "
+                  "again"]
+  assert fake.rollouts - before == 20
+  pd.testing.assert_frame_equal(table, clean)
+  for v in (v1, v2):
+    twin = tmp_path / "clean" / "variants" / v.name
+    assert (json.loads((v / "summary.json").read_text())["controllers"]
+            == json.loads((twin / "summary.json").read_text())["controllers"])
+    pd.testing.assert_frame_equal(pd.read_parquet(v / "results.parquet"),
+                                  pd.read_parquet(twin / "results.parquet"))

@@ -297,3 +297,155 @@ def test_a_declared_bound_is_no_truncation(tmp_path, fake, capsys):
   assert "touch the grid border" not in capsys.readouterr().err
   with pytest.raises(config.ConfigError, match="bounded must list grid edges"):
     config.parse_config(TOML.replace("x_mm = [-50, 50]", "x_mm = [-50, 50]\nbounded = [\"x\"]"))
+
+
+# ----------------------------------------------------------------------------- damaged chunks
+
+# 2 controllers x 7 x 7 cells in batches of 40: chunks of 40, 40 and 18 rows
+SEVEN = TOML.replace("seeds = [0, 1]", "seeds = [0]").replace(
+    "batch_size = 7", "batch_size = 40").replace("x_mm = [-50, 50]", "x_mm = [-37.5, 37.5]")
+
+
+def _lines(path):
+  return path.read_text().splitlines(keepends=True)
+
+
+def _cut(chunks, tmp_path):
+  (chunks / "chunk_00001.csv").write_text("".join(_lines(chunks / "chunk_00001.csv")[:5]))
+
+
+def _another_sweeps(chunks, tmp_path):
+  """Chunk 1 and its stamp from a sweep of the same grid on another object."""
+  other = config.parse_config(SEVEN.replace('object = "cup"', 'object = "can"'))
+  sweep.run_sweep(other, tmp_path / "other", engine="mjx", quiet=True, figures=False)
+  for ext in ("csv", "json"):
+    name = f"chunk_00001.{ext}"
+    (chunks / name).write_bytes((tmp_path / "other" / "chunks" / name).read_bytes())
+
+
+def _batch_0s(exts):
+  def damage(chunks, tmp_path):
+    for ext in exts:
+      (chunks / f"chunk_00001.{ext}").write_bytes((chunks / f"chunk_00000.{ext}").read_bytes())
+  return damage
+
+
+def _edited(chunks, tmp_path):
+  """A success turned into a failure: the file still parses and holds the right rollouts."""
+  path = chunks / "chunk_00001.csv"
+  text = path.read_text()
+  assert ",True," in text
+  path.write_text(text.replace(",True,", ",False,", 1))
+
+
+def _emptied(chunks, tmp_path):
+  lines = _lines(chunks / "chunk_00001.csv")
+  lines[3] = lines[3].rstrip("\n").rsplit(",", 1)[0] + ",\n"  # its final_phase
+  (chunks / "chunk_00001.csv").write_text("".join(lines))
+
+
+def _unstamped(chunks, tmp_path):
+  (chunks / "chunk_00001.json").unlink()
+
+
+def _garbled_stamp(chunks, tmp_path):
+  (chunks / "chunk_00001.json").write_text('{"digest": "')
+
+
+@pytest.mark.parametrize("damage, why", [
+    (_cut, "holds 4 rows, not 40"),
+    (_another_sweeps, "was written by another sweep"),
+    (_batch_0s(["csv", "json"]), "was written as batch 0"),
+    (_batch_0s(["csv"]), "holds other rollouts than its batch's: its row 0 is (controller, "
+                         "dx_mm, dy_mm, seed) = ('baseline', -37.5, -37.5, 0), not "
+                         "('baseline', 25.0, 25.0, 0)"),
+    (_edited, "is not the file its stamp was written for"),
+    (_emptied, "has empty values in the column(s) ['final_phase']"),
+    (_unstamped, "has no stamp beside it"),
+    (_garbled_stamp, "has a stamp that cannot be read"),
+], ids=["cut", "another sweep's", "another batch's, stamp and all", "another batch's rows",
+        "edited", "a value lost", "stamp lost", "stamp garbled"])
+def test_a_resume_runs_a_damaged_chunk_again(tmp_path, fake, capsys, damage, why):
+  cfg = config.parse_config(SEVEN)
+  clean = sweep.run_sweep(cfg, tmp_path / "clean", engine="mjx", quiet=True, figures=False)
+  out = tmp_path / "run"
+  sweep.run_sweep(cfg, out, engine="mjx", quiet=True, figures=False)
+  damage(out / "chunks", tmp_path)
+  (out / "summary.json").unlink()
+  capsys.readouterr()
+  before = fake.rollouts
+  again = sweep.run_sweep(cfg, out, engine="mjx", quiet=True, figures=False)
+  said = capsys.readouterr().err.splitlines()
+  assert len(said) == 1  # the other chunks are whole
+  assert said[0].startswith(f"sweep {cfg.name}: chunk 1 ({out / 'chunks' / 'chunk_00001.csv'}) "
+                            f"{why}") and said[0].endswith(": running it again")
+  assert fake.rollouts - before == 40
+  assert again["controllers"] == clean["controllers"]
+  pd.testing.assert_frame_equal(pd.read_parquet(out / "results.parquet"),
+                                pd.read_parquet(tmp_path / "clean" / "results.parquet"))
+  # the chunk written again passes its check: the next resume runs nothing
+  capsys.readouterr()
+  sweep.run_sweep(cfg, out, engine="mjx", quiet=True, figures=False)
+  assert fake.rollouts - before == 40 and "again" not in capsys.readouterr().err
+
+
+def test_chunks_of_a_run_begun_before_stamps_are_checked_by_their_rows(tmp_path, fake, capsys):
+  cfg = config.parse_config(SEVEN)
+  clean = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  # what such a run left: no stamps beside the chunks, and none promised in sweep.json
+  for p in (tmp_path / "chunks").glob("chunk_*.json"):
+    p.unlink()
+  meta = json.loads((tmp_path / "sweep.json").read_text())
+  del meta["chunk_stamps"]
+  (tmp_path / "sweep.json").write_text(json.dumps(meta))
+  before = fake.rollouts
+  assert sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True,
+                         figures=False)["controllers"] == clean["controllers"]
+  assert fake.rollouts == before and "again" not in capsys.readouterr().err
+  _cut(tmp_path / "chunks", tmp_path)
+  again = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert "chunk 1 (" in capsys.readouterr().err and fake.rollouts - before == 40
+  assert again["controllers"] == clean["controllers"]
+
+
+def test_a_damaged_sweep_stamp_is_written_again_and_its_chunks_kept(tmp_path, fake, capsys):
+  cfg = config.parse_config(SEVEN)
+  clean = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  stamp = tmp_path / "sweep.json"
+  stamp.write_text(stamp.read_text()[:20])
+  before = fake.rollouts
+  again = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert f"{stamp} cannot be read" in capsys.readouterr().err
+  assert fake.rollouts == before and again["controllers"] == clean["controllers"]
+  assert json.loads(stamp.read_text())["digest"] == cfg.digest()
+
+
+def test_a_damaged_chunk_of_another_process_is_run_again(tmp_path, fake, capsys):
+  cfg = config.parse_config(TOML)
+  one = sweep.run_sweep(cfg, tmp_path / "one", engine="mjx", quiet=True, figures=False)
+  two = tmp_path / "two"
+  run = lambda k, **kw: sweep.run_sweep(cfg, two, engine="mjx", quiet=True, figures=False,
+                                        process=(k, 3), **kw)
+  with pytest.raises(TimeoutError, match="batches missing"):
+    run(0, wait_s=0)
+  run(1)
+  run(2)
+  chunks = two / "chunks"
+  _cut(chunks, tmp_path)  # process 1's
+  (chunks / "chunk_00002.csv").write_bytes((chunks / "chunk_00005.csv").read_bytes())
+  capsys.readouterr()
+  before = fake.rollouts
+  # a process runs its own damaged chunk again when it resumes
+  assert run(2) is None
+  err = capsys.readouterr().err
+  assert "chunk 2 (" in err and "holds other rollouts than its batch's" in err
+  assert "running it again" in err and fake.rollouts - before == 7
+  # process 0 runs the other's damaged chunk itself, rather than trust it
+  merged = run(0)
+  err = capsys.readouterr().err
+  assert (f"chunk 1 ({chunks / 'chunk_00001.csv'}), written by process 1, holds 4 rows, not 7: "
+          "process 0 runs it again") in err
+  assert fake.rollouts - before == 14
+  assert merged["controllers"] == one["controllers"]
+  pd.testing.assert_frame_equal(pd.read_parquet(two / "results.parquet"),
+                                pd.read_parquet(tmp_path / "one" / "results.parquet"))
