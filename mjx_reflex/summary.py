@@ -119,19 +119,45 @@ def nondeterminism_hint() -> str:
           "flag to get the same answer every run.")
 
 
-def _commit() -> str | None:
+PROJECT = "mjx-reflex"  # the name in pyproject.toml of the checkout whose commit is recorded
+
+
+def _git(cwd: pathlib.Path, *args: str) -> str | None:
+  """What ``git args`` prints in ``cwd``, stripped; None if it fails or there is no git."""
+  try:
+    proc = subprocess.run(["git", *args], capture_output=True, text=True, cwd=cwd, timeout=10)
+  except (OSError, subprocess.SubprocessError):
+    return None
+  return proc.stdout.strip() if proc.returncode == 0 else None
+
+
+def _is_project_checkout(top: pathlib.Path, package: pathlib.Path) -> bool:
+  """Whether ``top``, a repository's top level, is a checkout of this project holding
+  ``package``: its pyproject.toml names the project, and the package is its mjx_reflex/, tracked."""
+  import tomllib
+  try:
+    name = tomllib.loads((top / "pyproject.toml").read_text())["project"]["name"]
+  except (OSError, tomllib.TOMLDecodeError, KeyError, TypeError):
+    return False
+  return (name == PROJECT and package == (top / "mjx_reflex").resolve()
+          and bool(_git(top, "ls-files", "--", "mjx_reflex/__init__.py")))
+
+
+def _commit() -> str:
+  """The commit of the checkout of this project that the package was imported from, or
+  "unknown" (an installed copy, or a copy inside another repository, names no commit of ours)."""
   # a copy of the tree names its commit in the environment, and that wins over a .git it carries
-  commit = os.environ.get("MJX_REFLEX_COMMIT")
-  if commit is None:
-    try:
-      proc = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                            cwd=pathlib.Path(__file__).parent, timeout=10)
-      head = proc.stdout.strip()
-      if proc.returncode == 0 and len(head) == 40:
-        commit = head
-    except (OSError, subprocess.SubprocessError):
-      pass
-  return commit
+  if commit := os.environ.get("MJX_REFLEX_COMMIT"):
+    return commit
+  # git looks upward from where the package is, not from the working directory, and only a
+  # repository that is this project counts: a copy inside another checkout would name its commit
+  package = pathlib.Path(__file__).resolve().parent
+  top = _git(package, "rev-parse", "--show-toplevel")
+  if top is None or not _is_project_checkout(pathlib.Path(top).resolve(), package):
+    return "unknown"
+  head = _git(package, "rev-parse", "HEAD")
+  ok = head is not None and len(head) in (40, 64) and all(c in "0123456789abcdef" for c in head)
+  return head if ok else "unknown"
 
 
 def provenance(engine: str, wall: float, resumed: bool) -> dict:

@@ -5,6 +5,7 @@ test_regression.py): these tests are about bookkeeping, which must not depend on
 """
 
 import json
+import os
 import pathlib
 import subprocess
 
@@ -269,6 +270,49 @@ def test_provenance_commit_comes_from_the_env_when_set(monkeypatch):
   head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
                         cwd=ROOT).stdout.strip()
   assert sm.provenance("mjx", 1.0, False)["git_commit"] == head
+
+
+def _git(cwd, *args):
+  return subprocess.run(["git", "-c", "user.name=t", "-c", "user.email=t@example.org", "-c",
+                         "commit.gpgsign=false", *args], cwd=cwd, check=True, capture_output=True,
+                        text=True).stdout.strip()
+
+
+def _commit_of_copy(repo, project, track):
+  """The commit a copy of the package records when it sits in a new git repository ``repo``
+  whose pyproject.toml names ``project``, the copy committed there or (``track`` False) not."""
+  import shutil
+  import sys
+  shutil.copytree(ROOT / "mjx_reflex", repo / "mjx_reflex",
+                  ignore=shutil.ignore_patterns("__pycache__"))
+  (repo / "pyproject.toml").write_text(f'[project]\nname = "{project}"\nversion = "1.0"\n')
+  _git(repo, "init", "-q")
+  _git(repo, "add", "pyproject.toml", *(["mjx_reflex"] if track else []))
+  _git(repo, "commit", "-q", "-m", "a project")
+  env = {k: v for k, v in os.environ.items() if k != "MJX_REFLEX_COMMIT"}
+  code = ("import pathlib, mjx_reflex.summary as s; "
+          "assert pathlib.Path(s.__file__).parent.parent == pathlib.Path.cwd(), s.__file__; "
+          "print(s._commit())")
+  out = subprocess.run([sys.executable, "-c", code], cwd=repo, env={**env, "PYTHONPATH": str(repo)},
+                       capture_output=True, text=True, check=True).stdout.strip()
+  return out, _git(repo, "rev-parse", "HEAD")
+
+
+@pytest.mark.parametrize("project, track, names_head", [
+    ("another-project", True, False),  # a copy inside another project's checkout
+    ("mjx-reflex", False, False),  # beside this project's pyproject, but not tracked there
+    ("mjx-reflex", True, True),  # a clone of this project: its own commit
+], ids=["another project", "untracked copy", "a clone"])
+def test_provenance_names_a_commit_of_this_project_only(tmp_path, project, track, names_head):
+  commit, head = _commit_of_copy(tmp_path / "repo", project, track)
+  assert commit == (head if names_head else "unknown")
+
+
+def test_provenance_names_this_checkouts_head(monkeypatch, tmp_path):
+  monkeypatch.delenv("MJX_REFLEX_COMMIT", raising=False)
+  monkeypatch.chdir(tmp_path)  # git is asked where the package is, not where the run is
+  assert sm._commit() == subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
+                                        text=True, cwd=ROOT).stdout.strip()
 
 
 def test_seeds_can_be_a_count():
