@@ -4,7 +4,7 @@ A golden file (``sweeps/golden/NAME.json``) is made from a real run of this code
 (``mjx-reflex golden make RUN_DIR GOLDEN``) and holds, per controller, the counted cells, the
 failure reasons and the successes that needed a re-grasp, beside a table of every rollout's
 outcome (``NAME.rollouts.csv``: success, reason and re-grasps of each (controller, cell, seed)).
-It names the machine that made it (``fingerprint``): the engine, the MuJoCo and JAX versions, the
+It names the machine that made it (``summary.fingerprint``): the engine, the MuJoCo and JAX versions, the
 CPU's kind and instruction set, and the XLA flags. A run is checked in one of two ways:
 
 * **exact**, where the run's fingerprint is the golden's: the engines are deterministic (the C
@@ -20,49 +20,12 @@ Either way the paper's ordering must hold strictly, by at least ``order_margin_c
 from __future__ import annotations
 
 import json
-import os
 import pathlib
-import platform
-
-import numpy as np
 
 KEYS = ["controller", "dx_mm", "dy_mm", "seed"]
 OUTCOME = ["success", "reason", "regrasps"]
 # the order the paper found, as (lower, higher) controller pairs
 ORDER = (("baseline", "partial"), ("partial", "full"))
-
-
-def cpu() -> dict:
-  """This host's CPU as the XLA CPU compiler sees it: vendor, family and model (which pick the
-  compiler's tuning) and the vector instruction sets it may use (which change the last bits)."""
-  info = {}
-  try:
-    with open("/proc/cpuinfo") as f:
-      for line in f:
-        key, _, value = line.partition(":")
-        info.setdefault(key.strip(), value.strip())
-  except OSError:
-    return {"machine": platform.machine()}
-  flags = set(info.get("flags", "").split())
-  isa = sorted(flags & {"sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl",
-                        "avx512dq", "avx512_bf16", "avx512_fp16", "amx_tile"})
-  return {"vendor": info.get("vendor_id", ""), "family": info.get("cpu family", ""),
-          "model": info.get("model", ""), "isa": isa}
-
-
-def fingerprint(engine: str) -> dict:
-  """What decides a run's last bits on ``engine``, beside the code itself."""
-  import jax
-  import jaxlib
-  import mujoco
-  fp = {"engine": engine, "mujoco": mujoco.__version__, "jax": jax.__version__,
-        "jaxlib": jaxlib.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
-  dev = jax.devices()[0]
-  if engine == "c" or dev.platform == "cpu":
-    fp["cpu"] = cpu()  # the C engine's controller code runs on the host CPU
-  if engine == "mjx":
-    fp["device"] = f"{dev.platform}:{getattr(dev, 'device_kind', '')}"
-  return fp
 
 
 def rollouts(df):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import pathlib
+import platform
 import subprocess
 import sys
 
@@ -160,6 +161,39 @@ def _commit() -> str:
   return head if ok else "unknown"
 
 
+def cpu() -> dict:
+  """This host's CPU as the XLA CPU compiler sees it: vendor, family and model (which pick the
+  compiler's tuning) and the vector instruction sets it may use (which change the last bits)."""
+  info = {}
+  try:
+    with open("/proc/cpuinfo") as f:
+      for line in f:
+        key, _, value = line.partition(":")
+        info.setdefault(key.strip(), value.strip())
+  except OSError:
+    return {"machine": platform.machine()}
+  flags = set(info.get("flags", "").split())
+  isa = sorted(flags & {"sse4_2", "avx", "avx2", "fma", "avx512f", "avx512bw", "avx512vl",
+                        "avx512dq", "avx512_bf16", "avx512_fp16", "amx_tile"})
+  return {"vendor": info.get("vendor_id", ""), "family": info.get("cpu family", ""),
+          "model": info.get("model", ""), "isa": isa}
+
+
+def fingerprint(engine: str) -> dict:
+  """What decides a run's last bits on ``engine``, beside the code itself."""
+  import jax
+  import jaxlib
+  import mujoco
+  fp = {"engine": engine, "mujoco": mujoco.__version__, "jax": jax.__version__,
+        "jaxlib": jaxlib.__version__, "xla_flags": os.environ.get("XLA_FLAGS", "")}
+  dev = jax.devices()[0]
+  if engine == "c" or dev.platform == "cpu":
+    fp["cpu"] = cpu()  # the C engine's controller code runs on the host CPU
+  if engine == "mjx":
+    fp["device"] = f"{dev.platform}:{getattr(dev, 'device_kind', '')}"
+  return fp
+
+
 def provenance(engine: str, wall: float, resumed: bool) -> dict:
   import jax
   import mujoco
@@ -176,7 +210,6 @@ def provenance(engine: str, wall: float, resumed: bool) -> dict:
           "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
   if (det := gpu_determinism()) is not None:
     prov["gpu_deterministic_ops"] = det
-  from mjx_reflex.golden import fingerprint
   prov["fingerprint"] = fingerprint(engine)  # what a golden's exact check compares
   return prov
 
