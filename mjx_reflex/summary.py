@@ -208,9 +208,9 @@ def provenance(engine: str, wall: float, resumed: bool) -> dict:
           "mujoco": mujoco.__version__, "engine": engine,
           "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
           "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
-  if (det := gpu_determinism()) is not None:
-    prov["gpu_deterministic_ops"] = det
   prov["fingerprint"] = fingerprint(engine)  # what a golden's exact check compares
+  if (det := gpu_determinism()) is not None:
+    prov["gpu_deterministic_ops"] = prov["fingerprint"]["gpu_deterministic_ops"] = det
   return prov
 
 
