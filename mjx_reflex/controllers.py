@@ -603,7 +603,7 @@ def make_program(scene: Scene):
     target = finger_target(st, params, s, tr, goal, open_pose, reflexive, obs.sensors.contact)
     joint_close = (~reflexive & (params.baseline_close == "joint") & (tr.phase != APPROACH))
     q_des = joint_targets(st, params, target, joint_close)
-    tau_ff = fingertip_torques(params, s, tr, obs, f, reflexive, joint_close)
+    tau_ff = fingertip_torques(params, s_plan, tr, obs, f, reflexive, joint_close)
     t_phase = jnp.where((tr.phase != s.phase) | (tr.stage != s.stage), obs.t, s.t_phase)
     wrist_des, wrist_vel_des, anchor = wrist_command(st, s, obs, tr, t_phase)
     ph = s.phase
