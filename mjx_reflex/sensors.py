@@ -52,6 +52,13 @@ class SensorParams:
     noise_f: standard deviation of Gaussian noise on each force component, N.
     latency: delay between a sample's measurement and its delivery to the controller, s (at
       most ``Timing.max_latency``).
+    fov: full cone angle of every proximity sensor, rad. The paper says only that the fingertip
+      and palm sensors are time-of-flight sensors; parts of the class the lab uses (VL6180X,
+      VL53L0X) have a field of view of about 25 deg and report the nearest return within it.
+      With ``rays`` 1 the sensor is an exact line along its axis and ``fov`` is not used.
+    rays: rays cast per sensor (static: it shapes the program): 1, the line along the axis; N >
+      1, the axis and N - 1 rays evenly around it on the cone of half-angle fov / 2; the reading
+      is the nearest hit of any of them.
   """
 
   range: float = TOF_RANGE
@@ -59,6 +66,8 @@ class SensorParams:
   noise_d: float = 0.0
   noise_f: float = 0.0
   latency: float = 0.0
+  fov: float = 0.4363  # 25 deg
+  rays: int = dataclasses.field(default=1, metadata=dict(static=True))
 
   def check(self, max_latency: float) -> None:
     """Raise ValueError for values no sensor can have (host-side, concrete values)."""
@@ -66,6 +75,12 @@ class SensorParams:
       v = getattr(self, f.name)
       if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
         raise ValueError(f"sensors.{f.name} must be a finite number >= 0, got {v!r}")
+    if not (isinstance(self.rays, int) and 1 <= self.rays <= 64):
+      raise ValueError(f"sensors.rays must be a whole number of rays from 1 to 64, got "
+                       f"{self.rays!r}")
+    if self.fov >= math.pi:
+      raise ValueError(f"sensors.fov is the cone's full angle and must be below pi rad, got "
+                       f"{self.fov}")
     if self.range < MIN_RANGE:
       raise ValueError(f"sensors.range must be at least {MIN_RANGE} m (the reflexes' largest "
                        f"threshold is 0.09 m), got {self.range}")
@@ -309,25 +324,45 @@ def tip_frames(sm: SensorModel, kin: Kinematics):
   return centre, e_forward, e_in, up
 
 
-def proximity(sm: SensorModel, kin: Kinematics, range_: float | jax.Array = TOF_RANGE) -> jax.Array:
-  """The 7 proximity distances of eq. 2, m, saturated at ``range_``. Returns (7,)."""
-  centre, e_fwd, e_in, _ = tip_frames(sm, kin)
+def cone(dirs: jax.Array, ups: jax.Array, fov, rays: int) -> jax.Array:
+  """The ``rays`` directions (7, rays, 3) of each sensor's cone: its axis ``dirs`` (7, 3) first,
+  then ``rays - 1`` directions at half-angle fov / 2 around it, evenly spaced from ``ups``
+  (7, 3), a unit vector across each axis."""
+  if rays == 1:
+    return dirs[:, None]
+  across = jnp.cross(dirs, ups)
+  ang = 2 * jnp.pi * jnp.arange(rays - 1) / (rays - 1)
+  ring = (jnp.cos(fov / 2) * dirs[:, None] + jnp.sin(fov / 2) * (
+      jnp.cos(ang)[None, :, None] * ups[:, None] + jnp.sin(ang)[None, :, None] * across[:, None]))
+  return jnp.concatenate([dirs[:, None], ring], 1)
+
+
+def proximity(sm: SensorModel, kin: Kinematics, range_: float | jax.Array = TOF_RANGE,
+              fov: float | jax.Array = 0.0, rays: int = 1) -> jax.Array:
+  """The 7 proximity distances of eq. 2, m, saturated at ``range_``: each the nearest hit of its
+  sensor's ``rays`` rays within the cone of full angle ``fov`` (``cone``). Returns (7,)."""
+  centre, e_fwd, e_in, up = tip_frames(sm, kin)
   palm_p = kin.site_xpos[sm.palm_site]
-  palm_v = kin.site_xmat[sm.palm_site].reshape(3, 3)[:, 0]
+  palm_mat = kin.site_xmat[sm.palm_site].reshape(3, 3)
+  palm_v = palm_mat[:, 0]
   r = sm.tip_radius
   # order of eq. 2: l_out, l_forward, l_in, palm, r_in, r_forward, r_out
-  dirs = jnp.stack([-e_in[0], e_fwd[0], e_in[0], palm_v, e_in[1], e_fwd[1], -e_in[1]])
+  axes = jnp.stack([-e_in[0], e_fwd[0], e_in[0], palm_v, e_in[1], e_fwd[1], -e_in[1]])
+  ups = jnp.stack([up[0], up[0], up[0], palm_mat[:, 2], up[1], up[1], up[1]])
   tip_of = (0, 0, 0, None, 1, 1, 1)
+  # every ray of a sensor leaves from the same point: the tip's surface on the axis, or the palm
   origins = jnp.stack([
-      palm_p if k is None else centre[k] + r * dirs[i] for i, k in enumerate(tip_of)
-  ])
+      palm_p if k is None else centre[k] + r * axes[i] for i, k in enumerate(tip_of)
+  ])[:, None]
+  dirs = cone(axes, ups, fov, rays)
+  origins = jnp.broadcast_to(origins, dirs.shape)
   obj_mat = kin.obj_mat.reshape(3, 3)
   t = ray_object(sm.shape, sm.size, origins, dirs, kin.obj_pos, obj_mat)
   for k, (shape, size) in enumerate(sm.neighbours):  # a sensor cannot tell its objects apart
     t = jnp.minimum(t, ray_object(shape, size, origins, dirs, kin.nb_pos[k],
                                   kin.nb_mat[k].reshape(3, 3)))
   t = jnp.minimum(t, ray_plane_z0(origins, dirs))
-  return jnp.minimum(t, range_)
+  return jnp.minimum(jnp.min(t, -1), range_)
 
 
 def contact_world(sm: SensorModel, kin: Kinematics):
@@ -392,7 +427,7 @@ def contact(sm: SensorModel, kin: Kinematics):
 def read(sm: SensorModel, kin: Kinematics, params: SensorParams) -> Reading:
   """One noiseless sample of every sensor."""
   force, theta, phi, found = contact(sm, kin)
-  return Reading(d=proximity(sm, kin, params.range), force=force, theta=theta, phi=phi,
+  return Reading(d=proximity(sm, kin, params.range, params.fov, params.rays), force=force, theta=theta, phi=phi,
                  contact=found)
 
 

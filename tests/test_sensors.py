@@ -689,3 +689,55 @@ def test_a_sensor_faster_than_the_controller_gives_a_fresh_sample_every_tick(mov
     t = 0.003 * i
     state = step(state, sm, kin(t), params, 0.001, jax.random.PRNGKey(0))
     assert _d_palm(state) == pytest.approx(0.02 + t, abs=1e-5)
+
+
+# --------------------------------------------------------------- the sensors' cone
+
+
+def test_a_cone_sees_a_cup_beside_its_axis_that_a_line_misses(scenes):
+  """The cup 0.1 m ahead of the left tip, its side 5 mm outside the forward sensor's axis: the
+  exact line passes it by, a 25 deg cone (the time-of-flight parts' field of view) reads it at
+  about the distance where the cone's edge meets the side."""
+  sc = scenes["cup"]
+  _, l_tip, _ = landmarks(sc)
+  r_cup = 0.0325
+  gap = 0.005
+  d = posed(sc, (l_tip[0] + 0.1, l_tip[1] + r_cup + gap, l_tip[2]))
+  sm, kin = sn.SensorModel.from_scene(sc), kinematics(sc, d)
+  line = np.asarray(sn.proximity(sm, kin))
+  fov = math.radians(25)
+  wide = np.asarray(sn.proximity(sm, kin, RANGE, fov, 7))
+  assert line[L_FWD] == pytest.approx(RANGE)
+  # the ring's rays lean sideways by at most sin(12.5 deg) a metre: they reach the cup's side
+  # (5 mm out) somewhere beyond 5 mm / sin(12.5 deg) = 23 mm, and before the cup's centre plane
+  surface = 0.1 - TIP_R - r_cup
+  assert gap / math.sin(fov / 2) < wide[L_FWD] < surface + 0.02
+  # the rays of the other sensors see nothing new, and a narrowing cone becomes the line
+  np.testing.assert_array_equal(np.delete(wide, L_FWD), np.delete(line, L_FWD))
+  np.testing.assert_allclose(np.asarray(sn.proximity(sm, kin, RANGE, 1e-6, 7)), line, atol=1e-6)
+
+
+def test_the_cone_reading_is_the_nearest_of_its_rays(scenes):
+  """Each ring ray cast on its own against the cup: the sensor reports the smallest."""
+  sc = scenes["cup"]
+  _, l_tip, _ = landmarks(sc)
+  d = posed(sc, (l_tip[0] + 0.1, l_tip[1] + 0.0325 + 0.005, l_tip[2]))
+  sm, kin = sn.SensorModel.from_scene(sc), kinematics(sc, d)
+  fov, rays = math.radians(25), 7
+  origin = l_tip + np.array([TIP_R, 0.0, 0.0])
+  axis, up = np.array([1.0, 0, 0]), np.array([0, 0, 1.0])
+  dirs = np.asarray(sn.cone(f32(axis[None]), f32(up[None]), fov, rays))[0]
+  assert dirs.shape == (rays, 3)
+  np.testing.assert_allclose(np.linalg.norm(dirs, axis=-1), 1.0, atol=1e-6)
+  np.testing.assert_allclose(dirs[1:] @ axis, math.cos(fov / 2), atol=1e-6)  # on the cone
+  each = [_num(sn.ray_cylinder(f32(origin), f32(v), f32(kin.obj_pos), f32(I3), 0.0325, 0.055))
+          for v in dirs]
+  reading = sn.read(sm, kin, sn.SensorParams(fov=fov, rays=rays)).d
+  assert _num(reading[L_FWD]) == pytest.approx(min(min(each), RANGE), abs=MM)
+  assert sn.read(sm, kin, sn.SensorParams()).d[L_FWD] == pytest.approx(RANGE)  # the line: rays 1
+
+
+def test_sensor_params_refuse_a_bad_cone():
+  for bad, match in ((dict(rays=0), "rays"), (dict(rays=2.5), "rays"), (dict(fov=math.pi), "fov")):
+    with pytest.raises(ValueError, match=match):
+      sn.SensorParams(**bad).check(0.1)
