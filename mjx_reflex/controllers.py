@@ -59,7 +59,7 @@ import numpy as np
 
 from mjx_reflex import reflexes as rx
 from mjx_reflex.scene import Scene
-from mjx_reflex.sensors import Reading
+from mjx_reflex.sensors import TOF_RANGE, Reading
 
 # Phases
 APPROACH, GRASP, EVALUATE, REGRASP, LIFT, TRANSPORT, DONE, FAILED = range(8)
@@ -70,6 +70,11 @@ BASELINE, PARTIAL, FULL = 0, 1, 2
 
 
 BASELINE_CLOSES = ("joint", "pinch")
+# The re-grasp's readings of the paper (ControllerParams): where its goal comes from, how far a
+# pinch-and-pull pulls, what ends its squeeze
+REGRASP_GOALS = ("evaluation", "tracked")
+PULLS = ("centre", "longest")
+REGRASP_ENDS = ("timer", "contact")
 
 
 @jax.tree_util.register_dataclass
@@ -108,6 +113,25 @@ class ControllerParams:
     stage_time: (4,) duration of each of a re-grasp's four stages, s (its goals advance on this
       timer, not on sensing).
     x_min, x_max: reach of the fingertip targets along x in the gripper frame, m.
+    open_spread: how much wider than the inward field's rest the reflex controllers' open hand
+      is, per side, m: each fingertip's inner surface sits d_des_in + open_spread from the
+      nominal object surface (0: where the inward field is at rest). The paper says only that
+      for the reflex controllers "the fingertips are spread wider apart to improve the
+      effectiveness of the contour following".
+    trigger: how the beta conditions combine into a grasp start (``reflexes.TRIGGER_RULES``;
+      ``reflexes.trigger_grasp`` says what each reading does).
+    regrasp_goal: where a re-grasp's object estimate comes from (``REGRASP_GOALS``):
+      "evaluation", the contact estimate of the evaluation that started it, kept; "tracked",
+      renewed from the two contacts at every tick both tips touch during the re-grasp, so that
+      each later stage aims at where the object is then. The paper: "using the measured
+      contact frames, the controller approximates the object as a circle".
+    pull: how far a PINCH_PULL pulls (``PULLS``): "centre", the estimated centre to the tips
+      plus ``pull_margin``, at most ``regrasp_pull``; "longest", always ``regrasp_pull``. The
+      paper: it "pinches the object and pulls it closer to the palm".
+    regrasp_end: what ends a re-grasp's last (squeeze) stage (``REGRASP_ENDS``): "timer", its
+      ``stage_time``; "contact", both tips touching (or the timer, whichever comes first). The
+      paper: "after the re-grasping trajectory is completed, the resulting grasp is evaluated
+      again".
   """
 
   reflex: rx.ReflexParams = dataclasses.field(default_factory=rx.ReflexParams)
@@ -131,6 +155,11 @@ class ControllerParams:
   stage_time: tuple = (0.15, 0.3, 0.25, 0.3)
   x_min: float = 0.14
   x_max: float = 0.235
+  open_spread: float = 0.0
+  trigger: str = dataclasses.field(default="any", metadata=dict(static=True))
+  regrasp_goal: str = dataclasses.field(default="evaluation", metadata=dict(static=True))
+  pull: str = dataclasses.field(default="centre", metadata=dict(static=True))
+  regrasp_end: str = dataclasses.field(default="timer", metadata=dict(static=True))
 
   def __post_init__(self):  # structure only: the leaves may be tracers here
     if not isinstance(self.stage_time, tuple) or len(self.stage_time) != 4:
@@ -139,14 +168,16 @@ class ControllerParams:
     if not isinstance(self.closed_joint, tuple) or len(self.closed_joint) != 3:
       raise ValueError(f"closed_joint needs the (MCP, PIP, DIP) flexion in rad, got "
                        f"{self.closed_joint!r}")
-    if self.baseline_close not in BASELINE_CLOSES:
-      raise ValueError(f"baseline_close must be one of {BASELINE_CLOSES}, got "
-                       f"{self.baseline_close!r}")
+    for name, choices in (("baseline_close", BASELINE_CLOSES), ("trigger", rx.TRIGGER_RULES),
+                          ("regrasp_goal", REGRASP_GOALS), ("pull", PULLS),
+                          ("regrasp_end", REGRASP_ENDS)):
+      if getattr(self, name) not in choices:
+        raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
 
   def check(self) -> None:
     """Raise ValueError for values no controller can run with (host-side, concrete values)."""
     for f in dataclasses.fields(self):
-      if f.name in ("reflex", "baseline_close"):
+      if f.name == "reflex" or f.metadata.get("static"):
         continue
       value = getattr(self, f.name)
       for v in (value if isinstance(value, tuple) else (value,)):
@@ -176,6 +207,7 @@ class Observation(NamedTuple):
     q, qd: (8,) finger joint angles (rad) and rates (rad/s): left (tilt, mcp, pip, dip), right.
     wrist, wrist_vel: (3,) palm position relative to the grasp pose (m) and its velocity (m/s).
     sensors: the held ``sensors.Reading``.
+    d_range: () the proximity sensors' cut-off, m: a distance there saw nothing.
   """
 
   t: jax.Array
@@ -184,6 +216,7 @@ class Observation(NamedTuple):
   wrist: jax.Array
   wrist_vel: jax.Array
   sensors: Reading
+  d_range: jax.Array | float = TOF_RANGE
 
 
 class Command(NamedTuple):
@@ -347,7 +380,7 @@ def open_poses(st: Static, params: ControllerParams) -> tuple[jax.Array, jax.Arr
   k = st.k
   side = jnp.asarray(k.side, jnp.float32)
   y_base = st.r_obj + params.clearance + k.tip_radius
-  y_reflex = st.r_obj + params.reflex.d_des_in + k.tip_radius
+  y_reflex = st.r_obj + params.reflex.d_des_in + params.open_spread + k.tip_radius
   if params.baseline_close == "joint":
     l1, l2, l3 = (float(v) for v in k.links)
     reach = jnp.sqrt(jnp.maximum(l1 * l1 - (y_base - float(k.mcp[0][1])) ** 2, 0.0))
@@ -377,12 +410,27 @@ def fingers_of(k: Kinematics2D, obs: Observation) -> Fingers:
                  inward=inward, q_tip=rx.tip_angle(fwd, jnp.asarray(k.side)))
 
 
-def grasp_trigger(st: Static, rp: rx.ReflexParams, obs: Observation, f: Fingers, reflexive):
-  """Whether to start grasping now (Sec. IV.B): the reflex triggers, or the target reached."""
+def grasp_trigger(st: Static, rp: rx.ReflexParams, obs: Observation, f: Fingers, reflexive,
+                  rule: str = "any"):
+  """Whether to start grasping now (Sec. IV.B): the reflex triggers combined by ``rule``
+  (``reflexes.trigger_grasp``), or the target reached."""
   d = obs.sensors.d
   at_target = obs.wrist[0] >= -1e-3
   near, far, tips, occlude = rx.grasp_triggers(d, f.q_tip[0], f.q_tip[1], rp)
-  return jnp.where(reflexive, rx.trigger_grasp(near, far, tips, occlude, at_target), at_target)
+  return jnp.where(reflexive, rx.trigger_grasp(near, far, tips, occlude, at_target, rule),
+                   at_target)
+
+
+def occlusion_regrasp(rp: rx.ReflexParams, obs: Observation, f: Fingers, regrasping,
+                      rule: str = "any"):
+  """Whether a re-grasping controller, still approaching, starts a re-grasp of what the palm
+  sees because a finger is occluded (``reflexes.occlusion_regrasp``; only under the
+  "occlusion_regrasps" rule)."""
+  d = obs.sensors.d
+  near, far, _, occlude = rx.grasp_triggers(d, f.q_tip[0], f.q_tip[1], rp)
+  palm_sees = d[rx.D_PALM] < obs.d_range - 1e-4
+  return regrasping & rx.occlusion_regrasp(near, far, occlude, obs.wrist[0] >= -1e-3, palm_sees,
+                                           rule)
 
 
 class Evaluation(NamedTuple):
@@ -393,6 +441,7 @@ class Evaluation(NamedTuple):
   plan: jax.Array  # the re-grasp plan_regrasp picks for it
   window: jax.Array  # how long to wait for success before re-grasping, s
   timed_out: jax.Array  # t_fail has passed since the grasp was triggered
+  both: jax.Array = False  # both tips touch: ``est`` comes from their contacts
 
 
 def evaluate(st: Static, params: ControllerParams, s: ControllerState, obs: Observation,
@@ -417,7 +466,7 @@ def evaluate(st: Static, params: ControllerParams, s: ControllerState, obs: Obse
   return Evaluation(
       success=success, est=est, plan=rx.plan_regrasp(est[0], est[2], f.tip[0, 0], f.tip[1, 0], rp),
       window=params.eval_window * jnp.where(antipodal, 2.0, 1.0),
-      timed_out=(obs.t - s.t_trigger) > rp.t_fail)
+      timed_out=(obs.t - s.t_trigger) > rp.t_fail, both=both)
 
 
 def regrasp_goal(st: Static, params: ControllerParams, s: ControllerState, stage) -> jax.Array:
@@ -430,7 +479,11 @@ def regrasp_goal(st: Static, params: ControllerParams, s: ControllerState, stage
   x_o, y_o, r_o = s.obj[0], s.obj[1], s.obj[2]
   open_y = y_o + side * (r_o + k.tip_radius + params.regrasp_release)
   squeeze_y = y_o - side * params.overshoot
-  pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + params.pull_margin, 0.0, params.regrasp_pull)
+  if params.pull == "longest":
+    pull = jnp.asarray(params.regrasp_pull, jnp.float32)
+  else:  # "centre": the estimated centre to the tips, and a margin past it
+    pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + params.pull_margin, 0.0,
+                    params.regrasp_pull)
   x_pinch = jnp.where(s.plan == rx.REGRASP_PINCH_PULL, x_o - pull, x_o)
   x_wrap = x_o + params.wrap_reach * r_o
   cur = s.target
@@ -459,20 +512,26 @@ class Transition(NamedTuple):
 
 
 def next_phase(st: Static, params: ControllerParams, s: ControllerState, obs: Observation,
-               trigger, ev: Evaluation, reflexive, regrasping) -> Transition:
-  """Every transition of the phase machine, as ``jnp.where`` on int32 phase codes."""
+               trigger, ev: Evaluation, reflexive, regrasping, occluded=False) -> Transition:
+  """Every transition of the phase machine, as ``jnp.where`` on int32 phase codes.
+
+  ``occluded``: an approach that meets an occlusion re-grasp (``occlusion_regrasp``) goes
+  straight to a re-grasp of what the palm sees."""
   elapsed = obs.t - s.t_phase
   stage_time = jnp.stack(params.stage_time)
   stage_done = elapsed > stage_time[jnp.clip(s.stage, 0, 3)]
-  regrasp_over = stage_done & (s.stage >= 3)
+  squeezed = ev.both if params.regrasp_end == "contact" else False
+  regrasp_over = (stage_done | squeezed) & (s.stage >= 3)
   ph = s.phase
   new = ph
   new = jnp.where((ph == APPROACH) & trigger, GRASP, new)
+  from_approach = (ph == APPROACH) & occluded
   new = jnp.where((ph == GRASP) & (elapsed > params.close_time), EVALUATE, new)
   eval_ok = jnp.where(reflexive, ev.success, elapsed > params.settle_time)
   in_eval = ph == EVALUATE
   new = jnp.where(in_eval & eval_ok, LIFT, new)
-  start_regrasp = in_eval & ~eval_ok & regrasping & (elapsed > ev.window) & ~ev.timed_out
+  start_regrasp = (in_eval & ~eval_ok & regrasping & (elapsed > ev.window) & ~ev.timed_out) | (
+      from_approach)
   new = jnp.where(start_regrasp, REGRASP, new)
   new = jnp.where((ph == REGRASP) & regrasp_over, EVALUATE, new)
   fail = reflexive & ((ph == EVALUATE) | (ph == REGRASP) | (ph == GRASP)) & ev.timed_out & ~(
@@ -549,13 +608,15 @@ def fingertip_torques(params: ControllerParams, s: ControllerState, tr: Transiti
 def wrist_command(st: Static, s: ControllerState, obs: Observation, tr: Transition, t_phase):
   """Wrist position and velocity targets (3,) each, and the anchor (3,) they start from.
 
-  An anchor is taken when the grasp starts (the wrist stops there) and when the lift starts;
-  lift and transport are straight lines from it to a place position fixed in the world."""
+  An anchor is taken when the approach ends (the wrist stops there: a grasp, or an occlusion's
+  re-grasp, starts) and when the lift starts; lift and transport are straight lines from it to a
+  place position fixed in the world."""
   t, ph = obs.t, tr.phase
   changed = ph != s.phase
   approach_x = jnp.minimum(-st.approach_distance + st.approach_speed * t, 0.0)
   el = t - t_phase
-  anchor = jnp.where(changed & ((ph == GRASP) | (ph == LIFT)), obs.wrist, s.wrist_goal)
+  stops = (s.phase == APPROACH) | (ph == GRASP) | (ph == LIFT)
+  anchor = jnp.where(changed & stops, obs.wrist, s.wrist_goal)
   up = jnp.array([0.0, 0.0, st.lift_height])
   place = jnp.array([st.place_offset[0], st.place_offset[1], st.lift_height])
   wrist_des = jnp.select(
@@ -568,6 +629,23 @@ def wrist_command(st: Static, s: ControllerState, obs: Observation, tr: Transiti
   moving = (ph == APPROACH) & (approach_x < 0)
   wrist_vel = jnp.where(moving, jnp.array([st.approach_speed, 0.0, 0.0]), jnp.zeros(3))
   return wrist_des, wrist_vel, anchor
+
+
+def regrasp_estimate(params: ControllerParams, s: ControllerState, tr: Transition,
+                     ev: Evaluation) -> jax.Array:
+  """The object estimate (3,) a re-grasp aims at: this tick's when one starts; under the
+  "tracked" reading also renewed at every re-grasp tick on which both tips touch."""
+  renew = tr.start_regrasp
+  if params.regrasp_goal == "tracked":
+    renew = renew | ((s.phase == REGRASP) & (tr.phase == REGRASP) & ev.both)
+  return jnp.where(renew, ev.est, s.obj)
+
+
+def regrasp_plan(s: ControllerState, ev: Evaluation) -> jax.Array:
+  """The plan of a re-grasp that starts now: the evaluation's (Sec. IV.C); one that an occluded
+  finger starts during the approach pinches what the palm sees where the palm sees it
+  (PINCH_BACK: the open tips to the estimated centre, then squeezed)."""
+  return jnp.where(s.phase == APPROACH, jnp.int32(rx.REGRASP_PINCH_BACK), ev.plan)
 
 
 def make_program(scene: Scene):
@@ -593,12 +671,12 @@ def make_program(scene: Scene):
     base, wide = open_poses(st, params)
     open_pose = jnp.where(reflexive, wide, base)
     f = fingers_of(st.k, obs)
-    trigger = grasp_trigger(st, params.reflex, obs, f, reflexive)
+    trigger = grasp_trigger(st, params.reflex, obs, f, reflexive, params.trigger)
+    occluded = occlusion_regrasp(params.reflex, obs, f, regrasping, params.trigger)
     ev = evaluate(st, params, s, obs, f)
-    tr = next_phase(st, params, s, obs, trigger, ev, reflexive, regrasping)
-    # a new re-grasp plans from this tick's estimate
-    s_plan = s._replace(obj=jnp.where(tr.start_regrasp, ev.est, s.obj),
-                        plan=jnp.where(tr.start_regrasp, ev.plan, s.plan))
+    tr = next_phase(st, params, s, obs, trigger, ev, reflexive, regrasping, occluded)
+    s_plan = s._replace(obj=regrasp_estimate(params, s, tr, ev),
+                        plan=jnp.where(tr.start_regrasp, regrasp_plan(s, ev), s.plan))
     goal = finger_goal(st, params, s_plan, tr, open_pose)
     target = finger_target(st, params, s, tr, goal, open_pose, reflexive, obs.sensors.contact)
     joint_close = (~reflexive & (params.baseline_close == "joint") & (tr.phase != APPROACH))
@@ -610,7 +688,8 @@ def make_program(scene: Scene):
     state = s_plan._replace(
         phase=tr.phase.astype(jnp.int32),
         t_phase=t_phase,
-        t_trigger=jnp.where((ph == APPROACH) & (tr.phase == GRASP), obs.t, s.t_trigger),
+        # the attempt (and its t_fail) starts when the approach ends
+        t_trigger=jnp.where((ph == APPROACH) & (tr.phase != APPROACH), obs.t, s.t_trigger),
         t_success=jnp.where((ph == EVALUATE) & (tr.phase == LIFT), obs.t, s.t_success),
         target=target, goal=goal, wrist_goal=anchor, stage=tr.stage.astype(jnp.int32),
         plan=s_plan.plan.astype(jnp.int32),

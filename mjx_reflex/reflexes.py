@@ -70,9 +70,10 @@ Choices the paper leaves open, and why
   (e.g. one merely following a wide object's side) from counting.
   Branch cut: a finger pointing straight outward (away from the other finger)
   reads +/-pi; such a pose does not occur in a grasp.
-* How the beta conditions combine (``trigger_grasp``):
-  ``near | (far & tips) | occlude | at_target``; the reasons are in that
-  function's docstring.
+* How the beta conditions combine (``trigger_grasp``): a reading of the
+  paper chosen by ``ControllerParams.trigger`` among ``TRIGGER_RULES``; the
+  default is ``near | (far & tips) | occlude | at_target``; the reasons are
+  in that function's docstring.
 * Strict inequalities everywhere, as written in the paper: a reading exactly
   at a threshold does not activate anything.
 * Circle fit (``estimate_object``). Contact normals are projected onto the
@@ -120,6 +121,8 @@ __all__ = [
     "grasp_triggers",
     "tip_angle",
     "trigger_grasp",
+    "TRIGGER_RULES",
+    "occlusion_regrasp",
     "estimate_object",
     "is_antipodal",
     "plan_regrasp",
@@ -349,27 +352,54 @@ def tip_angle(e_forward_xy, side):
     return jnp.arctan2(e[..., 0], -side * e[..., 1])
 
 
-def trigger_grasp(near, far, tips, occlude, at_target):
-    """Whether to start a grasp now: ``near | (far & tips) | occlude | at_target``.
+# How the beta conditions combine into a grasp start (``trigger_grasp``). The paper lists the
+# conditions and says that "several conditions can trigger an early grasp attempt", that an
+# occluded finger "cannot proceed with the grasp" and that the controller "can rely on the
+# re-grasping if a finger is blocked"; it does not say whether occlusion alone starts a grasp.
+TRIGGER_RULES = ("any", "palm_sees_occlusion", "occlusion_regrasps")
 
-    Reasons:
-        * near alone suffices: the palm sees the object close, so it is deep
-          between the fingers.
-        * far alone is too weak (the palm could be seeing an object beside a
-          finger), but far together with both fingertips wrapped inward means
-          the object is enclosed.
-        * occlude triggers because a blocked finger cannot advance, and a
-          failed or poor grasp is recovered by re-grasping.
-        * at_target: reaching the target with no trigger starts a grasp anyway,
-          as the paper specifies.
 
-    Args: bool arrays (or Python bools) of broadcast-compatible shapes.
+def trigger_grasp(near, far, tips, occlude, at_target, rule: str = "any"):
+    """Whether to start a grasp now, by the reading ``rule`` of the paper (``TRIGGER_RULES``):
+
+    * ``"any"``: ``near | (far & tips) | occlude | at_target``; every condition is a trigger of
+      its own (an occluded finger closes the hand, and a poor grasp is left to re-grasping).
+    * ``"palm_sees_occlusion"``: ``near | (far & (tips | occlude)) | at_target``; occlusion
+      starts a grasp only where the palm sees the object between the fingers.
+    * ``"occlusion_regrasps"``: the grasp starts as in ``"palm_sees_occlusion"``; an occlusion
+      with the palm not seeing the object close starts a re-grasp instead (``occlusion_regrasp``).
+
+    Reasons common to all: near alone suffices (the palm sees the object close, so it is deep
+    between the fingers); far alone is too weak (the palm could be seeing an object beside a
+    finger), but far with both fingertips wrapped inward means the object is enclosed; reaching
+    the target with no trigger starts a grasp anyway, as the paper specifies.
+
+    Args: bool arrays (or Python bools) of broadcast-compatible shapes; ``rule`` a static string.
     Returns: bool array of the broadcast shape.
     """
+    if rule not in TRIGGER_RULES:
+        raise ValueError(f"unknown trigger rule {rule!r}; use one of {TRIGGER_RULES}")
     near, far, tips, occlude, at_target = (
         jnp.asarray(x, dtype=bool) for x in (near, far, tips, occlude, at_target)
     )
-    return near | (far & tips) | occlude | at_target
+    if rule == "any":
+        return near | (far & tips) | occlude | at_target
+    return near | (far & (tips | occlude)) | at_target
+
+
+def occlusion_regrasp(near, far, occlude, at_target, palm_sees, rule: str = "any"):
+    """Whether an occluded finger starts a re-grasp of what the palm sees, rather than a grasp:
+    under ``"occlusion_regrasps"`` only, when a forward sensor is blocked while the palm sees
+    something (``palm_sees``: a reading short of the sensor's cut-off) but not close enough for
+    a grasp (neither near nor far) and the target is not reached. Under the other rules never.
+    """
+    if rule != "occlusion_regrasps":
+        return jnp.zeros(jnp.broadcast_shapes(*(jnp.shape(x) for x in (near, far, occlude))),
+                         bool)
+    near, far, occlude, at_target, palm_sees = (
+        jnp.asarray(x, dtype=bool) for x in (near, far, occlude, at_target, palm_sees)
+    )
+    return occlude & palm_sees & ~near & ~far & ~at_target
 
 
 def _unit_xy(n):

@@ -122,9 +122,11 @@ class RecordingEngine(FakeEngine):
 def _another(value, ok):
   """A value of the field's type other than ``value`` that ``ok`` accepts (a number moved by
   10 %, up or else down; an integer by one; a choice among strings, the next)."""
-  from mjx_reflex.controllers import BASELINE_CLOSES
-  if isinstance(value, str):
-    return BASELINE_CLOSES[(BASELINE_CLOSES.index(value) + 1) % len(BASELINE_CLOSES)]
+  from mjx_reflex import controllers as ctl, reflexes as rx
+  if isinstance(value, str):  # a reading: another of the choices that the field accepts
+    choices = (ctl.BASELINE_CLOSES, rx.TRIGGER_RULES, ctl.REGRASP_GOALS, ctl.PULLS,
+               ctl.REGRASP_ENDS)
+    return next(c for cs in choices for c in cs if c != value and ok(c))
   for f in (1.1, 0.9):
     move = lambda v: v + 1 if isinstance(v, int) else round(v * f, 9) if v else 0.001
     new = [move(v) for v in value] if isinstance(value, tuple) else move(value)
