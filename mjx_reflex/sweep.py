@@ -506,8 +506,10 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     import jax
     from mjx_reflex.engine_mjx import resolve_start
     prov["mjx_start"] = start_mode or resolve_start("auto", jax.local_devices())
-    # an MJX program's last bits also depend on its batch shape and start mode
-    prov["fingerprint"].update(batch_size=bs, mjx_start=prov["mjx_start"])
+    prov["fingerprint"]["mjx_start"] = prov["mjx_start"]  # it changes the program's last bits
+  # so does the batch shape, on either engine (the C engine's controller is one XLA program per
+  # batch shape)
+  prov["fingerprint"]["batch_size"] = bs
   summary["provenance"] = prov
   summary["results"] = results_path.name
   (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
