@@ -1,8 +1,16 @@
-"""Calibration against the paper's baseline only, then the reflex controllers' predictions.
+"""Calibration: unpublished numbers and readings chosen against the paper's grid experiment.
 
-A calibration file (``sweeps/calibration.toml``) is a study of the baseline controller alone
-over the unpublished parameters that may be calibrated, with a ``[calibration]`` rule
-(``config.Calibration``). ``run``:
+Two protocols, by the file's ``[calibration] against`` (``config.Calibration``):
+
+* **"baseline"**: against the paper's baseline area alone; the partial and full areas are the
+  calibrated model's predictions (``run``, below).
+* **"grid"**: the whole grid experiment is the training set: all three areas within
+  ``tolerance`` of the paper's and both gains within ``gain_tolerance`` points (``run_grid``).
+  Of the accepted sets the one with the fewest changes from the file's base wins, then the one
+  nearest the paper. What the grid cannot see (the shelf, the other objects) is the test set.
+
+A baseline calibration file (``sweeps/calibration.toml``) is a study of the baseline controller
+alone over the unpublished parameters that may be calibrated. ``run``:
 
 1. runs that study (``DIR/baseline``): the baseline's area for every parameter set;
 2. accepts each set whose baseline counted area lies within ``tolerance`` of the paper's 72
@@ -48,6 +56,8 @@ def run(cfg: SweepConfig, out, engine=None, quiet=False) -> dict:
   if cfg.calibration is None or cfg.vary is None:
     raise ConfigError(f"{cfg.name}: a calibration file needs a [vary] table over the parameters "
                       "to calibrate and a [calibration] table")
+  if cfg.calibration.against == "grid":
+    return run_grid(cfg, out, engine=engine, quiet=quiet)
   if cfg.controllers != ("baseline",):
     raise ConfigError(f"{cfg.name}: a calibration runs the baseline alone (controllers = "
                       "[\"baseline\"]): the reflex controllers' areas are its predictions")
@@ -93,6 +103,70 @@ def run(cfg: SweepConfig, out, engine=None, quiet=False) -> dict:
   return result
 
 
+def run_grid(cfg: SweepConfig, out, engine=None, quiet=False) -> dict:
+  """The grid as the training set: every set of the study ``cfg`` runs all three controllers;
+  a set is accepted when all three counted areas lie within ``tolerance`` of the paper's and
+  both gains within ``gain_tolerance`` points; the chosen set is the accepted one that changes
+  the fewest of the varied parameters from the file's base, then the nearest the paper
+  (``error``). Writes and returns calibration.json's dict, with the band of the accepted sets."""
+  from mjx_reflex.config import base_value
+  if set(cfg.controllers) != set(ctl.REGISTRY):
+    raise ConfigError(f"{cfg.name}: a grid calibration fits all three controllers' areas: "
+                      f"controllers = {list(ctl.REGISTRY)}")
+  out = pathlib.Path(out)
+  table = run_study(cfg, out / "grid", engine=engine, quiet=quiet, figures=False)
+  target = paper_cells(cfg.pitch_mm)
+  rule = cfg.calibration
+  sets = []
+  for v in variants(cfg):
+    rows = table[table.variant == v.id].set_index("controller")
+    pred = {n: {"cells": int(r.cells), "area_mm2": float(r.area_mm2),
+                "area_ci_mm2": [float(r.area_lo_mm2), float(r.area_hi_mm2)],
+                **({} if n == "baseline" else {"gain_pct": float(r.gain_pct)})}
+            for n, r in rows.iterrows()}
+    changed = sorted(n for n, x in v.values.items() if x != base_value(cfg, n))
+    fit = against_targets(pred, target, rule.tolerance, rule.gain_tolerance)
+    sets.append({"id": v.id, "values": v.values, "changed": changed, "predictions": pred,
+                 "fit": fit, "error": error(fit), "accepted": all(
+                     f["area_within"] and f.get("gain_within", True) for f in fit.values())})
+  accepted = sorted((s for s in sets if s["accepted"]), key=lambda s: (len(s["changed"]),
+                                                                        s["error"]))
+  result = {"against": "grid", "target_cells": target, "tolerance": rule.tolerance,
+            "gain_tolerance": rule.gain_tolerance, "sets": sets}
+  if accepted:
+    result["chosen"] = accepted[0]
+    result["band"] = band({s["id"]: s["predictions"] for s in accepted})
+  else:
+    result["closest"] = min(sets, key=lambda s: s["error"])
+  (out / "calibration.json").write_text(json.dumps(result, indent=2, default=float))
+  if not quiet:
+    print(format_grid(result))
+  return result
+
+
+def error(fit: dict) -> float:
+  """How far a set is from the paper's grid result: the squared relative errors of the three
+  areas plus the squared errors of the two gains in units of 100 points."""
+  return float(sum((f["area_vs_paper_pct"] / 100) ** 2 + (f.get("gain_off_points", 0) / 100) ** 2
+                   for f in fit.values()))
+
+
+def format_grid(result: dict) -> str:
+  n = sum(s["accepted"] for s in result["sets"])
+  lines = [f"grid calibration: {n} of {len(result['sets'])} sets bring all three areas within "
+           f"{result['tolerance']:.0%} of the paper's and both gains within "
+           f"{result['gain_tolerance']:g} points"]
+  for s in sorted(result["sets"], key=lambda s: s["error"]):
+    cells = "/".join(str(s["predictions"][c]["cells"]) for c in ctl.REGISTRY)
+    gains = "/".join(f"{s['predictions'][c]['gain_pct']:+.0f}%" for c in ("partial", "full"))
+    mark = "accepted" if s["accepted"] else ""
+    lines.append(f"  {s['id']:<5} {cells:<11} {gains:<11} {mark:<8} {s['values']}")
+  pick = result.get("chosen") or result.get("closest")
+  lines.append(("chosen: " if "chosen" in result else "none accepted; the closest: ")
+               + f"{pick['id']} {pick['values']}")
+  return "\n".join(lines)
+
+
 def band(predictions: dict) -> dict:
   """Per controller, the range of the counted area (cells) and gain (%) over the accepted sets,
   and the widest reach of their 95 % intervals."""
@@ -108,19 +182,21 @@ def band(predictions: dict) -> dict:
   return out
 
 
-def against_targets(pred: dict, target: dict) -> dict:
-  """How far one set's areas and gains are from the paper's, and whether the targets hold."""
+def against_targets(pred: dict, target: dict, area_tol: float = AREA_TOLERANCE,
+                    gain_tol: float = GAIN_TOLERANCE) -> dict:
+  """How far one set's areas and gains are from the paper's, and whether each lies within
+  ``area_tol`` (relative) and ``gain_tol`` (points)."""
   pbase = areas.PAPER_AREAS["baseline"]
   out = {}
   for n, c in pred.items():
     paper = areas.PAPER_AREAS[n]
     off = c["area_mm2"] / paper - 1.0
-    row = {"area_vs_paper_pct": 100 * off, "area_within_15pct": abs(off) <= AREA_TOLERANCE}
+    row = {"area_vs_paper_pct": 100 * off, "area_within": abs(off) <= area_tol + 1e-9}
     if n != "baseline":
       pgain = 100 * (paper / pbase - 1)
       row.update(gain_pct=c["gain_pct"], paper_gain_pct=pgain,
                  gain_off_points=c["gain_pct"] - pgain,
-                 gain_within_10_points=abs(c["gain_pct"] - pgain) <= GAIN_TOLERANCE)
+                 gain_within=abs(c["gain_pct"] - pgain) <= gain_tol + 1e-9)
     out[n] = row
   return out
 

@@ -39,22 +39,38 @@ SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "
               "batch_size")
 GRID_KEYS = ("pitch_mm", "x_mm", "y_mm", "bounded")
 SIDES = ("dx_min", "dx_max", "dy_min", "dy_max")
+CALIBRATION_TARGETS = ("baseline", "grid")
+
+
 @dataclasses.dataclass(frozen=True)
 class Calibration:
   """A calibration study's rule (``mjx-reflex calibrate``): which parameter sets it accepts.
 
   Attributes:
-    tolerance: the largest relative distance of the baseline's counted area from the paper's
-      (11,250 mm^2, 72 cells) that accepts a parameter set; the accepted sets' partial and full
-      areas are the calibrated model's predictions.
+    against: what a set is fitted to (``CALIBRATION_TARGETS``): "baseline", the baseline's
+      counted area alone (the partial and full areas are then the model's predictions);
+      "grid", the paper's whole grid result: all three areas and both gains.
+    tolerance: the largest relative distance of a counted area from the paper's (baseline
+      11,250 mm^2, 72 cells; with "grid" also partial 14,530 and full 17,500) that accepts a
+      parameter set.
+    gain_tolerance: with "grid", the largest distance of each gain over the baseline from the
+      paper's (+29.2 % and +55.6 %), percentage points.
   """
 
+  against: str = "baseline"
   tolerance: float = 0.10
+  gain_tolerance: float = 8.0
 
   def __post_init__(self):
+    if self.against not in CALIBRATION_TARGETS:
+      raise ValueError(f"calibration.against must be one of {CALIBRATION_TARGETS}, got "
+                       f"{self.against!r}")
     if not (isinstance(self.tolerance, float) and 0 < self.tolerance < 1):
       raise ValueError(f"calibration.tolerance must be a fraction in (0, 1), got "
                        f"{self.tolerance!r}")
+    if not (isinstance(self.gain_tolerance, float) and 0 < self.gain_tolerance < 100):
+      raise ValueError(f"calibration.gain_tolerance must be percentage points in (0, 100), got "
+                       f"{self.gain_tolerance!r}")
 
 
 # The parameter sections: section name -> the dataclass whose fields are its keys

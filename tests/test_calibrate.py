@@ -5,7 +5,9 @@ import json
 import pytest
 
 from mjx_reflex import calibrate, config
-from fakes import install
+import numpy as np
+
+from fakes import FakeEngine, install
 from test_study import SpeedEngine
 
 CALIBRATION = """
@@ -66,4 +68,65 @@ def test_a_calibration_file_must_calibrate_the_baseline_alone(tmp_path, fake, ed
   text = CALIBRATION.replace(edit, "" if "calibration" in edit else
                              'controllers = ["baseline", "full"]')
   with pytest.raises(config.ConfigError, match=message):
+    calibrate.run(config.parse_config(text), tmp_path, engine="c", quiet=True)
+
+
+GRID = """
+[sweep]
+name = "tiny_grid_calibration"
+replicas = 1
+batch_size = 1024
+[grid]
+pitch_mm = 12.5
+x_mm = [-125, 125]
+y_mm = [-125, 125]
+[calibration]
+against = "grid"
+[vary]
+design = "grid"
+controller.open_spread = [0.0, 0.01, 0.02, 0.03]
+controller.trigger = ["any", "palm_sees_occlusion"]
+"""
+
+
+class SpreadEngine(FakeEngine):
+  """Succeeds within a disc whose radius grows with the reflex hand's spread: at 0.02 m the
+  three areas come near the paper's 72 / 93 / 112 cells; the trigger reading does nothing."""
+
+  def run(self, batch, cparams=None, sparams=None):
+    out, frames = super().run(batch, cparams, sparams)
+    s = cparams.open_spread
+    reach = np.select([batch.variant == 0, batch.variant == 1], [0.06, 0.06 + 0.2 * s],
+                      0.06 + 0.75 * s)
+    return out._replace(success=np.hypot(batch.dx, batch.dy) < reach), frames
+
+
+def test_a_grid_calibration_fits_all_three_areas_and_prefers_the_fewest_changes(tmp_path,
+                                                                                monkeypatch):
+  install(monkeypatch, SpreadEngine)
+  result = calibrate.run(config.parse_config(GRID), tmp_path, engine="c", quiet=True)
+  by_values = {(s["values"]["controller.open_spread"], s["values"]["controller.trigger"]): s
+               for s in result["sets"]}
+  accepted = {k for k, s in by_values.items() if s["accepted"]}
+  assert accepted == {(0.02, "any"), (0.02, "palm_sees_occlusion")}  # the trigger does nothing
+  for s in result["sets"]:  # acceptance is every area within 10 % and both gains within 8 pp
+    fit = s["fit"]
+    ok = all(abs(f["area_vs_paper_pct"]) <= 10 for f in fit.values()) and all(
+        abs(fit[c]["gain_off_points"]) <= 8 for c in ("partial", "full"))
+    assert s["accepted"] == ok
+  # of two equally good sets the one that changes less of today's model wins
+  assert result["chosen"]["values"] == {"controller.open_spread": 0.02, "controller.trigger": "any"}
+  assert result["chosen"]["changed"] == ["controller.open_spread"]
+  assert by_values[(0.02, "palm_sees_occlusion")]["changed"] == ["controller.open_spread",
+                                                                "controller.trigger"]
+  band = result["band"]["full"]["cells"]
+  assert band[0] == band[1] == result["chosen"]["predictions"]["full"]["cells"]
+  on_disk = json.loads((tmp_path / "calibration.json").read_text())
+  assert on_disk["chosen"]["id"] == result["chosen"]["id"]
+
+
+def test_a_grid_calibration_needs_all_three_controllers(tmp_path, monkeypatch):
+  install(monkeypatch, SpreadEngine)
+  text = GRID.replace('replicas = 1', 'replicas = 1\ncontrollers = ["baseline", "full"]')
+  with pytest.raises(config.ConfigError, match="all three controllers"):
     calibrate.run(config.parse_config(text), tmp_path, engine="c", quiet=True)
