@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study calibrate bandwidth objects targets clutter clean
+.PHONY: sweep test test-all bench study readings calibrate bandwidth objects targets clutter mutants clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -38,6 +38,10 @@ study: $(STAMP)
 ## (docs/calibration.md, "The calibration protocol")
 calibrate: $(STAMP)
 	$(PY) -m mjx_reflex.cli calibrate sweeps/calibration.toml --out runs/calibration --engine $(ENGINE)
+
+## what each of the reflexes' unpublished readings does to the three grid areas (docs/readings.md)
+readings: $(STAMP)
+	$(PY) -m mjx_reflex.cli study sweeps/studies/readings.toml --out runs/readings --engine $(ENGINE) --figures figures/readings
 
 ## how much sensing and control bandwidth the reflexes need (docs/bandwidth.md)
 bandwidth: $(STAMP)
