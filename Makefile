@@ -18,13 +18,14 @@ $(STAMP): pyproject.toml
 sweep: $(STAMP)
 	$(PY) -m mjx_reflex.cli sweep sweeps/paper_grid.toml --out $(OUT) --engine $(ENGINE) --figures figures
 
-## the default test run (CPU, what CI runs)
+## the default test run (CPU, what CI runs), one worker per core, each test file on one worker
+## (its compiled programs are shared by its tests)
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto --dist loadfile
 
 ## every test, including the slow MJX rollouts
 test-all: $(STAMP)
-	$(PY) -m pytest -q -m ''
+	$(PY) -m pytest -q -m '' -n auto --dist loadfile
 
 ## MJX against the C MuJoCo peer on the paper's rollouts (BENCHMARKS.md)
 bench: $(STAMP)
@@ -62,5 +63,11 @@ targets: $(STAMP)
 clutter: $(STAMP)
 	$(PY) -m mjx_reflex.cli clutter sweeps/clutter.toml --out runs/clutter --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
 
+## mutation testing of the controller, the reflexes, the shelf loop and the sweep runner against
+## the default tests: the kill rate and every survivor (docs/testing.md); resumes where it stopped
+mutants: $(STAMP)
+	$(VENV)/bin/mutmut run --max-children $$(nproc)
+	$(PY) scripts/mutants.py
+
 clean:
-	rm -rf $(VENV) runs .pytest_cache
+	rm -rf $(VENV) runs .pytest_cache mutants

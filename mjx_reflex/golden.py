@@ -152,3 +152,53 @@ def check(golden: dict, summary: dict, df, golden_dir) -> list[str]:
       problems.append(f"the paper's order fails: {k.replace('_', ' ')} by {gap} cells, "
                       f"fewer than the margin of {margin}")
   return problems
+
+
+def tolerances(golden_counts: dict, variation: dict) -> tuple[dict, dict]:
+  """A golden's tolerance and order margin from a ``compare`` of runs of its sweep on other
+  instruction sets, library versions or machines: each count may move as far as it moved there;
+  each gap of the paper's order must keep what was left of it in the worst of them (at least a
+  cell: the order is strict)."""
+  labels = ", ".join(variation["runs"])
+  tol = {n: dict(v) for n, v in variation["largest"].items()}
+  tol["why"] = (f"the largest change of each count measured between the golden's run and the same "
+                f"sweep run as {labels} (golden compare; BENCHMARKS.md)")
+  gaps = _gaps(golden_counts)
+  margin = {k: max(1, g - variation["largest_gap_change"].get(k, 0)) for k, g in gaps.items()}
+  margin["why"] = ("each gap of the paper's order less its largest measured change across the "
+                   "same runs, and at least one cell")
+  return tol, margin
+
+
+def main(argv=None) -> int:
+  """``python -m mjx_reflex.golden compare REF LABEL=RUN ... [--out F]`` and
+  ``python -m mjx_reflex.golden make RUN GOLDEN --command C --variation F``."""
+  import argparse
+  ap = argparse.ArgumentParser(prog="python -m mjx_reflex.golden", description=__doc__.split("\n")[0])
+  sub = ap.add_subparsers(dest="cmd", required=True)
+  c = sub.add_parser("compare", help="how runs of one sweep differ from a reference run")
+  c.add_argument("ref")
+  c.add_argument("runs", nargs="+", help="LABEL=RUN_DIR")
+  c.add_argument("--out", help="write the comparison here (JSON)")
+  m = sub.add_parser("make", help="write a golden file from a finished run")
+  m.add_argument("run")
+  m.add_argument("golden")
+  m.add_argument("--command", required=True, help="the command that made the run")
+  m.add_argument("--variation", required=True, help="a compare JSON of the same sweep")
+  args = ap.parse_args(argv)
+  if args.cmd == "compare":
+    res = compare(args.ref, dict(r.split("=", 1) for r in args.runs))
+    text = json.dumps(res, indent=1, sort_keys=True)
+    if args.out:
+      pathlib.Path(args.out).write_text(text + "\n")
+    print(text)
+    return 0
+  summary, df = read_run(args.run)
+  tol, margin = tolerances(counts(summary, df), json.loads(pathlib.Path(args.variation).read_text()))
+  make(args.run, args.golden, args.command, tol, margin)
+  print(f"wrote {args.golden}")
+  return 0
+
+
+if __name__ == "__main__":
+  raise SystemExit(main())

@@ -15,6 +15,9 @@ import pytest
 
 from mjx_reflex import bench
 
+# whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
+pytestmark = pytest.mark.rollouts
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 TINY = """

@@ -115,6 +115,7 @@ def test_a_neighbour_hides_what_stands_behind_it(shelf_scene):
   assert alone > 100 and hidden < alone / 4
 
 
+@pytest.mark.rollouts
 def test_parked_neighbours_leave_a_rollout_as_it_was():
   """A rollout of the shelf scene with every neighbour parked is the one-object rollout."""
   plain, shelf = build_scene("cup"), build_scene("cup", neighbours=["can"])
@@ -177,6 +178,7 @@ def test_layouts_keep_their_gaps_on_the_board():
   assert all(np.array_equal(x, y) for x, y in zip(a, b))
 
 
+@pytest.mark.rollouts
 def test_a_small_clearing_run_resumes_and_adds_up(tmp_path):
   path = _write(tmp_path, SMALL)
   out = tmp_path / "run"

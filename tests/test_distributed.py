@@ -13,6 +13,10 @@ import subprocess
 import sys
 
 import pandas as pd
+import pytest
+
+# whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
+pytestmark = pytest.mark.rollouts
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

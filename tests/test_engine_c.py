@@ -9,6 +9,9 @@ from mjx_reflex import episode as ep
 from mjx_reflex.engine_c import CEngine
 from mjx_reflex.scene import build_scene
 
+# whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
+pytestmark = pytest.mark.rollouts
+
 # the same cells as tests/test_rollout.py, where MJX and C MuJoCo agree (BENCHMARKS.md)
 CASES = [("baseline", 0.0, 0.0), ("partial", 0.0, 0.0), ("full", 0.0, 0.0),
          ("baseline", 0.0, -50.0), ("full", 0.0, -50.0)]

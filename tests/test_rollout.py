@@ -1,44 +1,49 @@
-"""Rollouts on the MJX engine: batching, determinism, early stopping, the controllers end to end.
+"""Rollouts on the MJX engine: batching, determinism, early stopping, the controllers end to end,
+and MJX against the C engine outcome for outcome.
 
-MJX compiles slowly on a CPU (most of a minute per program), so the module shares two compiled
-programs: the sweeps' (no log, stopped when decided) and the logged one (the whole horizon), each
-for a batch of CASES.
+The cases are the calibrated paper sweep's rollouts of ``tests/agreement_cases.csv``: a sample,
+stratified by controller and outcome (a success after a re-grasp counted apart), of a C-engine
+run of the paper grid, less those on which MJX and the C engine part (scripts/agreement_cases.py
+makes it and says how many). MJX compiles slowly on a CPU (most of a minute per program), so
+the module shares two compiled programs: the sweeps' (no log, stopped when decided) and the
+logged one (the whole horizon), each for a batch of the cases.
 """
 
+import pathlib
 import types
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pandas as pd
 import pytest
 
+from mjx_reflex import config
 from mjx_reflex import controllers as ctl
 from mjx_reflex import episode as ep
 from mjx_reflex.engine_c import CEngine
 from mjx_reflex.engine_mjx import MJXEngine, resolve_start
-from mjx_reflex.scene import build_scene
 
-# (controller, dx_mm, dy_mm), where MJX and C MuJoCo agree: at SIDE the baseline misses and the
-# reflex controllers' contour following succeeds; at BEHIND the full controller succeeds after
-# re-grasping and the partial one fails.
-SIDE = (0.0, -50.0)
-BEHIND = (-62.5, -62.5)
-CASES = [
-    ("baseline", 0.0, 0.0),
-    ("partial", 0.0, 0.0),
-    ("full", 0.0, 0.0),
-    ("baseline", *SIDE),
-    ("full", *SIDE),
-    ("partial", *BEHIND),
-    ("full", *BEHIND),
-]
+# whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
+pytestmark = pytest.mark.rollouts
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CFG = config.load_config(ROOT / "sweeps" / "paper_grid.toml")
+CASES = pd.read_csv(ROOT / "tests" / "agreement_cases.csv")
 OUTCOME = ("success", "reason", "regrasps", "t_trigger", "t_success", "t_end", "peak_force",
            "final_phase")
 
 
+def _kind(out, i):
+  """A rollout's outcome as the cases file names it."""
+  if out.success[i] and out.regrasps[i] > 0:
+    return "success_regrasped"
+  return ep.REASONS[int(out.reason[i])]
+
+
 @pytest.fixture(scope="module")
 def scene():
-  return build_scene("cup")
+  return CFG.scene()
 
 
 @pytest.fixture(scope="module")
@@ -47,20 +52,23 @@ def engine(scene):
   return MJXEngine(scene, chunk=len(CASES))
 
 
-def _batch(cases, seed=0):
-  return ep.make_batch([ctl.controller_index(c) for c, _, _ in cases],
-                       [dx / 1000 for _, dx, _ in cases], [dy / 1000 for _, _, dy in cases],
-                       [seed] * len(cases))
+def _batch(cases):
+  return ep.make_batch([ctl.controller_index(c) for c in cases.controller], cases.dx_mm / 1000,
+                       cases.dy_mm / 1000, cases.seed, perturb=CFG.perturb)
+
+
+def _run(eng, cases=CASES):
+  return eng.run(_batch(cases), CFG.cparams, CFG.sensors)
 
 
 @pytest.fixture(scope="module")
 def batch_result(engine):
-  return engine.run(_batch(CASES))
+  return _run(engine)
 
 
 @pytest.fixture(scope="module")
 def logged(scene):
-  return MJXEngine(scene, log_every=10, chunk=len(CASES)).run(_batch(CASES))
+  return _run(MJXEngine(scene, log_every=10, chunk=len(CASES)))
 
 
 def _equal(a, b):
@@ -68,31 +76,46 @@ def _equal(a, b):
              for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
 
 
-def test_nominal_cell_succeeds_for_every_controller(batch_result):
+def test_the_cases_cover_every_controller_and_outcome():
+  kinds = set(zip(CASES.controller, CASES.kind))
+  assert {("baseline", "success"), ("partial", "success"), ("full", "success"),
+          ("full", "success_regrasped"), ("partial", "timed_out"), ("full", "timed_out"),
+          ("baseline", "missed")} <= kinds
+  assert len(CASES) >= 30
+
+
+def test_every_case_has_its_c_engine_outcome_on_mjx(batch_result):
+  """The outcome the C engine recorded for each case (success, or why not; a success after a
+  re-grasp apart), on MJX."""
   out, frames = batch_result
   assert frames is None
-  for i in range(3):
-    assert out.success[i], (CASES[i], ep.REASONS[out.reason[i]])
-    assert out.reason[i] == ep.SUCCESS
+  got = [_kind(out, i) for i in range(len(CASES))]
+  bad = [(c, k, g) for c, k, g in zip(CASES.itertuples(), CASES.kind, got) if k != g]
+  assert not bad, bad
 
 
-def test_full_reflex_succeeds_where_the_baseline_fails(batch_result):
+def test_the_c_engine_agrees_outcome_for_outcome(scene, batch_result):
+  """Both engines, run now on the same batch: success, reason and re-grasp count of every case
+  (the whole grids' agreement rates are in BENCHMARKS.md)."""
   out, _ = batch_result
-  assert not out.success[3], "the baseline should fail beside the nominal location"
-  assert out.reason[3] != ep.SUCCESS
-  assert out.success[4], ep.REASONS[out.reason[4]]
+  c, _ = _run(CEngine(scene))
+  for name in ("success", "reason", "regrasps"):
+    np.testing.assert_array_equal(getattr(c, name), getattr(out, name), err_msg=name)
 
 
-def test_a_regrasp_is_executed_and_logged(batch_result, logged):
+def test_only_the_full_controller_regrasps_and_the_log_shows_it(batch_result, logged):
   out, _ = batch_result
   _, frames = logged
-  assert out.regrasps[5] == 0  # partial never re-grasps
-  assert out.success[6], ep.REASONS[out.reason[6]]
-  assert out.regrasps[6] >= 1
-  # the log shows the re-grasp phase and the counter
-  assert (frames.phase[6] == ctl.REGRASP).any()
-  assert not (frames.phase[5] == ctl.REGRASP).any()
-  assert frames.regrasps[6].max() == out.regrasps[6]
+  full = np.asarray(CASES.controller == "full")
+  assert (out.regrasps[~full] == 0).all()  # baseline and partial never re-grasp
+  again = np.flatnonzero(np.asarray(CASES.kind == "success_regrasped"))
+  assert len(again) and out.success[again].all() and (out.regrasps[again] >= 1).all()
+  # the log shows the re-grasp phase and the counter, and no re-grasp where none happened
+  for i in again:
+    assert (frames.phase[i] == ctl.REGRASP).any()
+    assert frames.regrasps[i].max() == out.regrasps[i]
+  for i in np.flatnonzero(~full):
+    assert not (frames.phase[i] == ctl.REGRASP).any()
 
 
 def test_stopping_when_decided_changes_no_outcome(scene, batch_result, logged):
@@ -115,17 +138,8 @@ def test_a_rollout_does_not_depend_on_its_batch(engine, batch_result):
   the same inputs give the same bits twice."""
   out, _ = batch_result
   order = np.arange(len(CASES))[::-1]
-  again, _ = engine.run(_batch([CASES[i] for i in order]))
+  again, _ = _run(engine, CASES.iloc[order])
   assert _equal(jax.tree.map(lambda x: x[order], out), again)
-
-
-def test_the_c_engine_agrees_on_these_cases(scene, batch_result):
-  """A small check that the two engines run the same episode (the paper grid's cross-engine
-  numbers are in BENCHMARKS.md)."""
-  out, _ = batch_result
-  c, _ = CEngine(scene).run(_batch(CASES))
-  np.testing.assert_array_equal(c.success, out.success)
-  np.testing.assert_array_equal(c.regrasps > 0, out.regrasps > 0)
 
 
 def test_controller_step_has_no_host_callbacks(scene):
@@ -148,21 +162,17 @@ def test_controller_step_has_no_host_callbacks(scene):
 
 def test_ahead_of_time_compile_is_the_program_run_uses(engine, batch_result):
   # bench and the automatic batch size measure this program: it must be the one run() runs
-  compiled, args, _, _ = engine.compile(len(CASES))
+  compiled, args, _, _ = engine.compile(len(CASES), CFG.cparams, CFG.sensors, batch=_batch(CASES))
   assert engine._run._cache_size() == 1  # the same shape: no second program
   out, _ = compiled(*args)
   ma = compiled.memory_analysis()
   assert ma.temp_size_in_bytes > 0 and ma.argument_size_in_bytes > 0
-  # compile() runs the full controller at the nominal cell, which is CASES[2]; sensor noise is
-  # off by default, so every rollout of it must equal that one
-  nominal = jax.tree.map(lambda x: np.asarray(x)[2], batch_result[0])
-  for k in range(len(CASES)):
-    assert _equal(jax.tree.map(lambda x: np.asarray(x)[k], out), nominal)
+  assert _equal(jax.tree.map(np.asarray, out), batch_result[0])
 
 
 @pytest.mark.slow  # a third compile (the program that records every tick's ctrl)
 def test_recorded_controls_come_from_the_same_rollouts(engine, logged, scene):
-  out, ctrl = engine.controls(_batch(CASES))
+  out, ctrl = engine.controls(_batch(CASES), CFG.cparams, CFG.sensors)
   assert _equal(out, logged[0])  # recording does not change what happens
   assert ctrl.shape == (len(CASES), scene.n_ticks, scene.model.nu)
   assert np.isfinite(ctrl).all()
@@ -170,7 +180,9 @@ def test_recorded_controls_come_from_the_same_rollouts(engine, logged, scene):
   wrist_x = ctrl[:, :, 0]
   approach = int(scene.task.approach_time / scene.timing.control_dt)
   assert (np.diff(wrist_x[:, :approach - 1], axis=1) >= 0).all()
-  assert not np.array_equal(ctrl[0], ctrl[2])  # baseline and full differ at the nominal cell
+  base, full = (int(np.flatnonzero(np.asarray(CASES.controller == c))[0]) for c in ("baseline",
+                                                                                      "full"))
+  assert not np.array_equal(ctrl[base], ctrl[full])  # the controllers command differently
 
 
 def test_start_mode_is_checked_and_auto_means_forward_on_a_cpu(scene):
@@ -188,5 +200,5 @@ def test_start_mode_is_checked_and_auto_means_forward_on_a_cpu(scene):
 # deadlock that made "forward" the CPU default (BENCHMARKS.md), so CI does not run it
 def test_kinematics_start_gives_the_forward_start_outcomes(scene, batch_result):
   kin = MJXEngine(scene, chunk=len(CASES), start="kinematics")
-  out, _ = kin.run(_batch(CASES))
+  out, _ = _run(kin)
   assert _equal(out, batch_result[0])

@@ -14,6 +14,9 @@ import sys
 
 import pytest
 
+# whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
+pytestmark = pytest.mark.rollouts
+
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 CHILD = r"""
