@@ -1,10 +1,18 @@
 """mjx-reflex: a JAX-vectorised grasp-robustness benchmark on MuJoCo MJX.
 
 Reproduces, in simulation, the reflexive-grasping experiment of SaLoutos et al. (ICRA 2023).
-Start at ``scene.build_scene``, ``controllers.make_controllers``, ``episode`` and
-``engine_mjx.MJXEngine``, or run ``mjx-reflex sweep sweeps/paper_grid.toml``.
+Start at ``sim.scene.build_scene``, ``control.controllers.make_controllers``, ``engines.episode``
+and ``engines.mjx.MJXEngine``, or run ``mjx-reflex sweep sweeps/paper_grid.toml``.
+
+The package is in layers, lowest first, and a module imports only from its own layer and those
+below it: ``sim`` (objects, scene, sensors, camera), ``control`` (reflexes, controllers),
+``engines`` (the episode, the engine contract, MJX and C MuJoCo), ``report`` (areas, summaries,
+figures, videos), ``experiments`` (sweep files, sweeps, studies, the experiments), and at the top
+``cli`` and ``bench``. The public names below and the layers are imported on first use, so that
+``import mjx_reflex`` and ``mjx-reflex --help`` do not start JAX.
 """
 
+import importlib
 import os
 
 __version__ = "0.1.0"
@@ -35,3 +43,40 @@ def gpu_deterministic_ops() -> bool:
     if tok.startswith("--xla_gpu_deterministic_ops"):
       value = tok.partition("=")[2].lower() in ("", "true", "1")
   return bool(value)
+
+
+# The layers, and each public name with the module that defines it: ``mjx_reflex.NAME`` imports
+# that module on first use (PEP 562), never at ``import mjx_reflex``.
+LAYERS = ("sim", "control", "engines", "report", "experiments")
+_PUBLIC = {
+    "ObjectSpec": "sim.objects",
+    "HandParams": "sim.scene",
+    "Scene": "sim.scene",
+    "Task": "sim.scene",
+    "Timing": "sim.scene",
+    "build_scene": "sim.scene",
+    "SensorParams": "sim.sensors",
+    "ReflexParams": "control.reflexes",
+    "ControllerParams": "control.controllers",
+    "make_engine": "engines.base",
+    "MJXEngine": "engines.mjx",
+    "CEngine": "engines.c_mujoco",
+    "load_config": "experiments.config",
+    "run_sweep": "experiments.sweep",
+    "run_study": "experiments.study",
+}
+__all__ = ["__version__", "gpu_deterministic_ops", *LAYERS, *_PUBLIC]
+
+
+def __getattr__(name: str):
+  if name in LAYERS:
+    return importlib.import_module(f"{__name__}.{name}")
+  if name in _PUBLIC:
+    value = getattr(importlib.import_module(f"{__name__}.{_PUBLIC[name]}"), name)
+    globals()[name] = value  # once imported, an attribute like any other
+    return value
+  raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+  return sorted(set(globals()) | set(__all__))

@@ -12,7 +12,7 @@ measures, on the machine it runs on and in this order:
   largest batch the free memory would hold is computed from the memory per rollout.
 * **c**: the closed-loop CPU peer a user without MJX would run, ``mujoco.batch.Batch`` on every
   host core with the same jitted sensor and controller code once per control tick
-  (``engine_c.CEngine``). Its JAX compile is taken by a two-tick warm-up and reported apart.
+  (``engines.c_mujoco.CEngine``). Its JAX compile is taken by a two-tick warm-up and reported apart.
 * **sweep**: the whole sweep file end to end in a fresh process (``mjx-reflex sweep``), as a
   user runs it: cold (empty XLA disk cache) and warm (the cache the cold run wrote), on MJX and on
   the C engine.
@@ -59,7 +59,7 @@ TARGETS = {"sweep_cold_s": 30.0, "sweep_warm_s": 10.0, "compile_s": 20.0,
 
 def _grid_batch(cfg, n: int, variant: int):
   """n rollouts of ``variant`` over the sweep's cells in order (wrapping around)."""
-  from mjx_reflex import episode as ep
+  from mjx_reflex.engines import episode as ep
   xs, ys = np.meshgrid(cfg.xs_mm, cfg.ys_mm, indexing="ij")
   idx = np.arange(n) % xs.size
   return ep.make_batch(np.full(n, variant), xs.ravel()[idx] / 1000, ys.ravel()[idx] / 1000,
@@ -97,9 +97,9 @@ def _log(row: dict) -> None:
 def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   """The MJX throughput curve on the first local device."""
   import jax
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex import sweep
-  from mjx_reflex.engine_mjx import MJXEngine
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines.mjx import MJXEngine
+  from mjx_reflex.experiments import sweep
 
   dev = jax.local_devices()[0]
   steps = scene.n_ticks * scene.timing.control_substeps
@@ -143,8 +143,8 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
 
 def bench_c(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   """The closed-loop C MuJoCo peer (mujoco.batch on every core, the controller once a tick)."""
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex import engine_c
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines import c_mujoco
 
   steps = scene.n_ticks * scene.timing.control_substeps
   rows, last = [], None
@@ -153,7 +153,7 @@ def bench_c(cfg, scene, sizes, max_run_s: float) -> list[dict]:
     if _skip(row, last, max_run_s):
       rows.append(row)
       continue
-    eng = engine_c.CEngine(scene)
+    eng = c_mujoco.CEngine(scene)
     batch = _grid_batch(cfg, n, ctl.FULL)
     t0 = time.perf_counter()
     eng.run(batch, cfg.cparams, cfg.sensors, ticks=2)  # JAX compiles the per-tick steps for n
@@ -174,7 +174,7 @@ def bench_floor(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   import jax.numpy as jnp
   import mujoco
   from mujoco import mjx
-  from mjx_reflex.scene import initial_qpos
+  from mjx_reflex.sim.scene import initial_qpos
   dev = jax.local_devices()[0]
   steps = scene.n_ticks * scene.timing.control_substeps
   mx = mjx.put_model(scene.model)
@@ -212,8 +212,8 @@ def bench_floor(cfg, scene, sizes, max_run_s: float) -> list[dict]:
 
 def record_controls(cfg, scene, n: int):
   """Controls (n, n_ticks, nu) and displacements of n MJX rollouts of the sweep's cells."""
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex.engine_mjx import MJXEngine
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines.mjx import MJXEngine
   batch = _grid_batch(cfg, n, ctl.FULL)
   eng = MJXEngine(scene, chunk=n)
   _, ctrl = eng.controls(batch, cfg.cparams, cfg.sensors)
@@ -225,7 +225,7 @@ def bench_rollout(cfg, scene, sizes, recorded, max_run_s: float) -> list[dict]:
   import copy
   import mujoco
   from mujoco import rollout as mjrollout
-  from mjx_reflex.scene import initial_qpos
+  from mjx_reflex.sim.scene import initial_qpos
 
   ctrl, batch = recorded
   model = copy.deepcopy(scene.model)  # the C engine's solver settings
@@ -292,7 +292,7 @@ def bench_sweep(config: str, engine: str, tmp: pathlib.Path,
            "batch_size": summary["provenance"].get("batch_size"),
            "cells": {k: v["cells"] for k, v in summary["controllers"].items()}}
     if label == "warm":  # the same program from the disk cache must give the same rollouts
-      from mjx_reflex.summary import read_results
+      from mjx_reflex.report.summary import read_results
       a, b = read_results(tmp / f"sweep_{engine}_cold"), read_results(out)
       cols = ["success", "reason", "regrasps", "t_end_s"]
       row["rollouts_differ_from_cold"] = int((a[cols] != b[cols]).any(axis=1).sum())
@@ -367,7 +367,8 @@ def format_tables(result: dict) -> str:
 def main(args) -> int:
   import jax
   import mujoco
-  from mjx_reflex import config, summary
+  from mjx_reflex.experiments import config
+  from mjx_reflex.report import summary
 
   # grow GPU memory on demand instead of taking 75 % of it at start: the sweep section runs
   # `mjx-reflex sweep` in child processes on the same device (set before JAX starts its backend)

@@ -29,7 +29,7 @@ def _distributed(args) -> tuple[int, int]:
 
 
 def cmd_sweep(args) -> int:
-  from mjx_reflex import config, sweep
+  from mjx_reflex.experiments import config, sweep
   cfg = config.load_config(args.config)
   out = args.out or os.path.join("runs", cfg.name)
   if cfg.vary is not None:  # a parameter study
@@ -46,7 +46,7 @@ def cmd_sweep(args) -> int:
 
 
 def _study(cfg, out, args) -> int:
-  from mjx_reflex import study
+  from mjx_reflex.experiments import study
   study.run_study(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
                   grids=getattr(args, "grids", False), figures_dir=args.figures)
   print(f"study in {out}", file=sys.stderr)
@@ -54,7 +54,7 @@ def _study(cfg, out, args) -> int:
 
 
 def cmd_study(args) -> int:
-  from mjx_reflex import config
+  from mjx_reflex.experiments import config
   cfg = config.load_config(args.config)
   if cfg.vary is None:
     raise config.ConfigError(f"{args.config} has no [vary] table: it is a sweep; run it with "
@@ -63,7 +63,7 @@ def cmd_study(args) -> int:
 
 
 def cmd_reference(args) -> int:
-  from mjx_reflex import reference
+  from mjx_reflex.experiments import reference
   print(reference.markdown())
   return 0
 
@@ -78,15 +78,16 @@ def _parse_cell(text: str):
 
 def cmd_show(args) -> int:
   import numpy as np
-  from mjx_reflex import config, plots, sweep
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex import episode as ep
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines import episode as ep
+  from mjx_reflex.experiments import config, sweep
+  from mjx_reflex.report import plots
 
   cfg = config.load_config(args.config)
   index = ctl.controller_index(args.controller)
   dx, dy = _parse_cell(args.cell)
   if args.video:
-    from mjx_reflex import video
+    from mjx_reflex.report import video
     video.check_format(pathlib.Path(args.video))
   seed = args.seed if args.seed is not None else cfg.seeds[0]
   scene = cfg.scene()
@@ -104,7 +105,7 @@ def cmd_show(args) -> int:
             "success": bool(out.success[0]), "reason": reason,
             "regrasps": int(out.regrasps[0]), "figure": str(path)}
   if args.video:
-    from mjx_reflex import video
+    from mjx_reflex.report import video
     report["video"], report["renderer"] = video.write(one, scene, args.video, title=title,
                                                       config_path=args.config, still=args.still)
   print(json.dumps(report))
@@ -113,7 +114,8 @@ def cmd_show(args) -> int:
 
 def cmd_compare(args) -> int:
   """Draw where two runs of the same sweep disagree (e.g. the MJX and the C MuJoCo engine)."""
-  from mjx_reflex import areas, config, plots, summary
+  from mjx_reflex.experiments import config
+  from mjx_reflex.report import areas, plots, summary
 
   runs = [pathlib.Path(r) for r in (args.run_a, args.run_b)]
   meta = [json.loads((r / "sweep.json").read_text()) for r in runs]
@@ -140,17 +142,18 @@ def cmd_bench(args) -> int:
 
 
 def cmd_calibrate(args) -> int:
-  from mjx_reflex import calibrate
+  from mjx_reflex.experiments import calibrate
   return calibrate.main(args)
 
 
 def cmd_bandwidth(args) -> int:
-  from mjx_reflex import bandwidth
+  from mjx_reflex.experiments import bandwidth
   return bandwidth.main(args)
 
 
 def cmd_targets(args) -> int:
-  from mjx_reflex import config, perception, targets
+  from mjx_reflex.experiments import config, targets
+  from mjx_reflex.sim import perception
   try:
     cam = perception.Camera() if args.camera_offset is None else perception.Camera(
         offset=tuple(float(v) for v in args.camera_offset.split(",")))
@@ -163,7 +166,7 @@ def cmd_targets(args) -> int:
 
 
 def cmd_clutter(args) -> int:
-  from mjx_reflex import clutter
+  from mjx_reflex.experiments import clutter
   if args.show:
     print(json.dumps(clutter.show(args.out, args.show, args.video)))
     return 0
@@ -172,12 +175,12 @@ def cmd_clutter(args) -> int:
 
 
 def cmd_scale(args) -> int:
-  from mjx_reflex import scaling
+  from mjx_reflex.experiments import scaling
   return scaling.main(args)
 
 
 def cmd_cells(args) -> int:
-  from mjx_reflex import summary
+  from mjx_reflex.report import summary
   print(summary.cell_map(args.run))
   return 0
 

@@ -40,8 +40,11 @@ def main(argv=None) -> int:
   ap.add_argument("--total", type=int, default=32)
   ap.add_argument("--sweep", default=str(ROOT / "sweeps" / "paper_grid.toml"))
   args = ap.parse_args(argv)
-  from mjx_reflex import config, controllers as ctl, episode as ep, summary
-  from mjx_reflex.engine_base import make_engine
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines import episode as ep
+  from mjx_reflex.engines.base import make_engine
+  from mjx_reflex.experiments import config
+  from mjx_reflex.report import summary
   cfg = config.load_config(args.sweep)
   cases = sample(summary.read_results(args.run), args.per, args.total)
   scene = cfg.scene()

@@ -4,7 +4,7 @@
 # sensor code of another CPU), and under each other Python environment given (other JAX or
 # MuJoCo versions, with this checkout on their path); then each run against the native one.
 # usage: bash scripts/golden_variation.sh OUT SWEEP_FILE [LABEL=PYTHON ...]
-# writes OUT/LABEL/ (a run each) and OUT/variation.json (python -m mjx_reflex.golden compare)
+# writes OUT/LABEL/ (a run each) and OUT/variation.json (python -m mjx_reflex.report.golden compare)
 set -euo pipefail
 out=$1; sweep=$2; shift 2
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -22,4 +22,4 @@ for spec in "$@"; do
   run "${spec%%=*}" "${spec#*=}"
   labels+=("${spec%%=*}=$out/${spec%%=*}")
 done
-"$py" -m mjx_reflex.golden compare "$out/native" "${labels[@]}" --out "$out/variation.json"
+"$py" -m mjx_reflex.report.golden compare "$out/native" "${labels[@]}" --out "$out/variation.json"

@@ -4,8 +4,8 @@ those tests need no physics. Subclasses make its success depend on a parameter."
 
 import numpy as np
 
-from mjx_reflex import episode as ep
-from mjx_reflex import sweep
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.experiments import sweep
 
 
 class FakeEngine:

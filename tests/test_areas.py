@@ -4,7 +4,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import areas
+from mjx_reflex.report import areas
 
 
 def test_wilson_interval_known_values():

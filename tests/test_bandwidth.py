@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from mjx_reflex import bandwidth, cli
+from mjx_reflex import cli
+from mjx_reflex.experiments import bandwidth
 from fakes import FakeEngine, install
 
 

@@ -4,7 +4,7 @@ import json
 
 import pytest
 
-from mjx_reflex import calibrate, config
+from mjx_reflex.experiments import calibrate, config
 import numpy as np
 
 from fakes import FakeEngine, install

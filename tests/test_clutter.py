@@ -8,14 +8,15 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_reflex import clutter, perception
-from mjx_reflex import controllers as ctl
-from mjx_reflex import episode as ep
-from mjx_reflex import sensors as sn
-from mjx_reflex.config import ConfigError
-from mjx_reflex.engine_c import CEngine
-from mjx_reflex.objects import get_object
-from mjx_reflex.scene import build_scene, initial_qpos, pose_qpos, touching_gripper
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.c_mujoco import CEngine
+from mjx_reflex.experiments import clutter
+from mjx_reflex.experiments.config import ConfigError
+from mjx_reflex.sim import perception
+from mjx_reflex.sim import sensors as sn
+from mjx_reflex.sim.objects import get_object
+from mjx_reflex.sim.scene import build_scene, initial_qpos, pose_qpos, touching_gripper
 
 SMALL = """
 [sweep]

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from mjx_reflex import config
-from mjx_reflex.config import ConfigError, parse_config
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.config import ConfigError, parse_config
 
 BASE = """
 [sweep]
@@ -192,7 +192,7 @@ def test_base_value_is_the_files_or_the_default():
 
 
 def test_the_reference_lists_every_key_of_every_section():
-  from mjx_reflex import reference
+  from mjx_reflex.experiments import reference
   text = reference.markdown()
   for section, keys in config.SECTIONS.items():
     assert f"**[{section}]**" in text
@@ -264,7 +264,7 @@ def test_every_shipped_sweep_and_study_file_loads():
   assert len(files) >= 10
   for path in files:
     if "[shelf]" in path.read_text():  # a clutter file: a sweep file plus [shelf] and [camera]
-      from mjx_reflex import clutter
+      from mjx_reflex.experiments import clutter
       assert clutter.load(path).shelf.scenes >= 1, path
       continue
     cfg = config.load_config(path)

@@ -19,7 +19,7 @@ import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 PAGES = ["README.md", "BENCHMARKS.md", "docs/*.md"]
-CITING = PAGES + ["Makefile", "mjx_reflex/**/*.py", "mjx_reflex/assets/*.xml",
+CITING = PAGES + ["Makefile", "mjx_reflex/**/*.py", "mjx_reflex/sim/assets/*.xml",
                   "sweeps/**/*.toml", "scripts/*.sh"]
 
 # A file (README, with or without .md, or any path ending in .md), then a comma or a space and an
@@ -145,9 +145,9 @@ def test_the_files_that_cite_exist_and_cite_something():
           "reference.md"} <= {p.name for p in files}
   found = [(p, c) for p in files for c in citations(p)]
   # the extraction finds the citations known to be there, wrapped lines included
-  assert (ROOT / "mjx_reflex/scene.py",
+  assert (ROOT / "mjx_reflex/sim/scene.py",
           ("BENCHMARKS.md", "Run-to-run, batch-shape and engine variation")) in found
-  assert (ROOT / "mjx_reflex/scene.py",
+  assert (ROOT / "mjx_reflex/sim/scene.py",
           ("docs/modelling.md", "Where the numbers come from")) in found
   assert (ROOT / "Makefile", ("docs/calibration.md", "The sensitivity study")) in found
   assert len(found) >= 15

@@ -4,10 +4,10 @@ import jax
 import numpy as np
 import pytest
 
-from mjx_reflex import controllers as ctl
-from mjx_reflex import episode as ep
-from mjx_reflex.engine_c import CEngine
-from mjx_reflex.scene import build_scene
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.c_mujoco import CEngine
+from mjx_reflex.sim.scene import build_scene
 
 # whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
 pytestmark = pytest.mark.rollouts
@@ -140,8 +140,8 @@ def test_the_cup_proxy_holds_every_gripper_contact_on_its_straight_side(height):
   with the cup's capsule proxy lies on the capsule's straight side, where it is the cylinder:
   the proxy changes nothing there."""
   import dataclasses
-  from mjx_reflex.objects import OBJECTS
-  from mjx_reflex.scene import Task
+  from mjx_reflex.sim.objects import OBJECTS
+  from mjx_reflex.sim.scene import Task
   scene = build_scene(dataclasses.replace(OBJECTS["cup"], proxy=True),
                       task=Task(grasp_height=height))
   m = scene.model
@@ -169,7 +169,7 @@ def test_a_slower_control_rate_holds_each_command_over_more_1khz_steps():
   exactly ten 1 ms steps of the previous tick's state under that tick's command, held: the
   zero-order hold the bandwidth study's control-rate axis rests on."""
   import mujoco
-  from mjx_reflex.scene import Timing
+  from mjx_reflex.sim.scene import Timing
   sc = build_scene("cup", timing=Timing(control_substeps=10))
   m = sc.model
   assert m.opt.timestep == 0.001
@@ -193,8 +193,8 @@ def test_a_slower_control_rate_holds_each_command_over_more_1khz_steps():
 def test_the_video_fallback_outlines_a_mesh_object():
   """The matplotlib video draws the bowl: its outline is the mesh's vertices, as wide as the rim."""
   import mujoco
-  from mjx_reflex import video
-  from mjx_reflex.scene import initial_qpos
+  from mjx_reflex.report import video
+  from mjx_reflex.sim.scene import initial_qpos
   sc = build_scene("bowl")
   d = mujoco.MjData(sc.model)
   d.qpos[:] = initial_qpos(sc, 0.0, 0.0)

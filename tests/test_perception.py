@@ -6,8 +6,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_reflex import perception as P
-from mjx_reflex.scene import build_scene, initial_qpos
+from mjx_reflex.sim import perception as P
+from mjx_reflex.sim.scene import build_scene, initial_qpos
 
 
 @pytest.fixture(scope="module")

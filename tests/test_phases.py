@@ -1,4 +1,4 @@
-"""Unit tests of the controller step's phases and transitions (mjx_reflex.controllers), no physics.
+"""Unit tests of the controller step's phases and transitions (mjx_reflex.control.controllers), no physics.
 
 Every named piece of the step (grasp_trigger, evaluate, regrasp_goal, next_phase, finger_goal,
 finger_target, joint_targets, fingertip_torques, wrist_command) and make_program's step itself are
@@ -16,11 +16,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_reflex import config
-from mjx_reflex import controllers as ctl
-from mjx_reflex import reflexes as rx
-from mjx_reflex import scene as scn
-from mjx_reflex import sensors as sn
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.control import reflexes as rx
+from mjx_reflex.experiments import config
+from mjx_reflex.sim import scene as scn
+from mjx_reflex.sim import sensors as sn
 
 P = ctl.ControllerParams()
 DEG = math.pi / 180

@@ -1,13 +1,14 @@
-"""Tests for mjx_reflex.plots: the figures of a tiny fake sweep and of a synthetic rollout."""
+"""Tests for mjx_reflex.report.plots: the figures of a tiny fake sweep and of a synthetic rollout."""
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import areas, config, plots
-from mjx_reflex import episode as ep
-from mjx_reflex import summary as sm
-from mjx_reflex.scene import build_scene
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.experiments import config
+from mjx_reflex.report import areas, plots
+from mjx_reflex.report import summary as sm
+from mjx_reflex.sim.scene import build_scene
 
 TOML_TEXT = """
 [sweep]

@@ -10,8 +10,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from mjx_reflex import controllers as ctl
-from mjx_reflex import reflexes as rx
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.control import reflexes as rx
 from test_phases import (FAR, PB, PP, SHORT, TARGET, UNWRAPPED, WRAPPED, P, _d, _ev, _flags,
                          _obs, _q, _reading, _state, _touching_circle, PULL_WIDE, program, st)
 

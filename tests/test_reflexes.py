@@ -1,4 +1,4 @@
-"""Tests for mjx_reflex.reflexes."""
+"""Tests for mjx_reflex.control.reflexes."""
 
 import dataclasses
 import math
@@ -10,8 +10,8 @@ import pytest
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
-from mjx_reflex import reflexes as rx
-from mjx_reflex.reflexes import ReflexParams
+from mjx_reflex.control import reflexes as rx
+from mjx_reflex.control.reflexes import ReflexParams
 
 P = ReflexParams()
 FAST = settings(max_examples=60, deadline=None)

@@ -1,4 +1,4 @@
-"""CI regression against golden files made from real runs of this code (``mjx_reflex/golden.py``).
+"""CI regression against golden files made from real runs of this code (``mjx_reflex/report/golden.py``).
 
 * ``sweeps/ci_paper_grid.toml``: the calibrated paper sweep with 3 replicas a cell on the C
   MuJoCo engine (2,754 rollouts, about a minute on 2 cores), against
@@ -20,8 +20,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import config, golden, sweep
-from mjx_reflex.summary import read_results
+from mjx_reflex.experiments import config, sweep
+from mjx_reflex.report import golden
+from mjx_reflex.report.summary import read_results
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 GOLDEN = ROOT / "sweeps" / "golden"

@@ -18,11 +18,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import config
-from mjx_reflex import controllers as ctl
-from mjx_reflex import episode as ep
-from mjx_reflex.engine_c import CEngine
-from mjx_reflex.engine_mjx import MJXEngine, resolve_start
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.c_mujoco import CEngine
+from mjx_reflex.engines.mjx import MJXEngine, resolve_start
+from mjx_reflex.experiments import config
 
 # whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
 pytestmark = pytest.mark.rollouts
@@ -146,7 +146,7 @@ def test_controller_step_has_no_host_callbacks(scene):
   init, step = ctl.make_program(scene)
   params = ctl.ControllerParams()
   state = init(ctl.FULL, params, jax.random.PRNGKey(0))
-  from mjx_reflex import sensors as sn
+  from mjx_reflex.sim import sensors as sn
   reading = sn.Reading(d=jnp.full(7, 0.255), force=jnp.zeros((2, 3)), theta=jnp.zeros(2),
                        phi=jnp.zeros(2), contact=jnp.zeros(2, bool))
   obs = ctl.Observation(t=jnp.float32(0.1), q=jnp.zeros(8), qd=jnp.zeros(8), wrist=jnp.zeros(3),

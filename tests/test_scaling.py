@@ -8,7 +8,7 @@ import tomllib
 
 import pytest
 
-from mjx_reflex import config, scaling
+from mjx_reflex.experiments import config, scaling
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""Tests for mjx_reflex.scene and mjx_reflex.objects: the compiled platform and its static facts."""
+"""Tests for mjx_reflex.sim.scene and mjx_reflex.sim.objects: the compiled platform and its static facts."""
 
 import dataclasses
 import itertools
@@ -8,9 +8,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_reflex import objects, scene as S
-from mjx_reflex.objects import OBJECTS, ObjectSpec, get_object
-from mjx_reflex.scene import Timing, build_scene, initial_qpos, start_contacts
+from mjx_reflex.sim import objects
+from mjx_reflex.sim import scene as S
+from mjx_reflex.sim.objects import OBJECTS, ObjectSpec, get_object
+from mjx_reflex.sim.scene import Timing, build_scene, initial_qpos, start_contacts
 
 GRIPPER_COLLISION_GEOMS = {
     "palm_front", "l_prox", "l_mid", "l_dist", "l_tip", "r_prox", "r_mid", "r_dist", "r_tip",
@@ -435,8 +436,8 @@ def test_start_pose_contacts_are_found():
 def test_every_engine_refuses_a_cup_that_starts_inside_the_hand(engine):
   """The one start check every engine goes through: refused on the host, before anything runs
   (the C engine once scored such a cup, even as a success), with the same message."""
-  from mjx_reflex import episode as ro
-  from mjx_reflex.engine_base import StartError, make_engine
+  from mjx_reflex.engines import episode as ro
+  from mjx_reflex.engines.base import StartError, make_engine
   eng = make_engine(engine, build_scene("cup"))
   batch = ro.make_batch([0, 2], [0.0, -0.3], [0.0, 0.0], [0, 0])
   with pytest.raises(StartError, match=r"^the object displaced by \(dx, dy\) = \(-300, 0\) mm "
@@ -448,7 +449,7 @@ def test_every_engine_refuses_a_cup_that_starts_inside_the_hand(engine):
 
 
 def test_hand_defaults_are_the_mjcf_values():
-  """HandParams' defaults are what assets/gripper.xml says: the two copies cannot drift."""
+  """HandParams' defaults are what sim/assets/gripper.xml says: the two copies cannot drift."""
   raw = mujoco.MjModel.from_xml_path(str(S.ASSETS / "gripper.xml"))
   hand = S.HandParams()
   kp = -raw.actuator_biasprm[:, 1]
@@ -543,9 +544,9 @@ def test_a_rolled_sphere_is_not_knocked_over(name, knocked):
   """Turned on its side before the lift, a cup has been knocked over; an apple has only rolled."""
   import jax
   import jax.numpy as jnp
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex import episode as ep
-  from mjx_reflex import sensors as sn
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines import episode as ep
+  from mjx_reflex.sim import sensors as sn
   sc = build_scene(name)
   em = ep.EpisodeModel.from_scene(sc)
   init, _ = ctl.make_program(sc)

@@ -1,4 +1,4 @@
-"""Tests for mjx_reflex.sensors: analytic ray casts, proximity and contact in the scene, sampling.
+"""Tests for mjx_reflex.sim.sensors: analytic ray casts, proximity and contact in the scene, sampling.
 
 Physical states are set up with C MuJoCo (``mj_forward``/``mj_step``) and handed to the JAX sensor
 functions; expected values are worked out by hand from the geometry.
@@ -18,8 +18,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjx_reflex import sensors as sn
-from mjx_reflex.scene import build_scene, initial_qpos
+from mjx_reflex.sim import sensors as sn
+from mjx_reflex.sim.scene import build_scene, initial_qpos
 
 RANGE = sn.TOF_RANGE
 TIP_R = 0.01
@@ -198,7 +198,7 @@ def test_ray_frustum_agrees_with_mujocos_ray_on_the_bowl_mesh():
   frustum, MuJoCo's hits on the physics' 32-gon mesh lie between that frustum and its
   inscribed polygon (radii down by cos(pi / 32), 0.4 mm at the rim), and the two distances
   agree to a millimetre except on grazing rays."""
-  from mjx_reflex.objects import FRUSTUM_SIDES
+  from mjx_reflex.sim.objects import FRUSTUM_SIDES
   sc = build_scene("bowl")
   m = sc.model
   d = mujoco.MjData(m)
@@ -677,7 +677,7 @@ def test_latency_delays_every_sample_by_exactly_the_latency(moving_cup):
 
 
 def sn_buffer(latency):
-  from mjx_reflex.scene import Timing
+  from mjx_reflex.sim.scene import Timing
   return Timing(max_latency=latency).sensor_buffer
 
 

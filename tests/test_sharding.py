@@ -21,9 +21,9 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 CHILD = r"""
 import jax, numpy as np
-from mjx_reflex import episode as ep
-from mjx_reflex.engine_mjx import MJXEngine, resolve_start
-from mjx_reflex.scene import build_scene, Timing
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.mjx import MJXEngine, resolve_start
+from mjx_reflex.sim.scene import build_scene, Timing
 assert len(jax.devices()) == 2, jax.devices()
 scene = build_scene("cup", Timing(horizon=1.0))  # short: approach and closing only
 cases = [(v, dx, dy) for v in (0, 1, 2) for dx, dy in ((0.0, 0.0), (0.0, -0.05))]
@@ -44,9 +44,9 @@ print("SHARDED == SINGLE", a.peak_force.tolist())
 # the batch's last rollout, and the results must come back in order.
 DISPATCH = r"""
 import jax, jax.numpy as jnp, numpy as np
-from mjx_reflex import episode as ep
-from mjx_reflex.engine_mjx import MJXEngine
-from mjx_reflex.scene import build_scene
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.mjx import MJXEngine
+from mjx_reflex.sim.scene import build_scene
 assert len(jax.devices()) == 2
 eng = MJXEngine(build_scene("cup"), chunk=6)
 seen = []

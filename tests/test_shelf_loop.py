@@ -1,4 +1,4 @@
-"""The shelf loop of mjx_reflex/clutter.py: how ``plan`` picks a scene's next target, how
+"""The shelf loop of mjx_reflex/experiments/clutter.py: how ``plan`` picks a scene's next target, how
 ``run_trials`` batches a round's trials, how ``advance`` carries the lead's outcome back onto the
 shelf, and how ``run`` resumes. The physics of a grasp is a recording fake engine throughout;
 only the settling, the camera and the hand's start-pose check are real where a test needs them.
@@ -16,11 +16,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import clutter, sweep
-from mjx_reflex import controllers as ctl
-from mjx_reflex import episode as ep
-from mjx_reflex.perception import Estimate
-from mjx_reflex.scene import pose_qpos
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.experiments import clutter, sweep
+from mjx_reflex.sim.perception import Estimate
+from mjx_reflex.sim.scene import pose_qpos
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # two objects, one scene, a short settle: a World of two scenes, built in milliseconds

@@ -10,7 +10,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import cli, config, study
+from mjx_reflex import cli
+from mjx_reflex.experiments import config, study
 from fakes import FakeEngine, install
 
 STUDY = """
@@ -122,7 +123,8 @@ class RecordingEngine(FakeEngine):
 def _another(value, ok):
   """A value of the field's type other than ``value`` that ``ok`` accepts (a number moved by
   10 %, up or else down; an integer by one; a choice among strings, the next)."""
-  from mjx_reflex import controllers as ctl, reflexes as rx
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.control import reflexes as rx
   if isinstance(value, str):  # a reading: another of the choices that the field accepts
     choices = (ctl.BASELINE_CLOSES, rx.TRIGGER_RULES, ctl.REGRASP_GOALS, ctl.PULLS,
                ctl.REGRASP_ENDS)
@@ -140,7 +142,10 @@ def test_every_variant_runs_its_own_scene_and_parameters(tmp_path, monkeypatch):
   the scene its own file builds (its horizon included) with its own parameters, whatever the
   engines that variants share."""
   import dataclasses
-  from mjx_reflex import controllers as ctl, reflexes as rx, scene as scn, sensors as sn
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.control import reflexes as rx
+  from mjx_reflex.sim import scene as scn
+  from mjx_reflex.sim import sensors as sn
   install(monkeypatch, RecordingEngine)
   RecordingEngine.runs = []
   head = ('[sweep]\nname = "every"\ncontrollers = ["full"]\nbatch_size = 25\n'

@@ -13,9 +13,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex import config
-from mjx_reflex import summary as sm
-from mjx_reflex import sweep
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments import sweep
+from mjx_reflex.report import summary as sm
 from fakes import FakeEngine, install
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -290,8 +290,8 @@ def _commit_of_copy(repo, project, track):
   _git(repo, "add", "pyproject.toml", *(["mjx_reflex"] if track else []))
   _git(repo, "commit", "-q", "-m", "a project")
   env = {k: v for k, v in os.environ.items() if k != "MJX_REFLEX_COMMIT"}
-  code = ("import pathlib, mjx_reflex.summary as s; "
-          "assert pathlib.Path(s.__file__).parent.parent == pathlib.Path.cwd(), s.__file__; "
+  code = ("import pathlib, mjx_reflex.report.summary as s; "
+          "assert pathlib.Path(s.__file__).parents[2] == pathlib.Path.cwd(), s.__file__; "
           "print(s._commit())")
   out = subprocess.run([sys.executable, "-c", code], cwd=repo, env={**env, "PYTHONPATH": str(repo)},
                        capture_output=True, text=True, check=True).stdout.strip()

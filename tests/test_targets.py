@@ -7,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from mjx_reflex import config, targets
+from mjx_reflex.experiments import config, targets
 from fakes import FakeEngine, install
 
 STUDY = """
@@ -43,8 +43,8 @@ def test_a_camera_behind_the_hand_puts_the_target_short_of_the_cup():
   """The default camera looks from the hand's side: the target lies toward it, so the hand meets
   the cup further away than planned, by between half and one radius along x, and hardly at all
   across; wherever the cup stands in the scatter."""
-  from mjx_reflex import perception
-  from mjx_reflex.scene import build_scene
+  from mjx_reflex.sim import perception
+  from mjx_reflex.sim.scene import build_scene
   sc = build_scene("cup")
   err = targets.aim(sc, perception.Camera(), targets.placements(6, 0.03, 1), 2)
   r = sc.obj.radius

@@ -1,6 +1,6 @@
 """Rollouts on MJX: one compiled function runs a whole batch of pick-and-place attempts.
 
-``MJXEngine`` steps the episode of ``episode.py`` with MJX: ``vmap`` over the batch, control ticks
+``MJXEngine`` steps the episode of ``engines/episode.py`` with MJX: ``vmap`` over the batch, control ticks
 in a ``lax.while_loop`` over chunks of ``episode.DECIDE_TICKS`` (a ``lax.scan`` each), the physics
 substeps in a ``fori_loop`` inside, everything under one ``jit``, compiled once per scene and
 batch size. Which controller a rollout runs is data (its index), so one program serves all three.
@@ -19,11 +19,11 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from mjx_reflex import controllers as ctl
-from mjx_reflex import episode as ep
-from mjx_reflex import sensors as sn
-from mjx_reflex.engine_base import Engine
-from mjx_reflex.scene import Scene, initial_qpos
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.base import Engine
+from mjx_reflex.sim import sensors as sn
+from mjx_reflex.sim.scene import Scene, initial_qpos
 
 # How a rollout's first state is made from its start pose (MJXEngine(start=...)):
 # * "forward": a full mjx.forward, then the physics steps.

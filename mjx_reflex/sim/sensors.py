@@ -32,8 +32,8 @@ from typing import NamedTuple
 import jax
 import jax.numpy as jnp
 
-from mjx_reflex.objects import frustum_com
-from mjx_reflex.scene import Scene
+from mjx_reflex.sim.objects import frustum_com
+from mjx_reflex.sim.scene import Scene
 
 # The real sensors' cut-off (shared/notes/platform-facts.md).
 TOF_RANGE = 0.255

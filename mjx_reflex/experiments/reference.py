@@ -13,7 +13,7 @@ import inspect
 import json
 import re
 
-from mjx_reflex import config
+from mjx_reflex.experiments import config
 
 # The sections that are not a parameter dataclass
 SWEEP_DOC = {
@@ -102,7 +102,7 @@ def _default(value) -> str:
 def rows(section: str) -> list[tuple[str, str, str]]:
   """(key, default, description) of every key of ``section``."""
   if section == "sweep":
-    from mjx_reflex.objects import OBJECTS
+    from mjx_reflex.sim.objects import OBJECTS
     names = ", ".join(OBJECTS)
     return [(k, SWEEP_DOC[k][0], SWEEP_DOC[k][1].format(objects=names))
             for k in config.SWEEP_KEYS]
@@ -114,7 +114,7 @@ def rows(section: str) -> list[tuple[str, str, str]]:
   docs = attribute_docs(cls)
   defaults = {}
   if section == "object":
-    from mjx_reflex.objects import OBJECTS
+    from mjx_reflex.sim.objects import OBJECTS
     defaults = dataclasses.asdict(OBJECTS["cup"])
   out = []
   for f in dataclasses.fields(cls):

@@ -1,8 +1,8 @@
 <!--
   The benchmark scene: a table top (the z = 0 plane), the gripper, and a slot for the object,
-  which scene.py adds from its data entry in objects.py (body "object", geom "object").
+  which sim/scene.py adds from its data entry in sim/objects.py (body "object", geom "object").
   Physics options follow the lab's model (implicitfast, Newton, elliptic cones); timestep and
-  solver iterations are overwritten from the Timing parameters in scene.py.
+  solver iterations are overwritten from the Timing parameters in sim/scene.py.
 -->
 <mujoco model="mjx_reflex_scene">
   <compiler angle="radian" autolimits="true"/>

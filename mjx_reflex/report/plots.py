@@ -8,7 +8,7 @@
 * ``rollout_figure``: one rollout seen from above, with its forces and palm distance over time.
 * ``sweep_figures``: the first two for a finished sweep, written as PNG and PDF.
 * ``tornado_figure``, ``response_figure``, ``heatmap_figure``: a study's areas over its
-  parameters (``study.py``).
+  parameters (``experiments/study.py``).
 
 Displacements are in the gripper frame, in mm, from the nominal grasp location (the object's
 nominal centre): ``dx`` forward (from the palm toward the fingertips), ``dy`` toward the left
@@ -36,8 +36,8 @@ from matplotlib.patches import Circle, Patch, Rectangle
 from matplotlib.ticker import FuncFormatter
 from matplotlib.transforms import blended_transform_factory
 
-from mjx_reflex import areas
-from mjx_reflex import controllers as ctl
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.report import areas
 
 # Fill of the cells each controller adds beyond the earlier ones (the paper's Fig. 7 colours)
 TIER_COLORS = {"baseline": "#c9c9c9", "partial": "#a6cee3", "full": "#7fc97f"}

@@ -6,7 +6,7 @@ jitted sensor, controller and bookkeeping functions as the MJX engine's (``episo
 ``episode.control``, ``episode.track``) run on them, vmapped over the batch, and the
 resulting ``ctrl`` is written back. The joint law stays inside the engine through the actuators.
 No controller, sensor or sweep code knows which engine runs it; the interface is
-``engine_base.Engine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``, after
+``engines.base.Engine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``, after
 the same check of the batch's start poses.
 
 The order of operations matches ``MJXEngine._single`` exactly: kinematics -> sensors ->
@@ -28,11 +28,11 @@ import mujoco
 import mujoco.batch
 import numpy as np
 
-from mjx_reflex import controllers as ctl
-from mjx_reflex import episode as ep
-from mjx_reflex import sensors as sn
-from mjx_reflex.engine_base import Engine
-from mjx_reflex.scene import Scene, initial_qpos, yaw_quat
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.base import Engine
+from mjx_reflex.sim import sensors as sn
+from mjx_reflex.sim.scene import Scene, initial_qpos, yaw_quat
 
 
 class CEngine(Engine):

@@ -25,13 +25,13 @@ import tomllib
 
 import numpy as np
 
-from mjx_reflex import controllers as ctl
-from mjx_reflex import reflexes as rx
-from mjx_reflex import sensors as sn
-from mjx_reflex.episode import Perturb
-from mjx_reflex.objects import OBJECTS, ObjectSpec, object_from
-from mjx_reflex.objects import FIELDS as OBJECT_FIELDS
-from mjx_reflex.scene import HandParams, Scene, Task, Timing, build_scene
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.control import reflexes as rx
+from mjx_reflex.engines.episode import Perturb
+from mjx_reflex.sim import sensors as sn
+from mjx_reflex.sim.objects import OBJECTS, ObjectSpec, object_from
+from mjx_reflex.sim.objects import FIELDS as OBJECT_FIELDS
+from mjx_reflex.sim.scene import HandParams, Scene, Task, Timing, build_scene
 
 ENGINES = ("mjx", "c", "auto")
 DESIGNS = ("one-at-a-time", "grid", "together")

@@ -16,7 +16,7 @@ import platform
 import subprocess
 import sys
 
-from mjx_reflex import areas
+from mjx_reflex.report import areas
 
 
 def summarize(cfg, df) -> dict:
@@ -152,7 +152,7 @@ def _commit() -> str:
     return commit
   # git looks upward from where the package is, not from the working directory, and only a
   # repository that is this project counts: a copy inside another checkout would name its commit
-  package = pathlib.Path(__file__).resolve().parent
+  package = pathlib.Path(__file__).resolve().parents[1]
   top = _git(package, "rev-parse", "--show-toplevel")
   if top is None or not _is_project_checkout(pathlib.Path(top).resolve(), package):
     return "unknown"

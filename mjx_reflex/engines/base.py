@@ -20,12 +20,12 @@ import importlib
 
 import numpy as np
 
-from mjx_reflex import episode as ep
-from mjx_reflex.scene import Scene, start_contacts, starts_clear
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.sim.scene import Scene, start_contacts, starts_clear
 
 # engine name -> "module:class", imported only when the engine is made (the C engine needs no
 # MJX, and ``mjx-reflex --help`` needs neither)
-REGISTRY = {"mjx": "mjx_reflex.engine_mjx:MJXEngine", "c": "mjx_reflex.engine_c:CEngine"}
+REGISTRY = {"mjx": "mjx_reflex.engines.mjx:MJXEngine", "c": "mjx_reflex.engines.c_mujoco:CEngine"}
 
 
 class StartError(ValueError):

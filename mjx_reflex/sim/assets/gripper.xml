@@ -35,7 +35,7 @@
 
   <worldbody>
     <!-- The wrist: three slide joints stand in for the 7-DoF arm. The palm starts at the origin of
-         its slides; scene.py places the slides' origin. -->
+         its slides; sim/scene.py places the slides' origin. -->
     <body name="wrist" childclass="gripper" gravcomp="1">
       <joint name="wrist_x" class="slide" axis="1 0 0" range="-1 1"/>
       <joint name="wrist_y" class="slide" axis="0 1 0" range="-1 1"/>

@@ -9,7 +9,7 @@ The parts of an episode that both engines share are pure functions of one rollou
   notes the first tick at which it holds, and ``decided`` reads that note);
 * ``finish``: the ``Outcome`` of a rollout (success and why it failed).
 
-The engines (``engine_mjx.MJXEngine``, ``engine_c.CEngine``) step them in the same order: kinematics
+The engines (``engines.mjx.MJXEngine``, ``engines.c_mujoco.CEngine``) step them in the same order: kinematics
 -> sensors -> controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new
 kinematics. Every ``DECIDE_TICKS`` ticks both stop the rollouts that are ``decided``: their state
 is frozen from there, so an outcome is the same with or without early stopping, on either
@@ -33,9 +33,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_reflex import controllers as ctl
-from mjx_reflex import sensors as sn
-from mjx_reflex.scene import Scene
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.sim import sensors as sn
+from mjx_reflex.sim.scene import Scene
 
 # Failure reasons, by code
 REASONS = ("success", "missed", "knocked_over", "dropped", "timed_out", "unstable")

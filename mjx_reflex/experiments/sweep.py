@@ -13,7 +13,7 @@ that fails is run again, and the run says which and why on stderr.
 
 Outputs in ``DIR``: ``sweep.json`` (the config, engine and batch size the run is bound to),
 ``results.parquet`` (CSV without pyarrow), one row per rollout; ``summary.json`` with the areas
-and their intervals (``summary.py``); the figures (``plots.py``).
+and their intervals (``report/summary.py``); the figures (``report/plots.py``).
 """
 
 from __future__ import annotations
@@ -29,10 +29,10 @@ import time
 
 import numpy as np
 
-from mjx_reflex import controllers as ctl
-from mjx_reflex import episode as ep
-from mjx_reflex import summary as sm
-from mjx_reflex.config import ENGINES, ConfigError, SweepConfig
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import episode as ep
+from mjx_reflex.experiments.config import ENGINES, ConfigError, SweepConfig
+from mjx_reflex.report import summary as sm
 
 
 class PhysicsError(RuntimeError):
@@ -68,11 +68,11 @@ def pick_engine(requested: str) -> str:
 def make_engine(name: str, scene, **kw):
   """The engine ``name`` ('mjx' or 'c') for ``scene``."""
   if name == "mjx":
-    from mjx_reflex import engine_mjx
-    return engine_mjx.MJXEngine(scene, **kw)
+    from mjx_reflex.engines import mjx
+    return mjx.MJXEngine(scene, **kw)
   if name == "c":
-    from mjx_reflex import engine_c
-    return engine_c.CEngine(scene, **kw)
+    from mjx_reflex.engines import c_mujoco
+    return c_mujoco.CEngine(scene, **kw)
   raise ConfigError(f"unknown engine {name!r}; use one of {ENGINES}")
 
 
@@ -302,7 +302,7 @@ def _batch_seconds(path: pathlib.Path) -> float | None:
 
 def _frame(cfg: SweepConfig, table: dict, sl: slice, batch: ep.Batch, res: dict):
   import pandas as pd
-  from mjx_reflex.episode import REASONS
+  from mjx_reflex.engines.episode import REASONS
   return pd.DataFrame({
       "controller": [cfg.controllers[j] for j in table["controller"][sl]],
       "dx_mm": table["dx_mm"][sl], "dy_mm": table["dy_mm"][sl], "seed": table["seed"][sl],
@@ -504,7 +504,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
               batches_timed=len(times))
   if engine_name == "mjx":  # the start mode changes the program, hence last-bit outcomes
     import jax
-    from mjx_reflex.engine_mjx import resolve_start
+    from mjx_reflex.engines.mjx import resolve_start
     prov["mjx_start"] = start_mode or resolve_start("auto", jax.local_devices())
     prov["fingerprint"]["mjx_start"] = prov["mjx_start"]  # it changes the program's last bits
   # so does the batch shape, on either engine (the C engine's controller is one XLA program per
@@ -517,6 +517,6 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     print(sm.format_table(summary))
     sm.warn_border(summary)
   if figures:
-    from mjx_reflex import plots
+    from mjx_reflex.report import plots
     plots.sweep_figures(cfg, df, summary, out, copy_to=figures_dir, scene=scene)
   return summary

@@ -24,7 +24,7 @@ import sys
 
 import numpy as np
 
-from mjx_reflex.config import ConfigError, variants
+from mjx_reflex.experiments.config import ConfigError, variants
 
 SCATTER = 0.03  # m: each way, where on the table the object stands before the camera sees it
 TARGET_SEED = 20230529  # of the placements and the camera noise; each rollout's key folds in its trial
@@ -44,8 +44,8 @@ def aim(scene, cam, place: np.ndarray, seed: int) -> np.ndarray:
   the target along x and y (the displacement the hand meets), m, the target's height error, m,
   and the number of depth points."""
   import mujoco
-  from mjx_reflex import perception
-  from mjx_reflex.scene import initial_qpos
+  from mjx_reflex.sim import perception
+  from mjx_reflex.sim.scene import initial_qpos
   m = scene.model
   d = mujoco.MjData(m)
   rng = np.random.default_rng(seed)
@@ -66,9 +66,9 @@ def aim(scene, cam, place: np.ndarray, seed: int) -> np.ndarray:
 def _trials(v, cam, n: int, engine_name: str):
   """Every trial of one object (a study variant) on every controller: a DataFrame."""
   import pandas as pd
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex import episode as ep
-  from mjx_reflex.sweep import make_engine
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines import episode as ep
+  from mjx_reflex.experiments.sweep import make_engine
   cfg = v.config
   scene = cfg.scene()
   place = placements(n, SCATTER, TARGET_SEED, cfg.perturb.yaw)
@@ -112,7 +112,7 @@ def rates(g) -> dict:
   """One object and controller's trials (rows with success, reason, t_success, t_end): the
   success rate with its 95 % Wilson interval, the mean pick and place times of the successes
   (s), the failure reasons."""
-  from mjx_reflex.areas import wilson
+  from mjx_reflex.report.areas import wilson
   k, n = int(g.success.sum()), len(g)
   lo, hi = wilson(k, n)
   ok = g[g.success]
@@ -141,8 +141,8 @@ def run(study_cfg, out, trials: int = 100, engine: str | None = None, cam=None,
         quiet: bool = False) -> dict:
   """Run (or resume, object by object) the camera-target trials of every object of the study."""
   import pandas as pd
-  from mjx_reflex import perception
-  from mjx_reflex.sweep import pick_engine
+  from mjx_reflex.experiments.sweep import pick_engine
+  from mjx_reflex.sim import perception
   if study_cfg.vary is None:
     raise ConfigError(f"{study_cfg.name}: the targets experiment takes a study whose variants "
                       "are its objects (sweeps/studies/objects.toml)")

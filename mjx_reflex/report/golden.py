@@ -48,7 +48,7 @@ def counts(summary: dict, df) -> dict:
 
 
 def read_run(run_dir) -> tuple[dict, "object"]:
-  from mjx_reflex.summary import read_results
+  from mjx_reflex.report.summary import read_results
   run_dir = pathlib.Path(run_dir)
   return json.loads((run_dir / "summary.json").read_text()), read_results(run_dir)
 
@@ -171,10 +171,10 @@ def tolerances(golden_counts: dict, variation: dict) -> tuple[dict, dict]:
 
 
 def main(argv=None) -> int:
-  """``python -m mjx_reflex.golden compare REF LABEL=RUN ... [--out F]`` and
-  ``python -m mjx_reflex.golden make RUN GOLDEN --command C --variation F``."""
+  """``python -m mjx_reflex.report.golden compare REF LABEL=RUN ... [--out F]`` and
+  ``python -m mjx_reflex.report.golden make RUN GOLDEN --command C --variation F``."""
   import argparse
-  ap = argparse.ArgumentParser(prog="python -m mjx_reflex.golden", description=__doc__.split("\n")[0])
+  ap = argparse.ArgumentParser(prog="python -m mjx_reflex.report.golden", description=__doc__.split("\n")[0])
   sub = ap.add_subparsers(dest="cmd", required=True)
   c = sub.add_parser("compare", help="how runs of one sweep differ from a reference run")
   c.add_argument("ref")

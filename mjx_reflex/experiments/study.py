@@ -18,9 +18,9 @@ import sys
 
 import numpy as np
 
-from mjx_reflex import areas
-from mjx_reflex.config import ConfigError, SweepConfig, Variant, base_value, variants
-from mjx_reflex.sweep import run_sweep
+from mjx_reflex.experiments.config import ConfigError, SweepConfig, Variant, base_value, variants
+from mjx_reflex.experiments.sweep import run_sweep
+from mjx_reflex.report import areas
 
 STUDY_FILE = "study.json"
 
@@ -124,7 +124,7 @@ def format_study(cfg: SweepConfig, table) -> str:
 def write_figures(cfg: SweepConfig, table, out, copy_to=None) -> list[pathlib.Path]:
   """The study's figures, PNG and PDF, in ``out`` (and copied to ``copy_to``)."""
   import shutil
-  from mjx_reflex import plots
+  from mjx_reflex.report import plots
   figs = {}
   names = list(cfg.vary.names)
   if len(names) == 1 or cfg.vary.design == "together":

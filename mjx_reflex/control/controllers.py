@@ -35,7 +35,7 @@ Decisions the paper leaves open (and why):
 * A fingertip force F (potential fields, grip) becomes joint torque as tau_ff = J^T F, J the
   tip-position Jacobian of the flexion joints: the paper's fingers are torque-controlled and
   backdrivable, and this is the force control that needs no force sensor at the joints. The
-  joint stiffness Kp (in ``assets/gripper.xml``) makes the fingertip compliant enough that the
+  joint stiffness Kp (in ``sim/assets/gripper.xml``) makes the fingertip compliant enough that the
   Table II stiffnesses move it by centimetres: a platform constant, not a reflex parameter.
 * Potential fields act only while approaching; once a grasp is triggered, the inward field would
   push the closing finger away from the object.
@@ -57,9 +57,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from mjx_reflex import reflexes as rx
-from mjx_reflex.scene import Scene
-from mjx_reflex.sensors import TOF_RANGE, Reading
+from mjx_reflex.control import reflexes as rx
+from mjx_reflex.sim.scene import Scene
+from mjx_reflex.sim.sensors import TOF_RANGE, Reading
 
 # Phases
 APPROACH, GRASP, EVALUATE, REGRASP, LIFT, TRANSPORT, DONE, FAILED = range(8)

@@ -28,7 +28,9 @@ import sys
 
 import numpy as np
 
-STUDIES = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "studies" / "bandwidth"
+# the package's sweep files: a link to the checkout's sweeps/, a copy in an installed wheel
+SWEEPS = (pathlib.Path(__file__).resolve().parents[1] / "sweeps").resolve()
+STUDIES = SWEEPS / "studies" / "bandwidth"
 # axis -> (study file, varied parameter, the plotted quantity's label, how the quantity
 # follows from the parameter's value and the study's physics timestep, log scale)
 AXES = {
@@ -47,13 +49,13 @@ SENSING = ("sensor_rate", "latency", "noise")  # the axes the baseline does not 
 
 
 def _study_cfg(name: str):
-  from mjx_reflex import config
+  from mjx_reflex.experiments import config
   return config.load_config(STUDIES / name)
 
 
 def run(out, engine=None, quiet=False):
   """Run (or resume) every axis and the map into ``out/AXIS``; returns {axis: table}."""
-  from mjx_reflex import study
+  from mjx_reflex.experiments import study
   out = pathlib.Path(out)
   tables = {}
   for axis, fname in [(a, spec[0]) for a, spec in AXES.items()] + [("speed_rate", MAP[0])]:
@@ -137,7 +139,7 @@ def map_findings(table, dt: float) -> dict:
 
 def findings(out) -> dict:
   """Read every finished axis under ``out`` and say what it shows."""
-  from mjx_reflex import config, study
+  from mjx_reflex.experiments import config, study
   out = pathlib.Path(out)
   result = {}
   for axis, (fname, param, _label, quantity, log) in AXES.items():
@@ -157,7 +159,8 @@ def figures(out, copy_to=None) -> list[pathlib.Path]:
   """One figure per axis (areas against the axis, 95 % bands, the paper's point marked) and the
   speed x rate heat map with lines of constant distance per tick."""
   import shutil
-  from mjx_reflex import config, plots, study
+  from mjx_reflex.experiments import config, study
+  from mjx_reflex.report import plots
   out = pathlib.Path(out)
   written = []
   for axis, (fname, param, label, quantity, log) in AXES.items():

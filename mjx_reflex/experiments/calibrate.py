@@ -31,11 +31,11 @@ import json
 import pathlib
 import sys
 
-from mjx_reflex import areas
-from mjx_reflex import controllers as ctl
-from mjx_reflex.config import ConfigError, SweepConfig, config_from_raw, variants
-from mjx_reflex.study import run_study
-from mjx_reflex.sweep import run_sweep
+from mjx_reflex.control import controllers as ctl
+from mjx_reflex.experiments.config import ConfigError, SweepConfig, config_from_raw, variants
+from mjx_reflex.experiments.study import run_study
+from mjx_reflex.experiments.sweep import run_sweep
+from mjx_reflex.report import areas
 
 AREA_TOLERANCE = 0.15  # the targets: each area within 15 % of the paper's
 GAIN_TOLERANCE = 10.0  # and each gain within 10 percentage points
@@ -109,7 +109,7 @@ def run_grid(cfg: SweepConfig, out, engine=None, quiet=False) -> dict:
   both gains within ``gain_tolerance`` points; the chosen set is the accepted one that changes
   the fewest of the varied parameters from the file's base, then the nearest the paper
   (``error``). Writes and returns calibration.json's dict, with the band of the accepted sets."""
-  from mjx_reflex.config import base_value
+  from mjx_reflex.experiments.config import base_value
   if set(cfg.controllers) != set(ctl.REGISTRY):
     raise ConfigError(f"{cfg.name}: a grid calibration fits all three controllers' areas: "
                       f"controllers = {list(ctl.REGISTRY)}")
@@ -219,6 +219,6 @@ def format_calibration(result: dict) -> str:
 
 
 def main(args) -> int:
-  from mjx_reflex import config
+  from mjx_reflex.experiments import config
   run(config.load_config(args.config), args.out, engine=args.engine, quiet=args.quiet)
   return 0

@@ -43,7 +43,7 @@ import sys
 
 import numpy as np
 
-from mjx_reflex.config import ConfigError, SweepConfig
+from mjx_reflex.experiments.config import ConfigError, SweepConfig
 
 CLUTTER_SEED = 20230601  # of the layouts, the camera noise and every rollout's key
 RESULTS, SCENES, SUMMARY, STAMP = "clutter.parquet", "scenes.parquet", "clutter.json", "clutter_run.json"
@@ -88,7 +88,7 @@ class Shelf:
   seed: int = CLUTTER_SEED
 
   def __post_init__(self):
-    from mjx_reflex.objects import get_object
+    from mjx_reflex.sim.objects import get_object
     if not self.objects or len(set(self.objects)) != len(self.objects):
       raise ValueError(f"shelf.objects must name each object once, got {list(self.objects)}")
     for name in self.objects:
@@ -126,7 +126,7 @@ class ClutterConfig:
     return self.sweep.name
 
   def digest(self) -> str:
-    from mjx_reflex.config import _hash
+    from mjx_reflex.experiments.config import _hash
     return _hash({"sweep": self.sweep.digest(), "shelf": dataclasses.asdict(self.shelf),
                   "camera": dataclasses.asdict(self.camera),
                   "objects": [dataclasses.asdict(o) for o in self.specs]})
@@ -134,8 +134,9 @@ class ClutterConfig:
 
 def load(path) -> ClutterConfig:
   """Read a clutter file (``sweeps/clutter.toml``). Raises ``ConfigError`` saying what to fix."""
-  from mjx_reflex import config, perception
-  from mjx_reflex.objects import get_object
+  from mjx_reflex.experiments import config
+  from mjx_reflex.sim import perception
+  from mjx_reflex.sim.objects import get_object
   path = pathlib.Path(path)
   if not path.is_file():
     raise ConfigError(f"clutter file {path} does not exist")
@@ -198,7 +199,7 @@ class World:
 
   def __init__(self, cc: ClutterConfig):
     import mujoco
-    from mjx_reflex.scene import PARK_X, build_scene, gripper_geoms
+    from mjx_reflex.sim.scene import PARK_X, build_scene, gripper_geoms
     cfg = cc.sweep
     n = len(cc.specs)
     self.cc = cc
@@ -220,7 +221,7 @@ class World:
 
   def shelf_qpos(self, poses: np.ndarray) -> np.ndarray:
     """The view scene's qpos with the shelf's objects at ``poses`` (N, 7) and the hand away."""
-    from mjx_reflex.scene import pose_qpos
+    from mjx_reflex.sim.scene import pose_qpos
     q = pose_qpos(self.view, poses)
     q[self.view.wrist_qpos[0]] = HAND_AWAY
     return q
@@ -238,7 +239,7 @@ class World:
   def picture(self, poses: np.ndarray, rng):
     """What the camera makes of the shelf at ``poses``: one ``perception.Estimate`` per object."""
     import mujoco
-    from mjx_reflex import perception
+    from mjx_reflex.sim import perception
     cam = self.cc.camera
     d = self.data
     d.qpos[:] = self.shelf_qpos(poses)
@@ -257,7 +258,7 @@ class World:
 
   def clear_start(self, target: int, rposes: np.ndarray) -> bool:
     """Whether the hand's start pose, aimed as ``rposes`` says, touches no object."""
-    from mjx_reflex.scene import starts_clear
+    from mjx_reflex.sim.scene import starts_clear
     return bool(starts_clear(self.scenes[target], rposes[None])[0])
 
 
@@ -268,7 +269,7 @@ def _tilt(quat) -> float:
 
 def upright_on_board(obj, pose) -> bool:
   """Whether an object stands as it was placed: on the board and (unless a sphere) upright."""
-  from mjx_reflex.episode import KNOCK_TILT
+  from mjx_reflex.engines.episode import KNOCK_TILT
   standing = obj.shape == "sphere" or _tilt(pose[3:]) < KNOCK_TILT
   return standing and abs(pose[2] - obj.com_height) < 0.01
 
@@ -367,9 +368,9 @@ def _bucket(n: int) -> int:
 def run_trials(world: World, engines: dict, st: State, trials: list, engine_name: str):
   """Every trial of a round on every controller: the rows, and the lead's outcome per trial."""
   import pandas as pd
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex import episode as ep
-  from mjx_reflex.sweep import make_engine
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines import episode as ep
+  from mjx_reflex.experiments.sweep import make_engine
   cc = world.cc
   names = list(cc.sweep.controllers)
   frames, lead = [], {}
@@ -406,7 +407,7 @@ def run_trials(world: World, engines: dict, st: State, trials: list, engine_name
 
 def _rows(world, st, target, group, names, out, rp):
   import pandas as pd
-  from mjx_reflex.episode import REASONS
+  from mjx_reflex.engines.episode import REASONS
   cc, nc = world.cc, len(names)
   order = world.order[target]
   rows = []
@@ -563,7 +564,7 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
   """Run (or resume, round by round) the clearing of every scene of the clutter file ``path``."""
   import time
   import pandas as pd
-  from mjx_reflex.sweep import pick_engine
+  from mjx_reflex.experiments.sweep import pick_engine
   cc = load(path)
   out = pathlib.Path(out)
   rounds = out / "rounds"
@@ -631,7 +632,7 @@ def _mm(v) -> float | None:
 def summarize(df, scenes, lead: str) -> dict:
   """Per object and controller: the success rate with its Wilson interval, times, reasons; and
   per scene, how much of it the lead controller cleared."""
-  from mjx_reflex.targets import rates
+  from mjx_reflex.experiments.targets import rates
   out = {"objects": {}}
   for (obj, c), g in df.groupby(["object", "controller"], sort=True):
     o = out["objects"].setdefault(obj, {
@@ -680,10 +681,10 @@ def show(out, which: str, video: str | None = None) -> dict:
   the moment the rollout was decided. Returns what happened, beside what the run recorded.
   """
   import pandas as pd
-  from mjx_reflex import controllers as ctl
-  from mjx_reflex import episode as ep
-  from mjx_reflex import plots
-  from mjx_reflex.engine_c import CEngine
+  from mjx_reflex.control import controllers as ctl
+  from mjx_reflex.engines import episode as ep
+  from mjx_reflex.engines.c_mujoco import CEngine
+  from mjx_reflex.report import plots
   out = pathlib.Path(out)
   if not (out / STAMP).exists():
     raise ConfigError(f"{out} holds no clutter run: run mjx-reflex clutter --out {out} first")
@@ -728,7 +729,7 @@ def show(out, which: str, video: str | None = None) -> dict:
     row = df[(df.scene == s) & (df["round"] == r) & (df.controller == controller)]
     report["recorded_reason"] = str(row.reason.iloc[0]) if len(row) else None
   if video:
-    from mjx_reflex import video as vid
+    from mjx_reflex.report import video as vid
     report["video"], report["renderer"] = vid.write(one, scene, video, title=title,
                                                     still=float(res.t_end[0]))
   return report

@@ -20,7 +20,7 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
-from mjx_reflex.scene import Scene
+from mjx_reflex.sim.scene import Scene
 
 # geom groups the camera sees: all but group 3, where the scene keeps collision proxies
 VISIBLE_GROUPS = np.array([1, 1, 1, 0, 1, 1], np.uint8)

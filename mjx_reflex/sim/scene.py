@@ -1,7 +1,7 @@
 """The simulated platform: the MJCF scene with its object, and the static facts read back from it.
 
-``build_scene`` runs once on the host. It loads ``assets/scene.xml`` (which includes
-``assets/gripper.xml``), adds the object from its data entry, writes the platform parameters
+``build_scene`` runs once on the host. It loads ``sim/assets/scene.xml`` (which includes
+``sim/assets/gripper.xml``), adds the object from its data entry, writes the platform parameters
 (``HandParams``) and the timing into the model, places the wrist, compiles with C MuJoCo and
 resolves every name the traced code needs into an index. What it returns (``Scene``) holds only
 static things; everything that changes during a rollout lives in the engines' state.
@@ -25,7 +25,7 @@ import pathlib
 import mujoco
 import numpy as np
 
-from mjx_reflex.objects import ObjectSpec, check_solimp, check_solref, get_object
+from mjx_reflex.sim.objects import ObjectSpec, check_solimp, check_solref, get_object
 
 ASSETS = pathlib.Path(__file__).parent / "assets"
 
@@ -185,7 +185,7 @@ class Task:
 class HandParams:
   """The platform's numbers that the paper does not publish (SI units).
 
-  The defaults are the values of ``assets/gripper.xml`` (a test keeps the two equal), which
+  The defaults are the values of ``sim/assets/gripper.xml`` (a test keeps the two equal), which
   ``build_scene`` overwrites with these. Sources are in docs/modelling.md, "Where the numbers
   come from"; the sensitivity study varies them (docs/calibration.md, "The sensitivity study").
 

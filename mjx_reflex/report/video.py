@@ -52,7 +52,7 @@ def write(frames, scene, path, title: str = "", config_path: str | None = None,
   video. Returns (the path written, the renderer: "mujoco-egl", "mujoco-osmesa" or
   "matplotlib").
   """
-  from mjx_reflex import controllers as ctl
+  from mjx_reflex.control import controllers as ctl
   path = pathlib.Path(path)
   check_format(path)
   pick = _frames_for_video(frames)
@@ -69,7 +69,7 @@ def write(frames, scene, path, title: str = "", config_path: str | None = None,
       for backend in tried:
         env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
         args = [str(config_path), str(npz), str(path)] + ([str(still)] if still is not None else [])
-        proc = subprocess.run([sys.executable, "-m", "mjx_reflex.video", *args], env=env,
+        proc = subprocess.run([sys.executable, "-m", "mjx_reflex.report.video", *args], env=env,
                               capture_output=True, text=True)
         if proc.returncode == 0:
           return str(path), f"mujoco-{backend}"
@@ -101,7 +101,7 @@ def render(config_path: str, npz: str, out: str, still: str | None = None) -> No
   """The child process: MuJoCo renders every frame, Pillow or ffmpeg writes the video (and the
   frame nearest ``still`` s as a PNG)."""
   import mujoco
-  from mjx_reflex import config
+  from mjx_reflex.experiments import config
   data = np.load(npz)
   scene = config.load_config(config_path).scene()
   m = scene.model
