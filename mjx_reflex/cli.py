@@ -107,7 +107,7 @@ def cmd_show(args) -> int:
   if args.video:
     from mjx_reflex.report import video
     report["video"], report["renderer"] = video.write(one, scene, args.video, title=title,
-                                                      config_path=args.config, still=args.still)
+                                                      still=args.still)
   print(json.dumps(report))
   return 0
 

@@ -124,6 +124,27 @@ def test_show_renders_a_video_on_a_cpu_only_machine(tmp_path):
     assert Image.open(out.with_suffix(".png")).size[0] > 300
 
 
+def test_a_video_renders_a_scene_no_sweep_file_describes(tmp_path):
+  """The renderer's child process loads the scene's compiled model (an MJB file beside the
+  frames), so any scene renders, not only a sweep file's: here a bowl built in the test, as a
+  shelf's scenes are built by the clutter run (its ``--show --video``)."""
+  from PIL import Image
+  from mjx_reflex.report import video
+  from mjx_reflex.sim.scene import build_scene, initial_qpos
+  scene = build_scene("bowl")
+  n = 8  # 0.25 s at 30 frames a second
+  zeros = lambda *shape: np.zeros((n, *shape))
+  frames = ep.LogFrame(t=np.linspace(0.0, 0.25, n), phase=np.zeros(n, int), tips=zeros(2, 3),
+                       obj=zeros(3), tilt=zeros(), wrist=zeros(3), contact=zeros(2),
+                       force=zeros(2, 3), d=zeros(7), regrasps=np.zeros(n, int),
+                       qpos=np.stack([initial_qpos(scene, 0.0, 0.01 * i) for i in range(n)]),
+                       contact_pos=zeros(2, 3), contact_force=zeros(2, 3))
+  path, renderer = video.write(frames, scene, tmp_path / "bowl.gif", title="a bowl", still=0.1)
+  assert renderer in ("mujoco-egl", "mujoco-osmesa", "matplotlib")
+  assert Image.open(path).n_frames == n
+  assert (tmp_path / "bowl.png").exists()
+
+
 def test_show_refuses_a_video_format_it_cannot_write(tmp_path, capsys):
   import pathlib
   from mjx_reflex import cli

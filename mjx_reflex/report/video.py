@@ -4,7 +4,9 @@ MuJoCo's renderer needs an OpenGL back end, which MuJoCo picks when it is first 
 (a GPU host's driver, or Mesa's software EGL on a CPU host: Debian's ``libegl1`` and
 ``libegl-mesa0``) or OSMesa (Debian's ``libosmesa6``). So ``write`` renders in a child process
 started with ``MUJOCO_GL`` set, trying EGL and then OSMesa (or only the one the user set), and
-where neither works it draws a top and side view with matplotlib instead. Either way each
+where neither works it draws a top and side view with matplotlib instead. The child gets the
+scene as data: its compiled model as an MJB file (``mujoco.mj_saveModel``) beside the frames,
+so any scene renders, a sweep file's or a shelf's. Either way each
 fingertip's contact force is drawn as an arrow, 1 cm per newton, whose head is at the contact
 point (so that it lies outside the tip and the object), and a phase label tells what the
 controller is doing. GIFs need nothing more (Pillow comes with matplotlib); MP4s need ``ffmpeg``
@@ -43,15 +45,13 @@ def _frames_for_video(frames, fps: int = FPS):
   return np.unique(np.searchsorted(t, want).clip(0, len(t) - 1))
 
 
-def write(frames, scene, path, title: str = "", config_path: str | None = None,
-          still: float | None = None) -> tuple[str, str]:
+def write(frames, scene, path, title: str = "", still: float | None = None) -> tuple[str, str]:
   """Render the rollout ``frames`` (one rollout's ``episode.LogFrame``) of ``scene`` to ``path``.
 
-  ``config_path`` is the sweep file the scene came from: the renderer's child process rebuilds
-  the scene from it. ``still``: also write the frame nearest this time, s, as a PNG beside the
-  video. Returns (the path written, the renderer: "mujoco-egl", "mujoco-osmesa" or
-  "matplotlib").
+  ``still``: also write the frame nearest this time, s, as a PNG beside the video. Returns (the
+  path written, the renderer: "mujoco-egl", "mujoco-osmesa" or "matplotlib").
   """
+  import mujoco
   from mjx_reflex.control import controllers as ctl
   path = pathlib.Path(path)
   check_format(path)
@@ -61,18 +61,18 @@ def write(frames, scene, path, title: str = "", config_path: str | None = None,
           "contact_pos": np.asarray(frames.contact_pos)[pick],
           "contact_force": np.asarray(frames.contact_force)[pick]}
   phases = np.array(ctl.PHASE_NAMES)
-  if config_path is not None:
-    tried = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else list(BACKENDS)
-    with tempfile.TemporaryDirectory() as tmp:
-      npz = pathlib.Path(tmp) / "frames.npz"
-      np.savez(npz, phases=phases, title=title, **data)
-      for backend in tried:
-        env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
-        args = [str(config_path), str(npz), str(path)] + ([str(still)] if still is not None else [])
-        proc = subprocess.run([sys.executable, "-m", "mjx_reflex.report.video", *args], env=env,
-                              capture_output=True, text=True)
-        if proc.returncode == 0:
-          return str(path), f"mujoco-{backend}"
+  tried = [os.environ["MUJOCO_GL"]] if os.environ.get("MUJOCO_GL") else list(BACKENDS)
+  with tempfile.TemporaryDirectory() as tmp:
+    npz, mjb = pathlib.Path(tmp) / "frames.npz", pathlib.Path(tmp) / "scene.mjb"
+    np.savez(npz, phases=phases, title=title, object_home=np.asarray(scene.object_home), **data)
+    mujoco.mj_saveModel(scene.model, str(mjb))
+    for backend in tried:
+      env = dict(os.environ, MUJOCO_GL=backend, PYOPENGL_PLATFORM=backend)
+      args = [str(mjb), str(npz), str(path)] + ([str(still)] if still is not None else [])
+      proc = subprocess.run([sys.executable, "-m", "mjx_reflex.report.video", *args], env=env,
+                            capture_output=True, text=True)
+      if proc.returncode == 0:
+        return str(path), f"mujoco-{backend}"
   animate(data, scene, path, title, phases)
   if still is not None:
     i = int(np.argmin(np.abs(data["t"] - still)))
@@ -97,14 +97,13 @@ def _arrow(scene_v, head, force):
   scene_v.ngeom += 1
 
 
-def render(config_path: str, npz: str, out: str, still: str | None = None) -> None:
-  """The child process: MuJoCo renders every frame, Pillow or ffmpeg writes the video (and the
-  frame nearest ``still`` s as a PNG)."""
+def render(model_path: str, npz: str, out: str, still: str | None = None) -> None:
+  """The child process: MuJoCo renders every frame of the scene whose compiled model is the MJB
+  file ``model_path``, Pillow or ffmpeg writes the video (and the frame nearest ``still`` s as a
+  PNG)."""
   import mujoco
-  from mjx_reflex.experiments import config
   data = np.load(npz)
-  scene = config.load_config(config_path).scene()
-  m = scene.model
+  m = mujoco.MjModel.from_binary_path(model_path)
   d = mujoco.MjData(m)
   h, w = SIZE
   m.vis.global_.offheight, m.vis.global_.offwidth = max(m.vis.global_.offheight, h), max(
@@ -113,7 +112,7 @@ def render(config_path: str, npz: str, out: str, still: str | None = None) -> No
   m.vis.headlight.diffuse[:] = 0.55
   renderer = mujoco.Renderer(m, h, w)
   cam = mujoco.MjvCamera()
-  cam.lookat[:] = scene.object_home + np.array([-0.02, -0.05, 0.02])
+  cam.lookat[:] = data["object_home"] + np.array([-0.02, -0.05, 0.02])
   cam.distance, cam.azimuth, cam.elevation = 0.5, 205.0, -40.0
   images = []
   for i in range(len(data["t"])):
