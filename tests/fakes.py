@@ -12,6 +12,7 @@ class FakeEngine:
   """Succeeds inside a controller-dependent radius; counts the rollouts it runs."""
 
   name = "fake"
+  whole_program = False  # a rollout's outcome depends on its cell alone
   calls = 0
   rollouts = 0
   fail_after = None

@@ -209,6 +209,7 @@ def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, 
 
   class MemoryEngine(FakeEngine):
     name = "mjx"
+    whole_program = True  # so its batch size is fitted to the device's memory
     devices = jax.devices()[:1]
     probes = 0
 

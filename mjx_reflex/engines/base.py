@@ -38,12 +38,14 @@ class Engine:
   Attributes:
     name: the engine's registry name.
     scene: the compiled scene it runs.
-    batch_invariant: whether a rollout's outcome is independent of the batch it runs in (then
-      any batch size gives the same results and a sweep may choose it freely).
+    whole_program: whether a batch runs as one compiled program of whole rollouts on an
+      accelerator (MJX): its size is then bounded by the device's memory, and every new batch
+      shape costs a long compile, so its users keep to few shapes. An engine that steps the
+      physics on the host and compiles only a tick's controller (C MuJoCo) is not.
   """
 
   name = ""
-  batch_invariant = False
+  whole_program = False
 
   def __init__(self, scene: Scene):
     self.scene = scene
@@ -75,6 +77,18 @@ class Engine:
   def run(self, batch: ep.Batch, cparams=None, sparams=None):
     """Run a batch: (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
     raise NotImplementedError
+
+  @classmethod
+  def provenance(cls, engine, batch_size: int) -> tuple[dict, dict]:
+    """What a run's provenance records of how this engine ran it, beyond its name: (its entries,
+    those of them and others that change a rollout's last bits, for the run's fingerprint).
+
+    ``engine``: the engine (of this class) that ran the run's last batch, or None when this
+    process ran none (a resumed run whose batches were all there). The base records nothing:
+    an engine whose outcomes depend only on the batch size (C MuJoCo, whose controller is one
+    XLA program per batch shape) has nothing to add; the sweep adds the batch size itself.
+    """
+    return {}, {}
 
 
 def engine_class(name: str) -> type:

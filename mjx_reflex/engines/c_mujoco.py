@@ -47,7 +47,6 @@ class CEngine(Engine):
   """
 
   name = "c"
-  batch_invariant = True
 
   def __init__(self, scene: Scene, log_every: int | None = None, nthread: int = 0,
                chunk: int | None = None):

@@ -70,6 +70,7 @@ class MJXEngine(Engine):
   """
 
   name = "mjx"
+  whole_program = True
 
   def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
                devices=None, start: str = "auto"):
@@ -92,6 +93,14 @@ class MJXEngine(Engine):
     self._run = jax.jit(jax.vmap(self._single, in_axes=axes))
     # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
+
+  @classmethod
+  def provenance(cls, engine, batch_size: int) -> tuple[dict, dict]:
+    """The start mode (``engine.start``, or what "auto" means on this host's devices when no
+    engine ran), and for the fingerprint the batch size and the start mode: each changes the
+    compiled program, hence the last bits of its outcomes."""
+    start = getattr(engine, "start", None) or resolve_start("auto", jax.local_devices())
+    return {"mjx_start": start}, {"batch_size": batch_size, "mjx_start": start}
 
   def kinematics(self, d) -> sn.Kinematics:
     return sn.kinematics_of(self.scene, d)

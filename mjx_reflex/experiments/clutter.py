@@ -370,18 +370,23 @@ def run_trials(world: World, engines: dict, st: State, trials: list, engine_name
   import pandas as pd
   from mjx_reflex.control import controllers as ctl
   from mjx_reflex.engines import episode as ep
+  from mjx_reflex.engines.base import engine_class
   from mjx_reflex.experiments.sweep import make_engine
   cc = world.cc
   names = list(cc.sweep.controllers)
   frames, lead = [], {}
+  # an engine that compiles whole rollouts per batch shape (MJX) runs every group in one shape,
+  # the largest a round can have; one that compiles a tick's controller (C MuJoCo) is padded
+  # to few shapes
+  invariant = not engine_class(engine_name).whole_program
   for target in sorted({t for _, t, _ in trials}):
     group = [(s, e) for s, t, e in trials if t == target]
     n = len(group) * len(names)
     if target not in engines:
-      kw = {"chunk": cc.shelf.scenes * len(names)} if engine_name == "mjx" else {}
+      kw = {} if invariant else {"chunk": cc.shelf.scenes * len(names)}
       engines[target] = make_engine(engine_name, world.scenes[target], **kw)
     rp = np.stack([world.rollout_poses(target, st.poses[s], e.target[:2]) for s, e in group])
-    size = n if engine_name == "mjx" else _bucket(n)
+    size = _bucket(n) if invariant else n
     row = np.minimum(np.arange(size), n - 1)  # padding repeats the last rollout
     trial, ci = row // len(names), row % len(names)
     yaw = [2 * math.atan2(q[6], q[3]) for q in rp[:, 0]]

@@ -27,13 +27,14 @@ import numpy as np
 
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.control import reflexes as rx
+from mjx_reflex.engines.base import REGISTRY
 from mjx_reflex.engines.episode import Perturb
 from mjx_reflex.sim import sensors as sn
 from mjx_reflex.sim.objects import OBJECTS, ObjectSpec, object_from
 from mjx_reflex.sim.objects import FIELDS as OBJECT_FIELDS
 from mjx_reflex.sim.scene import HandParams, Scene, Task, Timing, build_scene
 
-ENGINES = ("mjx", "c", "auto")
+ENGINES = (*REGISTRY, "auto")  # the registered engines, or "auto" (sweep.pick_engine)
 DESIGNS = ("one-at-a-time", "grid", "together")
 SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "engine",
               "batch_size")

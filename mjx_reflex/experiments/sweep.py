@@ -30,6 +30,7 @@ import time
 import numpy as np
 
 from mjx_reflex.control import controllers as ctl
+from mjx_reflex.engines import base
 from mjx_reflex.engines import episode as ep
 from mjx_reflex.experiments.config import ENGINES, ConfigError, SweepConfig
 from mjx_reflex.report import summary as sm
@@ -66,14 +67,10 @@ def pick_engine(requested: str) -> str:
 
 
 def make_engine(name: str, scene, **kw):
-  """The engine ``name`` ('mjx' or 'c') for ``scene``."""
-  if name == "mjx":
-    from mjx_reflex.engines import mjx
-    return mjx.MJXEngine(scene, **kw)
-  if name == "c":
-    from mjx_reflex.engines import c_mujoco
-    return c_mujoco.CEngine(scene, **kw)
-  raise ConfigError(f"unknown engine {name!r}; use one of {ENGINES}")
+  """The registered engine ``name`` ('mjx' or 'c', ``engines.base.REGISTRY``) for ``scene``."""
+  if name not in base.REGISTRY:
+    raise ConfigError(f"unknown engine {name!r}; use one of {ENGINES}")
+  return base.make_engine(name, scene, **kw)
 
 
 # the largest automatic batch per device: on an H100, MJX throughput of a prototype of this
@@ -132,7 +129,7 @@ def free_device_bytes(devices) -> float:
 
 def auto_batch(eng, n_rollouts: int) -> tuple[int, dict]:
   """The chunk size for ``batch_size = "auto"`` and how it was chosen."""
-  if getattr(eng, "name", "") != "mjx":  # C MuJoCo: results do not depend on the batch
+  if not eng.whole_program:  # C MuJoCo: the host's memory holds any sweep's batch
     return min(n_rollouts, AUTO_C_BATCH), {"rule": "C engine default"}
   per = eng.memory_per_rollout()
   free = free_device_bytes(eng.devices)
@@ -379,7 +376,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   engines = {} if engines is None else engines
   scene = None
   eng = None
-  start_mode = None
+  ran = None  # the engine that ran this process's last batch
   auto = cfg.batch_size == "auto"
   how = None
   if old is not None:
@@ -437,7 +434,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
 
   def run_batch(i: int) -> int:
     """Run batch i, write its chunk and stamp, keep its table; returns its rollouts."""
-    nonlocal eng, scene, start_mode
+    nonlocal eng, scene, ran
     key = (engine_name, cfg.scene_key(), bs)
     if key not in engines:
       if eng is None:
@@ -447,7 +444,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
       engines[key] = eng
     eng = engines[key]
     scene = eng.scene
-    start_mode = getattr(eng, "start", None)
+    ran = eng
     sl = slice_of(i)
     t_batch = time.perf_counter()
     # the engine runs every batch at the compiled size bs (the last one padded)
@@ -502,14 +499,12 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
            if (t := _batch_seconds(path_of(i).with_suffix(".s"))) is not None]
   prov.update(batch_size=bs, processes=n_proc, batches_s=round(sum(times), 2),
               batches_timed=len(times))
-  if engine_name == "mjx":  # the start mode changes the program, hence last-bit outcomes
-    import jax
-    from mjx_reflex.engines.mjx import resolve_start
-    prov["mjx_start"] = start_mode or resolve_start("auto", jax.local_devices())
-    prov["fingerprint"]["mjx_start"] = prov["mjx_start"]  # it changes the program's last bits
-  # so does the batch shape, on either engine (the C engine's controller is one XLA program per
-  # batch shape)
-  prov["fingerprint"]["batch_size"] = bs
+  # what the engine records of how it ran (MJX: its start mode), and what of that changes the
+  # last bits of its outcomes; so does the batch shape, on either engine (the C engine's
+  # controller is one XLA program per batch shape)
+  facts, bits = base.engine_class(engine_name).provenance(ran, bs)
+  prov.update(facts)
+  prov["fingerprint"].update(bits, batch_size=bs)
   summary["provenance"] = prov
   summary["results"] = results_path.name
   (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
