@@ -21,6 +21,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import pathlib
+from typing import NamedTuple
 
 import mujoco
 import numpy as np
@@ -427,7 +428,26 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
   hand = hand or HandParams()
   if timing.horizon is None:
     timing = dataclasses.replace(timing, horizon=round(task.horizon(t_fail), 6))
+  spec, layout = _scene_spec(obj, neighbours, timing, task, hand)
+  model = spec.compile()
+  return _resolve(model, obj, neighbours, timing, task, hand, layout)
 
+
+class _Layout(NamedTuple):
+  """Where ``_scene_spec`` put things, for ``_resolve``."""
+
+  object_home: np.ndarray  # (3,) the object's centre of mass at the nominal location
+  palm_origin: np.ndarray  # (3,) the wrist slides' origin
+  proxy: str  # what the gripper collides with (_object_body)
+  contact_name: str  # the geom the fingertip contact sensors watch
+  parked: np.ndarray  # (N, 3) each neighbour's waiting position
+  nb_contact: list  # each neighbour's geom the gripper touches
+
+
+def _scene_spec(obj: ObjectSpec, neighbours: tuple, timing: Timing, task: Task,
+                hand: HandParams) -> tuple[mujoco.MjSpec, _Layout]:
+  """The scene's MJCF as a spec: the timing and the hand's parameters written in, the wrist
+  placed for the grasp height, the object and its neighbours added with their contact sensors."""
   spec = mujoco.MjSpec.from_file(str(ASSETS / "scene.xml"))
   spec.option.timestep = timing.dt
   spec.option.iterations = timing.solver_iterations
@@ -456,7 +476,31 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
       spec.add_sensor(name=f"{tip}_{name}_contact", type=ref.type, objtype=ref.objtype,
                       objname=tip, reftype=ref.reftype, refname=nb_contact[-1],
                       intprm=list(ref.intprm))
-  model = spec.compile()
+  return spec, _Layout(object_home, palm_origin, proxy, contact_name, parked, nb_contact)
+
+
+def _finger_geometry(model: mujoco.MjModel, bid, sid, gid) -> FingerGeometry:
+  """The fingers' geometry in the palm (gripper) frame, read back from the compiled model
+  (``bid``, ``sid``, ``gid``: a body's, site's and geom's id by name)."""
+  # body_pos are relative to the parent body
+  base = np.stack([model.body_pos[bid("l_base")], model.body_pos[bid("r_base")]])
+  mcp = base + np.stack([model.body_pos[bid("l_prox")], model.body_pos[bid("r_prox")]])
+  links_of = lambda f: np.array([model.body_pos[bid(f"{f}_mid")][0],
+                                 model.body_pos[bid(f"{f}_dist")][0],
+                                 model.site_pos[sid(f"{f}_tip")][0]])
+  links = links_of("l")
+  if not np.allclose(links, links_of("r")):
+    raise RuntimeError("gripper.xml: the controllers assume mirror-image fingers, but the link "
+                       f"lengths differ: left {links_of('l')}, right {links_of('r')}")
+  tip_radius = float(model.geom_size[gid("l_tip")][0])
+  return FingerGeometry(base=base, mcp=mcp, links=links, tip_radius=tip_radius,
+                        side=np.array([1.0, -1.0]))
+
+
+def _resolve(model: mujoco.MjModel, obj: ObjectSpec, neighbours: tuple, timing: Timing,
+             task: Task, hand: HandParams, layout: _Layout) -> Scene:
+  """The ``Scene`` of the compiled ``model``: every name the traced code needs as an index."""
+  object_home, palm_origin, proxy, contact_name, parked, nb_contact = layout
 
   def jid(name):
     return mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_JOINT, name)
@@ -473,20 +517,7 @@ def build_scene(obj: ObjectSpec | str = "cup", timing: Timing | None = None,
   act_names = [mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_ACTUATOR, i) for i in range(model.nu)]
   if tuple(act_names) != ACTUATORS:
     raise RuntimeError(f"gripper.xml must declare actuators in the order {ACTUATORS}, got {act_names}")
-
-  # Finger geometry, in the palm (gripper) frame: body_pos are relative to the parent body.
-  base = np.stack([model.body_pos[bid("l_base")], model.body_pos[bid("r_base")]])
-  mcp = base + np.stack([model.body_pos[bid("l_prox")], model.body_pos[bid("r_prox")]])
-  links_of = lambda f: np.array([model.body_pos[bid(f"{f}_mid")][0],
-                                 model.body_pos[bid(f"{f}_dist")][0],
-                                 model.site_pos[sid(f"{f}_tip")][0]])
-  links = links_of("l")
-  if not np.allclose(links, links_of("r")):
-    raise RuntimeError("gripper.xml: the controllers assume mirror-image fingers, but the link "
-                       f"lengths differ: left {links_of('l')}, right {links_of('r')}")
-  tip_radius = float(model.geom_size[gid("l_tip")][0])
-  fingers = FingerGeometry(base=base, mcp=mcp, links=links, tip_radius=tip_radius,
-                           side=np.array([1.0, -1.0]))
+  fingers = _finger_geometry(model, bid, sid, gid)
 
   obj_joint = jid("object")
   # the grasped object's two sensors, then each neighbour's (left tip, right tip)
