@@ -25,6 +25,7 @@ from __future__ import annotations
 import os
 import pathlib
 import shutil
+from typing import NamedTuple
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -141,8 +142,56 @@ def success_grid_figure(cfg, counts: dict, summary: dict, finger_bases_mm=None) 
   rate = {n: areas.rates(*counts.get(n, empty)) for n in names}
   empty = np.zeros(shape, bool)
   ctrl_summary = summary.get("controllers", {})
+  frame = _grid_frame(xs, ys, pitch, finger_bases_mm)
 
-  # extent of the grid, widened to hold the finger bases when they are near it
+  n = len(names)
+  span_w, span_h = frame.ly1 - frame.ly0, frame.lx1 - frame.lx0
+  panel_w = 4.3
+  panel_h = panel_w * span_h / span_w
+  fig = _new_figure(figsize=(panel_w * n + 0.6, panel_h + 2.3), layout="constrained")
+  axes = fig.subplots(1, n, squeeze=False, sharex=True, sharey=True)[0]
+  base_name = "baseline" if "baseline" in names else None
+  base_set = sets[base_name] if base_name else empty
+  i0 = int(np.argmin(np.abs(xs)))
+  j0 = int(np.argmin(np.abs(ys)))
+
+  for ax, name in zip(axes, names):
+    _panel_cells(ax, name, xs, ys, pitch, sets, rate, order, base_name, base_set)
+    _panel_marks(ax, xs, ys, pitch, frame, i0, j0)
+    ax.set_title(_panel_title(name, sets[name], pitch, ctrl_summary, base_name), fontsize=10)
+    ax.set_xlim(frame.ly0, frame.ly1)
+    ax.set_ylim(frame.lx0, frame.lx1)
+    ax.set_aspect("equal")
+    ax.set_xlabel(DY_LABEL)
+    ax.tick_params(labelsize=8)
+  axes[0].set_ylabel(DX_LABEL)
+
+  reps = summary.get("replicas", len(summary.get("seeds", cfg.seeds)))
+  _grid_legend(fig, order, base_name, reps, frame)
+  fig.suptitle(
+      f"Grasp success over object displacement: {summary.get('object', cfg.object.name)}, "
+      f"{pitch:g} mm cells, {reps} replica(s) per cell (a cell counts when at least half "
+      f"succeed; shade: its success fraction; [95 % interval])", fontsize=11)
+  return fig
+
+
+class _GridFrame(NamedTuple):
+  """The grid's extent (mm), the plotted extent, and the finger bases near and far from it."""
+
+  y_lo: float
+  y_hi: float
+  x_lo: float
+  x_hi: float
+  ly0: float
+  ly1: float
+  lx0: float
+  lx1: float
+  bases_in: list  # (index, dx, dy) of each finger base drawn on the panels
+  bases_out: list  # (index, dx, dy) of each too far off the grid, named in the legend
+
+
+def _grid_frame(xs, ys, pitch: float, finger_bases_mm) -> _GridFrame:
+  """The extent of the grid, widened to hold the finger bases when they are near it."""
   y_lo, y_hi = ys[0] - pitch / 2, ys[-1] + pitch / 2
   x_lo, x_hi = xs[0] - pitch / 2, xs[-1] + pitch / 2
   near = max(0.5 * max(y_hi - y_lo, x_hi - x_lo), 3 * pitch)
@@ -157,90 +206,88 @@ def success_grid_figure(cfg, counts: dict, summary: dict, finger_bases_mm=None) 
   for _, bx, by in bases_in:
     ly0, ly1 = min(ly0, by - pad), max(ly1, by + pad)
     lx0, lx1 = min(lx0, bx - pad), max(lx1, bx + pad)
+  return _GridFrame(y_lo, y_hi, x_lo, x_hi, ly0, ly1, lx0, lx1, bases_in, bases_out)
 
-  n = len(names)
-  span_w, span_h = ly1 - ly0, lx1 - lx0
-  panel_w = 4.3
-  panel_h = panel_w * span_h / span_w
-  fig = _new_figure(figsize=(panel_w * n + 0.6, panel_h + 2.3), layout="constrained")
-  axes = fig.subplots(1, n, squeeze=False, sharex=True, sharey=True)[0]
-  base_name = "baseline" if "baseline" in names else None
-  base_set = sets[base_name] if base_name else empty
-  i0 = int(np.argmin(np.abs(xs)))
-  j0 = int(np.argmin(np.abs(ys)))
 
-  for ax, name in zip(axes, names):
-    own = sets[name]
-    # the controllers this one builds on (those before it in registry order), and the baseline
-    earlier = order[:order.index(name)] if name in order else []
-    # reference: the baseline's set on every panel
-    if base_name:
-      keep = base_set & own
-      _add_cells(ax, ys, xs, keep, pitch, _tier_color(base_name, order), shade=rate[name])
-    # this controller's cells, coloured by the first controller (up to this one) that grasps them
-    claimed = base_set.copy()
-    for m in [m for m in earlier if m != base_name] + [name]:
-      if m == base_name:
-        continue
-      add = own & sets[m] & ~claimed
-      _add_cells(ax, ys, xs, add, pitch, _tier_color(m, order), shade=rate[name])
-      claimed |= sets[m]
-    # cells where some replicas succeed, fewer than half
-    some = (rate[name] > 0) & ~own
-    _add_cells(ax, ys, xs, some, pitch, _tier_color(name, order), edge="#777777", lw=0.6,
-               shade=rate[name], ls=":", z=2)
-    # losses: grasped by an earlier controller (or the baseline), not by this one
-    claimed = np.zeros(shape, bool)
-    for m in ([base_name] if base_name else []) + [m for m in earlier if m != base_name]:
-      lost = sets[m] & ~own & ~claimed
-      _add_cells(ax, ys, xs, lost, pitch, _tier_color(m, order), edge=LOSS_COLOR,
-                 hatch=_LOSS_HATCH, lw=1.0, z=4)
-      claimed |= sets[m]
+def _panel_cells(ax, name, xs, ys, pitch, sets, rate, order, base_name, base_set) -> None:
+  """One controller's cells: the baseline's for reference, those it adds coloured by the first
+  controller that grasps them, the ones fewer than half its replicas grasp, and its losses."""
+  own = sets[name]
+  shape = own.shape
+  # the controllers this one builds on (those before it in registry order), and the baseline
+  earlier = order[:order.index(name)] if name in order else []
+  # reference: the baseline's set on every panel
+  if base_name:
+    keep = base_set & own
+    _add_cells(ax, ys, xs, keep, pitch, _tier_color(base_name, order), shade=rate[name])
+  # this controller's cells, coloured by the first controller (up to this one) that grasps them
+  claimed = base_set.copy()
+  for m in [m for m in earlier if m != base_name] + [name]:
+    if m == base_name:
+      continue
+    add = own & sets[m] & ~claimed
+    _add_cells(ax, ys, xs, add, pitch, _tier_color(m, order), shade=rate[name])
+    claimed |= sets[m]
+  # cells where some replicas succeed, fewer than half
+  some = (rate[name] > 0) & ~own
+  _add_cells(ax, ys, xs, some, pitch, _tier_color(name, order), edge="#777777", lw=0.6,
+             shade=rate[name], ls=":", z=2)
+  # losses: grasped by an earlier controller (or the baseline), not by this one
+  claimed = np.zeros(shape, bool)
+  for m in ([base_name] if base_name else []) + [m for m in earlier if m != base_name]:
+    lost = sets[m] & ~own & ~claimed
+    _add_cells(ax, ys, xs, lost, pitch, _tier_color(m, order), edge=LOSS_COLOR,
+               hatch=_LOSS_HATCH, lw=1.0, z=4)
+    claimed |= sets[m]
 
-    # grid lines at the cell edges
-    ey = np.concatenate([ys - pitch / 2, ys[-1:] + pitch / 2])
-    ex = np.concatenate([xs - pitch / 2, xs[-1:] + pitch / 2])
-    segs = [[(y, ex[0]), (y, ex[-1])] for y in ey] + [[(ey[0], x), (ey[-1], x)] for x in ex]
-    ax.add_collection(LineCollection(segs, colors="#dddddd", linewidths=0.6, zorder=3))
-    ax.add_patch(Rectangle((y_lo, x_lo), y_hi - y_lo, x_hi - x_lo, fill=False,
-                           edgecolor="#999999", linewidth=0.8, zorder=3))
-    # nominal grasp location
-    ax.add_patch(Rectangle((ys[j0] - pitch / 2, xs[i0] - pitch / 2), pitch, pitch, fill=False,
-                           edgecolor=NOMINAL_COLOR, linewidth=2.2, zorder=5))
-    ax.plot([ys[j0]], [xs[i0]], marker="+", color=NOMINAL_COLOR, markersize=7, mew=1.5,
-            zorder=5)
-    # finger bases
-    for k, bx, by in bases_in:
-      ax.plot([by], [bx], "o", color=BASE_COLOR, markersize=7, zorder=6, clip_on=False)
-      side = "left" if k == 0 else "right" if k == 1 else f"#{k}"
-      ax.annotate(f"{side}\nfinger base", (by, bx), xytext=(0, 9), textcoords="offset points",
-                  ha="center", va="bottom", fontsize=7, color=BASE_COLOR, zorder=6)
 
-    c = ctrl_summary.get(name, {})
-    area = float(c.get("area_mm2", own.sum() * pitch**2))
-    ncell = int(c.get("cells", own.sum()))
-    ci = c.get("area_ci_mm2")
-    ci = f" [{_fmt_area(ci[0])}, {_fmt_area(ci[1])}]" if ci and ci[0] != ci[1] else ""
-    lines = [f"{name}: {_fmt_area(area)}{ci} mm² ({ncell} cells)"]
-    extra = []
-    base_area = ctrl_summary.get(base_name, {}).get("area_mm2") if base_name else None
-    if base_area and name != base_name:
-      extra.append(f"{100 * (area / base_area - 1):+.1f}% vs baseline")
-    if name in areas.PAPER_AREAS:
-      extra.append(f"paper {_fmt_area(areas.PAPER_AREAS[name])} mm²")
-    if extra:
-      lines.append(", ".join(extra))
-    if c.get("touches_border"):
-      lines.append("(touches the grid border: area truncated)")
-    ax.set_title("\n".join(lines), fontsize=10)
-    ax.set_xlim(ly0, ly1)
-    ax.set_ylim(lx0, lx1)
-    ax.set_aspect("equal")
-    ax.set_xlabel(DY_LABEL)
-    ax.tick_params(labelsize=8)
-  axes[0].set_ylabel(DX_LABEL)
+def _panel_marks(ax, xs, ys, pitch, frame: _GridFrame, i0: int, j0: int) -> None:
+  """The grid lines, the grid's border, the nominal grasp location and the finger bases."""
+  # grid lines at the cell edges
+  ey = np.concatenate([ys - pitch / 2, ys[-1:] + pitch / 2])
+  ex = np.concatenate([xs - pitch / 2, xs[-1:] + pitch / 2])
+  segs = [[(y, ex[0]), (y, ex[-1])] for y in ey] + [[(ey[0], x), (ey[-1], x)] for x in ex]
+  ax.add_collection(LineCollection(segs, colors="#dddddd", linewidths=0.6, zorder=3))
+  ax.add_patch(Rectangle((frame.y_lo, frame.x_lo), frame.y_hi - frame.y_lo,
+                         frame.x_hi - frame.x_lo, fill=False, edgecolor="#999999",
+                         linewidth=0.8, zorder=3))
+  # nominal grasp location
+  ax.add_patch(Rectangle((ys[j0] - pitch / 2, xs[i0] - pitch / 2), pitch, pitch, fill=False,
+                         edgecolor=NOMINAL_COLOR, linewidth=2.2, zorder=5))
+  ax.plot([ys[j0]], [xs[i0]], marker="+", color=NOMINAL_COLOR, markersize=7, mew=1.5,
+          zorder=5)
+  # finger bases
+  for k, bx, by in frame.bases_in:
+    ax.plot([by], [bx], "o", color=BASE_COLOR, markersize=7, zorder=6, clip_on=False)
+    side = "left" if k == 0 else "right" if k == 1 else f"#{k}"
+    ax.annotate(f"{side}\nfinger base", (by, bx), xytext=(0, 9), textcoords="offset points",
+                ha="center", va="bottom", fontsize=7, color=BASE_COLOR, zorder=6)
 
-  # legend, below the panels
+
+def _panel_title(name: str, own, pitch: float, ctrl_summary: dict, base_name) -> str:
+  """A panel's title: the area with its interval and cells, the gain over the baseline, the
+  paper's area, and whether the set touches the grid's border."""
+  c = ctrl_summary.get(name, {})
+  area = float(c.get("area_mm2", own.sum() * pitch**2))
+  ncell = int(c.get("cells", own.sum()))
+  ci = c.get("area_ci_mm2")
+  ci = f" [{_fmt_area(ci[0])}, {_fmt_area(ci[1])}]" if ci and ci[0] != ci[1] else ""
+  lines = [f"{name}: {_fmt_area(area)}{ci} mm² ({ncell} cells)"]
+  extra = []
+  base_area = ctrl_summary.get(base_name, {}).get("area_mm2") if base_name else None
+  if base_area and name != base_name:
+    extra.append(f"{100 * (area / base_area - 1):+.1f}% vs baseline")
+  if name in areas.PAPER_AREAS:
+    extra.append(f"paper {_fmt_area(areas.PAPER_AREAS[name])} mm²")
+  if extra:
+    lines.append(", ".join(extra))
+  if c.get("touches_border"):
+    lines.append("(touches the grid border: area truncated)")
+  return "\n".join(lines)
+
+
+def _grid_legend(fig, order: list, base_name, reps: int, frame: _GridFrame) -> None:
+  """The success grid's legend, below the panels."""
   handles = []
   for m in order:
     if m == base_name:
@@ -250,7 +297,6 @@ def success_grid_figure(cfg, counts: dict, summary: dict, finger_bases_mm=None) 
       label = f"{m} adds beyond {' ∪ '.join(before)}" if before else f"{m} grasps"
     handles.append(Patch(facecolor=_tier_color(m, order), edgecolor="#999999", label=label))
   handles.append(Patch(facecolor="white", edgecolor="#999999", label="fails"))
-  reps = summary.get("replicas", len(summary.get("seeds", cfg.seeds)))
   if reps > 1:
     handles.append(Patch(facecolor=_shaded(TIER_COLORS["baseline"], 0.25), edgecolor="#777777",
                          linestyle=":", label="some replicas succeed, fewer than half"))
@@ -258,19 +304,14 @@ def success_grid_figure(cfg, counts: dict, summary: dict, finger_bases_mm=None) 
                        label="lost: an earlier controller grasps it"))
   handles.append(Line2D([], [], color=NOMINAL_COLOR, marker="+", markersize=7, mew=1.5, lw=0,
                         label="nominal grasp location (cell outlined)"))
-  if bases_in:
+  if frame.bases_in:
     handles.append(Line2D([], [], color=BASE_COLOR, marker="o", lw=0, label="finger base"))
-  if bases_out:
-    where = ", ".join(f"({bx:.0f}, {by:.0f})" for _, bx, by in bases_out)
+  if frame.bases_out:
+    where = ", ".join(f"({bx:.0f}, {by:.0f})" for _, bx, by in frame.bases_out)
     handles.append(Line2D([], [], color=BASE_COLOR, marker="o", lw=0, mfc="none",
                           label=f"finger bases off the plot at (dx, dy) = {where} mm"))
   fig.legend(handles=handles, loc="outside lower center", ncol=min(4, len(handles)), fontsize=8,
              frameon=False)
-  fig.suptitle(
-      f"Grasp success over object displacement: {summary.get('object', cfg.object.name)}, "
-      f"{pitch:g} mm cells, {reps} replica(s) per cell (a cell counts when at least half "
-      f"succeed; shade: its success fraction; [95 % interval])", fontsize=11)
-  return fig
 
 
 # ----------------------------------------------------------------------------- area bars
