@@ -441,19 +441,44 @@ def rollout_figure(frames, scene, title: str = "") -> Figure:
   force = np.asarray(frames.force, float)
   d = np.asarray(frames.d, float)
   changes = [0] + list(np.flatnonzero(np.diff(phase) != 0) + 1) if len(phase) else []
+  path = _RolloutPath(t, phase, tips, obj, wrist, contact, changes)
 
   fig = _new_figure(figsize=(9.0, 10.5), layout="constrained")
   top, bottom = fig.subfigures(2, 1, height_ratios=[2.5, 1.0])
+  _rollout_from_above(fig, top, path, scene)
+  _rollout_over_time(bottom, path, force, d)
+  fig.suptitle(title or f"rollout: {scene.obj.name}", fontsize=11)
+  return fig
+
+
+TIP_COLORS = ("tab:blue", "tab:orange")
+TIP_NAMES = ("left tip", "right tip")
+
+
+class _RolloutPath(NamedTuple):
+  """One rollout's frames as ``rollout_figure`` draws them (positions in mm)."""
+
+  t: np.ndarray  # (T,) s
+  phase: np.ndarray  # (T,) the controller's phase
+  tips: np.ndarray  # (T, 2, 3)
+  obj: np.ndarray  # (T, 3)
+  wrist: np.ndarray  # (T, 3) the palm origin
+  contact: np.ndarray  # (T, 2) whether each tip touches the object
+  changes: list  # the frames where the phase changes (the first frame included)
+
+
+def _rollout_from_above(fig, top, path: _RolloutPath, scene) -> None:
+  """The rollout in the world x-y plane: the tips, the palm and the object's paths, the object at
+  the start and the end, the place target and the phase changes, labelled."""
+  t, phase, tips, obj, wrist, contact, changes = path
   ax = top.add_subplot()
-  tip_colors = ("tab:blue", "tab:orange")
-  tip_names = ("left tip", "right tip")
   ax.plot(wrist[:, 1], wrist[:, 0], color="#aaaaaa", lw=1.0, ls="--", label="palm origin")
   for k in range(2):
-    ax.plot(tips[:, k, 1], tips[:, k, 0], color=tip_colors[k], lw=1.4, label=tip_names[k])
+    ax.plot(tips[:, k, 1], tips[:, k, 0], color=TIP_COLORS[k], lw=1.4, label=TIP_NAMES[k])
     on = contact[:, k]
     if on.any():
-      ax.plot(tips[on, k, 1], tips[on, k, 0], "o", ms=4, mfc=tip_colors[k], mec="black",
-              mew=0.5, lw=0, label=f"{tip_names[k]} in contact")
+      ax.plot(tips[on, k, 1], tips[on, k, 0], "o", ms=4, mfc=TIP_COLORS[k], mec="black",
+              mew=0.5, lw=0, label=f"{TIP_NAMES[k]} in contact")
   ax.plot(obj[:, 1], obj[:, 0], color="black", lw=1.4, label="object centre")
   if len(obj):
     _object_outline(ax, scene.obj, obj[0], edgecolor="#555555", lw=1.2, ls="-")
@@ -500,9 +525,13 @@ def rollout_figure(frames, scene, title: str = "") -> Figure:
   ax.set_title("from above", fontsize=10)
   _unstack_labels(fig, labels)
 
+
+def _rollout_over_time(bottom, path: _RolloutPath, force, d) -> None:
+  """The tips' normal forces and the palm distance over time, with the phase changes marked."""
+  t, phase, changes = path.t, path.phase, path.changes
   bx = bottom.add_subplot()
   for k in range(2):
-    bx.plot(t, force[:, k, 2], color=tip_colors[k], lw=1.2, label=f"{tip_names[k]} normal force")
+    bx.plot(t, force[:, k, 2], color=TIP_COLORS[k], lw=1.2, label=f"{TIP_NAMES[k]} normal force")
   bx.set_xlabel("time [s]")
   bx.set_ylabel("normal force [N]")
   bx2 = bx.twinx()
@@ -530,8 +559,6 @@ def rollout_figure(frames, scene, title: str = "") -> Figure:
   h2, l2 = bx2.get_legend_handles_labels()
   bx.legend(h1 + h2, l1 + l2, loc="upper left", bbox_to_anchor=(1.1, 1.0), fontsize=8,
             frameon=False)
-  fig.suptitle(title or f"rollout: {scene.obj.name}", fontsize=11)
-  return fig
 
 
 # ----------------------------------------------------------------------------- a sweep's figures
