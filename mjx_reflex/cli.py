@@ -185,10 +185,9 @@ def cmd_cells(args) -> int:
   return 0
 
 
-def main(argv=None) -> int:
-  p = argparse.ArgumentParser(prog="mjx-reflex", description=__doc__)
-  sub = p.add_subparsers(dest="cmd", required=True)
-
+def _add_run_parsers(sub) -> None:
+  """The commands that run (or resume) something: sweep, study, calibrate, bandwidth, targets,
+  clutter."""
   s = sub.add_parser("sweep", help="run (or resume) a grid sweep")
   s.add_argument("config", help="sweep file (TOML), e.g. sweeps/paper_grid.toml")
   s.add_argument("--out", help="output directory (default runs/NAME); rerun to resume")
@@ -258,6 +257,9 @@ def main(argv=None) -> int:
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_clutter)
 
+
+def _add_read_parsers(sub) -> None:
+  """The commands that read a sweep file or a run: reference, show, compare."""
   s = sub.add_parser("reference", help="print every sweep-file section and key, with defaults")
   s.set_defaults(func=cmd_reference)
 
@@ -282,6 +284,9 @@ def main(argv=None) -> int:
   s.add_argument("--out", default="engine_diff.png")
   s.set_defaults(func=cmd_compare)
 
+
+def _add_tool_parsers(sub) -> None:
+  """The benchmark, the device-scaling check and a run's cell map: bench, scale, cells."""
   s = sub.add_parser("bench", help="throughput benchmark")
   s.add_argument("config")
   s.add_argument("--out", default="runs/bench")
@@ -312,7 +317,19 @@ def main(argv=None) -> int:
   s.add_argument("run", help="a sweep's output directory")
   s.set_defaults(func=cmd_cells)
 
-  args = p.parse_args(argv)
+
+def parser() -> argparse.ArgumentParser:
+  """The command line's parser, its subcommands in the order ``--help`` lists them."""
+  p = argparse.ArgumentParser(prog="mjx-reflex", description=__doc__)
+  sub = p.add_subparsers(dest="cmd", required=True)
+  _add_run_parsers(sub)
+  _add_read_parsers(sub)
+  _add_tool_parsers(sub)
+  return p
+
+
+def main(argv=None) -> int:
+  args = parser().parse_args(argv)
   _enable_compile_cache()
   try:
     return args.func(args)
