@@ -357,6 +357,53 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   n = len(table["controller"])
   # chunk files are numbered by batch, and results must not mix engines: both are part of the stamp
   stamp = out / "sweep.json"
+  old = _bound_stamp(cfg, out, stamp, engine_name, rank, wait_s)
+
+  engines = {} if engines is None else engines
+  bs, how, scene, eng = _batch_size(cfg, out, old, n, engine_name)
+  meta = old
+  if meta is None:
+    meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw,
+            "chunk_stamps": CHUNK_STAMPS}
+    if how:
+      meta["batch_size_auto"] = how
+    _write_atomic(stamp, json.dumps(meta, indent=1, sort_keys=True))
+  ident = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs}
+  stamped = meta.get("chunk_stamps") == CHUNK_STAMPS
+  batches = _Batches(cfg, table, chunks, ident, stamped, engines, scene, eng)
+
+  mine = [i for i in range(batches.n_chunks) if i % n_proc == rank]
+  todo = [i for i in mine if not batches.reuse(i)]
+  done = len(mine) - len(todo) + sum(batches.path(i).exists() for i in range(batches.n_chunks)
+                                     if i % n_proc != rank)
+  t0 = time.perf_counter()
+  if not quiet:
+    _announce(cfg, engine, engine_name, n, bs, how, process, len(mine), done, batches.n_chunks)
+
+  if todo:
+    bar = progress(sum(map(batches.size, mine)),
+                   sum(batches.size(i) for i in mine if i not in todo),
+                   cfg.name, not (progress_bar if progress_bar is not None else not quiet))
+    for i in todo:
+      bar.update(batches.run(i))
+    bar.close()
+  wall = time.perf_counter() - t0
+  if rank > 0:
+    if not quiet:
+      print(f"process {rank}: its {len(mine)} batches are written; process 0 writes the summary",
+            file=sys.stderr)
+    return None
+  _gather(batches, n_proc, wait_s)
+  wall = time.perf_counter() - t0
+  df = pd.concat([batches.frames[i] for i in range(batches.n_chunks)], ignore_index=True)
+  return _finish(cfg, out, df, batches, engine_name, wall, bool(done), n_proc, quiet, figures,
+                 figures_dir)
+
+
+def _bound_stamp(cfg: SweepConfig, out: pathlib.Path, stamp: pathlib.Path, engine_name: str,
+                 rank: int, wait_s: float) -> dict | None:
+  """What ``out/sweep.json`` says the run in ``out`` is bound to (None for a new run), once it
+  is this sweep's on this engine; process k > 0 waits for process 0 to write it."""
   if rank > 0:  # process 0 decides the batch size
     old = _wait_for(f"process 0 to start the sweep in {out}", lambda: read_stamp(stamp)[0],
                     wait_s)
@@ -372,11 +419,14 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     raise ConfigError(
         f"{out} was started with engine = {old.get('engine')!r}, now {engine_name!r}: resume "
         f"with the same engine, or use another --out directory")
+  return old
 
-  engines = {} if engines is None else engines
+
+def _batch_size(cfg: SweepConfig, out: pathlib.Path, old: dict | None, n: int, engine_name: str):
+  """(the run's batch size, how "auto" chose it or None, the scene and engine "auto" built to
+  choose it or None): a resumed run keeps the size it was started with."""
   scene = None
   eng = None
-  ran = None  # the engine that ran this process's last batch
   auto = cfg.batch_size == "auto"
   how = None
   if old is not None:
@@ -391,61 +441,74 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     bs, how = auto_batch(eng, n)
   else:
     bs = min(cfg.batch_size, n)
-  meta = old
-  if meta is None:
-    meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw,
-            "chunk_stamps": CHUNK_STAMPS}
-    if how:
-      meta["batch_size_auto"] = how
-    _write_atomic(stamp, json.dumps(meta, indent=1, sort_keys=True))
-  ident = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs}
-  stamped = meta.get("chunk_stamps") == CHUNK_STAMPS
+  return bs, how, scene, eng
 
-  n_chunks = -(-n // bs)
-  path_of = lambda i: chunks / f"chunk_{i:05d}.csv"
-  slice_of = lambda i: slice(i * bs, min((i + 1) * bs, n))
-  frames = {}  # batch -> its table, checked or just run
 
-  def reuse(i: int, whose: str = "", who_runs: str = "running it again") -> bool:
+def _announce(cfg: SweepConfig, engine: str | None, engine_name: str, n: int, bs: int, how,
+              process: tuple[int, int], n_mine: int, done: int, n_chunks: int) -> None:
+  """The run's first line on stderr: what runs, on which engine, in which batches."""
+  rank, n_proc = process
+  who = f" [process {rank} of {n_proc}: {n_mine} of the batches]" if n_proc > 1 else ""
+  print(f"sweep {cfg.name}: {n} rollouts ({len(cfg.controllers)} controllers x "
+        f"{len(cfg.xs_mm)}x{len(cfg.ys_mm)} cells x {cfg.replicas} replicas) on engine "
+        f"'{engine_name}'" + (" (auto: MJX on a GPU, C MuJoCo on a CPU)" if (engine or cfg.engine)
+                              == "auto" else "")
+        + f", batches of {bs}" + (f" ({how['rule']})" if how else "") + who
+        + (f", resuming: {done}/{n_chunks} batches done" if done else ""),
+        file=sys.stderr)
+
+
+class _Batches:
+  """The batches of one run and their chunk files in ``chunks``: which rollouts each holds, the
+  check of a chunk for reuse, the run of a batch and its files, and every batch's table."""
+
+  def __init__(self, cfg: SweepConfig, table: dict, chunks: pathlib.Path, ident: dict,
+               stamped: bool, engines: dict, scene, eng):
+    self.cfg, self.table, self.chunks = cfg, table, chunks
+    self.ident, self.stamped = ident, stamped  # the sweep's identity; whether chunks have stamps
+    self.bs = ident["batch_size"]
+    self.n = len(table["controller"])
+    self.n_chunks = -(-self.n // self.bs)
+    self.engines = engines  # shared by a study's sweeps (run_sweep's ``engines``)
+    self.scene, self.eng = scene, eng
+    self.ran = None  # the engine that ran this process's last batch
+    self.frames = {}  # batch -> its table, checked or just run
+
+  def path(self, i: int) -> pathlib.Path:
+    return self.chunks / f"chunk_{i:05d}.csv"
+
+  def slice(self, i: int) -> slice:
+    return slice(i * self.bs, min((i + 1) * self.bs, self.n))
+
+  def size(self, i: int) -> int:
+    return self.slice(i).stop - self.slice(i).start
+
+  def reuse(self, i: int, whose: str = "", who_runs: str = "running it again") -> bool:
     """Whether chunk i holds what batch i was to hold (its table then kept in ``frames``)."""
-    sl = slice_of(i)
-    df, why = read_chunk(path_of(i), {**ident, "batch": i, "rows": sl.stop - sl.start},
-                         expected_keys(cfg, table, sl), stamped)
+    cfg, sl = self.cfg, self.slice(i)
+    df, why = read_chunk(self.path(i), {**self.ident, "batch": i, "rows": sl.stop - sl.start},
+                         expected_keys(cfg, self.table, sl), self.stamped)
     if why:
-      _say(f"sweep {cfg.name}: chunk {i} ({path_of(i)}){whose} {why}: {who_runs}")
+      _say(f"sweep {cfg.name}: chunk {i} ({self.path(i)}){whose} {why}: {who_runs}")
     if df is not None:
-      frames[i] = df
+      self.frames[i] = df
     return df is not None
 
-  mine = [i for i in range(n_chunks) if i % n_proc == rank]
-  todo = [i for i in mine if not reuse(i)]
-  done = len(mine) - len(todo) + sum(path_of(i).exists() for i in range(n_chunks)
-                                     if i % n_proc != rank)
-  t0 = time.perf_counter()
-  if not quiet:
-    who = f" [process {rank} of {n_proc}: {len(mine)} of the batches]" if n_proc > 1 else ""
-    print(f"sweep {cfg.name}: {n} rollouts ({len(cfg.controllers)} controllers x "
-          f"{len(cfg.xs_mm)}x{len(cfg.ys_mm)} cells x {cfg.replicas} replicas) on engine "
-          f"'{engine_name}'" + (" (auto: MJX on a GPU, C MuJoCo on a CPU)" if (engine or cfg.engine)
-                                == "auto" else "")
-          + f", batches of {bs}" + (f" ({how['rule']})" if how else "") + who
-          + (f", resuming: {done}/{n_chunks} batches done" if done else ""),
-          file=sys.stderr)
-
-  def run_batch(i: int) -> int:
+  def run(self, i: int) -> int:
     """Run batch i, write its chunk and stamp, keep its table; returns its rollouts."""
-    nonlocal eng, scene, ran
-    key = (engine_name, cfg.scene_key(), bs)
-    if key not in engines:
-      if eng is None:
-        scene = scene or cfg.scene()
-        eng = make_engine(engine_name, scene, chunk=bs)
-      eng.chunk = bs
-      engines[key] = eng
-    eng = engines[key]
-    scene = eng.scene
-    ran = eng
-    sl = slice_of(i)
+    import pandas as pd
+    cfg, table, bs = self.cfg, self.table, self.bs
+    key = (self.ident["engine"], cfg.scene_key(), bs)
+    if key not in self.engines:
+      if self.eng is None:
+        self.scene = self.scene or cfg.scene()
+        self.eng = make_engine(self.ident["engine"], self.scene, chunk=bs)
+      self.eng.chunk = bs
+      self.engines[key] = self.eng
+    self.eng = eng = self.engines[key]
+    self.scene = eng.scene
+    self.ran = eng
+    sl = self.slice(i)
     t_batch = time.perf_counter()
     # the engine runs every batch at the compiled size bs (the last one padded)
     batch = table_batch(cfg, table, sl)
@@ -453,58 +516,53 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     res = {k: np.asarray(v) for k, v in res._asdict().items()}
     _check_finite(cfg, table, sl, i, res)
     # the batch's own run time, kept beside it: a resumed sweep still knows what it cost
-    path_of(i).with_suffix(".s").write_text(f"{time.perf_counter() - t_batch:.3f}\n")
+    self.path(i).with_suffix(".s").write_text(f"{time.perf_counter() - t_batch:.3f}\n")
     data = _frame(cfg, table, sl, batch, res).to_csv(index=False).encode()
     # the stamp first: a chunk in place always has the stamp it was written with beside it
-    _write_atomic(path_of(i).with_suffix(".json"),
-                  json.dumps(chunk_stamp(ident, i, sl.stop - sl.start, data), sort_keys=True))
-    _write_atomic(path_of(i), data)  # a chunk is either whole or absent
-    frames[i] = pd.read_csv(io.BytesIO(data))  # as a resume would read it
+    _write_atomic(self.path(i).with_suffix(".json"),
+                  json.dumps(chunk_stamp(self.ident, i, sl.stop - sl.start, data), sort_keys=True))
+    _write_atomic(self.path(i), data)  # a chunk is either whole or absent
+    self.frames[i] = pd.read_csv(io.BytesIO(data))  # as a resume would read it
     return sl.stop - sl.start
 
-  if todo:
-    size_of = lambda i: slice_of(i).stop - slice_of(i).start
-    bar = progress(sum(map(size_of, mine)), sum(size_of(i) for i in mine if i not in todo),
-                   cfg.name, not (progress_bar if progress_bar is not None else not quiet))
-    for i in todo:
-      bar.update(run_batch(i))
-    bar.close()
-  wall = time.perf_counter() - t0
-  if rank > 0:
-    if not quiet:
-      print(f"process {rank}: its {len(mine)} batches are written; process 0 writes the summary",
-            file=sys.stderr)
-    return None
-  missing = lambda: [i for i in range(n_chunks) if not path_of(i).exists()]
+
+def _gather(batches: _Batches, n_proc: int, wait_s: float) -> None:
+  """Process 0's wait for the other processes' chunks, each checked: any that fails its check is
+  run again here."""
+  missing = lambda: [i for i in range(batches.n_chunks) if not batches.path(i).exists()]
   if missing():
     try:
-      _wait_for(f"the other processes' batches in {chunks}", lambda: not missing(), wait_s)
+      _wait_for(f"the other processes' batches in {batches.chunks}", lambda: not missing(),
+                wait_s)
     except TimeoutError as e:
       raise TimeoutError(f"{e}: {len(missing())} batches missing (e.g. {missing()[:5]}); rerun "
                          "the sweep to run them") from None
   # the other processes' chunks: process 0 runs again any that fails its check
-  for i in range(n_chunks):
-    if i not in frames and not reuse(i, f", written by process {i % n_proc},",
-                                     "process 0 runs it again"):
-      run_batch(i)
-  wall = time.perf_counter() - t0
+  for i in range(batches.n_chunks):
+    if i not in batches.frames and not batches.reuse(i, f", written by process {i % n_proc},",
+                                                     "process 0 runs it again"):
+      batches.run(i)
 
-  df = pd.concat([frames[i] for i in range(n_chunks)], ignore_index=True)
+
+def _finish(cfg: SweepConfig, out: pathlib.Path, df, batches: _Batches, engine_name: str,
+            wall: float, resumed: bool, n_proc: int, quiet: bool, figures: bool, figures_dir):
+  """The results, ``summary.json`` with the run's provenance, the table and the figures of the
+  finished sweep ``df``; returns the summary."""
   results_path = sm.write_results(df, out)
   summary = sm.summarize(cfg, df)
-  prov = sm.provenance(engine_name, wall, resumed=bool(done))
+  prov = sm.provenance(engine_name, wall, resumed=resumed)
   # wall_s is this process's; batches_s the run time of every batch, whichever run made it
   # (batches made before their times were kept count as unknown)
-  times = [t for i in range(n_chunks)
-           if (t := _batch_seconds(path_of(i).with_suffix(".s"))) is not None]
-  prov.update(batch_size=bs, processes=n_proc, batches_s=round(sum(times), 2),
+  times = [t for i in range(batches.n_chunks)
+           if (t := _batch_seconds(batches.path(i).with_suffix(".s"))) is not None]
+  prov.update(batch_size=batches.bs, processes=n_proc, batches_s=round(sum(times), 2),
               batches_timed=len(times))
   # what the engine records of how it ran (MJX: its start mode), and what of that changes the
   # last bits of its outcomes; so does the batch shape, on either engine (the C engine's
   # controller is one XLA program per batch shape)
-  facts, bits = base.engine_class(engine_name).provenance(ran, bs)
+  facts, bits = base.engine_class(engine_name).provenance(batches.ran, batches.bs)
   prov.update(facts)
-  prov["fingerprint"].update(bits, batch_size=bs)
+  prov["fingerprint"].update(bits, batch_size=batches.bs)
   summary["provenance"] = prov
   summary["results"] = results_path.name
   (out / "summary.json").write_text(json.dumps(summary, indent=2, sort_keys=True))
@@ -513,5 +571,5 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     sm.warn_border(summary)
   if figures:
     from mjx_reflex.report import plots
-    plots.sweep_figures(cfg, df, summary, out, copy_to=figures_dir, scene=scene)
+    plots.sweep_figures(cfg, df, summary, out, copy_to=figures_dir, scene=batches.scene)
   return summary
