@@ -9,7 +9,7 @@ No controller, sensor or sweep code knows which engine runs it; the interface is
 ``engines.base.Engine``'s: ``run(batch, cparams, sparams) -> (Outcome, LogFrame | None)``, after
 the same check of the batch's start poses.
 
-The order of operations matches ``MJXEngine._single`` exactly: kinematics -> sensors ->
+The order of operations matches ``engines.mjx.RolloutProgram`` exactly: kinematics -> sensors ->
 controller -> ctrl -> ``control_substeps`` physics steps -> bookkeeping on the new kinematics,
 and every ``episode.DECIDE_TICKS`` ticks the decided rollouts stop: C MuJoCo steps only the
 others (``Batch.step(ids=...)``) and their JAX state is kept as it was. The one numerical setting

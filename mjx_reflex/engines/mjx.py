@@ -47,41 +47,25 @@ def resolve_start(start: str, devices) -> str:
   return "kinematics" if all(d.platform == "gpu" for d in devices) else "forward"
 
 
-class MJXEngine(Engine):
-  """Rollouts on MJX (JAX): the whole batch is one compiled program.
+class RolloutProgram:
+  """One rollout on MJX as a function JAX traces: its first state from the start pose, one
+  control tick, and the loop of ticks, until the rollout is decided or, when it records a log or
+  the controls, over the whole horizon. ``MJXEngine`` vmaps ``rollout`` over a batch and jits
+  it.
 
   Args:
     scene: the compiled scene.
+    start: the resolved start mode, "forward" or "kinematics" (``resolve_start``).
     log_every: if set, record a ``LogFrame`` every this many control ticks (the whole horizon).
-    chunk: if set, every batch runs as chunks of exactly this many rollouts (the last one
-      padded). XLA compiles a different program for every batch shape, and programs of
-      different shapes round differently in the last bits, which contact amplifies into other
-      outcomes near the edge of a success set. One fixed shape makes a rollout's result
-      independent of the batch it came in (tests/test_rollout.py checks this).
-    devices: the devices to split the rollout axis over (default: every local device). Each
-      chunk is cut into equal shares, one per device, and every device runs the same
-      one-device program on its share (dispatch is asynchronous, so they run at once). Sharding
-      by automatic partitioning or shard_map was tried and compiles a different program, whose
-      last-bit rounding moved outcomes; this way a k-device run equals a one-device run in
-      batches of the share, exactly (tests/test_sharding.py).
-    start: how a rollout's first state is made: "forward", "kinematics" or "auto" (the default:
-      "kinematics" on GPUs, "forward" on CPUs; START_MODES). ``self.start`` is the resolved
-      mode.
   """
 
-  name = "mjx"
-  whole_program = True
-
-  def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
-               devices=None, start: str = "auto"):
+  def __init__(self, scene: Scene, start: str, log_every: int | None = None):
     from mujoco import mjx  # imported here so the C engine needs no MJX
 
-    self.devices = list(devices) if devices is not None else jax.local_devices()
-    self.start = resolve_start(start, self.devices)
-    super().__init__(scene)
-    self.em = ep.EpisodeModel.from_scene(scene)
+    self.scene = scene
+    self.start = start
     self.log_every = log_every
-    self.chunk = chunk
+    self.em = ep.EpisodeModel.from_scene(scene)
     self._mjx = mjx
     self.mx = mjx.put_model(scene.model)
     data = mujoco.MjData(scene.model)
@@ -89,23 +73,13 @@ class MJXEngine(Engine):
     mujoco.mj_forward(scene.model, data)
     self.d0 = mjx.put_data(scene.model, data)
     self._init, self._step = ctl.make_program(scene)
-    axes = (None, None, 0, 0, 0, 0, 0, 0)
-    self._run = jax.jit(jax.vmap(self._single, in_axes=axes))
-    # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
-    self._run_ctrl = jax.jit(jax.vmap(functools.partial(self._single, record=True), in_axes=axes))
-
-  @classmethod
-  def provenance(cls, engine, batch_size: int) -> tuple[dict, dict]:
-    """The start mode (``engine.start``, or what "auto" means on this host's devices when no
-    engine ran), and for the fingerprint the batch size and the start mode: each changes the
-    compiled program, hence the last bits of its outcomes."""
-    start = getattr(engine, "start", None) or resolve_start("auto", jax.local_devices())
-    return {"mjx_start": start}, {"batch_size": batch_size, "mjx_start": start}
 
   def kinematics(self, d) -> sn.Kinematics:
     return sn.kinematics_of(self.scene, d)
 
-  def _start_data(self, dx, dy, yaw, poses=None):
+  def start_data(self, dx, dy, yaw, poses=None):
+    """The rollout's first MJX state: the start pose with the object displaced by (dx, dy) and
+    turned by yaw (or, in a shelf scene, every object at its pose), then the start mode's pass."""
     scene, oq = self.scene, self.scene.object_qpos
     qpos = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
     qpos = qpos.at[oq:oq + 2].add(jnp.stack([dx, dy]))
@@ -117,12 +91,12 @@ class MJXEngine(Engine):
     start = self._mjx.kinematics if self.start == "kinematics" else self._mjx.forward
     return start(self.mx, self.d0.replace(qpos=qpos))
 
-  def _single(self, cparams, sparams, variant, dx, dy, yaw, key, poses, record: bool = False):
+  def tick(self, cparams, sparams, record: bool):
+    """One control tick as a ``lax.scan`` step over (d, cs, ss, tr, key): sensors and the
+    controller on the kinematics, its ctrl held for ``control_substeps`` physics steps, the
+    bookkeeping on the new kinematics; it yields the ctrl when ``record``."""
     mjx, mx, em = self._mjx, self.mx, self.em
-    d = self._start_data(dx, dy, yaw, poses)
-    cs, ss, tr, key = ep.begin(em, self._init, cparams, sparams, variant, key, self.kinematics(d))
     substeps = self.scene.timing.control_substeps
-    n_ticks = self.scene.n_ticks
 
     def tick(carry, _):
       d, cs, ss, tr, key = carry
@@ -133,42 +107,138 @@ class MJXEngine(Engine):
       tr = ep.track(em, tr, self.kinematics(d), cs, ss.held)
       return (d, cs, ss, tr, key), (u if record else None)
 
+    return tick
+
+  def rollout(self, cparams, sparams, variant, dx, dy, yaw, key, poses, record: bool = False):
+    """One rollout: (its Outcome, its LogFrames, its controls (n_ticks, nu), or None)."""
+    d = self.start_data(dx, dy, yaw, poses)
+    cs, ss, tr, key = ep.begin(self.em, self._init, cparams, sparams, variant, key,
+                               self.kinematics(d))
+    tick = self.tick(cparams, sparams, record)
     carry = (d, cs, ss, tr, key)
     if record or self.log_every:
-      every = self.log_every or n_ticks
+      return self.whole_horizon(tick, carry, record)
+    return until_decided(tick, carry, self.scene.n_ticks, self.scene.timing.horizon)
 
-      def frames(carry, _):
-        carry, us = jax.lax.scan(tick, carry, None, length=every)
-        d, cs, ss, _, _ = carry
-        frame = ep.log_frame(em, self.kinematics(d), cs, ss.held) if self.log_every else None
-        return carry, (frame, us)
+  def whole_horizon(self, tick, carry, record: bool):
+    """Every tick of the horizon, in frames of ``log_every`` ticks (one frame without a log):
+    (the Outcome, the controls when ``record``, else the LogFrames)."""
+    em, n_ticks = self.em, self.scene.n_ticks
+    every = self.log_every or n_ticks
 
-      carry, (log, us) = jax.lax.scan(frames, carry, None, length=-(-n_ticks // every))
-      _, cs, _, tr, _ = carry
-      out = ep.finish(tr, cs, self.scene.timing.horizon)
-      if record:  # (n_frames, every, nu) -> (n_ticks, nu)
-        return out, us.reshape(-1, us.shape[-1])[:n_ticks]
-      return out, log
+    def frames(carry, _):
+      carry, us = jax.lax.scan(tick, carry, None, length=every)
+      d, cs, ss, _, _ = carry
+      frame = ep.log_frame(em, self.kinematics(d), cs, ss.held) if self.log_every else None
+      return carry, (frame, us)
 
-    # until decided: whole chunks of DECIDE_TICKS in a while loop, then the rest of the horizon
-    k = ep.DECIDE_TICKS
-    n_chunks, rest = divmod(n_ticks, k)
-
-    def undecided(c):
-      i, (_, _, _, tr, _) = c
-      return (i < n_chunks) & ~ep.decided(tr)
-
-    def chunk(c):
-      i, carry = c
-      return i + 1, jax.lax.scan(tick, carry, None, length=k)[0]
-
-    _, carry = jax.lax.while_loop(undecided, chunk, (jnp.int32(0), carry))
-    if rest:
-      stopped = ep.decided(carry[3])
-      after = jax.lax.scan(tick, carry, None, length=rest)[0]
-      carry = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), carry, after)
+    carry, (log, us) = jax.lax.scan(frames, carry, None, length=-(-n_ticks // every))
     _, cs, _, tr, _ = carry
-    return ep.finish(tr, cs, self.scene.timing.horizon), None
+    out = ep.finish(tr, cs, self.scene.timing.horizon)
+    if record:  # (n_frames, every, nu) -> (n_ticks, nu)
+      return out, us.reshape(-1, us.shape[-1])[:n_ticks]
+    return out, log
+
+
+
+def until_decided(tick, carry, n_ticks: int, horizon: float):
+  """A rollout's ticks (``RolloutProgram.tick``) from ``carry`` until it is decided: whole chunks
+  of ``episode.DECIDE_TICKS`` ticks in a while loop, then the rest of the ``n_ticks``, the state
+  frozen where it was decided; (the Outcome, None)."""
+  k = ep.DECIDE_TICKS
+  n_chunks, rest = divmod(n_ticks, k)
+
+  def undecided(c):
+    i, (_, _, _, tr, _) = c
+    return (i < n_chunks) & ~ep.decided(tr)
+
+  def chunk(c):
+    i, carry = c
+    return i + 1, jax.lax.scan(tick, carry, None, length=k)[0]
+
+  _, carry = jax.lax.while_loop(undecided, chunk, (jnp.int32(0), carry))
+  if rest:
+    stopped = ep.decided(carry[3])
+    after = jax.lax.scan(tick, carry, None, length=rest)[0]
+    carry = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), carry, after)
+  _, cs, _, tr, _ = carry
+  return ep.finish(tr, cs, horizon), None
+
+
+def device_args(batch: ep.Batch, cparams, sparams, idx, device) -> tuple:
+  """The program's arguments for the rollouts ``idx`` of ``batch``, committed to ``device``."""
+  put = lambda a: jax.device_put(a, device)
+  poses = None if batch.poses is None else put(np.asarray(batch.poses[idx], np.float32))
+  return (put(cparams), put(sparams), put(batch.variant[idx]), put(batch.dx[idx]),
+          put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]), poses)
+
+
+def dispatch(fn, batch: ep.Batch, cparams, sparams, devices: list, size: int):
+  """Run the one-device program ``fn`` over ``batch`` in chunks of ``size`` rollouts, each cut
+  into equal shares, one per device of ``devices`` (the last padded with the batch's last
+  rollout); the outputs, numpy, in the batch's order.
+
+  Every device runs the same one-device program on its share (dispatch is asynchronous, so they
+  run at once). Sharding by automatic partitioning or shard_map was tried and compiles a
+  different program, whose last-bit rounding moved outcomes; this way a k-device run equals a
+  one-device run in batches of the share, exactly (tests/test_sharding.py).
+  """
+  n = len(batch)
+  share = -(-size // len(devices))  # every device gets the same share of a chunk
+  parts = []
+  for start in range(0, n, size):
+    # committed inputs decide the device; the calls return at once and the devices overlap
+    pending = [fn(*device_args(batch, cparams, sparams,
+                               np.minimum(np.arange(lo, lo + share), n - 1), dev))
+               for lo, dev in ((start + k * share, dev) for k, dev in enumerate(devices))]
+    result = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0), *pending)
+    keep = min(size, n - start)  # the padding repeats the last rollout
+    parts.append(jax.tree.map(lambda x: x[:keep], result))
+  return jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)
+
+
+class MJXEngine(Engine):
+  """Rollouts on MJX (JAX): the whole batch is one compiled program.
+
+  Args:
+    scene: the compiled scene.
+    log_every: if set, record a ``LogFrame`` every this many control ticks (the whole horizon).
+    chunk: if set, every batch runs as chunks of exactly this many rollouts (the last one
+      padded). XLA compiles a different program for every batch shape, and programs of
+      different shapes round differently in the last bits, which contact amplifies into other
+      outcomes near the edge of a success set. One fixed shape makes a rollout's result
+      independent of the batch it came in (tests/test_rollout.py checks this).
+    devices: the devices to split the rollout axis over (default: every local device), each
+      running the same one-device program on its share of a chunk (``dispatch``).
+    start: how a rollout's first state is made: "forward", "kinematics" or "auto" (the default:
+      "kinematics" on GPUs, "forward" on CPUs; START_MODES). ``self.start`` is the resolved
+      mode.
+  """
+
+  name = "mjx"
+  whole_program = True
+
+  def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
+               devices=None, start: str = "auto"):
+    self.devices = list(devices) if devices is not None else jax.local_devices()
+    self.start = resolve_start(start, self.devices)
+    super().__init__(scene)
+    self.log_every = log_every
+    self.chunk = chunk
+    self.program = RolloutProgram(scene, self.start, log_every)
+    axes = (None, None, 0, 0, 0, 0, 0, 0)
+    self._run = jax.jit(jax.vmap(self.program.rollout, in_axes=axes))
+    # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
+    self._run_ctrl = jax.jit(jax.vmap(functools.partial(self.program.rollout, record=True),
+                                      in_axes=axes))
+
+  @classmethod
+  def provenance(cls, engine, batch_size: int) -> tuple[dict, dict]:
+    """The start mode (``engine.start``, or what "auto" means on this host's devices when no
+    engine ran), and for the fingerprint the batch size and the start mode: each changes the
+    compiled program, hence the last bits of its outcomes."""
+    start = getattr(engine, "start", None) or resolve_start("auto", jax.local_devices())
+    return {"mjx_start": start}, {"batch_size": batch_size, "mjx_start": start}
 
   def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
           sparams: sn.SensorParams | None = None):
@@ -186,12 +256,6 @@ class MJXEngine(Engine):
     """
     return self._dispatch(self._run_ctrl, batch, cparams, sparams)
 
-  def _args(self, batch: ep.Batch, cparams, sparams, idx, device):
-    put = lambda a: jax.device_put(a, device)
-    poses = None if batch.poses is None else put(np.asarray(batch.poses[idx], np.float32))
-    return (put(cparams), put(sparams), put(batch.variant[idx]), put(batch.dx[idx]),
-            put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]), poses)
-
   def compile(self, n: int, cparams: ctl.ControllerParams | None = None,
               sparams: sn.SensorParams | None = None, device=None, batch: ep.Batch | None = None):
     """Trace and compile the one-device program for ``n`` rollouts, ahead of time.
@@ -207,8 +271,8 @@ class MJXEngine(Engine):
     if len(batch) != n:
       raise ValueError(f"compile({n}) got a batch of {len(batch)}")
     self.check_start(batch)
-    args = self._args(batch, cparams or ctl.ControllerParams(), sparams or sn.SensorParams(),
-                      np.arange(n), dev)
+    args = device_args(batch, cparams or ctl.ControllerParams(), sparams or sn.SensorParams(),
+                       np.arange(n), dev)
     t0 = time.perf_counter()
     lowered = self._run.lower(*args)
     t1 = time.perf_counter()
@@ -228,19 +292,9 @@ class MJXEngine(Engine):
     return total / probe
 
   def _dispatch(self, fn, batch: ep.Batch, cparams, sparams):
+    """``dispatch`` over this engine's devices in chunks of ``chunk`` (default: the whole
+    batch), after the check of the batch's start poses."""
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
-    n = len(batch)
     self.check_start(batch)
-    size = self.chunk or n
-    share = -(-size // len(self.devices))  # every device gets the same share of a chunk
-    parts = []
-    for start in range(0, n, size):
-      # committed inputs decide the device; the calls return at once and the devices overlap
-      pending = [fn(*self._args(batch, cparams, sparams,
-                                np.minimum(np.arange(lo, lo + share), n - 1), dev))
-                 for lo, dev in ((start + k * share, dev) for k, dev in enumerate(self.devices))]
-      result = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0), *pending)
-      keep = min(size, n - start)  # the padding repeats the last rollout
-      parts.append(jax.tree.map(lambda x: x[:keep], result))
-    return jax.tree.map(lambda *xs: np.concatenate(xs, 0), *parts)
+    return dispatch(fn, batch, cparams, sparams, self.devices, self.chunk or len(batch))
