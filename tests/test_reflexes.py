@@ -21,41 +21,41 @@ finite_dist = st.floats(min_value=-1.0, max_value=1.0, width=32)
 
 
 def _d(**entries):
-    """A proximity vector, all far (1 m) except the named entries."""
-    d = np.full(7, 1.0, np.float32)
-    for name, value in entries.items():
-        d[getattr(rx, name)] = value
-    return d
+  """A proximity vector, all far (1 m) except the named entries."""
+  d = np.full(7, 1.0, np.float32)
+  for name, value in entries.items():
+    d[getattr(rx, name)] = value
+  return d
 
 
 # --------------------------------------------------------------- parameters
 
 
 def test_defaults_match_table_ii_in_si():
-    expected = dict(
-        d_thresh_out=0.09, d_thresh_forward=0.09, d_thresh_in=0.09, d_des_in=0.06,
-        k_out=20.0, k_forward=30.0, k_in=12.0,
-        d_near=0.05, d_far=0.09, d_occlude=0.04,
-        gamma_a=math.radians(20.0), r_power=0.03,
-        gamma_v=0.2, gamma_f=0.5, t_fail=3.0,
-        theta_close=math.pi / 6,
-    )
-    names = [f.name for f in dataclasses.fields(ReflexParams)]
-    assert names == list(expected)  # field order is part of the API
-    for name, value in expected.items():
-        assert getattr(P, name) == pytest.approx(value, rel=1e-12), name
-    P.validate()
+  expected = dict(
+      d_thresh_out=0.09, d_thresh_forward=0.09, d_thresh_in=0.09, d_des_in=0.06,
+      k_out=20.0, k_forward=30.0, k_in=12.0,
+      d_near=0.05, d_far=0.09, d_occlude=0.04,
+      gamma_a=math.radians(20.0), r_power=0.03,
+      gamma_v=0.2, gamma_f=0.5, t_fail=3.0,
+      theta_close=math.pi / 6,
+  )
+  names = [f.name for f in dataclasses.fields(ReflexParams)]
+  assert names == list(expected)  # field order is part of the API
+  for name, value in expected.items():
+    assert getattr(P, name) == pytest.approx(value, rel=1e-12), name
+  P.validate()
 
 
 def test_params_is_pytree_with_all_fields_as_leaves():
-    leaves, treedef = jax.tree_util.tree_flatten(P)
-    assert len(leaves) == len(dataclasses.fields(ReflexParams))
-    rebuilt = jax.tree_util.tree_unflatten(treedef, [2 * x for x in leaves])
-    assert rebuilt.k_in == 24.0
-    q = dataclasses.replace(P, k_in=5.0)
-    assert q.k_in == 5.0 and P.k_in == 12.0
-    with pytest.raises(dataclasses.FrozenInstanceError):
-        P.k_in = 1.0
+  leaves, treedef = jax.tree_util.tree_flatten(P)
+  assert len(leaves) == len(dataclasses.fields(ReflexParams))
+  rebuilt = jax.tree_util.tree_unflatten(treedef, [2 * x for x in leaves])
+  assert rebuilt.k_in == 24.0
+  q = dataclasses.replace(P, k_in=5.0)
+  assert q.k_in == 5.0 and P.k_in == 12.0
+  with pytest.raises(dataclasses.FrozenInstanceError):
+    P.k_in = 1.0
 
 
 @pytest.mark.parametrize(
@@ -73,87 +73,87 @@ def test_params_is_pytree_with_all_fields_as_leaves():
     ],
 )
 def test_validate_rejects_impossible_values(changes, match):
-    with pytest.raises(ValueError, match=match):
-        dataclasses.replace(P, **changes).validate()
+  with pytest.raises(ValueError, match=match):
+    dataclasses.replace(P, **changes).validate()
 
 
 def test_validate_accepts_edge_values_and_batched_fields():
-    dataclasses.replace(P, d_near=P.d_far, d_des_in=0.0).validate()
-    dataclasses.replace(P, k_in=np.array([1.0, 2.0])).validate()
-    with pytest.raises(ValueError, match="k_in"):
-        dataclasses.replace(P, k_in=np.array([1.0, -2.0])).validate()
+  dataclasses.replace(P, d_near=P.d_far, d_des_in=0.0).validate()
+  dataclasses.replace(P, k_in=np.array([1.0, 2.0])).validate()
+  with pytest.raises(ValueError, match="k_in"):
+    dataclasses.replace(P, k_in=np.array([1.0, -2.0])).validate()
 
 
 # ----------------------------------------------------------- potential field
 
 
 def test_potential_field_threshold_edges_and_values():
-    f = np.asarray(rx.potential_field_force(0.09, 0.09, 0.09, P))
-    assert f.dtype == np.float32 and f.shape == (3,)
-    np.testing.assert_array_equal(f, [0.0, 0.0, 0.0])  # at threshold: inactive
+  f = np.asarray(rx.potential_field_force(0.09, 0.09, 0.09, P))
+  assert f.dtype == np.float32 and f.shape == (3,)
+  np.testing.assert_array_equal(f, [0.0, 0.0, 0.0])  # at threshold: inactive
 
-    f = np.asarray(rx.potential_field_force(0.05, 0.06, 0.075, P))
-    np.testing.assert_allclose(
-        f, [20 * (0.05 - 0.09), 30 * (0.06 - 0.09), 12 * (0.075 - 0.06)], atol=1e-6
-    )
-    assert f[2] == pytest.approx(0.18, abs=1e-6)  # attraction
+  f = np.asarray(rx.potential_field_force(0.05, 0.06, 0.075, P))
+  np.testing.assert_allclose(
+      f, [20 * (0.05 - 0.09), 30 * (0.06 - 0.09), 12 * (0.075 - 0.06)], atol=1e-6
+  )
+  assert f[2] == pytest.approx(0.18, abs=1e-6)  # attraction
 
-    f = np.asarray(rx.potential_field_force(0.2, 0.2, 0.03, P))
-    np.testing.assert_allclose(f, [0.0, 0.0, -0.36], atol=1e-6)  # repulsion
+  f = np.asarray(rx.potential_field_force(0.2, 0.2, 0.03, P))
+  np.testing.assert_allclose(f, [0.0, 0.0, -0.36], atol=1e-6)  # repulsion
 
-    # Just below threshold: active, with the (tiny) spring value.
-    f = np.asarray(rx.potential_field_force(0.0899, 0.0899, 0.0899, P))
-    np.testing.assert_allclose(
-        f, [20 * -1e-4, 30 * -1e-4, 12 * (0.0899 - 0.06)], rtol=1e-3
-    )
-    assert f[0] < 0 and f[1] < 0
+  # Just below threshold: active, with the (tiny) spring value.
+  f = np.asarray(rx.potential_field_force(0.0899, 0.0899, 0.0899, P))
+  np.testing.assert_allclose(
+      f, [20 * -1e-4, 30 * -1e-4, 12 * (0.0899 - 0.06)], rtol=1e-3
+  )
+  assert f[0] < 0 and f[1] < 0
 
-    # Inward: exactly at the rest length gives zero force.
-    assert float(rx.potential_field_force(1.0, 1.0, 0.06, P)[2]) == pytest.approx(
-        0.0, abs=1e-7
-    )
+  # Inward: exactly at the rest length gives zero force.
+  assert float(rx.potential_field_force(1.0, 1.0, 0.06, P)[2]) == pytest.approx(
+      0.0, abs=1e-7
+  )
 
 
 def test_potential_field_uses_params():
-    q = dataclasses.replace(P, d_thresh_in=0.12, d_des_in=0.1, k_in=50.0)
-    f = np.asarray(rx.potential_field_force(1.0, 1.0, 0.11, q))
-    np.testing.assert_allclose(f, [0.0, 0.0, 50 * 0.01], rtol=1e-5)
+  q = dataclasses.replace(P, d_thresh_in=0.12, d_des_in=0.1, k_in=50.0)
+  f = np.asarray(rx.potential_field_force(1.0, 1.0, 0.11, q))
+  np.testing.assert_allclose(f, [0.0, 0.0, 50 * 0.01], rtol=1e-5)
 
 
 @FAST
 @given(finite_dist, finite_dist, finite_dist)
 def test_out_forward_never_attract_and_inward_sign(d_out, d_fwd, d_in):
-    f = np.asarray(rx.potential_field_force(d_out, d_fwd, d_in, P))
-    assert f[0] <= 0 and f[1] <= 0
-    d_in32 = np.float32(d_in)
-    if d_in32 > np.float32(P.d_des_in):
-        assert f[2] >= 0
-    elif d_in32 < np.float32(P.d_des_in):
-        assert f[2] <= 0
-    if d_in32 >= np.float32(P.d_thresh_in):
-        assert f[2] == 0
+  f = np.asarray(rx.potential_field_force(d_out, d_fwd, d_in, P))
+  assert f[0] <= 0 and f[1] <= 0
+  d_in32 = np.float32(d_in)
+  if d_in32 > np.float32(P.d_des_in):
+    assert f[2] >= 0
+  elif d_in32 < np.float32(P.d_des_in):
+    assert f[2] <= 0
+  if d_in32 >= np.float32(P.d_thresh_in):
+    assert f[2] == 0
 
 
 @FAST
 @given(any_float, any_float, any_float)
 def test_potential_field_out_forward_nonpositive_for_any_float(d_out, d_fwd, d_in):
-    f = np.asarray(rx.potential_field_force(d_out, d_fwd, d_in, P))
-    assert not (f[0] > 0) and not (f[1] > 0)
-    assert not np.isnan(f).any()  # NaN readings fail the comparison: inactive
+  f = np.asarray(rx.potential_field_force(d_out, d_fwd, d_in, P))
+  assert not (f[0] > 0) and not (f[1] > 0)
+  assert not np.isnan(f).any()  # NaN readings fail the comparison: inactive
 
 
 # ------------------------------------------------------------------ triggers
 
 
 def test_index_constants():
-    assert (rx.D_L_OUT, rx.D_L_FORWARD, rx.D_L_IN, rx.D_PALM, rx.D_R_IN,
-            rx.D_R_FORWARD, rx.D_R_OUT) == tuple(range(7))
+  assert (rx.D_L_OUT, rx.D_L_FORWARD, rx.D_L_IN, rx.D_PALM, rx.D_R_IN,
+          rx.D_R_FORWARD, rx.D_R_OUT) == tuple(range(7))
 
 
 def test_triggers_all_far_and_open():
-    out = rx.grasp_triggers(_d(), math.pi / 2, math.pi / 2, P)
-    assert [bool(x) for x in out] == [False, False, False, False]
-    assert all(np.asarray(x).dtype == np.bool_ for x in out)
+  out = rx.grasp_triggers(_d(), math.pi / 2, math.pi / 2, P)
+  assert [bool(x) for x in out] == [False, False, False, False]
+  assert all(np.asarray(x).dtype == np.bool_ for x in out)
 
 
 @pytest.mark.parametrize(
@@ -176,19 +176,19 @@ def test_triggers_all_far_and_open():
     ],
 )
 def test_triggers_one_entry_at_a_time(entry, value, expected):
-    near, far, tips, occlude = rx.grasp_triggers(_d(**{entry: value}), 1.0, 1.0, P)
-    assert (bool(near), bool(far), bool(occlude)) == expected
-    assert not bool(tips)
+  near, far, tips, occlude = rx.grasp_triggers(_d(**{entry: value}), 1.0, 1.0, P)
+  assert (bool(near), bool(far), bool(occlude)) == expected
+  assert not bool(tips)
 
 
 def test_tips_trigger_needs_both_fingers_strictly_below_theta_close():
-    th = P.theta_close
-    d = _d()
-    assert bool(rx.grasp_triggers(d, 0.0, -0.3, P)[2])
-    assert not bool(rx.grasp_triggers(d, 0.0, math.pi / 2, P)[2])
-    assert not bool(rx.grasp_triggers(d, math.pi / 2, 0.0, P)[2])
-    assert not bool(rx.grasp_triggers(d, np.float32(th), 0.0, P)[2])
-    assert bool(rx.grasp_triggers(d, th - 1e-3, th - 1e-3, P)[2])
+  th = P.theta_close
+  d = _d()
+  assert bool(rx.grasp_triggers(d, 0.0, -0.3, P)[2])
+  assert not bool(rx.grasp_triggers(d, 0.0, math.pi / 2, P)[2])
+  assert not bool(rx.grasp_triggers(d, math.pi / 2, 0.0, P)[2])
+  assert not bool(rx.grasp_triggers(d, np.float32(th), 0.0, P)[2])
+  assert bool(rx.grasp_triggers(d, th - 1e-3, th - 1e-3, P)[2])
 
 
 @pytest.mark.parametrize(
@@ -205,42 +205,42 @@ def test_tips_trigger_needs_both_fingers_strictly_below_theta_close():
     ],
 )
 def test_tip_angle_cardinal_directions(side, xy, expected):
-    q = rx.tip_angle(jnp.array(xy), side)
-    assert q.dtype == jnp.float32 and q.shape == ()
-    assert float(q) == pytest.approx(expected, abs=1e-6)
+  q = rx.tip_angle(jnp.array(xy), side)
+  assert q.dtype == jnp.float32 and q.shape == ()
+  assert float(q) == pytest.approx(expected, abs=1e-6)
 
 
 def test_tip_angle_is_mirror_symmetric_and_batched():
-    ang = np.linspace(-1.0, 1.0, 9)
-    left = np.stack([np.cos(ang), -np.sin(ang)], -1)  # rotated from forward toward -y
-    right = left * np.array([1.0, -1.0])  # mirror image
-    q_l = rx.tip_angle(left, +1)
-    q_r = rx.tip_angle(right, -1)
-    np.testing.assert_allclose(q_l, q_r, atol=1e-6)
-    np.testing.assert_allclose(q_l, math.pi / 2 - ang, atol=1e-6)
-    both = rx.tip_angle(np.stack([left, right]), np.array([[1.0], [-1.0]]))
-    assert both.shape == (2, 9)
+  ang = np.linspace(-1.0, 1.0, 9)
+  left = np.stack([np.cos(ang), -np.sin(ang)], -1)  # rotated from forward toward -y
+  right = left * np.array([1.0, -1.0])  # mirror image
+  q_l = rx.tip_angle(left, +1)
+  q_r = rx.tip_angle(right, -1)
+  np.testing.assert_allclose(q_l, q_r, atol=1e-6)
+  np.testing.assert_allclose(q_l, math.pi / 2 - ang, atol=1e-6)
+  both = rx.tip_angle(np.stack([left, right]), np.array([[1.0], [-1.0]]))
+  assert both.shape == (2, 9)
 
 
 def test_trigger_grasp_truth_table():
-    combos = np.array(np.meshgrid(*[[False, True]] * 5, indexing="ij")).reshape(5, -1)
-    near, far, tips, occ, tgt = combos
-    got = np.asarray(rx.trigger_grasp(near, far, tips, occ, tgt))
-    np.testing.assert_array_equal(got, near | (far & tips) | occ | tgt)
-    assert not bool(rx.trigger_grasp(False, True, False, False, False))  # far alone
-    assert not bool(rx.trigger_grasp(False, False, True, False, False))  # tips alone
-    assert bool(rx.trigger_grasp(False, True, True, False, False))
+  combos = np.array(np.meshgrid(*[[False, True]] * 5, indexing="ij")).reshape(5, -1)
+  near, far, tips, occ, tgt = combos
+  got = np.asarray(rx.trigger_grasp(near, far, tips, occ, tgt))
+  np.testing.assert_array_equal(got, near | (far & tips) | occ | tgt)
+  assert not bool(rx.trigger_grasp(False, True, False, False, False))  # far alone
+  assert not bool(rx.trigger_grasp(False, False, True, False, False))  # tips alone
+  assert bool(rx.trigger_grasp(False, True, True, False, False))
 
 
 # ------------------------------------------------------- object estimation
 
 
 def _circle_contacts(c, r, a_l, a_r, z_l=0.0, z_r=0.0):
-    u_l = np.array([np.cos(a_l), np.sin(a_l), 0.0])
-    u_r = np.array([np.cos(a_r), np.sin(a_r), 0.0])
-    p_l = np.array([c[0], c[1], z_l]) + r * u_l
-    p_r = np.array([c[0], c[1], z_r]) + r * u_r
-    return p_l, -u_l, p_r, -u_r  # normals point into the object
+  u_l = np.array([np.cos(a_l), np.sin(a_l), 0.0])
+  u_r = np.array([np.cos(a_r), np.sin(a_r), 0.0])
+  p_l = np.array([c[0], c[1], z_l]) + r * u_l
+  p_r = np.array([c[0], c[1], z_r]) + r * u_r
+  return p_l, -u_l, p_r, -u_r  # normals point into the object
 
 
 @FAST
@@ -250,34 +250,34 @@ def _circle_contacts(c, r, a_l, a_r, z_l=0.0, z_r=0.0):
     z_l=st.floats(-0.05, 0.05), z_r=st.floats(-0.05, 0.05),
 )
 def test_estimate_object_recovers_exact_circle(cx, cy, r, a_l, gap, z_l, z_r):
-    p_l, n_l, p_r, n_r = _circle_contacts((cx, cy), r, a_l, a_l + gap, z_l, z_r)
-    center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
-    assert center.dtype == jnp.float32 and center.shape == (3,)
-    assert radius.dtype == jnp.float32 and radius.shape == ()
-    np.testing.assert_allclose(center, [cx, cy, 0.5 * (z_l + z_r)], atol=1e-5)
-    assert float(radius) == pytest.approx(r, abs=1e-5)
+  p_l, n_l, p_r, n_r = _circle_contacts((cx, cy), r, a_l, a_l + gap, z_l, z_r)
+  center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
+  assert center.dtype == jnp.float32 and center.shape == (3,)
+  assert radius.dtype == jnp.float32 and radius.shape == ()
+  np.testing.assert_allclose(center, [cx, cy, 0.5 * (z_l + z_r)], atol=1e-5)
+  assert float(radius) == pytest.approx(r, abs=1e-5)
 
 
 def test_estimate_object_antipodal_gives_midpoint_and_half_distance():
-    p_l = np.array([0.10, 0.03, 0.02])
-    p_r = np.array([0.12, -0.05, 0.04])
-    n = (p_r - p_l)[:2] / np.linalg.norm((p_r - p_l)[:2])
-    n_l = np.array([n[0], n[1], 0.0])
-    center, radius = rx.estimate_object(p_l, n_l, p_r, -n_l)
-    np.testing.assert_allclose(center, 0.5 * (p_l + p_r), atol=1e-7)
-    assert float(radius) == pytest.approx(
-        0.5 * np.linalg.norm((p_l - p_r)[:2]), rel=1e-5
-    )
+  p_l = np.array([0.10, 0.03, 0.02])
+  p_r = np.array([0.12, -0.05, 0.04])
+  n = (p_r - p_l)[:2] / np.linalg.norm((p_r - p_l)[:2])
+  n_l = np.array([n[0], n[1], 0.0])
+  center, radius = rx.estimate_object(p_l, n_l, p_r, -n_l)
+  np.testing.assert_allclose(center, 0.5 * (p_l + p_r), atol=1e-7)
+  assert float(radius) == pytest.approx(
+      0.5 * np.linalg.norm((p_l - p_r)[:2]), rel=1e-5
+  )
 
 
 def test_estimate_object_normal_with_z_component_uses_horizontal_direction():
-    p_l, n_l, p_r, n_r = _circle_contacts((0.1, 0.0), 0.04, math.pi / 2, -math.pi / 2)
-    tilt = np.array([0.0, 0.0, 0.8])
-    n_l = (0.6 * n_l + tilt)
-    n_r = (0.6 * n_r + tilt)
-    center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
-    np.testing.assert_allclose(center, [0.1, 0.0, 0.0], atol=1e-6)
-    assert float(radius) == pytest.approx(0.04, abs=1e-6)
+  p_l, n_l, p_r, n_r = _circle_contacts((0.1, 0.0), 0.04, math.pi / 2, -math.pi / 2)
+  tilt = np.array([0.0, 0.0, 0.8])
+  n_l = (0.6 * n_l + tilt)
+  n_r = (0.6 * n_r + tilt)
+  center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
+  np.testing.assert_allclose(center, [0.1, 0.0, 0.0], atol=1e-6)
+  assert float(radius) == pytest.approx(0.04, abs=1e-6)
 
 
 @pytest.mark.parametrize(
@@ -289,42 +289,42 @@ def test_estimate_object_normal_with_z_component_uses_horizontal_direction():
     ],
 )
 def test_estimate_object_degenerate_is_finite(n_l, n_r):
-    p_l, p_r = np.array([0.1, 0.03, 0.0]), np.array([0.1, -0.03, 0.0])
-    center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
-    assert np.isfinite(center).all() and np.isfinite(radius)
-    # With no radius information the fit falls back to the midpoint, r = 0.
-    np.testing.assert_allclose(center, 0.5 * (p_l + p_r), atol=1e-6)
-    assert float(radius) == pytest.approx(0.0, abs=1e-6)
+  p_l, p_r = np.array([0.1, 0.03, 0.0]), np.array([0.1, -0.03, 0.0])
+  center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
+  assert np.isfinite(center).all() and np.isfinite(radius)
+  # With no radius information the fit falls back to the midpoint, r = 0.
+  np.testing.assert_allclose(center, 0.5 * (p_l + p_r), atol=1e-6)
+  assert float(radius) == pytest.approx(0.0, abs=1e-6)
 
 
 def test_estimate_object_diverging_normals_clip_radius_to_zero():
-    # Normals pointing away from each other: fitted r < 0, clipped.
-    p_l, n_l, p_r, n_r = _circle_contacts((0.1, 0.0), 0.03, math.pi / 2, -math.pi / 2)
-    _, radius = rx.estimate_object(p_l, -n_l, p_r, -n_r)
-    assert float(radius) == 0.0
+  # Normals pointing away from each other: fitted r < 0, clipped.
+  p_l, n_l, p_r, n_r = _circle_contacts((0.1, 0.0), 0.03, math.pi / 2, -math.pi / 2)
+  _, radius = rx.estimate_object(p_l, -n_l, p_r, -n_r)
+  assert float(radius) == 0.0
 
 
 @FAST
 @given(st.lists(st.floats(-1.0, 1.0), min_size=12, max_size=12))
 def test_estimate_object_matches_regularised_least_squares(v):
-    v = np.array(v)
-    p_l, p_r = 0.1 * v[0:3], 0.1 * v[3:6]
-    n_l, n_r = v[6:9], v[9:12]
-    nl_xy, nr_xy = n_l[:2], n_r[:2]
-    # The reference below assumes well-defined horizontal normals.
-    assume(min(np.linalg.norm(nl_xy), np.linalg.norm(nr_xy)) >= 0.1)
-    u_l, u_r = nl_xy / np.linalg.norm(nl_xy), nr_xy / np.linalg.norm(nr_xy)
-    # Nearly parallel normals are ill-conditioned in float32; finiteness
-    # there is tested separately.
-    assume(np.linalg.norm(u_l - u_r) >= 0.2)
-    mid = 0.5 * (p_l + p_r)[:2]
-    lam = 1e-6
-    a = np.array([[1, 0, -u_l[0]], [0, 1, -u_l[1]], [1, 0, -u_r[0]], [0, 1, -u_r[1]]])
-    b = np.concatenate([p_l[:2] - mid, p_r[:2] - mid])
-    sol = np.linalg.solve(a.T @ a + lam * np.eye(3), a.T @ b)
-    center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
-    np.testing.assert_allclose(center[:2], mid + sol[:2], atol=2e-6)
-    assert float(radius) == pytest.approx(max(sol[2], 0.0), abs=2e-6)
+  v = np.array(v)
+  p_l, p_r = 0.1 * v[0:3], 0.1 * v[3:6]
+  n_l, n_r = v[6:9], v[9:12]
+  nl_xy, nr_xy = n_l[:2], n_r[:2]
+  # The reference below assumes well-defined horizontal normals.
+  assume(min(np.linalg.norm(nl_xy), np.linalg.norm(nr_xy)) >= 0.1)
+  u_l, u_r = nl_xy / np.linalg.norm(nl_xy), nr_xy / np.linalg.norm(nr_xy)
+  # Nearly parallel normals are ill-conditioned in float32; finiteness
+  # there is tested separately.
+  assume(np.linalg.norm(u_l - u_r) >= 0.2)
+  mid = 0.5 * (p_l + p_r)[:2]
+  lam = 1e-6
+  a = np.array([[1, 0, -u_l[0]], [0, 1, -u_l[1]], [1, 0, -u_r[0]], [0, 1, -u_r[1]]])
+  b = np.concatenate([p_l[:2] - mid, p_r[:2] - mid])
+  sol = np.linalg.solve(a.T @ a + lam * np.eye(3), a.T @ b)
+  center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
+  np.testing.assert_allclose(center[:2], mid + sol[:2], atol=2e-6)
+  assert float(radius) == pytest.approx(max(sol[2], 0.0), abs=2e-6)
 
 
 # --------------------------------------------------------------- antipodal
@@ -335,29 +335,29 @@ def test_estimate_object_matches_regularised_least_squares(v):
                       (-19.5, True), (-20.5, False), (90.0, False), (180.0, False)]
 )
 def test_is_antipodal_angle_threshold(deg, expected):
-    n_l = np.array([0.0, -1.0, 0.0])  # left finger pushes toward -y
-    t = math.radians(deg)
-    minus_n_r = np.array([math.sin(t), -math.cos(t), 0.0])  # n_l rotated by deg
-    assert bool(rx.is_antipodal(n_l, -minus_n_r, P)) is expected
+  n_l = np.array([0.0, -1.0, 0.0])  # left finger pushes toward -y
+  t = math.radians(deg)
+  minus_n_r = np.array([math.sin(t), -math.cos(t), 0.0])  # n_l rotated by deg
+  assert bool(rx.is_antipodal(n_l, -minus_n_r, P)) is expected
 
 
 def test_is_antipodal_ignores_z_and_scale_and_rejects_vertical():
-    n_l = np.array([0.0, -0.5, 0.7])
-    n_r = np.array([0.0, 2.0, -0.3])
-    assert bool(rx.is_antipodal(n_l, n_r, P))
-    assert not bool(rx.is_antipodal([0.0, 0.0, 1.0], [0.0, 0.0, -1.0], P))
-    q = dataclasses.replace(P, gamma_a=math.radians(60.0))
-    t = math.radians(45.0)
-    n_r = np.array([-math.sin(t), math.cos(t), 0.0])
-    assert not bool(rx.is_antipodal([0.0, -1.0, 0.0], n_r, P))
-    assert bool(rx.is_antipodal([0.0, -1.0, 0.0], n_r, q))
+  n_l = np.array([0.0, -0.5, 0.7])
+  n_r = np.array([0.0, 2.0, -0.3])
+  assert bool(rx.is_antipodal(n_l, n_r, P))
+  assert not bool(rx.is_antipodal([0.0, 0.0, 1.0], [0.0, 0.0, -1.0], P))
+  q = dataclasses.replace(P, gamma_a=math.radians(60.0))
+  t = math.radians(45.0)
+  n_r = np.array([-math.sin(t), math.cos(t), 0.0])
+  assert not bool(rx.is_antipodal([0.0, -1.0, 0.0], n_r, P))
+  assert bool(rx.is_antipodal([0.0, -1.0, 0.0], n_r, q))
 
 
 # ---------------------------------------------------------------- re-grasp
 
 
 def test_regrasp_constants():
-    assert (rx.REGRASP_PINCH_PULL, rx.REGRASP_PINCH_BACK, rx.REGRASP_POWER_WRAP) == (0, 1, 2)
+  assert (rx.REGRASP_PINCH_PULL, rx.REGRASP_PINCH_BACK, rx.REGRASP_POWER_WRAP) == (0, 1, 2)
 
 
 @pytest.mark.parametrize(
@@ -375,64 +375,64 @@ def test_regrasp_constants():
     ],
 )
 def test_plan_regrasp_cases(x_obj, r_obj, x_l, x_r, expected):
-    code = rx.plan_regrasp(x_obj, r_obj, x_l, x_r, P)
-    assert code.dtype == jnp.int32 and code.shape == ()
-    assert int(code) == expected
+  code = rx.plan_regrasp(x_obj, r_obj, x_l, x_r, P)
+  assert code.dtype == jnp.int32 and code.shape == ()
+  assert int(code) == expected
 
 
 @FAST
 @given(any_float, any_float, any_float, any_float)
 def test_plan_regrasp_always_one_valid_code(x_obj, r_obj, x_l, x_r):
-    code = rx.plan_regrasp(x_obj, r_obj, x_l, x_r, P)
-    assert code.dtype == jnp.int32
-    assert int(code) in (0, 1, 2)
+  code = rx.plan_regrasp(x_obj, r_obj, x_l, x_r, P)
+  assert code.dtype == jnp.int32
+  assert int(code) in (0, 1, 2)
 
 
 # ----------------------------------------------------------------- success
 
 
 def test_grasp_success_each_condition_is_needed():
-    ok = dict(v_tip_l=0.1, v_tip_r=0.1, f_z_l=-1.0, f_z_r=1.0, d_palm=0.05)
-    assert bool(rx.grasp_success(**ok, params=P))
-    for key, bad in [("v_tip_l", 0.2), ("v_tip_r", 0.3), ("f_z_l", 0.5),
-                     ("f_z_r", -0.4), ("d_palm", 0.09)]:
-        assert not bool(rx.grasp_success(**{**ok, key: bad}, params=P)), key
+  ok = dict(v_tip_l=0.1, v_tip_r=0.1, f_z_l=-1.0, f_z_r=1.0, d_palm=0.05)
+  assert bool(rx.grasp_success(**ok, params=P))
+  for key, bad in [("v_tip_l", 0.2), ("v_tip_r", 0.3), ("f_z_l", 0.5),
+                   ("f_z_r", -0.4), ("d_palm", 0.09)]:
+    assert not bool(rx.grasp_success(**{**ok, key: bad}, params=P)), key
 
 
 # ---------------------------------------------------- batching, jit, vmap
 
 
 def _batch_inputs(key=0, shape=(4, 5)):
-    rng = np.random.default_rng(key)
-    return dict(
-        d=rng.uniform(0.0, 0.12, shape + (7,)).astype(np.float32),
-        q=rng.uniform(-0.5, 1.6, shape + (2,)).astype(np.float32),
-        p=rng.uniform(-0.1, 0.2, shape + (2, 3)).astype(np.float32),
-        n=rng.normal(size=shape + (2, 3)).astype(np.float32),
-        x=rng.uniform(0.0, 0.2, shape + (4,)).astype(np.float32),
-        v=rng.uniform(0.0, 0.4, shape + (2,)).astype(np.float32),
-        f=rng.uniform(-2.0, 2.0, shape + (2,)).astype(np.float32),
-    )
+  rng = np.random.default_rng(key)
+  return dict(
+      d=rng.uniform(0.0, 0.12, shape + (7,)).astype(np.float32),
+      q=rng.uniform(-0.5, 1.6, shape + (2,)).astype(np.float32),
+      p=rng.uniform(-0.1, 0.2, shape + (2, 3)).astype(np.float32),
+      n=rng.normal(size=shape + (2, 3)).astype(np.float32),
+      x=rng.uniform(0.0, 0.2, shape + (4,)).astype(np.float32),
+      v=rng.uniform(0.0, 0.4, shape + (2,)).astype(np.float32),
+      f=rng.uniform(-2.0, 2.0, shape + (2,)).astype(np.float32),
+  )
 
 
 def _all_outputs(b, params):
-    d = b["d"]
-    center, radius = rx.estimate_object(b["p"][..., 0, :], b["n"][..., 0, :],
-                                        b["p"][..., 1, :], b["n"][..., 1, :])
-    trig = rx.grasp_triggers(d, b["q"][..., 0], b["q"][..., 1], params)
-    return dict(
-        force=rx.potential_field_force(d[..., 0], d[..., 1], d[..., 2], params),
-        triggers=jnp.stack(trig, -1),
-        go=rx.trigger_grasp(*trig, d[..., rx.D_PALM] < 0.02),
-        tip=rx.tip_angle(b["n"][..., 0, :2], 1.0),
-        center=center,
-        radius=radius,
-        antipodal=rx.is_antipodal(b["n"][..., 0, :], b["n"][..., 1, :], params),
-        plan=rx.plan_regrasp(b["x"][..., 0], b["x"][..., 1] * 0.3, b["x"][..., 2],
-                             b["x"][..., 3], params),
-        success=rx.grasp_success(b["v"][..., 0], b["v"][..., 1], b["f"][..., 0],
-                                 b["f"][..., 1], d[..., rx.D_PALM], params),
-    )
+  d = b["d"]
+  center, radius = rx.estimate_object(b["p"][..., 0, :], b["n"][..., 0, :],
+                                      b["p"][..., 1, :], b["n"][..., 1, :])
+  trig = rx.grasp_triggers(d, b["q"][..., 0], b["q"][..., 1], params)
+  return dict(
+      force=rx.potential_field_force(d[..., 0], d[..., 1], d[..., 2], params),
+      triggers=jnp.stack(trig, -1),
+      go=rx.trigger_grasp(*trig, d[..., rx.D_PALM] < 0.02),
+      tip=rx.tip_angle(b["n"][..., 0, :2], 1.0),
+      center=center,
+      radius=radius,
+      antipodal=rx.is_antipodal(b["n"][..., 0, :], b["n"][..., 1, :], params),
+      plan=rx.plan_regrasp(b["x"][..., 0], b["x"][..., 1] * 0.3, b["x"][..., 2],
+                           b["x"][..., 3], params),
+      success=rx.grasp_success(b["v"][..., 0], b["v"][..., 1], b["f"][..., 0],
+                               b["f"][..., 1], d[..., rx.D_PALM], params),
+  )
 
 
 EXPECTED = dict(
@@ -444,56 +444,56 @@ EXPECTED = dict(
 
 
 def test_batch_shapes_dtypes_and_agreement_with_scalar_calls():
-    b = _batch_inputs()
-    out = _all_outputs(b, P)
-    for k, (shape, dtype) in EXPECTED.items():
-        assert out[k].shape == shape and out[k].dtype == dtype, k
-    # Element (2, 3) of the batch equals the unbatched call on that element.
-    one = _all_outputs(jax.tree_util.tree_map(lambda a: a[2, 3], b), P)
-    for k in EXPECTED:
-        np.testing.assert_allclose(np.asarray(out[k])[2, 3], one[k], atol=1e-6,
-                                   err_msg=k)
+  b = _batch_inputs()
+  out = _all_outputs(b, P)
+  for k, (shape, dtype) in EXPECTED.items():
+    assert out[k].shape == shape and out[k].dtype == dtype, k
+  # Element (2, 3) of the batch equals the unbatched call on that element.
+  one = _all_outputs(jax.tree_util.tree_map(lambda a: a[2, 3], b), P)
+  for k in EXPECTED:
+    np.testing.assert_allclose(np.asarray(out[k])[2, 3], one[k], atol=1e-6,
+                               err_msg=k)
 
 
 def test_scalar_inputs_broadcast_against_batch():
-    d_in = np.linspace(0.0, 0.12, 20, dtype=np.float32).reshape(4, 5)
-    f = rx.potential_field_force(0.05, 1.0, d_in, P)
-    assert f.shape == (4, 5, 3)
-    np.testing.assert_allclose(f[..., 0], 20 * (0.05 - 0.09), atol=1e-6)
-    np.testing.assert_array_equal(f[..., 1], 0.0)
-    near, far, tips, occ = rx.grasp_triggers(_d(D_PALM=0.03), d_in, 0.0, P)
-    assert near.shape == far.shape == tips.shape == occ.shape == (4, 5)
-    assert bool(near.all()) and not bool(occ.any())
+  d_in = np.linspace(0.0, 0.12, 20, dtype=np.float32).reshape(4, 5)
+  f = rx.potential_field_force(0.05, 1.0, d_in, P)
+  assert f.shape == (4, 5, 3)
+  np.testing.assert_allclose(f[..., 0], 20 * (0.05 - 0.09), atol=1e-6)
+  np.testing.assert_array_equal(f[..., 1], 0.0)
+  near, far, tips, occ = rx.grasp_triggers(_d(D_PALM=0.03), d_in, 0.0, P)
+  assert near.shape == far.shape == tips.shape == occ.shape == (4, 5)
+  assert bool(near.all()) and not bool(occ.any())
 
 
 def test_jit_matches_eager():
-    b = _batch_inputs(key=1)
-    eager = _all_outputs(b, P)
-    jitted = jax.jit(_all_outputs)(b, P)
-    for k in EXPECTED:
-        np.testing.assert_allclose(eager[k], jitted[k], atol=1e-6, err_msg=k)
-        assert jitted[k].dtype == EXPECTED[k][1]
+  b = _batch_inputs(key=1)
+  eager = _all_outputs(b, P)
+  jitted = jax.jit(_all_outputs)(b, P)
+  for k in EXPECTED:
+    np.testing.assert_allclose(eager[k], jitted[k], atol=1e-6, err_msg=k)
+    assert jitted[k].dtype == EXPECTED[k][1]
 
 
 def test_vmap_over_inputs_matches_batched_call():
-    b = _batch_inputs(key=2)
-    batched = _all_outputs(b, P)
-    mapped = jax.vmap(jax.vmap(_all_outputs, in_axes=(0, None)), in_axes=(0, None))(b, P)
-    for k in EXPECTED:
-        np.testing.assert_allclose(batched[k], mapped[k], atol=1e-6, err_msg=k)
+  b = _batch_inputs(key=2)
+  batched = _all_outputs(b, P)
+  mapped = jax.vmap(jax.vmap(_all_outputs, in_axes=(0, None)), in_axes=(0, None))(b, P)
+  for k in EXPECTED:
+    np.testing.assert_allclose(batched[k], mapped[k], atol=1e-6, err_msg=k)
 
 
 def test_vmap_over_params_sweep():
-    k_in = jnp.array([6.0, 12.0, 24.0])
-    d_des = jnp.array([0.03, 0.06, 0.08])
-    sweep = dataclasses.replace(
-        jax.tree_util.tree_map(lambda x: jnp.full(3, x, jnp.float32), P),
-        k_in=k_in, d_des_in=d_des,
-    )
-    f = jax.vmap(lambda p: rx.potential_field_force(1.0, 1.0, 0.085, p))(sweep)
-    assert f.shape == (3, 3)
-    np.testing.assert_allclose(f[:, 2], k_in * (0.085 - d_des), rtol=1e-5)
-    codes = jax.jit(jax.vmap(lambda p: rx.plan_regrasp(0.0, 0.02, 0.1, 0.1, p)))(
-        dataclasses.replace(sweep, r_power=jnp.array([0.01, 0.03, 0.05]))
-    )
-    np.testing.assert_array_equal(codes, [2, 1, 1])
+  k_in = jnp.array([6.0, 12.0, 24.0])
+  d_des = jnp.array([0.03, 0.06, 0.08])
+  sweep = dataclasses.replace(
+      jax.tree_util.tree_map(lambda x: jnp.full(3, x, jnp.float32), P),
+      k_in=k_in, d_des_in=d_des,
+  )
+  f = jax.vmap(lambda p: rx.potential_field_force(1.0, 1.0, 0.085, p))(sweep)
+  assert f.shape == (3, 3)
+  np.testing.assert_allclose(f[:, 2], k_in * (0.085 - d_des), rtol=1e-5)
+  codes = jax.jit(jax.vmap(lambda p: rx.plan_regrasp(0.0, 0.02, 0.1, 0.1, p)))(
+      dataclasses.replace(sweep, r_power=jnp.array([0.01, 0.03, 0.05]))
+  )
+  np.testing.assert_array_equal(codes, [2, 1, 1])
