@@ -31,8 +31,15 @@ class FakeEngine:
     out = ep.Outcome(success=success, reason=np.where(success, 0, 1).astype(np.int32),
                      t_trigger=np.full(n, 0.5), t_success=np.full(n, 0.8), t_end=np.full(n, 2.0),
                      regrasps=(batch.variant == 2).astype(np.int32), peak_force=np.ones(n),
-                     final_phase=np.full(n, 6, np.int32), nan=np.zeros(n, bool))
+                     final_phase=np.full(n, 6, np.int32), nan=np.zeros(n, bool),
+                     **still(n))
     return out, None
+
+
+def still(n: int) -> dict:
+  """The Outcome fields of n rollouts whose object stayed where it stood (episode.MOTIONS)."""
+  z = np.zeros(n)
+  return dict(motion=np.full(n, ep.STILL, np.int32), max_shift=z, max_rise=z, max_tilt=z)
 
 
 def install(monkeypatch, cls=FakeEngine):

@@ -41,6 +41,39 @@ def test_outcomes_match_the_physical_expectations(result):
   assert not out.nan.any()
 
 
+def test_what_the_object_did_follows_its_logged_pose(result):
+  """The outcome's motion and its measures agree with the logged trajectory of the object: a
+  success lifted it (and rose as far as the log shows), and the baseline's miss beside the
+  nominal spot moved it less than the pushes the motion names."""
+  out, frames = result
+  rise = frames.obj[..., 2].max(1) - frames.obj[:, 0, 2]
+  shift = np.linalg.norm(frames.obj[..., :2] - frames.obj[:, :1, :2], axis=-1).max(1)
+  for i in np.flatnonzero(out.success):
+    assert ep.MOTIONS[out.motion[i]] == "lifted"
+    assert out.max_rise[i] == pytest.approx(rise[i], abs=0.01)  # the log is every 10th tick
+  assert out.max_shift[3] == pytest.approx(shift[3], abs=0.005)
+  assert (ep.MOTIONS[out.motion[3]] in ("still", "pushed")) == (out.max_rise[3] <= ep.LIFT_RISE)
+
+
+def test_the_planners_grasp_height_and_width_reach_the_hand(scene):
+  """A rollout told to grasp 12 mm higher (Batch.dz) holds its fingertips 12 mm higher through
+  the approach; the baseline told the cup is 20 mm narrower (Batch.width) opens 10 mm less a
+  side. A short horizon: the approach only."""
+  import dataclasses
+  from mjx_reflex.sim.scene import Timing
+  short = build_scene("cup", Timing(horizon=0.3))
+  base = _batch([("baseline", 0.0, 0.0), ("full", 0.0, 0.0)])
+  told = dataclasses.replace(base, dz=np.float32([0.012, 0.012]),
+                             width=np.float32([0.045, 0.0]))
+  eng = CEngine(short, log_every=5)
+  (_, a), (_, b) = eng.run(base), eng.run(told)
+  late = slice(-10, None)  # the last frames of the approach: the hand has settled at its height
+  np.testing.assert_allclose(b.tips[:, late, :, 2] - a.tips[:, late, :, 2], 0.012, atol=1.5e-3)
+  gap = lambda f, i: np.abs(f.tips[i, late, 0, 1] - f.tips[i, late, 1, 1]).mean()
+  assert gap(a, 0) - gap(b, 0) == pytest.approx(0.020, abs=2e-3)  # the baseline, 10 mm a side
+  assert gap(b, 1) == pytest.approx(gap(a, 1), abs=1e-4)  # the reflex hand keeps its open pose
+
+
 def test_log_has_the_mjx_engine_layout(scene, result):
   _, frames = result
   n_frames = -(-scene.n_ticks // 10)

@@ -170,3 +170,26 @@ def test_open_spread_widens_the_reflex_hand_only(st, spread):
   want = st.r_obj + P.reflex.d_des_in + spread + st.k.tip_radius
   np.testing.assert_allclose(wide[:, 1], [want, -want], atol=1e-7)
   np.testing.assert_allclose(wide[:, 0], [st.x_grasp] * 2, atol=1e-7)
+
+
+# ----------------------------------------------------------------------------- what the object did
+
+
+def _tracker(**kw):
+  from mjx_reflex.engines import episode as ep
+  tr = ep.init_tracker(jnp.zeros((1, 7)).at[0, 2].set(0.055))
+  return tr._replace(**{k: jnp.asarray(v) for k, v in kw.items()})
+
+
+@pytest.mark.parametrize("kw, upright, motion", [
+    (dict(), True, "still"),
+    (dict(max_shift=0.014), True, "still"),  # within MOVED: not moved
+    (dict(max_shift=0.03), True, "pushed"),
+    (dict(max_shift=0.03), False, "rolled"),  # a sphere that moved
+    (dict(max_shift=0.03, pinched=True), True, "squeezed_out"),
+    (dict(max_shift=0.03, pinched=True, knocked=True), True, "tipped"),
+    (dict(max_shift=0.2, max_rise=0.05, pinched=True, knocked=True), True, "lifted"),
+])
+def test_what_the_object_did_is_read_from_its_measures(kw, upright, motion):
+  from mjx_reflex.engines import episode as ep
+  assert ep.MOTIONS[int(ep.motion(_tracker(**kw), upright))] == motion

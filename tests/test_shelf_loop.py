@@ -19,6 +19,7 @@ import pytest
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import episode as ep
 from mjx_reflex.experiments import clutter, sweep
+from fakes import still
 from mjx_reflex.sim.perception import Estimate
 from mjx_reflex.sim.scene import pose_qpos
 
@@ -264,7 +265,7 @@ class RecordingEngine:
                      t_trigger=np.full(n, 0.5), t_success=np.where(success, 0.8, np.inf),
                      t_end=np.arange(n, dtype=float), regrasps=np.zeros(n, np.int32),
                      peak_force=np.ones(n), final_phase=np.full(n, 6, np.int32),
-                     nan=np.zeros(n, bool), poses=np.array(batch.poses))
+                     nan=np.zeros(n, bool), poses=np.array(batch.poses), **still(n))
     return out, None
 
 
@@ -468,3 +469,22 @@ def test_a_damaged_round_runs_again_with_every_later_one(monkeypatch, small_file
                                 pd.read_parquet(whole_dir / clutter.RESULTS))
   assert sorted(p.name for p in (out / "rounds").iterdir()) == sorted(
       p.name for p in (whole_dir / "rounds").iterdir())
+
+
+def test_the_shelf_readings_send_the_hand_to_the_targets_height_and_width(world):
+  """grasp_z = "target": the hand goes to the target's z, above or below the task's grasp
+  height; baseline_width = "camera": the baseline opens to the points' spread across the
+  approach; the defaults send nothing (the scene's own height and the true width)."""
+  import dataclasses
+  cc = world.cc
+  pts = np.array([[0.0, -0.031, 0.02], [0.01, 0.029, 0.09], [0.0, 0.0, 0.05]])
+  est = Estimate(target=np.array([0.0, 0.0, 0.09]), n_points=3, points=pts)
+  assert clutter.aims(cc, CAN, [est]) == {}
+  seen = dataclasses.replace(cc, shelf=dataclasses.replace(cc.shelf, grasp_z="target",
+                                                           baseline_width="camera"))
+  got = clutter.aims(seen, CAN, [est, est._replace(target=np.array([0.0, 0.0, 0.03]))])
+  grasp = cc.sweep.task.grasp_height * cc.specs[CAN].height
+  np.testing.assert_allclose(got["dz"], [0.09 - grasp, 0.03 - grasp], atol=1e-6)
+  np.testing.assert_allclose(got["width"], [0.06, 0.06], atol=1e-6)
+  with pytest.raises(ValueError, match="grasp_z"):
+    dataclasses.replace(cc.shelf, grasp_z="camera")

@@ -385,7 +385,7 @@ def _edited(chunks, tmp_path):
 
 def _emptied(chunks, tmp_path):
   lines = _lines(chunks / "chunk_00001.csv")
-  lines[3] = lines[3].rstrip("\n").rsplit(",", 1)[0] + ",\n"  # its final_phase
+  lines[3] = lines[3].rstrip("\n").rsplit(",", 1)[0] + ",\n"  # its last column
   (chunks / "chunk_00001.csv").write_text("".join(lines))
 
 
@@ -405,7 +405,7 @@ def _garbled_stamp(chunks, tmp_path):
                          "dx_mm, dy_mm, seed) = ('baseline', -37.5, -37.5, 0), not "
                          "('baseline', 25.0, 25.0, 0)"),
     (_edited, "is not the file its stamp was written for"),
-    (_emptied, "has empty values in the column(s) ['final_phase']"),
+    (_emptied, f"has empty values in the column(s) ['{sweep.CHUNK_COLUMNS[-1]}']"),
     (_unstamped, "has no stamp beside it"),
     (_garbled_stamp, "has a stamp that cannot be read"),
 ], ids=["cut", "another sweep's", "another batch's, stamp and all", "another batch's rows",

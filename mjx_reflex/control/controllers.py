@@ -250,6 +250,9 @@ class ControllerState(NamedTuple):
     obj: (3,) object estimate (x, y, r) used by the re-grasp.
     regrasps: () int32 number of re-grasps started.
     key: PRNG key.
+    aim: (2,) what the planner told this rollout besides its target's x and y: how far above
+      the scene's grasp height to send the hand, m, and the object's width it measured, m (0:
+      the scene object's true width at the grasp height), which the baseline opens to.
   """
 
   variant: jax.Array
@@ -265,6 +268,7 @@ class ControllerState(NamedTuple):
   obj: jax.Array
   regrasps: jax.Array
   key: jax.Array
+  aim: jax.Array | tuple = (0.0, 0.0)
 
 
 class Controller(NamedTuple):
@@ -367,7 +371,13 @@ def static_of(scene: Scene) -> Static:
                 palm_tof_x=float(scene.model.site_pos[scene.palm_site][0]))
 
 
-def open_poses(st: Static, params: ControllerParams) -> tuple[jax.Array, jax.Array]:
+def planned_radius(st: Static, aim) -> jax.Array:
+  """The object's half-width the planner gives the baseline: the measured width's half where
+  one was measured (``ControllerState.aim``), else the scene object's at the grasp height."""
+  return jnp.where(aim[1] > 0, 0.5 * aim[1], st.r_obj)
+
+
+def open_poses(st: Static, params: ControllerParams, r_plan=None) -> tuple[jax.Array, jax.Array]:
   """The baseline's and the reflex controllers' open-hand poses, (2, 3) each: per finger (x, y, flex).
 
   The baseline opens to the object's width plus ``clearance`` per side: with the pinch close its
@@ -379,7 +389,7 @@ def open_poses(st: Static, params: ControllerParams) -> tuple[jax.Array, jax.Arr
   """
   k = st.k
   side = jnp.asarray(k.side, jnp.float32)
-  y_base = st.r_obj + params.clearance + k.tip_radius
+  y_base = (st.r_obj if r_plan is None else r_plan) + params.clearance + k.tip_radius
   y_reflex = st.r_obj + params.reflex.d_des_in + params.open_spread + k.tip_radius
   if params.baseline_close == "joint":
     l1, l2, l3 = (float(v) for v in k.links)
@@ -614,6 +624,7 @@ def wrist_command(st: Static, s: ControllerState, obs: Observation, tr: Transiti
   t, ph = obs.t, tr.phase
   changed = ph != s.phase
   approach_x = jnp.minimum(-st.approach_distance + st.approach_speed * t, 0.0)
+  dz = jnp.asarray(s.aim[0], jnp.float32)  # the planner's grasp height, above the scene's
   el = t - t_phase
   stops = (s.phase == APPROACH) | (ph == GRASP) | (ph == LIFT)
   anchor = jnp.where(changed & stops, obs.wrist, s.wrist_goal)
@@ -621,7 +632,7 @@ def wrist_command(st: Static, s: ControllerState, obs: Observation, tr: Transiti
   place = jnp.array([st.place_offset[0], st.place_offset[1], st.lift_height])
   wrist_des = jnp.select(
       [ph == APPROACH, ph == LIFT, ph == TRANSPORT, ph == DONE],
-      [jnp.array([approach_x, 0.0, 0.0]),
+      [jnp.stack([approach_x, jnp.float32(0.0), dz]),
        anchor + jnp.clip(el / st.lift_time, 0.0, 1.0) * up,
        anchor + up + jnp.clip(el / st.transport_time, 0.0, 1.0) * (place - anchor - up),
        place],
@@ -655,20 +666,22 @@ def make_program(scene: Scene):
   """
   st = static_of(scene)
 
-  def init(variant: int, params: ControllerParams, key: jax.Array) -> ControllerState:
-    base, wide = open_poses(st, params)
+  def init(variant: int, params: ControllerParams, key: jax.Array,
+           aim=None) -> ControllerState:
+    aim = jnp.zeros(2, jnp.float32) if aim is None else jnp.asarray(aim, jnp.float32)
+    base, wide = open_poses(st, params, planned_radius(st, aim))
     pose = jnp.where(variant == BASELINE, base, wide)
     inf = jnp.float32(jnp.inf)
     return ControllerState(
         variant=jnp.asarray(variant, jnp.int32), phase=jnp.int32(APPROACH), t_phase=jnp.float32(0.0),
         t_trigger=inf, t_success=inf, target=pose, goal=pose,
         wrist_goal=jnp.zeros(3, jnp.float32), plan=jnp.int32(0), stage=jnp.int32(0),
-        obj=jnp.zeros(3, jnp.float32), regrasps=jnp.int32(0), key=key)
+        obj=jnp.zeros(3, jnp.float32), regrasps=jnp.int32(0), key=key, aim=aim)
 
   def step(params: ControllerParams, s: ControllerState, obs: Observation):
     reflexive = s.variant != BASELINE
     regrasping = s.variant == FULL
-    base, wide = open_poses(st, params)
+    base, wide = open_poses(st, params, planned_radius(st, s.aim))
     open_pose = jnp.where(reflexive, wide, base)
     f = fingers_of(st.k, obs)
     trigger = grasp_trigger(st, params.reflex, obs, f, reflexive, params.trigger)

@@ -74,11 +74,12 @@ class CEngine(Engine):
       return ep.log_frame(em, kin, cs, ss.held)
 
     batched = lambda f, axes: jax.jit(jax.vmap(f, in_axes=axes))
-    self._start = batched(start, (None, None, 0, 0, 0))
+    self._start = batched(start, (None, None, 0, 0, 0, 0))
     self._control = batched(control, (None, None, 0, 0, 0, 0, 0))
     self._track = batched(track, (0, 0, 0, 0, 0))
     self._frame = batched(frame, (0, 0, 0))
-    self._finish = jax.jit(jax.vmap(functools.partial(ep.finish, horizon=scene.timing.horizon)))
+    self._finish = jax.jit(jax.vmap(functools.partial(ep.finish, horizon=scene.timing.horizon,
+                                                      upright=em.upright)))
 
   def _kinematics(self, b) -> sn.Kinematics:
     g = self.scene.object_body  # its frame, not the geom's: a mesh's geom frame is turned
@@ -123,11 +124,13 @@ class CEngine(Engine):
     if batch.poses is not None:  # a shelf scene: every object's pose as given
       for j, adr in enumerate(scene.objects_qpos):
         qpos[:, adr:adr + 7] = np.asarray(batch.poses[:, j], np.float32)
+    aim = batch.aims()
+    qpos[:, scene.wrist_qpos[2]] += aim[:, 0]  # the hand raised to the planner's grasp height
     b.bind("qpos")[:] = qpos
     b.forward()
     kin = self._kinematics(b)
     cs, ss, tr, key = self._start(cparams, sparams, jnp.asarray(batch.variant),
-                                  jnp.asarray(batch.key), kin)
+                                  jnp.asarray(batch.key), kin, jnp.asarray(aim))
     ctrl = b.bind("ctrl")
     substeps = scene.timing.control_substeps
     n_ticks = scene.n_ticks

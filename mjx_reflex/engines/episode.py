@@ -40,6 +40,13 @@ from mjx_reflex.sim.scene import Scene
 # Failure reasons, by code
 REASONS = ("success", "missed", "knocked_over", "dropped", "timed_out", "unstable")
 SUCCESS, MISSED, KNOCKED_OVER, DROPPED, TIMED_OUT, UNSTABLE = range(6)
+# What the object did during the rollout (``motion``), by code, from its measured pose: it rose
+# (lifted), tilted past KNOCK_TILT (tipped), left its start by more than MOVED while both tips
+# touched it at some moment (squeezed out), or otherwise (rolled: a sphere; pushed: any other
+# shape), or stayed within MOVED of where it stood (still)
+MOTIONS = ("still", "pushed", "rolled", "tipped", "lifted", "squeezed_out")
+STILL, PUSHED, ROLLED, TIPPED, LIFTED, SQUEEZED_OUT = range(6)
+MOVED = 0.015  # m: an object displaced this far on the table has been moved
 KNOCK_TILT = 0.7854  # 45 deg: an object tilted this far before the lift has been knocked over
 LIFT_RISE = 0.02  # m: the object counts as lifted once this far above its start height
 TOUCH_FORCE = 0.5  # N: a controller that never pressed this hard on the object missed it
@@ -67,6 +74,11 @@ class Tracker(NamedTuple):
       force stops there, so that a rollout stopped early and one run to the horizon agree.
     poses: (1 + K, 7) every object's free-joint qpos, the grasped object first, frozen once
       decided (for the same reason).
+    start: (3,) the grasped object's position at the start, m.
+    max_shift: the farthest it got from its start along the table, m, until decided.
+    max_rise: the highest it rose above its start, m, until decided.
+    max_tilt: its largest tilt from upright, rad (0 for a sphere), until decided.
+    pinched: both fingertips touched it at once at some tick before the decision.
   """
 
   peak_force: jax.Array
@@ -79,6 +91,11 @@ class Tracker(NamedTuple):
   nan: jax.Array
   decided_at: jax.Array
   poses: jax.Array
+  start: jax.Array
+  max_shift: jax.Array
+  max_rise: jax.Array
+  max_tilt: jax.Array
+  pinched: jax.Array
 
 
 class Outcome(NamedTuple):
@@ -97,6 +114,8 @@ class Outcome(NamedTuple):
     poses: (1 + K, 7) every object's free-joint position and quaternion when the rollout was
       decided (at the horizon if never), the grasped object first: where a shelf's next
       trial finds them.
+    motion: int32 index into MOTIONS: what the object did.
+    max_shift, max_rise, max_tilt: the measures ``motion`` comes from (Tracker), m, m, rad.
   """
 
   success: jax.Array
@@ -109,6 +128,10 @@ class Outcome(NamedTuple):
   final_phase: jax.Array
   nan: jax.Array
   poses: jax.Array | None = None
+  motion: jax.Array | None = None
+  max_shift: jax.Array | None = None
+  max_rise: jax.Array | None = None
+  max_tilt: jax.Array | None = None
 
 
 class LogFrame(NamedTuple):
@@ -213,6 +236,10 @@ class Batch:
     poses: None, or for a shelf scene (``Scene.neighbours``) (n, 1 + K, 7) every object's
       start pose (position m, unit quaternion) in the rollout's frame, the grasped object
       first: it replaces the pose that dx, dy and yaw give, which then only label the rollout.
+    dz: None, or (n,) how far above the scene's grasp height each rollout's hand is sent, m
+      (a target's height from a camera); None: 0.
+    width: None, or (n,) the object's width the planner measured, which the baseline opens to,
+      m (a camera's view of it); None, or 0: the scene object's true width at the grasp height.
   """
 
   variant: np.ndarray
@@ -221,11 +248,18 @@ class Batch:
   yaw: np.ndarray
   key: np.ndarray
   poses: np.ndarray | None = None
+  dz: np.ndarray | None = None
+  width: np.ndarray | None = None
 
   def __post_init__(self):
     n = len(self.variant)
     if not (len(self.dx) == len(self.dy) == len(self.yaw) == len(self.key) == n):
       raise ValueError("Batch fields must all have the batch length")
+    for name in ("dz", "width"):
+      v = getattr(self, name)
+      if v is not None and (np.shape(v) != (n,) or not np.isfinite(v).all()):
+        raise ValueError(f"Batch.{name} must be (n,) finite metres with n = {n}, got "
+                         f"{np.shape(v)}")
     if self.poses is not None and (np.ndim(self.poses) != 3 or len(self.poses) != n
                                    or np.shape(self.poses)[2] != 7):
       raise ValueError(f"Batch.poses must be (n, objects, 7) with n = {n}, got "
@@ -233,6 +267,13 @@ class Batch:
 
   def __len__(self):
     return len(self.variant)
+
+  def aims(self) -> np.ndarray:
+    """(n, 2) float32 each rollout's (dz, width): what the controller is told besides its cell
+    (``controllers.ControllerState.aim``), zeros where not given."""
+    z = np.zeros(len(self), np.float32)
+    return np.stack([z if self.dz is None else np.asarray(self.dz, np.float32),
+                     z if self.width is None else np.asarray(self.width, np.float32)], 1)
 
   def take(self, idx) -> "Batch":
     """The rollouts ``idx`` (an index array) of this batch."""
@@ -291,10 +332,12 @@ def ctrl_of(em: EpisodeModel, cmd: ctl.Command) -> jax.Array:
   return ctl.command_to_ctrl(np.array(em.kp), np.array(em.kd), cmd)
 
 
-def begin(em: EpisodeModel, init, cparams, sparams, variant, key, kin: sn.Kinematics):
-  """A rollout's first state from its start kinematics: (controller, sensors, tracker, key)."""
+def begin(em: EpisodeModel, init, cparams, sparams, variant, key, kin: sn.Kinematics,
+          aim=None):
+  """A rollout's first state from its start kinematics: (controller, sensors, tracker, key).
+  ``aim``: the rollout's (dz, width) (``Batch.aims``)."""
   key, kc, ks = jax.random.split(key, 3)
-  cs = init(variant, cparams, kc)
+  cs = init(variant, cparams, kc, aim)
   ss = sn.init_sensor_state(sn.measure(em.sensor, kin, sparams, ks), em.sensor_buffer)
   return cs, ss, init_tracker(object_poses(em, kin.qpos)), key
 
@@ -320,8 +363,10 @@ def init_tracker(poses: jax.Array) -> Tracker:
   """A rollout's record before its first tick; ``poses`` (1 + K, 7) its objects' start."""
   f = jnp.bool_(False)
   inf = jnp.float32(jnp.inf)
-  return Tracker(peak_force=jnp.float32(0.0), knocked=f, lifted=f, lost=f, placed_since=inf,
-                 success=f, tilted_at_place=f, nan=f, decided_at=inf, poses=poses)
+  zero = jnp.float32(0.0)
+  return Tracker(peak_force=zero, knocked=f, lifted=f, lost=f, placed_since=inf,
+                 success=f, tilted_at_place=f, nan=f, decided_at=inf, poses=poses,
+                 start=poses[0, :3], max_shift=zero, max_rise=zero, max_tilt=zero, pinched=f)
 
 
 def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerState,
@@ -341,8 +386,11 @@ def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerS
   placed_since = jnp.where(placed, jnp.minimum(tr.placed_since, kin.time), jnp.inf)
   finite = jnp.all(jnp.isfinite(kin.qpos)) & jnp.all(jnp.isfinite(kin.qvel))
   peak = jnp.maximum(tr.peak_force, jnp.max(jnp.where(finite, reading.force[:, 2], 0.0)))
+  frozen = decided(tr)  # what is measured until the decision stops there
+  shift = jnp.linalg.norm(kin.obj_pos[:2] - tr.start[:2])
+  both = reading.contact[0] & reading.contact[1]
   new = Tracker(
-      peak_force=jnp.where(decided(tr), tr.peak_force, peak),
+      peak_force=jnp.where(frozen, tr.peak_force, peak),
       knocked=tr.knocked | (before_lift & (tilt > KNOCK_TILT)),
       lifted=tr.lifted | (carrying & (rise > LIFT_RISE)),
       # the hand waits at the place position from here on: an object on the table stays there
@@ -352,7 +400,13 @@ def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerS
       tilted_at_place=tr.tilted_at_place | (at_place & (tilt >= em.max_tilt)),
       nan=tr.nan | ~finite,
       decided_at=tr.decided_at,
-      poses=jnp.where(decided(tr), tr.poses, object_poses(em, kin.qpos)),
+      poses=jnp.where(frozen, tr.poses, object_poses(em, kin.qpos)),
+      start=tr.start,
+      max_shift=jnp.where(frozen, tr.max_shift, jnp.maximum(tr.max_shift, shift)),
+      max_rise=jnp.where(frozen, tr.max_rise,
+                         jnp.maximum(tr.max_rise, kin.obj_pos[2] - tr.start[2])),
+      max_tilt=jnp.where(frozen, tr.max_tilt, jnp.maximum(tr.max_tilt, tilt)),
+      pinched=tr.pinched | (~frozen & both),
   )
   first = ~decided(tr) & settled(new, cs)
   return new._replace(decided_at=jnp.where(first, kin.time, tr.decided_at))
@@ -371,7 +425,8 @@ def decided(tr: Tracker) -> jax.Array:
   return jnp.isfinite(tr.decided_at)
 
 
-def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float) -> Outcome:
+def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float,
+           upright: bool = True) -> Outcome:
   """The outcome of a finished rollout; the first matching reason wins."""
   success = tr.success & ~tr.nan
   touched = tr.peak_force > TOUCH_FORCE
@@ -383,7 +438,18 @@ def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float) -> Outcome:
                  t_success=cs.t_success,
                  t_end=jnp.where(decided(tr), tr.decided_at, jnp.float32(horizon)),
                  regrasps=cs.regrasps, peak_force=tr.peak_force, final_phase=cs.phase,
-                 nan=tr.nan, poses=tr.poses)
+                 nan=tr.nan, poses=tr.poses, motion=motion(tr, upright),
+                 max_shift=tr.max_shift, max_rise=tr.max_rise, max_tilt=tr.max_tilt)
+
+
+def motion(tr: Tracker, upright: bool = True) -> jax.Array:
+  """What the object did (int32 index into MOTIONS), the first that holds: lifted, tipped,
+  squeezed out of a pinch, moved (rolled for an object with no upright, a sphere; else
+  pushed), still."""
+  moved = tr.max_shift > MOVED
+  rolled = moved & (not upright)
+  return jnp.select([tr.max_rise > LIFT_RISE, tr.knocked, moved & tr.pinched, rolled, moved],
+                    [LIFTED, TIPPED, SQUEEZED_OUT, ROLLED, PUSHED], STILL).astype(jnp.int32)
 
 
 def log_frame(em: EpisodeModel, kin: sn.Kinematics, cs: ctl.ControllerState,

@@ -77,11 +77,13 @@ class RolloutProgram:
   def kinematics(self, d) -> sn.Kinematics:
     return sn.kinematics_of(self.scene, d)
 
-  def start_data(self, dx, dy, yaw, poses=None):
+  def start_data(self, dx, dy, yaw, poses=None, dz=0.0):
     """The rollout's first MJX state: the start pose with the object displaced by (dx, dy) and
-    turned by yaw (or, in a shelf scene, every object at its pose), then the start mode's pass."""
+    turned by yaw (or, in a shelf scene, every object at its pose) and the hand raised by dz,
+    then the start mode's pass."""
     scene, oq = self.scene, self.scene.object_qpos
     qpos = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
+    qpos = qpos.at[scene.wrist_qpos[2]].add(dz)
     qpos = qpos.at[oq:oq + 2].add(jnp.stack([dx, dy]))
     qpos = qpos.at[oq + 3:oq + 7].set(jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw,
                                                  jnp.sin(yaw / 2)]))
@@ -109,16 +111,19 @@ class RolloutProgram:
 
     return tick
 
-  def rollout(self, cparams, sparams, variant, dx, dy, yaw, key, poses, record: bool = False):
-    """One rollout: (its Outcome, its LogFrames, its controls (n_ticks, nu), or None)."""
-    d = self.start_data(dx, dy, yaw, poses)
+  def rollout(self, cparams, sparams, variant, dx, dy, yaw, key, poses, aim,
+              record: bool = False):
+    """One rollout: (its Outcome, its LogFrames, its controls (n_ticks, nu), or None); ``aim``
+    its (dz, width) (``episode.Batch.aims``)."""
+    d = self.start_data(dx, dy, yaw, poses, aim[0])
     cs, ss, tr, key = ep.begin(self.em, self._init, cparams, sparams, variant, key,
-                               self.kinematics(d))
+                               self.kinematics(d), aim)
     tick = self.tick(cparams, sparams, record)
     carry = (d, cs, ss, tr, key)
     if record or self.log_every:
       return self.whole_horizon(tick, carry, record)
-    return until_decided(tick, carry, self.scene.n_ticks, self.scene.timing.horizon)
+    return until_decided(tick, carry, self.scene.n_ticks, self.scene.timing.horizon,
+                         self.em.upright)
 
   def whole_horizon(self, tick, carry, record: bool):
     """Every tick of the horizon, in frames of ``log_every`` ticks (one frame without a log):
@@ -134,14 +139,14 @@ class RolloutProgram:
 
     carry, (log, us) = jax.lax.scan(frames, carry, None, length=-(-n_ticks // every))
     _, cs, _, tr, _ = carry
-    out = ep.finish(tr, cs, self.scene.timing.horizon)
+    out = ep.finish(tr, cs, self.scene.timing.horizon, self.em.upright)
     if record:  # (n_frames, every, nu) -> (n_ticks, nu)
       return out, us.reshape(-1, us.shape[-1])[:n_ticks]
     return out, log
 
 
 
-def until_decided(tick, carry, n_ticks: int, horizon: float):
+def until_decided(tick, carry, n_ticks: int, horizon: float, upright: bool = True):
   """A rollout's ticks (``RolloutProgram.tick``) from ``carry`` until it is decided: whole chunks
   of ``episode.DECIDE_TICKS`` ticks in a while loop, then the rest of the ``n_ticks``, the state
   frozen where it was decided; (the Outcome, None)."""
@@ -162,7 +167,7 @@ def until_decided(tick, carry, n_ticks: int, horizon: float):
     after = jax.lax.scan(tick, carry, None, length=rest)[0]
     carry = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), carry, after)
   _, cs, _, tr, _ = carry
-  return ep.finish(tr, cs, horizon), None
+  return ep.finish(tr, cs, horizon, upright), None
 
 
 def device_args(batch: ep.Batch, cparams, sparams, idx, device) -> tuple:
@@ -170,7 +175,8 @@ def device_args(batch: ep.Batch, cparams, sparams, idx, device) -> tuple:
   put = lambda a: jax.device_put(a, device)
   poses = None if batch.poses is None else put(np.asarray(batch.poses[idx], np.float32))
   return (put(cparams), put(sparams), put(batch.variant[idx]), put(batch.dx[idx]),
-          put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]), poses)
+          put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]), poses,
+          put(batch.aims()[idx]))
 
 
 def dispatch(fn, batch: ep.Batch, cparams, sparams, devices: list, size: int):
@@ -226,7 +232,7 @@ class MJXEngine(Engine):
     self.log_every = log_every
     self.chunk = chunk
     self.program = RolloutProgram(scene, self.start, log_every)
-    axes = (None, None, 0, 0, 0, 0, 0, 0)
+    axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
     self._run = jax.jit(jax.vmap(self.program.rollout, in_axes=axes))
     # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self.program.rollout, record=True),

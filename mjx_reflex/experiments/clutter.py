@@ -51,6 +51,9 @@ RESULTS, SCENES, SUMMARY, STAMP = "clutter.parquet", "scenes.parquet", "clutter.
 ABSENT, ON_SHELF, PICKED = 0, 1, 2
 # the hand waits here while the camera looks: wrist x at its joint limit, behind the camera
 HAND_AWAY = -1.0
+# readings of what the paper's planner sends the hand (Shelf.grasp_z, Shelf.baseline_width)
+GRASP_ZS = ("task", "target")
+BASELINE_WIDTHS = ("true", "camera")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,6 +75,13 @@ class Shelf:
     lead: the controller whose outcome the shelf follows; the others are tried from the same
       starts, for comparison.
     seed: of the layouts, the camera noise and every rollout's key.
+    grasp_z: the height the hand is sent to (``GRASP_ZS``): "task", the task's grasp height, a
+      fraction of the object's own height (a planner that knows the object); "target", the
+      camera target's z (the paper sends the mean (x, y, z) of the trimmed depth points as the
+      grasp location).
+    baseline_width: the width the baseline opens to (``BASELINE_WIDTHS``): "true", the object's
+      own at the grasp height; "camera", the spread of the camera's points across the approach
+      (what a planner that sees the object would command).
   """
 
   objects: tuple[str, ...] = ("apple", "bowl", "can", "coffee", "cup")
@@ -86,9 +96,14 @@ class Shelf:
   settle: float = 0.5
   lead: str = "full"
   seed: int = CLUTTER_SEED
+  grasp_z: str = "task"
+  baseline_width: str = "true"
 
   def __post_init__(self):
     from mjx_reflex.sim.objects import get_object
+    for name, choices in (("grasp_z", GRASP_ZS), ("baseline_width", BASELINE_WIDTHS)):
+      if getattr(self, name) not in choices:
+        raise ValueError(f"shelf.{name} must be one of {choices}, got {getattr(self, name)!r}")
     if not self.objects or len(set(self.objects)) != len(self.objects):
       raise ValueError(f"shelf.objects must name each object once, got {list(self.objects)}")
     for name in self.objects:
@@ -360,6 +375,19 @@ def plan(world: World, st: State, s: int):
   return None
 
 
+def aims(cc: ClutterConfig, target: int, ests: list) -> dict:
+  """The ``episode.Batch`` fields ``dz`` and ``width`` of trials at the camera estimates
+  ``ests`` of shelf object ``target``, as the shelf's readings say (None: the scene's own)."""
+  sh, obj = cc.shelf, cc.specs[target]
+  out = {}
+  if sh.grasp_z == "target":  # the target's height above the task's grasp height
+    out["dz"] = np.array([e.target[2] - cc.sweep.task.grasp_height * obj.height for e in ests],
+                         np.float32)
+  if sh.baseline_width == "camera":  # the points' spread across the approach (the world's y)
+    out["width"] = np.array([np.ptp(e.points[:, 1]) for e in ests], np.float32)
+  return out
+
+
 def _bucket(n: int) -> int:
   """Rollouts a C batch is padded to: the next power of two (few jitted shapes)."""
   return max(8, 1 << (n - 1).bit_length())
@@ -395,7 +423,7 @@ def run_trials(world: World, engines: dict, st: State, trials: list, engine_name
         dx=rp[trial, 0, 0].astype(np.float32), dy=rp[trial, 0, 1].astype(np.float32),
         yaw=np.asarray(yaw, np.float32)[trial],
         key=ep.rollout_keys([group[t][0] * 1000 + st.round for t in trial], cc.shelf.seed),
-        poses=rp[trial].astype(np.float32))
+        poses=rp[trial].astype(np.float32), **aims(cc, target, [group[t][1] for t in trial]))
     out, _ = engines[target].run(batch, cc.sweep.cparams, cc.sweep.sensors)
     out = {k: np.asarray(v)[:n] for k, v in out._asdict().items()}
     if out["nan"].any():
@@ -412,7 +440,7 @@ def run_trials(world: World, engines: dict, st: State, trials: list, engine_name
 
 def _rows(world, st, target, group, names, out, rp):
   import pandas as pd
-  from mjx_reflex.engines.episode import REASONS
+  from mjx_reflex.engines.episode import MOTIONS, REASONS
   cc, nc = world.cc, len(names)
   order = world.order[target]
   rows = []
@@ -432,6 +460,9 @@ def _rows(world, st, target, group, names, out, rp):
           "reason": REASONS[int(out["reason"][j])], "t_trigger": float(out["t_trigger"][j]),
           "t_success": float(out["t_success"][j]), "t_end": float(out["t_end"][j]),
           "regrasps": int(out["regrasps"][j]), "peak_force": float(out["peak_force"][j]),
+          "motion": MOTIONS[int(out["motion"][j])],
+          "max_shift": float(out["max_shift"][j]), "max_rise": float(out["max_rise"][j]),
+          "max_tilt": float(out["max_tilt"][j]),
           "err_x": float(true[0] - e.target[0]), "err_y": float(true[1] - e.target[1]),
           "err_z": float(e.target[2] - true[2]), "n_points": e.n_points,
           "neighbours": len(others), "gap": gap,
@@ -716,7 +747,7 @@ def show(out, which: str, video: str | None = None) -> dict:
                    dx=np.float32([rp[0, 0]]), dy=np.float32([rp[0, 1]]),
                    yaw=np.float32([2 * math.atan2(rp[0, 6], rp[0, 3])]),
                    key=ep.rollout_keys([s * 1000 + r], cc.shelf.seed),
-                   poses=rp[None].astype(np.float32))
+                   poses=rp[None].astype(np.float32), **aims(cc, target, [e]))
   scene = world.scenes[target]
   res, frames = CEngine(scene, log_every=2).run(batch, cc.sweep.cparams, cc.sweep.sensors)
   one = ep.LogFrame(*(np.asarray(f)[0] for f in frames))

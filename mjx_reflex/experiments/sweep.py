@@ -168,7 +168,7 @@ def _wait_for(what: str, ready, timeout_s: float, poll_s: float = 1.0):
 # the columns of a chunk, in order (``_frame``); none may be empty (times never reached are inf)
 CHUNK_COLUMNS = ("controller", "dx_mm", "dy_mm", "seed", "x0_mm", "y0_mm", "yaw_rad", "success",
                  "reason", "t_grasp_s", "t_success_s", "t_end_s", "regrasps", "peak_force_n",
-                 "final_phase")
+                 "final_phase", "motion", "max_shift_mm", "max_rise_mm", "max_tilt_deg")
 # sweep.json's mark that every chunk of the run has a stamp beside it (runs begun before chunks
 # had stamps lack it)
 CHUNK_STAMPS = 1
@@ -299,7 +299,7 @@ def _batch_seconds(path: pathlib.Path) -> float | None:
 
 def _frame(cfg: SweepConfig, table: dict, sl: slice, batch: ep.Batch, res: dict):
   import pandas as pd
-  from mjx_reflex.engines.episode import REASONS
+  from mjx_reflex.engines.episode import MOTIONS, REASONS
   return pd.DataFrame({
       "controller": [cfg.controllers[j] for j in table["controller"][sl]],
       "dx_mm": table["dx_mm"][sl], "dy_mm": table["dy_mm"][sl], "seed": table["seed"][sl],
@@ -309,6 +309,11 @@ def _frame(cfg: SweepConfig, table: dict, sl: slice, batch: ep.Batch, res: dict)
       "t_grasp_s": res["t_trigger"], "t_success_s": res["t_success"], "t_end_s": res["t_end"],
       "regrasps": res["regrasps"], "peak_force_n": res["peak_force"],
       "final_phase": [ctl.PHASE_NAMES[p] for p in res["final_phase"]],
+      # what the object did (episode.MOTIONS) and the measures that tell it
+      "motion": [MOTIONS[m] for m in res["motion"]],
+      "max_shift_mm": np.round(1000 * res["max_shift"].astype(float), 2),
+      "max_rise_mm": np.round(1000 * res["max_rise"].astype(float), 2),
+      "max_tilt_deg": np.round(np.degrees(res["max_tilt"].astype(float)), 2),
   })
 
 
