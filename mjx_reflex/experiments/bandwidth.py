@@ -28,8 +28,18 @@ import sys
 
 import numpy as np
 
-# the package's sweep files: a link to the checkout's sweeps/, a copy in an installed wheel
-SWEEPS = (pathlib.Path(__file__).resolve().parents[1] / "sweeps").resolve()
+
+def _sweeps() -> pathlib.Path:
+  """The package's sweep files: a link to the checkout's sweeps/, a copy in an installed wheel;
+  in a copy of the checkout that dropped the link (a mutation run's), the sweeps/ beside it."""
+  package = pathlib.Path(__file__).resolve().parents[1]
+  for where in (package / "sweeps", package.parent / "sweeps"):
+    if where.is_dir():
+      return where.resolve()
+  return package / "sweeps"
+
+
+SWEEPS = _sweeps()
 STUDIES = SWEEPS / "studies" / "bandwidth"
 # axis -> (study file, varied parameter, the plotted quantity's label, how the quantity
 # follows from the parameter's value and the study's physics timestep, log scale)
