@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study readings calibrate bandwidth objects targets clutter mutants clean
+.PHONY: sweep test test-all bench study readings calibrate bandwidth objects targets clutter shelves mutants clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -62,6 +62,11 @@ targets: $(STAMP)
 ## than on MJX (BENCHMARKS.md, "The shelf experiment on MJX")
 clutter: $(STAMP)
 	$(PY) -m mjx_reflex.cli clutter sweeps/clutter.toml --out runs/clutter --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
+
+## the shelf experiment over the shelf's density: gaps of 15 to 60 mm, three to five objects
+## (docs/objects-and-shelf.md); on the C engine unless ENGINE names another, as make clutter
+shelves: $(STAMP)
+	$(PY) -m mjx_reflex.cli shelf-study sweeps/studies/shelf_density.toml --out runs/shelf_density --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
 
 ## mutation testing of the controller, the reflexes, the shelf loop and the sweep runner against
 ## the default tests: the kill rate and every survivor (docs/testing.md); resumes where it stopped

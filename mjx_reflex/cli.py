@@ -174,6 +174,15 @@ def cmd_clutter(args) -> int:
   return 0
 
 
+def cmd_shelf_study(args) -> int:
+  from mjx_reflex.experiments import shelf_study
+  table = shelf_study.run(args.config, args.out, engine=args.engine, quiet=args.quiet)
+  for o in shelf_study.overtakes(table):
+    print(f"{o['variant']} {o['object']}: full {o['full']:.2f} above baseline {o['baseline']:.2f}"
+          + (" (their 95 % intervals part)" if o["intervals_part"] else ""), file=sys.stderr)
+  return 0
+
+
 def cmd_scale(args) -> int:
   from mjx_reflex.experiments import scaling
   return scaling.main(args)
@@ -256,6 +265,13 @@ def _add_run_parsers(sub) -> None:
   s.add_argument("--video", help="with --show, also write the trial as a video (.mp4 or .gif)")
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_clutter)
+  s = sub.add_parser("shelf-study", help="run (or resume) the shelf experiment over [shelf] "
+                     "values: a clutter file with a [vary] table")
+  s.add_argument("config", nargs="?", default="sweeps/studies/shelf_density.toml")
+  s.add_argument("--out", default="runs/shelf_density")
+  s.add_argument("--engine", choices=("mjx", "c", "auto"))
+  s.add_argument("--quiet", action="store_true")
+  s.set_defaults(func=cmd_shelf_study)
 
 
 def _add_read_parsers(sub) -> None:

@@ -488,3 +488,46 @@ def test_the_shelf_readings_send_the_hand_to_the_targets_height_and_width(world)
   np.testing.assert_allclose(got["width"], [0.06, 0.06], atol=1e-6)
   with pytest.raises(ValueError, match="grasp_z"):
     dataclasses.replace(cc.shelf, grasp_z="camera")
+
+
+# ----------------------------------------------------------------------------- shelf studies
+
+
+def test_a_shelf_study_runs_each_variant_as_its_own_clutter_run(monkeypatch, tmp_path):
+  """Two variants of the small shelf (its gap), each a clutter file of its own that clutter
+  runs and reloads; the table has every variant, object and controller, and all objects; a
+  rerun resumes every variant to its end without the engine; another study is refused."""
+  from mjx_reflex.experiments import shelf_study
+  from mjx_reflex.experiments.config import ConfigError
+  text = SMALL.format(root=ROOT) + '[vary]\ndesign = "grid"\nshelf.gap = [0.015, 0.03]\n'
+  path = tmp_path / "study.toml"
+  path.write_text(text)
+  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: CountingEngine(scene))
+  CountingEngine.calls, CountingEngine.stop_at = [], None
+  table = shelf_study.run(path, tmp_path / "out", engine="c", quiet=True)
+  assert len(CountingEngine.calls) == 4  # two rounds a variant (the can, then the cup)
+  for vid, gap in (("v000", 0.015), ("v001", 0.03)):
+    cc = clutter.load(tmp_path / "out" / "variants" / vid / "clutter.toml")
+    assert cc.shelf.gap == gap and cc.shelf.scenes == 1 and cc.name == f"small/{vid}"
+  assert set(table["shelf.gap"]) == {0.015, 0.03}
+  assert set(table.object) == {"all", "cup", "can"} and set(table.controller) == {"full",
+                                                                                "baseline"}
+  every = table[table.object == "all"].set_index(["variant", "controller"])
+  assert (every.trials == 2).all()  # two trials a variant, each on both controllers
+  # the fake picks with the full controller only: it overtakes the baseline everywhere
+  assert {o["variant"] for o in shelf_study.overtakes(table)} == {"v000", "v001"}
+  CountingEngine.calls = []
+  again = shelf_study.run(path, tmp_path / "out", engine="c", quiet=True)
+  assert CountingEngine.calls == [] and again.equals(table)
+  path.write_text(text.replace("[0.015, 0.03]", "[0.015, 0.04]"))
+  with pytest.raises(ConfigError, match="another shelf study"):
+    shelf_study.run(path, tmp_path / "out", engine="c", quiet=True)
+
+
+def test_a_shelf_study_varies_shelf_keys_only(tmp_path):
+  from mjx_reflex.experiments import shelf_study
+  from mjx_reflex.experiments.config import ConfigError
+  path = tmp_path / "bad.toml"
+  path.write_text(SMALL.format(root=ROOT) + "[vary]\ntask.approach_speed = [0.2]\n")
+  with pytest.raises(ConfigError, match=r"\[shelf\] keys only"):
+    shelf_study.run(path, tmp_path / "out", quiet=True)

@@ -1,0 +1,150 @@
+"""The shelf experiment over what the paper leaves open about the shelf: a study of clutter runs.
+
+The paper's shelves were "cluttered" and gives no density. A shelf-study file is a clutter file
+(``sweeps/clutter.toml``) with a ``[vary]`` table over ``[shelf]`` keys (``shelf.gap``,
+``shelf.per_scene``, ...), combined by a design as in a sweep study (``config.DESIGNS``). ``run``
+writes each variant's clutter file (the study's tables with the variant's values, whole: a file
+that ``mjx-reflex clutter`` runs and ``--show`` redraws) to ``DIR/variants/ID/clutter.toml``,
+runs it there (each resumes round by round on its own, so a study stopped half-way loses at
+most one round), and gathers ``DIR/study.parquet``: one row per variant, object and controller
+with the success rate and its 95 % Wilson interval, and the same over all objects
+(``object = "all"``). ``overtakes`` says where the lead controller's rate is above another's.
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import pathlib
+import sys
+
+from mjx_reflex.experiments.config import DESIGNS, ConfigError, read_raw
+
+STUDY_FILE = "study.json"
+
+
+def variants(raw: dict, source: str) -> list[tuple[str, dict]]:
+  """(id, {shelf key: value}) for each variant of the study file's ``[vary]`` table."""
+  table = dict(raw.get("vary", {}))
+  design = table.pop("design", "grid")
+  if design not in DESIGNS:
+    raise ConfigError(f"{source}: [vary] design must be one of {DESIGNS}, got {design!r}")
+  shelf = table.pop("shelf", None)
+  if table or not isinstance(shelf, dict) or not shelf:
+    raise ConfigError(f"{source}: a shelf study's [vary] names [shelf] keys only, e.g. "
+                      "shelf.gap = [0.015, 0.03]")
+  names = list(shelf)
+  lists = [shelf[n] for n in names]
+  if not all(isinstance(v, list) and v for v in lists):
+    raise ConfigError(f"{source}: each [vary] shelf key needs a non-empty list of values")
+  if design == "together":
+    if len({len(v) for v in lists}) != 1:
+      raise ConfigError(f"{source}: design \"together\" needs lists of one length")
+    combos = list(zip(*lists))
+  elif design == "grid":
+    combos = list(itertools.product(*lists))
+  else:  # one-at-a-time, about the file's own [shelf] values
+    base = raw.get("shelf", {})
+    combos = [tuple(base.get(m, None) if m != n else v for m in names)
+              for n, vs in zip(names, lists) for v in vs]
+  return [(f"v{i:03d}", {n: x for n, x in zip(names, c) if x is not None})
+          for i, c in enumerate(combos)]
+
+
+def _toml(raw: dict) -> str:
+  """A sweep file's tables as TOML (their values are numbers, strings, booleans and lists)."""
+  lines = []
+  for section, table in raw.items():
+    lines.append(f"[{section}]")
+    lines += [f"{k} = {json.dumps(v)}" for k, v in table.items()]
+    lines.append("")
+  return "\n".join(lines)
+
+
+def variant_file(raw: dict, name: str, vid: str, values: dict) -> str:
+  """The clutter file of one variant: the study's tables less [vary], its [shelf] values set."""
+  out = {k: dict(v) for k, v in raw.items() if k != "vary"}
+  out.setdefault("sweep", {})["name"] = f"{name}/{vid}"
+  out.setdefault("shelf", {}).update(values)
+  return _toml(out)
+
+
+def run(path, out, engine: str | None = None, quiet: bool = False):
+  """Run (or resume) every variant of the shelf study ``path`` into ``out``; returns the table."""
+  import pandas as pd
+  from mjx_reflex.experiments import clutter
+  path, out = pathlib.Path(path), pathlib.Path(out)
+  if not path.is_file():
+    raise ConfigError(f"shelf study {path} does not exist")
+  raw = read_raw(path.read_text(), str(path), path.parent)
+  name = raw.get("sweep", {}).get("name", path.stem)
+  vs = variants(raw, str(path))
+  files = []
+  for vid, values in vs:  # every variant checked before any runs
+    text = variant_file(raw, name, vid, values)
+    where = out / "variants" / vid
+    where.mkdir(parents=True, exist_ok=True)
+    f = where / "clutter.toml"
+    if f.exists() and f.read_text() != text:
+      raise ConfigError(f"{out} holds another shelf study ({f} differs); use another --out")
+    f.write_text(text)
+    try:
+      clutter.load(f)
+    except ConfigError as e:
+      raise ConfigError(f"[vary] variant {vid} {values}: {e}") from None
+    files.append(f)
+  (out / STUDY_FILE).write_text(json.dumps({"file": str(path), "variants": dict(vs)}, indent=1))
+  rows = []
+  for (vid, values), f in zip(vs, files):
+    if not quiet:
+      print(f"[{vid}] {values}", file=sys.stderr)
+    summary = clutter.run(f, f.parent, engine=engine, quiet=True)
+    rows += rows_of(vid, values, summary, pd.read_parquet(f.parent / clutter.RESULTS))
+  table = pd.DataFrame(rows)
+  table.to_parquet(out / "study.parquet", index=False)
+  if not quiet:
+    print(format_study(table))
+  return table
+
+
+def rows_of(vid: str, values: dict, summary: dict, df) -> list[dict]:
+  """The study table's rows of one finished variant: per object and controller, and over all
+  objects, the trials, successes, success rate and its Wilson interval."""
+  from mjx_reflex.experiments.targets import rates
+  out = []
+  groups = [(("all", c), g) for c, g in df.groupby("controller")] + list(
+      df.groupby(["object", "controller"]))
+  for (obj, c), g in groups:
+    r = rates(g)
+    out.append({"variant": vid, **{f"shelf.{k}": v for k, v in values.items()}, "object": obj,
+                "controller": c, "trials": r["trials"], "successes": r["successes"],
+                "rate": r["rate"], "rate_lo": r["rate_95"][0], "rate_hi": r["rate_95"][1],
+                "cleared": summary["scenes"]["cleared_fraction_mean"]})
+  return out
+
+
+def overtakes(table, lead: str = "full", other: str = "baseline") -> list[dict]:
+  """Where the lead controller's success rate is above the other's: each variant and object
+  whose lead rate is higher, and whether their 95 % intervals part (the lead's low end above
+  the other's high end)."""
+  out = []
+  for (vid, obj), g in table.groupby(["variant", "object"], sort=True):
+    by = g.set_index("controller")
+    if lead in by.index and other in by.index and by.rate[lead] > by.rate[other]:
+      out.append({"variant": vid, "object": obj, lead: float(by.rate[lead]),
+                  other: float(by.rate[other]),
+                  "intervals_part": bool(by.rate_lo[lead] > by.rate_hi[other])})
+  return out
+
+
+def format_study(table) -> str:
+  """A text table: per variant, its shelf values and each controller's rate over all objects."""
+  keys = [c for c in table.columns if c.startswith("shelf.")]
+  lines = [f"{'variant':<7} " + " ".join(f"{k:>15}" for k in keys)
+           + "  controller  success [95 %] (all objects)"]
+  for vid, g in table[table.object == "all"].groupby("variant", sort=True):
+    for i, (_, r) in enumerate(g.iterrows()):
+      values = " ".join(f"{(str(r[k]) if i == 0 else ''):>15}" for k in keys)
+      lines.append(f"{vid if i == 0 else '':<7} {values}  {r.controller:<10}  {r.rate:.2f} "
+                   f"[{r.rate_lo:.2f}, {r.rate_hi:.2f}]")
+  return "\n".join(lines)
