@@ -15,8 +15,10 @@ import sys
 import pandas as pd
 import pytest
 
-# whole rollouts on an engine (make mutants leaves them out: docs/testing.md)
-pytestmark = pytest.mark.rollouts
+# whole rollouts on an engine (make mutants leaves them out: docs/testing.md); two processes
+# that each compile the engine's programs: make test-all (tests/test_sweep.py splits a sweep's
+# batches between processes in the default run)
+pytestmark = [pytest.mark.rollouts, pytest.mark.slow]
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -74,6 +74,17 @@ def test_the_planners_grasp_height_and_width_reach_the_hand(scene):
   assert gap(b, 1) == pytest.approx(gap(a, 1), abs=1e-4)  # the reflex hand keeps its open pose
 
 
+def test_stopping_when_decided_changes_no_outcome(scene, result):
+  """The engine stops each rollout once it is decided; with a log it runs the whole horizon:
+  every outcome field agrees, bit for bit, and the decided rollouts ended early."""
+  early, _ = CEngine(scene).run(_batch(CASES))
+  full, _ = result
+  for name in ("success", "reason", "regrasps", "t_trigger", "t_success", "t_end", "peak_force",
+               "final_phase", "motion", "max_shift", "max_rise", "max_tilt"):
+    np.testing.assert_array_equal(getattr(early, name), getattr(full, name), err_msg=name)
+  assert (early.t_end < scene.timing.horizon).all()
+
+
 def test_log_has_the_mjx_engine_layout(scene, result):
   _, frames = result
   n_frames = -(-scene.n_ticks // 10)
@@ -125,6 +136,7 @@ def test_show_refuses_unknown_controller_and_bad_cell(capsys):
     cli.main(["show", cfg, "--controller", "full", "--cell", "zero"])
 
 
+@pytest.mark.slow  # a renderer's child process and a rollout's log: most of a minute
 def test_show_renders_a_video_on_a_cpu_only_machine(tmp_path):
   """show --video writes a GIF with MuJoCo's renderer where an OpenGL back end exists and with
   matplotlib where none does (forced here by asking for OSMesa, which the renderer's child
@@ -188,7 +200,8 @@ def test_show_refuses_a_video_format_it_cannot_write(tmp_path, capsys):
   assert "write a .gif or an .mp4" in capsys.readouterr().err
 
 
-@pytest.mark.parametrize("height", [0.55, 0.7])  # the default, the calibrated paper sweep's
+# the calibrated paper sweep's height in the default run, the model's default in make test-all
+@pytest.mark.parametrize("height", [pytest.param(0.55, marks=pytest.mark.slow), 0.7])
 def test_the_cup_proxy_holds_every_gripper_contact_on_its_straight_side(height):
   """Through approach, pushes, grasps, re-grasps, lift and place, every contact of a gripper geom
   with the cup's capsule proxy lies on the capsule's straight side, where it is the cylinder:

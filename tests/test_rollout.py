@@ -103,13 +103,21 @@ def test_the_c_engine_agrees_outcome_for_outcome(scene, batch_result):
     np.testing.assert_array_equal(getattr(c, name), getattr(out, name), err_msg=name)
 
 
-def test_only_the_full_controller_regrasps_and_the_log_shows_it(batch_result, logged):
+def test_only_the_full_controller_regrasps(batch_result):
   out, _ = batch_result
-  _, frames = logged
   full = np.asarray(CASES.controller == "full")
   assert (out.regrasps[~full] == 0).all()  # baseline and partial never re-grasp
   again = np.flatnonzero(np.asarray(CASES.kind == "success_regrasped"))
   assert len(again) and out.success[again].all() and (out.regrasps[again] >= 1).all()
+
+
+@pytest.mark.slow  # the logged program: a second compile (tests/test_engine_c.py logs in the
+# default run)
+def test_the_log_shows_the_regrasps(batch_result, logged):
+  out, _ = batch_result
+  _, frames = logged
+  full = np.asarray(CASES.controller == "full")
+  again = np.flatnonzero(np.asarray(CASES.kind == "success_regrasped"))
   # the log shows the re-grasp phase and the counter, and no re-grasp where none happened
   for i in again:
     assert (frames.phase[i] == ctl.REGRASP).any()
@@ -118,6 +126,7 @@ def test_only_the_full_controller_regrasps_and_the_log_shows_it(batch_result, lo
     assert not (frames.phase[i] == ctl.REGRASP).any()
 
 
+@pytest.mark.slow  # the logged program (tests/test_engine_c.py checks the same on C MuJoCo)
 def test_stopping_when_decided_changes_no_outcome(scene, batch_result, logged):
   """The sweep's program stops each rollout once it is decided; the logged one runs the whole
   horizon: every outcome field agrees, bit for bit, and the decided rollouts ended early."""

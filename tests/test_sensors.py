@@ -608,6 +608,8 @@ def test_noise(moving_cup):
 # --------------------------------------------------------------- MJX agrees with C MuJoCo
 
 
+@pytest.mark.slow  # a compile of mjx.forward (a minute on 2 cores); in the default run the MJX
+# against C cases of tests/test_rollout.py stand for it
 def test_mjx_forward_gives_the_same_readings(scenes):
   """One state, the cup between the tips and 1 mm into the left one: mjx.forward's site poses,
   object pose and contact sensor give the same proximity and contact readings as C MuJoCo
