@@ -21,7 +21,7 @@ sweep: $(STAMP)
 ## the default test run (CPU, what CI runs), one worker per core, each test file on one worker
 ## (its compiled programs are shared by its tests)
 test: $(STAMP)
-	$(PY) -m pytest -q -n auto --dist loadfile
+	$(PY) -m pytest -q -n auto --dist loadfile --durations=15
 
 ## every test, including the slow MJX rollouts
 test-all: $(STAMP)

@@ -229,10 +229,15 @@ def test_the_shipped_study_extends_the_paper_grid():
   study = config.load_config(root / "sweeps" / "studies" / "sensitivity.toml")
   assert study.vary is not None and study.vary.design == "one-at-a-time"
   base = config.variants(study)[0].config
-  assert (base.x_mm, base.y_mm, base.bounded, base.perturb, base.hand, base.timing) == (
-      paper.x_mm, paper.y_mm, paper.bounded, paper.perturb, paper.hand, paper.timing)
-  # the study ran before the calibration, which it informed: the four calibrated numbers sit at
-  # their prior values in its base
+  assert (base.x_mm, base.y_mm, base.bounded, base.perturb, base.timing) == (
+      paper.x_mm, paper.y_mm, paper.bounded, paper.perturb, paper.timing)
+  # the study ran before both calibrations, which it informed: the hand and the reflex opening
+  # the grid calibration chose sit at their prior values, and the four numbers of the baseline's
+  # calibration at theirs
+  import dataclasses
+  assert base.hand == dataclasses.replace(paper.hand, tip_friction=1.0) != paper.hand
+  assert config.base_value(base, "controller.open_spread") == 0.0
+  assert config.base_value(paper, "controller.open_spread") == 0.02
   calibration = config.load_config(root / "sweeps" / "calibration.toml")
   assert set(calibration.vary.names) == {"controller.open_ahead", "controller.overshoot",
                                          "object.friction", "task.grasp_height"}
@@ -263,7 +268,12 @@ def test_every_shipped_sweep_and_study_file_loads():
   files = sorted(root.rglob("*.toml"))
   assert len(files) >= 10
   for path in files:
-    if "[shelf]" in path.read_text():  # a clutter file: a sweep file plus [shelf] and [camera]
+    text = path.read_text()
+    if "[shelf]" in text and "[vary]" in text:  # a shelf study: clutter files over [shelf] keys
+      from mjx_reflex.experiments import shelf_study
+      assert len(shelf_study.check(path)) >= 2, path
+      continue
+    if "[shelf]" in text:  # a clutter file: a sweep file plus [shelf] and [camera]
       from mjx_reflex.experiments import clutter
       assert clutter.load(path).shelf.scenes >= 1, path
       continue

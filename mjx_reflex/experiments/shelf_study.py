@@ -69,18 +69,20 @@ def variant_file(raw: dict, name: str, vid: str, values: dict) -> str:
   return _toml(out)
 
 
-def run(path, out, engine: str | None = None, quiet: bool = False):
-  """Run (or resume) every variant of the shelf study ``path`` into ``out``; returns the table."""
-  import pandas as pd
-  from mjx_reflex.experiments import clutter
-  path, out = pathlib.Path(path), pathlib.Path(out)
+def _read(path) -> tuple[dict, str, list[tuple[str, dict]]]:
+  path = pathlib.Path(path)
   if not path.is_file():
     raise ConfigError(f"shelf study {path} does not exist")
   raw = read_raw(path.read_text(), str(path), path.parent)
-  name = raw.get("sweep", {}).get("name", path.stem)
-  vs = variants(raw, str(path))
+  return raw, raw.get("sweep", {}).get("name", path.stem), variants(raw, str(path))
+
+
+def _write_variants(raw: dict, name: str, vs, out: pathlib.Path) -> list[pathlib.Path]:
+  """Each variant's clutter file under ``out/variants/ID/``, each loaded (so checked) before any
+  runs. Raises ``ConfigError`` naming the variant, or where ``out`` holds another study."""
+  from mjx_reflex.experiments import clutter
   files = []
-  for vid, values in vs:  # every variant checked before any runs
+  for vid, values in vs:
     text = variant_file(raw, name, vid, values)
     where = out / "variants" / vid
     where.mkdir(parents=True, exist_ok=True)
@@ -93,6 +95,25 @@ def run(path, out, engine: str | None = None, quiet: bool = False):
     except ConfigError as e:
       raise ConfigError(f"[vary] variant {vid} {values}: {e}") from None
     files.append(f)
+  return files
+
+
+def check(path) -> list[tuple[str, dict]]:
+  """Validate every variant of the shelf study ``path`` without running any; returns them."""
+  import tempfile
+  raw, name, vs = _read(path)
+  with tempfile.TemporaryDirectory() as tmp:
+    _write_variants(raw, name, vs, pathlib.Path(tmp))
+  return vs
+
+
+def run(path, out, engine: str | None = None, quiet: bool = False):
+  """Run (or resume) every variant of the shelf study ``path`` into ``out``; returns the table."""
+  import pandas as pd
+  from mjx_reflex.experiments import clutter
+  out = pathlib.Path(out)
+  raw, name, vs = _read(path)
+  files = _write_variants(raw, name, vs, out)
   (out / STUDY_FILE).write_text(json.dumps({"file": str(path), "variants": dict(vs)}, indent=1))
   rows = []
   for (vid, values), f in zip(vs, files):
