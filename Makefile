@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study readings calibrate bandwidth objects targets clutter shelves mutants clean
+.PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves mutants clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -39,6 +39,12 @@ study: $(STAMP)
 ## (docs/calibration.md, "The calibration protocol")
 calibrate: $(STAMP)
 	$(PY) -m mjx_reflex.cli calibrate sweeps/calibration.toml --out runs/calibration --engine $(ENGINE)
+
+## the grid calibration of the reflexes' readings (docs/readings.md, "The protocol"): step 2,
+## then step 4 (the numbers with step 2's nearest set)
+calibrate-grid: $(STAMP)
+	$(PY) -m mjx_reflex.cli calibrate sweeps/calibration_grid.toml --out runs/calibration_grid --engine $(ENGINE)
+	$(PY) -m mjx_reflex.cli calibrate sweeps/calibration_grid_numbers.toml --out runs/calibration_grid_numbers --engine $(ENGINE)
 
 ## what each of the reflexes' unpublished readings does to the three grid areas (docs/readings.md)
 readings: $(STAMP)

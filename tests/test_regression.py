@@ -1,7 +1,7 @@
 """CI regression against golden files made from real runs of this code (``mjx_reflex/report/golden.py``).
 
-* ``sweeps/ci_paper_grid.toml``: the calibrated paper sweep with 3 replicas a cell on the C
-  MuJoCo engine (2,754 rollouts, about a minute on 2 cores), against
+* ``sweeps/ci_paper_grid.toml``: the calibrated paper sweep with one replica a cell on the C
+  MuJoCo engine (918 rollouts, about a minute on 2 cores), against
   ``sweeps/golden/ci_paper_grid_c.json``: the default run. On the machine kind and library
   versions that made the golden every rollout must have its golden outcome; elsewhere the counts
   must stay within tolerances measured across instruction sets, versions and machines.
