@@ -58,6 +58,7 @@ def _rows_are_measurements(rows, steps):
     assert r["rollouts_per_s"] == round(r["batch"] / r["run_s"], 1)
 
 
+@pytest.mark.slow  # a bench of real batches and sweeps: most of two minutes (make bench runs it whole)
 def test_c_engine_bench_writes_rows_sweeps_and_summary(tiny, tmp_path):
   out = tmp_path / "bench"
   text = _bench(str(tiny), "--engine", "c", "--c-batch-sizes", "4,8", "--sweep",

@@ -117,6 +117,7 @@ def test_a_neighbour_hides_what_stands_behind_it(shelf_scene):
 
 
 @pytest.mark.rollouts
+@pytest.mark.slow  # half a minute of rollouts
 def test_parked_neighbours_leave_a_rollout_as_it_was():
   """A rollout of the shelf scene with every neighbour parked is the one-object rollout."""
   plain, shelf = build_scene("cup"), build_scene("cup", neighbours=["can"])
@@ -180,6 +181,7 @@ def test_layouts_keep_their_gaps_on_the_board():
 
 
 @pytest.mark.rollouts
+@pytest.mark.slow  # a clearing run of real rounds, twice: most of two minutes (tests/test_shelf_loop.py checks the resume with a fake engine)
 def test_a_small_clearing_run_resumes_and_adds_up(tmp_path):
   path = _write(tmp_path, SMALL)
   out = tmp_path / "run"

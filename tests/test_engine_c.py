@@ -94,6 +94,7 @@ def test_log_has_the_mjx_engine_layout(scene, result):
   np.testing.assert_allclose(np.diff(frames.t[0]), 10 * scene.timing.control_dt, atol=1e-5)
 
 
+@pytest.mark.slow  # a batch at two more thread counts (the CI golden checks every bit at the default)
 def test_bit_identical_at_any_thread_count(scene):
   cases = CASES[:3]
   one = CEngine(scene, nthread=1).run(_batch(cases))[0]
@@ -102,6 +103,7 @@ def test_bit_identical_at_any_thread_count(scene):
     assert np.array_equal(a, b, equal_nan=True)
 
 
+@pytest.mark.slow  # each case run again alone
 def test_batch_equals_one_by_one(scene, result):
   out, _ = result
   eng = CEngine(scene)
@@ -200,8 +202,9 @@ def test_show_refuses_a_video_format_it_cannot_write(tmp_path, capsys):
   assert "write a .gif or an .mp4" in capsys.readouterr().err
 
 
-# the calibrated paper sweep's height in the default run, the model's default in make test-all
-@pytest.mark.parametrize("height", [pytest.param(0.55, marks=pytest.mark.slow), 0.7])
+# the calibrated paper sweep's height and the model's default: most of a minute each (make test-all)
+@pytest.mark.parametrize("height", [pytest.param(0.55, marks=pytest.mark.slow),
+                                    pytest.param(0.7, marks=pytest.mark.slow)])
 def test_the_cup_proxy_holds_every_gripper_contact_on_its_straight_side(height):
   """Through approach, pushes, grasps, re-grasps, lift and place, every contact of a gripper geom
   with the cup's capsule proxy lies on the capsule's straight side, where it is the cylinder:

@@ -1021,7 +1021,8 @@ def test_a_step_entering_grasp_sets_the_grasp_goal_and_anchor(paper, program):
   np.testing.assert_allclose(new.goal, [[0.215, -0.02, 0.6], [0.215, 0.02, 0.6]], atol=1e-6)
   # and the targets take their first rate-limited step from the wide open pose toward it
   dy, dflex = params.close_speed * st.dt, params.flex_speed * st.dt
-  wide_y = st.r_obj + params.reflex.d_des_in + st.k.tip_radius  # 102.5 mm
+  # the reflex hand's open pose: d_des_in from the surface, wider by the chosen open_spread
+  wide_y = st.r_obj + params.reflex.d_des_in + st.k.tip_radius + params.open_spread
   np.testing.assert_allclose(new.target, [[0.215, wide_y - dy, dflex], [0.215, -wide_y + dy,
                                                                          dflex]], atol=1e-6)
   np.testing.assert_allclose(cmd.wrist_des, wrist, atol=1e-7)

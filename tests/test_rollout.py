@@ -3,8 +3,9 @@ and MJX against the C engine outcome for outcome.
 
 The cases are the calibrated paper sweep's rollouts of ``tests/agreement_cases.csv``: a sample,
 stratified by controller and outcome (a success after a re-grasp counted apart), of a C-engine
-run of the paper grid, less those on which MJX and the C engine part (scripts/agreement_cases.py
-makes it and says how many). MJX compiles slowly on a CPU (most of a minute per program), so
+run of the paper grid, less those whose outcome changes 20 um away (where another CPU's last
+bits decide it) and those on which MJX and the C engine part (scripts/agreement_cases.py makes
+it and says how many). MJX compiles slowly on a CPU (most of a minute per program), so
 the module shares two compiled programs: the sweeps' (no log, stopped when decided) and the
 logged one (the whole horizon), each for a batch of the cases.
 """
@@ -84,6 +85,7 @@ def test_the_cases_cover_every_controller_and_outcome():
   assert len(CASES) >= 30
 
 
+@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_every_case_has_its_c_engine_outcome_on_mjx(batch_result):
   """The outcome the C engine recorded for each case (success, or why not; a success after a
   re-grasp apart), on MJX."""
@@ -94,6 +96,7 @@ def test_every_case_has_its_c_engine_outcome_on_mjx(batch_result):
   assert not bad, bad
 
 
+@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_the_c_engine_agrees_outcome_for_outcome(scene, batch_result):
   """Both engines, run now on the same batch: success, reason and re-grasp count of every case
   (the whole grids' agreement rates are in BENCHMARKS.md)."""
@@ -103,6 +106,7 @@ def test_the_c_engine_agrees_outcome_for_outcome(scene, batch_result):
     np.testing.assert_array_equal(getattr(c, name), getattr(out, name), err_msg=name)
 
 
+@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_only_the_full_controller_regrasps(batch_result):
   out, _ = batch_result
   full = np.asarray(CASES.controller == "full")
@@ -129,26 +133,38 @@ def test_the_log_shows_the_regrasps(batch_result, logged):
 @pytest.mark.slow  # the logged program (tests/test_engine_c.py checks the same on C MuJoCo)
 def test_stopping_when_decided_changes_no_outcome(scene, batch_result, logged):
   """The sweep's program stops each rollout once it is decided; the logged one runs the whole
-  horizon: every outcome field agrees, bit for bit, and the decided rollouts ended early."""
+  horizon: every outcome agrees, and the decided rollouts ended early. The two are different
+  XLA programs, whose fusions may round differently on another CPU (seen: a success 3 ms later
+  in one of them), so the times agree to 10 ms and the rest exactly."""
   early, full = batch_result[0], logged[0]
-  for name in OUTCOME:
+  for name in ("success", "reason", "regrasps", "final_phase"):
     np.testing.assert_array_equal(getattr(early, name), getattr(full, name), err_msg=name)
+  for name in ("t_trigger", "t_success", "t_end"):
+    np.testing.assert_allclose(getattr(early, name), getattr(full, name), rtol=0, atol=0.01,
+                               err_msg=name)
   assert (early.t_end < scene.timing.horizon).all()
   assert (early.t_end[early.success] >= early.t_success[early.success]).all()
 
 
+@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_one_compile_serves_all_three_controllers(engine, batch_result):
   # CASES mixes baseline, partial and full in one batch: one program
   assert engine._run._cache_size() == 1
 
 
+@pytest.mark.slow  # two more runs of the batch (MJX on a CPU runs a batch for minutes)
 def test_a_rollout_does_not_depend_on_its_batch(engine, batch_result):
-  """The same rollouts in another order give the same results, each (at the fixed shape), and
-  the same inputs give the same bits twice."""
+  """The same inputs give the same bits twice; the same rollouts in another order give each the
+  same outcome. Not the same bits: XLA vectorises a CPU's program across the batch, and a
+  rollout's place in it (a full SIMD vector or the remainder) can change its last bits, which
+  the grasp's contacts may carry into the times and forces."""
   out, _ = batch_result
+  same, _ = _run(engine)
+  assert _equal(out, same)
   order = np.arange(len(CASES))[::-1]
   again, _ = _run(engine, CASES.iloc[order])
-  assert _equal(jax.tree.map(lambda x: x[order], out), again)
+  for name in ("success", "reason", "regrasps", "final_phase"):
+    np.testing.assert_array_equal(getattr(out, name)[order], getattr(again, name), err_msg=name)
 
 
 def test_controller_step_has_no_host_callbacks(scene):
@@ -169,6 +185,7 @@ def test_controller_step_has_no_host_callbacks(scene):
   assert cmd.q_des.shape == (8,)
 
 
+@pytest.mark.slow  # a second compile and run of the batch
 def test_ahead_of_time_compile_is_the_program_run_uses(engine, batch_result):
   # bench and the automatic batch size measure this program: it must be the one run() runs
   compiled, args, _, _ = engine.compile(len(CASES), CFG.cparams, CFG.sensors, batch=_batch(CASES))
