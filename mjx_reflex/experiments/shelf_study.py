@@ -70,6 +70,7 @@ def variant_file(raw: dict, name: str, vid: str, values: dict) -> str:
 
 
 def _read(path) -> tuple[dict, str, list[tuple[str, dict]]]:
+  """The study file's tables, its name and its variants; raises ``ConfigError``."""
   path = pathlib.Path(path)
   if not path.is_file():
     raise ConfigError(f"shelf study {path} does not exist")
