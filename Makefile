@@ -8,10 +8,11 @@ ENGINE ?= auto
 
 .PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves mutants clean
 
+# --no-compile: Python compiles the modules a run imports when it imports them, not the whole of
+# every dependency up front (a minute of a fresh clone's set-up on 2 cores)
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[dev]'
+	$(PY) -m pip install -q --no-compile -e '.[dev]'
 	touch $(STAMP)
 
 ## the paper's grid sweep: results, summary and figures in $(OUT), figures also in figures/

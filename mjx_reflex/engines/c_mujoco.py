@@ -84,7 +84,9 @@ class CEngine(Engine):
   def _kinematics(self, b) -> sn.Kinematics:
     g = self.scene.object_body  # its frame, not the geom's: a mesh's geom frame is turned
     nb = self.scene.neighbour_body
-    f32 = lambda a: jnp.asarray(a, jnp.float32)
+    # numpy's rounding to float32, handed to the jitted steps as host arrays: a jnp conversion
+    # per field costs a dispatch each, which dominates a tick of a small batch
+    f32 = lambda a: np.asarray(a, np.float32)
     xpos, xmat = b.bind("xpos"), b.bind("xmat")
     return sn.Kinematics(
         time=f32(b.bind("time")), qpos=f32(b.bind("qpos")), qvel=f32(b.bind("qvel")),
@@ -147,7 +149,7 @@ class CEngine(Engine):
         active = ~np.asarray(ep.decided(tr))
         if not active.any():
           break
-      on = jnp.asarray(active)
+      on = active  # a host array, as the kinematics
       cs, ss, key, u = self._control(cparams, sparams, cs, ss, key, kin, on)
       ctrl[:] = np.asarray(u, np.float64)
       b.step(nstep=substeps, ids=None if active.all() else np.flatnonzero(active))
