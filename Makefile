@@ -8,11 +8,13 @@ ENGINE ?= auto
 
 .PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves mutants clean
 
-# --no-compile: Python compiles the modules a run imports when it imports them, not the whole of
-# every dependency up front (a minute of a fresh clone's set-up on 2 cores)
+# pip byte-compiles the installed packages one file at a time; compileall does it on every core
+# (half a minute of a fresh clone's set-up on 2 cores). The byte code is needed up front: where
+# PYTHONDONTWRITEBYTECODE is set, every test process would otherwise compile JAX anew.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --no-compile -e '.[dev]'
+	$(PY) -m compileall -q -j 0 $$($(PY) -c 'import sysconfig; print(sysconfig.get_path("purelib"))') > /dev/null
 	touch $(STAMP)
 
 ## the paper's grid sweep: results, summary and figures in $(OUT), figures also in figures/

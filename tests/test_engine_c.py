@@ -58,15 +58,16 @@ def test_what_the_object_did_follows_its_logged_pose(result):
 def test_the_planners_grasp_height_and_width_reach_the_hand(scene):
   """A rollout told to grasp 12 mm higher (Batch.dz) holds its fingertips 12 mm higher through
   the approach; the baseline told the cup is 20 mm narrower (Batch.width) opens 10 mm less a
-  side. A short horizon: the approach only."""
+  side. The first 0.3 s only (the approach), in a batch of the module's shape, whose programs
+  are then compiled already."""
   import dataclasses
-  from mjx_reflex.sim.scene import Timing
-  short = build_scene("cup", Timing(horizon=0.3))
-  base = _batch([("baseline", 0.0, 0.0), ("full", 0.0, 0.0)])
-  told = dataclasses.replace(base, dz=np.float32([0.012, 0.012]),
-                             width=np.float32([0.045, 0.0]))
-  eng = CEngine(short, log_every=5)
-  (_, a), (_, b) = eng.run(base), eng.run(told)
+  base = _batch(CASES)  # baseline and full at the nominal cell first
+  told = dataclasses.replace(base, dz=np.float32([0.012, 0, 0.012, 0, 0]),
+                             width=np.float32([0.045, 0, 0, 0, 0]))
+  eng = CEngine(scene, log_every=5)
+  ticks = int(round(0.3 / scene.timing.control_dt))
+  (_, a), (_, b) = eng.run(base, ticks=ticks), eng.run(told, ticks=ticks)
+  a, b = (jax.tree.map(lambda x: x[[0, 2]], f) for f in (a, b))  # baseline, full
   late = slice(-10, None)  # the last frames of the approach: the hand has settled at its height
   np.testing.assert_allclose(b.tips[:, late, :, 2] - a.tips[:, late, :, 2], 0.012, atol=1.5e-3)
   gap = lambda f, i: np.abs(f.tips[i, late, 0, 1] - f.tips[i, late, 1, 1]).mean()
@@ -113,6 +114,7 @@ def test_batch_equals_one_by_one(scene, result):
       assert np.array_equal(a[i:i + 1], b, equal_nan=True), CASES[i]
 
 
+@pytest.mark.slow  # a whole rollout of the paper's scene, compiled for a batch of one
 def test_show_draws_one_rollout(tmp_path, capsys):
   import json
   import pathlib
