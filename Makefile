@@ -8,13 +8,14 @@ ENGINE ?= auto
 
 .PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves mutants clean
 
-# pip byte-compiles the installed packages one file at a time; compileall does it on every core
-# (half a minute of a fresh clone's set-up on 2 cores). The byte code is needed up front: where
-# PYTHONDONTWRITEBYTECODE is set, every test process would otherwise compile JAX anew.
+# uv installs the wheels in parallel and byte-compiles them on every core: under a minute of a
+# fresh clone's set-up on 2 cores, against two with pip (pip stays the fallback where uv cannot
+# be had). The byte code is made up front: where PYTHONDONTWRITEBYTECODE is set, every test
+# process would otherwise compile JAX anew.
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install -q --no-compile -e '.[dev]'
-	$(PY) -m compileall -q -j 0 $$($(PY) -c 'import sysconfig; print(sysconfig.get_path("purelib"))') > /dev/null
+	($(PY) -m pip install -q uv && $(VENV)/bin/uv pip install -q --compile-bytecode \
+	  --python $(PY) -e '.[dev]') || $(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
 ## the paper's grid sweep: results, summary and figures in $(OUT), figures also in figures/
