@@ -48,7 +48,8 @@ def cmd_sweep(args) -> int:
 def _study(cfg, out, args) -> int:
   from mjx_reflex.experiments import study
   study.run_study(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
-                  grids=getattr(args, "grids", False), figures_dir=args.figures)
+                  grids=getattr(args, "grids", False), figures_dir=args.figures,
+                  jobs=getattr(args, "jobs", 1))
   print(f"study in {out}", file=sys.stderr)
   return 0
 
@@ -222,6 +223,9 @@ def _add_run_parsers(sub) -> None:
   s.add_argument("--figures", help="also copy the study's figures into this directory")
   s.add_argument("--no-figures", action="store_true")
   s.add_argument("--grids", action="store_true", help="also draw each variant's success grid")
+  s.add_argument("--jobs", type=_positive_int, default=1,
+                 help="run the variants in this many processes first, each with an equal share "
+                 "of the cores (C engine; a 16-core host runs 16 one-thread sweeps at once)")
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_study)
 
@@ -238,6 +242,9 @@ def _add_run_parsers(sub) -> None:
   s.add_argument("--out", default="runs/bandwidth")
   s.add_argument("--engine", choices=("mjx", "c", "auto"))
   s.add_argument("--figures", help="also copy the figures into this directory")
+  s.add_argument("--jobs", type=_positive_int, default=1,
+                 help="run the variants in this many processes first, each with an equal share "
+                 "of the cores (C engine; a 16-core host runs 16 one-thread sweeps at once)")
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_bandwidth)
 
@@ -332,6 +339,16 @@ def _add_tool_parsers(sub) -> None:
   s = sub.add_parser("cells", help="print a finished run's grids as text, one letter a reason")
   s.add_argument("run", help="a sweep's output directory")
   s.set_defaults(func=cmd_cells)
+
+
+def _positive_int(text: str) -> int:
+  try:
+    n = int(text)
+  except ValueError:
+    n = 0
+  if n < 1:
+    raise argparse.ArgumentTypeError(f"{text!r}: a whole number of processes, 1 or more")
+  return n
 
 
 def parser() -> argparse.ArgumentParser:

@@ -1,11 +1,13 @@
 """CI regression against golden files made from real runs of this code (``mjx_reflex/report/golden.py``).
 
-* ``sweeps/ci_paper_grid.toml``: the calibrated paper sweep with one replica a cell on the C
-  MuJoCo engine (918 rollouts, about a minute on 2 cores), against
-  ``sweeps/golden/ci_paper_grid_c.json``: the default run. On the machine kind and library
+* ``sweeps/ci_coarse_grid.toml``: the calibrated paper sweep on every other cell of its grid
+  (25 mm), one replica a cell, on the C MuJoCo engine (243 rollouts), against
+  ``sweeps/golden/ci_coarse_grid_c.json``: the default run. On the machine kind and library
   versions that made the golden every rollout must have its golden outcome; elsewhere the counts
   must stay within tolerances measured across instruction sets, versions and machines.
-* The paper sweep itself (8 replicas, about 3 minutes) against ``paper_grid_c.json``, and MJX on
+* ``sweeps/ci_paper_grid.toml``: every cell of the paper grid, one replica a cell (918
+  rollouts), against ``ci_paper_grid_c.json``: ``make test-all``.
+* The paper sweep itself (8 replicas, about 14 minutes) against ``paper_grid_c.json``, and MJX on
   the CPU over ``sweeps/ci_subgrid.toml`` against ``ci_subgrid.json``: ``make test-all``.
 * MJX on a GPU against ``paper_grid_mjx.json``, where a GPU is present.
 
@@ -134,12 +136,18 @@ def _check(golden_name, sweep_file, engine, tmp_path):
 
 
 @pytest.mark.rollouts
+def test_ci_coarse_grid_on_c_engine_matches_golden(tmp_path):
+  _check("ci_coarse_grid_c.json", "ci_coarse_grid.toml", "c", tmp_path)
+
+
+@pytest.mark.rollouts
+@pytest.mark.slow  # every cell of the paper grid: over two minutes beside the other tests
 def test_ci_paper_grid_on_c_engine_matches_golden(tmp_path):
   _check("ci_paper_grid_c.json", "ci_paper_grid.toml", "c", tmp_path)
 
 
 @pytest.mark.rollouts
-@pytest.mark.slow  # the whole 8-replica paper sweep: about 3 minutes on 2 cores
+@pytest.mark.slow  # the whole 8-replica paper sweep: about 14 minutes on 2 cores
 def test_paper_grid_on_c_engine_matches_golden(tmp_path):
   _check("paper_grid_c.json", "paper_grid.toml", "c", tmp_path)
 

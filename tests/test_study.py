@@ -208,3 +208,33 @@ def test_a_damaged_variant_is_run_again_not_trusted(tmp_path, fake, capsys):
             == json.loads((twin / "summary.json").read_text())["controllers"])
     pd.testing.assert_frame_equal(pd.read_parquet(v / "results.parquet"),
                                   pd.read_parquet(twin / "results.parquet"))
+
+
+def test_jobs_refuse_mjx_and_skip_finished_variants(tmp_path, monkeypatch):
+  """--jobs runs variants in processes on the C engine only; variants already finished start
+  no process at all (the study's own pass then resumes them)."""
+  cfg = config.parse_config(STUDY)
+  with pytest.raises(config.ConfigError, match="--engine c"):
+    study.run_in_processes([(cfg, tmp_path / "v")], 2, engine="mjx")
+  (tmp_path / "v").mkdir()
+  (tmp_path / "v" / "summary.json").write_text("{}")
+  import multiprocessing
+  monkeypatch.setattr(multiprocessing, "get_context", lambda *a: pytest.fail("a process ran"))
+  study.run_in_processes([(cfg, tmp_path / "v")], 2, engine="c", quiet=True)
+
+
+@pytest.mark.slow  # two processes each compile the C engine's programs
+@pytest.mark.rollouts
+def test_variants_run_in_processes_come_out_as_they_run_alone(tmp_path):
+  """Two variants of a tiny real study in two processes (one C thread each), then the same
+  study in this process alone: every rollout the same."""
+  text = STUDY.replace('x_mm = [-50, 50]\ny_mm = [-50, 50]', 'x_mm = [-25, 25]\ny_mm = [-25, 25]')
+  text = text.replace("replicas = 2", "replicas = 1").replace("object.mass = [0.05]\n", "")
+  text += "[timing]\nhorizon = 1.0\n"
+  cfg = config.parse_config(text)
+  two = study.run_study(cfg, tmp_path / "two", engine="c", quiet=True, figures=False, jobs=2)
+  one = study.run_study(cfg, tmp_path / "one", engine="c", quiet=True, figures=False)
+  pd.testing.assert_frame_equal(two, one)
+  for v in ("base", "v001", "v002"):
+    a, b = (pd.read_parquet(tmp_path / w / "variants" / v / "results.parquet") for w in ("two", "one"))
+    pd.testing.assert_frame_equal(a, b)

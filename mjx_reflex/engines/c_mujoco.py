@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import os
 
 import jax
 import jax.numpy as jnp
@@ -41,14 +42,16 @@ class CEngine(Engine):
   Args:
     scene: the compiled scene.
     log_every: if set, record a ``LogFrame`` every this many control ticks (the whole horizon).
-    nthread: C threads (0: every host core). Results do not depend on it.
+    nthread: C threads (0: every host core; None: the environment's ``MJX_REFLEX_C_THREADS``,
+      else 0, which is how a study run in several processes shares the cores). Results do not
+      depend on it.
     chunk: accepted for the engines' common interface; C MuJoCo's results do not depend on
       the batch shape, so batches run whole.
   """
 
   name = "c"
 
-  def __init__(self, scene: Scene, log_every: int | None = None, nthread: int = 0,
+  def __init__(self, scene: Scene, log_every: int | None = None, nthread: int | None = None,
                chunk: int | None = None):
     super().__init__(scene)
     self.model = copy.deepcopy(scene.model)
@@ -56,7 +59,7 @@ class CEngine(Engine):
     self.model.opt.ls_iterations = scene.timing.c_solver_iterations
     self.em = ep.EpisodeModel.from_scene(scene)
     self.log_every = log_every
-    self.nthread = nthread
+    self.nthread = int(os.environ.get("MJX_REFLEX_C_THREADS", 0)) if nthread is None else nthread
     self._init, self._step = ctl.make_program(scene)
     em = self.em
     start = functools.partial(ep.begin, em, self._init)

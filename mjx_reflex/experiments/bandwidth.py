@@ -63,12 +63,20 @@ def _study_cfg(name: str):
   return config.load_config(STUDIES / name)
 
 
-def run(out, engine=None, quiet=False):
-  """Run (or resume) every axis and the map into ``out/AXIS``; returns {axis: table}."""
-  from mjx_reflex.experiments import study
+def run(out, engine=None, quiet=False, jobs: int = 1):
+  """Run (or resume) every axis and the map into ``out/AXIS``; returns {axis: table}.
+  ``jobs``: first run every axis's variants together in this many processes (C engine)."""
+  from mjx_reflex.experiments import config, study
   out = pathlib.Path(out)
   tables = {}
-  for axis, fname in [(a, spec[0]) for a, spec in AXES.items()] + [("speed_rate", MAP[0])]:
+  axes = [(a, spec[0]) for a, spec in AXES.items()] + [("speed_rate", MAP[0])]
+  if jobs > 1:
+    for axis, fname in axes:  # each axis tied to its folder before any variant runs there
+      study._bind(out / axis, _study_cfg(fname), config.variants(_study_cfg(fname)))
+    study.run_in_processes([(v.config, out / axis / "variants" / v.id) for axis, fname in axes
+                            for v in config.variants(_study_cfg(fname))], jobs, engine,
+                           quiet=quiet)
+  for axis, fname in axes:
     if not quiet:
       print(f"== bandwidth axis {axis} ({fname})", flush=True)
     tables[axis] = study.run_study(_study_cfg(fname), out / axis, engine=engine, quiet=quiet,
@@ -207,7 +215,7 @@ def figures(out, copy_to=None) -> list[pathlib.Path]:
 
 
 def main(args) -> int:
-  run(args.out, engine=args.engine, quiet=args.quiet)
+  run(args.out, engine=args.engine, quiet=args.quiet, jobs=getattr(args, "jobs", 1))
   found = findings(args.out)
   (pathlib.Path(args.out) / "findings.json").write_text(json.dumps(found, indent=2))
   for path in figures(args.out, copy_to=args.figures):

@@ -68,13 +68,52 @@ def _bind(out: pathlib.Path, cfg: SweepConfig, vs: list[Variant]) -> None:
   stamp.write_text(json.dumps(meta, indent=1, sort_keys=True))
 
 
+def _run_variant(job) -> str:
+  """One variant's sweep in a worker process (``run_in_processes``)."""
+  config, where, engine, grids = job
+  run_sweep(config, where, engine=engine, quiet=True, figures=grids, progress_bar=False)
+  return str(where)
+
+
+def run_in_processes(jobs: list[tuple[SweepConfig, pathlib.Path]], processes: int, engine=None,
+                     grids: bool = False, quiet: bool = False) -> None:
+  """Run the sweeps ``jobs`` ((config, out) pairs) in ``processes`` worker processes, each on
+  the C engine with an equal share of the host's cores.
+
+  A variant's rollouts do not depend on the thread count, so each comes out as it would alone;
+  the caller's own pass over the variants then finds them finished (a sweep's resume checks
+  every chunk it reuses). MJX runs one program at a time on its device, so it is refused.
+  """
+  import multiprocessing as mp
+  import os
+  from mjx_reflex.experiments.sweep import pick_engine
+  if pick_engine(engine or "auto") != "c":
+    raise ConfigError("--jobs runs a study's variants in processes on the C engine (add "
+                      "--engine c); MJX runs one batch at a time on its device")
+  todo = [(c, pathlib.Path(w)) for c, w in jobs if not (pathlib.Path(w) / "summary.json").exists()]
+  if not todo:
+    return
+  threads = max(1, (os.cpu_count() or 1) // processes)
+  os.environ["MJX_REFLEX_C_THREADS"] = str(threads)  # inherited by the spawned workers
+  if not quiet:
+    print(f"{len(todo)} sweeps in {processes} processes, {threads} C threads each",
+          file=sys.stderr)
+  # spawn, not fork: JAX is not fork-safe once it has run
+  with mp.get_context("spawn").Pool(processes) as pool:
+    for i, where in enumerate(pool.imap_unordered(
+        _run_variant, [(c, w, "c", grids) for c, w in todo]), 1):
+      if not quiet:
+        print(f"  [{i}/{len(todo)}] {where}", file=sys.stderr)
+
+
 def run_study(cfg: SweepConfig, out, engine: str | None = None, quiet: bool = False,
-              figures: bool = True, grids: bool = False, figures_dir=None):
+              figures: bool = True, grids: bool = False, figures_dir=None, jobs: int = 1):
   """Run (or resume) every variant of the study ``cfg`` into ``out``; returns the study table.
 
   Args:
     grids: also draw each variant's success-grid and area figures in its own folder.
     figures_dir: also copy the study's figures here.
+    jobs: run the variants in this many processes first (C engine; ``run_in_processes``).
   """
   import pandas as pd
   if cfg.vary is None:
@@ -82,6 +121,9 @@ def run_study(cfg: SweepConfig, out, engine: str | None = None, quiet: bool = Fa
   out = pathlib.Path(out)
   vs = variants(cfg)
   _bind(out, cfg, vs)
+  if jobs > 1:
+    run_in_processes([(v.config, out / "variants" / v.id) for v in vs], jobs, engine, grids,
+                     quiet)
   engines: dict = {}
   rows = []
   for i, v in enumerate(vs, 1):
