@@ -31,17 +31,30 @@ def counts(df, controllers, xs, ys) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
   ``df`` has one row per rollout with columns controller, dx_mm, dy_mm, success.
   """
-  xs, ys = list(np.round(xs, 6)), list(np.round(ys, 6))
+  xs, ys = np.round(np.asarray(xs, float), 6), np.round(np.asarray(ys, float), 6)
   out = {}
   for name in controllers:
     sub = df[df.controller == name]
+    # each rollout's cell by value (a rollout off the grid is an error, not a silent drop)
+    x, y = np.round(sub.dx_mm.to_numpy(float), 6), np.round(sub.dy_mm.to_numpy(float), 6)
+    i, j = _index(xs, x, "dx_mm"), _index(ys, y, "dy_mm")
     k = np.zeros((len(xs), len(ys)), int)
     n = np.zeros((len(xs), len(ys)), int)
-    for (x, y), g in sub.groupby(["dx_mm", "dy_mm"]).success:
-      i, j = xs.index(round(float(x), 6)), ys.index(round(float(y), 6))
-      k[i, j], n[i, j] = int(g.sum()), len(g)
+    np.add.at(n, (i, j), 1)
+    np.add.at(k, (i, j), sub.success.to_numpy().astype(int))
     out[name] = (k, n)
   return out
+
+
+def _index(grid: np.ndarray, values: np.ndarray, what: str) -> np.ndarray:
+  """Where each of ``values`` sits in ``grid`` (both rounded to the µm)."""
+  order = np.argsort(grid)
+  at = np.clip(np.searchsorted(grid[order], values), 0, len(grid) - 1)
+  idx = order[at]
+  off = grid[idx] != values
+  if off.any():
+    raise ValueError(f"a rollout's {what} {values[off][0]:g} is not on the sweep's grid")
+  return idx
 
 
 def rates(k: np.ndarray, n: np.ndarray) -> np.ndarray:
