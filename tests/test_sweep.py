@@ -268,9 +268,13 @@ def test_provenance_commit_comes_from_the_env_when_set(monkeypatch):
   monkeypatch.setenv("MJX_REFLEX_COMMIT", "f" * 40)
   assert sm.provenance("mjx", 1.0, False)["git_commit"] == "f" * 40
   monkeypatch.delenv("MJX_REFLEX_COMMIT")
-  head = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                        cwd=ROOT).stdout.strip()
-  assert sm.provenance("mjx", 1.0, False)["git_commit"] == head
+  git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True,
+                                  cwd=ROOT).stdout.strip()
+  # this tree's commit where it is a checkout of the project (a copy of it, such as the one
+  # make mutants tests, sits untracked inside one: its commit is unknown)
+  tracked = git("ls-files", "--", "mjx_reflex/__init__.py")
+  want = git("rev-parse", "HEAD") if tracked else "unknown"
+  assert sm.provenance("mjx", 1.0, False)["git_commit"] == want
 
 
 def _git(cwd, *args):
