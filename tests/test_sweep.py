@@ -268,13 +268,16 @@ def test_provenance_commit_comes_from_the_env_when_set(monkeypatch):
   monkeypatch.setenv("MJX_REFLEX_COMMIT", "f" * 40)
   assert sm.provenance("mjx", 1.0, False)["git_commit"] == "f" * 40
   monkeypatch.delenv("MJX_REFLEX_COMMIT")
+  assert sm.provenance("mjx", 1.0, False)["git_commit"] == _this_trees_commit()
+
+
+def _this_trees_commit() -> str:
+  """This tree's commit where it is a checkout of the project; a copy of it (such as the one
+  make mutants tests, untracked inside a checkout) has an unknown commit."""
   git = lambda *a: subprocess.run(["git", *a], capture_output=True, text=True,
                                   cwd=ROOT).stdout.strip()
-  # this tree's commit where it is a checkout of the project (a copy of it, such as the one
-  # make mutants tests, sits untracked inside one: its commit is unknown)
   tracked = git("ls-files", "--", "mjx_reflex/__init__.py")
-  want = git("rev-parse", "HEAD") if tracked else "unknown"
-  assert sm.provenance("mjx", 1.0, False)["git_commit"] == want
+  return git("rev-parse", "HEAD") if tracked else "unknown"
 
 
 def _git(cwd, *args):
@@ -316,8 +319,7 @@ def test_provenance_names_a_commit_of_this_project_only(tmp_path, project, track
 def test_provenance_names_this_checkouts_head(monkeypatch, tmp_path):
   monkeypatch.delenv("MJX_REFLEX_COMMIT", raising=False)
   monkeypatch.chdir(tmp_path)  # git is asked where the package is, not where the run is
-  assert sm._commit() == subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True,
-                                        text=True, cwd=ROOT).stdout.strip()
+  assert sm._commit() == _this_trees_commit()
 
 
 def test_seeds_can_be_a_count():
