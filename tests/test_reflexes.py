@@ -168,6 +168,7 @@ def test_triggers_all_far_and_open():
         ("D_L_FORWARD", 0.039, (False, False, True)),
         ("D_R_FORWARD", 0.039, (False, False, True)),
         ("D_L_FORWARD", 0.04, (False, False, False)),  # at d_occlude
+        ("D_R_FORWARD", 0.04, (False, False, False)),
         # every other entry drives nothing, however small.
         ("D_L_OUT", 0.0, (False, False, False)),
         ("D_L_IN", 0.0, (False, False, False)),
@@ -188,6 +189,7 @@ def test_tips_trigger_needs_both_fingers_strictly_below_theta_close():
   assert not bool(rx.grasp_triggers(d, 0.0, math.pi / 2, P)[2])
   assert not bool(rx.grasp_triggers(d, math.pi / 2, 0.0, P)[2])
   assert not bool(rx.grasp_triggers(d, np.float32(th), 0.0, P)[2])
+  assert not bool(rx.grasp_triggers(d, 0.0, np.float32(th), P)[2])
   assert bool(rx.grasp_triggers(d, th - 1e-3, th - 1e-3, P)[2])
 
 
@@ -230,6 +232,56 @@ def test_trigger_grasp_truth_table():
   assert not bool(rx.trigger_grasp(False, True, False, False, False))  # far alone
   assert not bool(rx.trigger_grasp(False, False, True, False, False))  # tips alone
   assert bool(rx.trigger_grasp(False, True, True, False, False))
+
+
+# (near, far, tips, occlude, at_target) -> whether a grasp starts under "any" and under the
+# readings in which occlusion needs the palm to see the object, each case with why
+TRIGGER_CASES = [
+    ((1, 0, 0, 0, 0), True, True),    # the palm sees the object close
+    ((0, 1, 0, 0, 0), False, False),  # far alone: an object beside a finger
+    ((0, 0, 1, 0, 0), False, False),  # tips wrapped, the palm sees nothing
+    ((0, 1, 1, 0, 0), True, True),    # far with both tips wrapped: enclosed
+    ((0, 0, 0, 1, 0), True, False),   # an occluded finger alone
+    ((0, 1, 0, 1, 0), True, True),    # occluded with the palm seeing the object
+    ((0, 0, 1, 1, 0), True, False),   # occluded and wrapped, the palm sees nothing
+    ((0, 0, 0, 0, 1), True, True),    # the target reached with no trigger
+    ((0, 0, 0, 0, 0), False, False),
+]
+
+
+@pytest.mark.parametrize("case, any_, palm", TRIGGER_CASES)
+def test_each_trigger_reading_starts_a_grasp_on_its_cases(case, any_, palm):
+  assert bool(rx.trigger_grasp(*map(bool, case), rule="any")) is any_
+  for rule in ("palm_sees_occlusion", "occlusion_regrasps"):
+    out = rx.trigger_grasp(*case, rule=rule)  # 0/1 integers come out as booleans too
+    assert out.dtype == jnp.bool_ and bool(out) is palm, rule
+
+
+def test_trigger_readings_batch_and_refuse_an_unknown_rule():
+  cases = np.array([c for c, _, _ in TRIGGER_CASES], bool).T
+  want = np.array([p for _, _, p in TRIGGER_CASES])
+  np.testing.assert_array_equal(rx.trigger_grasp(*cases, rule="palm_sees_occlusion"), want)
+  with pytest.raises(ValueError, match="unknown trigger rule 'psychic'; use one of"):
+    rx.trigger_grasp(True, False, False, False, False, rule="psychic")
+
+
+def test_an_occluded_finger_starts_a_regrasp_only_under_its_reading():
+  """occlusion_regrasp: occluded, the palm seeing something, but not near, not far and the
+  target not reached; under the other readings never (a bool of the batch's shape)."""
+  f = rx.occlusion_regrasp
+  # near, far, occlude, at_target, palm_sees as 0/1 integers: booleans come out
+  yes = f(0, 0, 1, 0, 1, rule="occlusion_regrasps")
+  assert yes.dtype == jnp.bool_ and bool(yes)
+  for case in ((1, 0, 1, 0, 1), (0, 1, 1, 0, 1), (0, 0, 1, 1, 1), (0, 0, 1, 0, 0),
+               (0, 0, 0, 0, 1)):
+    out = f(*case, rule="occlusion_regrasps")
+    assert out.dtype == jnp.bool_ and not bool(out), case
+  occl = np.array([True, True, False])
+  for rule in ("any", "palm_sees_occlusion"):
+    never = f(np.zeros(3, bool), np.zeros(3, bool), occl, False, True, rule=rule)
+    assert never.shape == (3,) and never.dtype == jnp.bool_ and not never.any()
+  np.testing.assert_array_equal(
+      f(np.zeros(3, bool), np.zeros(3, bool), occl, False, True, rule="occlusion_regrasps"), occl)
 
 
 # ------------------------------------------------------- object estimation
