@@ -282,6 +282,9 @@ def test_an_occluded_finger_starts_a_regrasp_only_under_its_reading():
     assert never.shape == (3,) and never.dtype == jnp.bool_ and not never.any()
   np.testing.assert_array_equal(
       f(np.zeros(3, bool), np.zeros(3, bool), occl, False, True, rule="occlusion_regrasps"), occl)
+  assert not bool(f(0, 0, 1, 0, 1))  # the default reading, "any", never re-grasps here
+  with pytest.raises(ValueError, match="unknown trigger rule 'psychic'"):
+    f(0, 0, 1, 0, 1, rule="psychic")
 
 
 # ------------------------------------------------------- object estimation
@@ -449,6 +452,11 @@ def test_grasp_success_each_condition_is_needed():
   for key, bad in [("v_tip_l", 0.2), ("v_tip_r", 0.3), ("f_z_l", 0.5),
                    ("f_z_r", -0.4), ("d_palm", 0.09)]:
     assert not bool(rx.grasp_success(**{**ok, key: bad}, params=P)), key
+  # each threshold is strict, on either finger: exactly at it fails
+  f32 = np.float32
+  for key, at in [("v_tip_l", f32(P.gamma_v)), ("v_tip_r", f32(P.gamma_v)),
+                  ("f_z_l", f32(P.gamma_f)), ("f_z_r", -f32(P.gamma_f)), ("d_palm", f32(P.d_far))]:
+    assert not bool(rx.grasp_success(**{**ok, key: at}, params=P)), key
 
 
 # ---------------------------------------------------- batching, jit, vmap

@@ -393,6 +393,8 @@ def occlusion_regrasp(near, far, occlude, at_target, palm_sees, rule: str = "any
   something (``palm_sees``: a reading short of the sensor's cut-off) but not close enough for
   a grasp (neither near nor far) and the target is not reached. Under the other rules never.
   """
+  if rule not in TRIGGER_RULES:
+    raise ValueError(f"unknown trigger rule {rule!r}; use one of {TRIGGER_RULES}")
   if rule != "occlusion_regrasps":
     return jnp.zeros(jnp.broadcast_shapes(*(jnp.shape(x) for x in (near, far, occlude))),
                      bool)
