@@ -70,16 +70,18 @@ def run(out, engine=None, quiet=False, jobs: int = 1):
   out = pathlib.Path(out)
   tables = {}
   axes = [(a, spec[0]) for a, spec in AXES.items()] + [("speed_rate", MAP[0])]
+  cfgs = {axis: _study_cfg(fname) for axis, fname in axes}
   if jobs > 1:
-    for axis, fname in axes:  # each axis tied to its folder before any variant runs there
-      study._bind(out / axis, _study_cfg(fname), config.variants(_study_cfg(fname)))
-    study.run_in_processes([(v.config, out / axis / "variants" / v.id) for axis, fname in axes
-                            for v in config.variants(_study_cfg(fname))], jobs, engine,
-                           quiet=quiet)
+    todo = []
+    for axis, cfg in cfgs.items():
+      vs = config.variants(cfg)
+      study._bind(out / axis, cfg, vs)  # each axis tied to its folder before anything runs there
+      todo += [(v.config, out / axis / "variants" / v.id) for v in vs]
+    study.run_in_processes(todo, jobs, engine, quiet=quiet)
   for axis, fname in axes:
     if not quiet:
       print(f"== bandwidth axis {axis} ({fname})", flush=True)
-    tables[axis] = study.run_study(_study_cfg(fname), out / axis, engine=engine, quiet=quiet,
+    tables[axis] = study.run_study(cfgs[axis], out / axis, engine=engine, quiet=quiet,
                                    figures=False)
   return tables
 

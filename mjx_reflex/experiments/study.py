@@ -68,6 +68,12 @@ def _bind(out: pathlib.Path, cfg: SweepConfig, vs: list[Variant]) -> None:
   stamp.write_text(json.dumps(meta, indent=1, sort_keys=True))
 
 
+def _cap_threads(n: int) -> None:
+  """A worker process's C engines use ``n`` threads (``CEngine``'s default)."""
+  import os
+  os.environ["MJX_REFLEX_C_THREADS"] = str(n)
+
+
 def _run_variant(job) -> str:
   """One variant's sweep in a worker process (``run_in_processes``)."""
   config, where, engine, grids = job
@@ -94,12 +100,13 @@ def run_in_processes(jobs: list[tuple[SweepConfig, pathlib.Path]], processes: in
   if not todo:
     return
   threads = max(1, (os.cpu_count() or 1) // processes)
-  os.environ["MJX_REFLEX_C_THREADS"] = str(threads)  # inherited by the spawned workers
   if not quiet:
     print(f"{len(todo)} sweeps in {processes} processes, {threads} C threads each",
           file=sys.stderr)
-  # spawn, not fork: JAX is not fork-safe once it has run
-  with mp.get_context("spawn").Pool(processes) as pool:
+  # spawn, not fork: JAX is not fork-safe once it has run; each worker, and only the workers,
+  # caps its C engine's threads
+  with mp.get_context("spawn").Pool(processes, initializer=_cap_threads,
+                                    initargs=(threads,)) as pool:
     for i, where in enumerate(pool.imap_unordered(
         _run_variant, [(c, w, "c", grids) for c, w in todo]), 1):
       if not quiet:
