@@ -145,7 +145,11 @@ def test_stopping_when_decided_changes_no_outcome(scene, batch_result, logged):
                                err_msg=name)
   ok = np.asarray(early.success)
   np.testing.assert_allclose(early.t_end[ok], full.t_end[ok], rtol=0, atol=0.01, err_msg="t_end")
-  assert (early.t_end < scene.timing.horizon).all()
+  # the early stop happened, and only where the rollout was decided: one still undecided at the
+  # horizon (seen: a case that neither program had settled by 5 s) runs it in both programs
+  ended = early.t_end < scene.timing.horizon
+  assert ended.any()
+  assert not (~ended & (full.t_end < scene.timing.horizon)).any()
   assert (early.t_end[early.success] >= early.t_success[early.success]).all()
 
 
