@@ -223,9 +223,7 @@ def _add_run_parsers(sub) -> None:
   s.add_argument("--figures", help="also copy the study's figures into this directory")
   s.add_argument("--no-figures", action="store_true")
   s.add_argument("--grids", action="store_true", help="also draw each variant's success grid")
-  s.add_argument("--jobs", type=_positive_int, default=1,
-                 help="run the variants in this many processes first, each with an equal share "
-                 "of the cores (C engine; a 16-core host runs 16 one-thread sweeps at once)")
+  _add_jobs(s)
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_study)
 
@@ -242,9 +240,7 @@ def _add_run_parsers(sub) -> None:
   s.add_argument("--out", default="runs/bandwidth")
   s.add_argument("--engine", choices=("mjx", "c", "auto"))
   s.add_argument("--figures", help="also copy the figures into this directory")
-  s.add_argument("--jobs", type=_positive_int, default=1,
-                 help="run the variants in this many processes first, each with an equal share "
-                 "of the cores (C engine; a 16-core host runs 16 one-thread sweeps at once)")
+  _add_jobs(s)
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_bandwidth)
 
@@ -339,6 +335,12 @@ def _add_tool_parsers(sub) -> None:
   s = sub.add_parser("cells", help="print a finished run's grids as text, one letter a reason")
   s.add_argument("run", help="a sweep's output directory")
   s.set_defaults(func=cmd_cells)
+
+
+def _add_jobs(s) -> None:
+  s.add_argument("--jobs", type=_positive_int, default=1,
+                 help="run the variants in this many processes first, each with an equal share "
+                 "of the cores (C engine; a 16-core host runs 16 one-thread sweeps at once)")
 
 
 def _positive_int(text: str) -> int:

@@ -236,5 +236,6 @@ def test_variants_run_in_processes_come_out_as_they_run_alone(tmp_path):
   one = study.run_study(cfg, tmp_path / "one", engine="c", quiet=True, figures=False)
   pd.testing.assert_frame_equal(two, one)
   for v in ("base", "v001", "v002"):
-    a, b = (pd.read_parquet(tmp_path / w / "variants" / v / "results.parquet") for w in ("two", "one"))
+    a, b = (pd.read_parquet(tmp_path / w / "variants" / v / "results.parquet")
+            for w in ("two", "one"))
     pd.testing.assert_frame_equal(a, b)

@@ -359,6 +359,12 @@ def tip_angle(e_forward_xy, side):
 TRIGGER_RULES = ("any", "palm_sees_occlusion", "occlusion_regrasps")
 
 
+def _check_rule(rule: str) -> None:
+  """Refuse a trigger reading that is not one of ``TRIGGER_RULES``."""
+  if rule not in TRIGGER_RULES:
+    raise ValueError(f"unknown trigger rule {rule!r}; use one of {TRIGGER_RULES}")
+
+
 def trigger_grasp(near, far, tips, occlude, at_target, rule: str = "any"):
   """Whether to start a grasp now, by the reading ``rule`` of the paper (``TRIGGER_RULES``):
 
@@ -377,8 +383,7 @@ def trigger_grasp(near, far, tips, occlude, at_target, rule: str = "any"):
   Args: bool arrays (or Python bools) of broadcast-compatible shapes; ``rule`` a static string.
   Returns: bool array of the broadcast shape.
   """
-  if rule not in TRIGGER_RULES:
-    raise ValueError(f"unknown trigger rule {rule!r}; use one of {TRIGGER_RULES}")
+  _check_rule(rule)
   near, far, tips, occlude, at_target = (
       jnp.asarray(x, dtype=bool) for x in (near, far, tips, occlude, at_target)
   )
@@ -393,8 +398,7 @@ def occlusion_regrasp(near, far, occlude, at_target, palm_sees, rule: str = "any
   something (``palm_sees``: a reading short of the sensor's cut-off) but not close enough for
   a grasp (neither near nor far) and the target is not reached. Under the other rules never.
   """
-  if rule not in TRIGGER_RULES:
-    raise ValueError(f"unknown trigger rule {rule!r}; use one of {TRIGGER_RULES}")
+  _check_rule(rule)
   if rule != "occlusion_regrasps":
     return jnp.zeros(jnp.broadcast_shapes(*(jnp.shape(x) for x in (near, far, occlude))),
                      bool)
