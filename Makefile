@@ -81,8 +81,8 @@ shelves: $(STAMP)
 ## mutation testing of the controller, the reflexes, the shelf loop and the sweep runner against
 ## the default tests: the kill rate and every survivor (docs/testing.md); resumes where it stopped
 mutants: $(STAMP)
-	$(VENV)/bin/mutmut run --max-children $$(nproc)
-	$(PY) scripts/mutants.py
+	$(PY) scripts/mutants.py run --jobs $$(nproc)
+	$(PY) scripts/mutants.py report
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache mutants

@@ -1,15 +1,20 @@
-"""The report of a mutation run (make mutants): the kill rate per module and every survivor.
+"""Mutation testing of the science's code (make mutants): a resumable run and its report.
 
-Reads mutmut's results under mutants/ (one .meta file per mutated module), prints a table of the
-mutants per status and module with the kill rate, and writes mutants/report.md with the diff of
-every mutant that was not killed, so that each can be killed by a new test or explained as
-equivalent (docs/testing.md). Exits 1 when the kill rate of any module is below --goal.
+``run`` tests, with mutmut, the mutants of SCOPE that have no result yet (so a stopped run
+resumes where it stopped; ``--only PATTERN`` narrows it further, e.g. to one function).
+``report`` reads mutmut's results under mutants/ (one .meta file per mutated module), prints the
+mutants of SCOPE per status and module with the kill rate, and writes mutants/report.md with the
+diff of every mutant that was not killed, so that each can be killed by a new test or explained
+as equivalent (docs/testing.md). It exits 1 when a module's kill rate is below --goal.
 
-usage: python scripts/mutants.py [--goal 0.9]
+usage: python scripts/mutants.py run [--jobs N] [--only PATTERN ...]
+       python scripts/mutants.py report [--goal 0.9]
 """
 
 import argparse
+import fnmatch
 import json
+import os
 import pathlib
 import subprocess
 import sys
@@ -17,6 +22,39 @@ import sys
 from mutmut.stats import status_by_exit_code
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+# What the mutation run covers: the controller and the reflexes whole; of the shelf experiment
+# its loop (the target's choice, the rollouts' bookkeeping, the state carried between rounds and
+# its resume), and of the sweep runner its chunks and their resume. Left out: configuration
+# loading and validation, the shelf's random layout, tables, figures and progress lines, and the
+# batch-size heuristics (pyproject.toml's [tool.mutmut] still generates their mutants).
+SCOPE = {
+  "mjx_reflex.control.controllers": ["*"],
+  "mjx_reflex.control.reflexes": ["*"],
+  "mjx_reflex.experiments.clutter": [
+    "run", "run_trials", "resume", "plan", "advance", "first_state", "aims", "footprint", "_gap",
+    "_tilt", "upright_on_board", "state_problem", "step_problem", "trials_problem", "_state_at",
+    "state_path", "trials_path", "summarize", "ClutterConfig.digest", "State.save", "State.load",
+    "World.__init__", "World.shelf_qpos", "World.settle", "World.rollout_poses",
+    "World.clear_start"],
+  "mjx_reflex.experiments.sweep": [
+    "run_sweep", "_Batches.*", "_gather", "_finish", "_frame", "_check_finite", "chunk_stamp",
+    "expected_keys", "_stamp_problem", "_rows_problem", "check_chunk", "read_stamp", "read_chunk",
+    "_bound_stamp", "_write_atomic", "_wait_for"],
+}
+
+
+def _function(name: str) -> tuple[str, str]:
+  """A mutant's module and function (``Class.method`` for a method) from mutmut's mangled name."""
+  head, _, _ = name.rpartition("__mutmut_")
+  module, _, fn = head.rpartition(".")
+  fn = fn[2:] if fn.startswith("x_") else fn[1:].replace("\u01c1", ".").strip(".")
+  return module, fn
+
+
+def in_scope(name: str) -> bool:
+  module, fn = _function(name)
+  return any(fnmatch.fnmatchcase(fn, pat) for pat in SCOPE.get(module, []))
 
 
 def results(mutants: pathlib.Path) -> dict:
@@ -35,34 +73,72 @@ def diff(name: str) -> str:
   return proc.stdout.strip() or proc.stderr.strip()
 
 
-def main(argv=None) -> int:
-  ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-  ap.add_argument("--goal", type=float, default=0.9, help="the kill rate each module must reach")
-  args = ap.parse_args(argv)
-  res = results(ROOT / "mutants")
+def run(jobs: int, only: list[str]) -> int:
+  """Test the mutants of SCOPE (and of ``only``, if given) that have no result yet."""
+  import mutmut.__main__ as mm
+  collect, chosen = mm.collect_source_file_mutation_data, []
+
+  def scoped(*, mutant_names):  # mutmut generates every mutant; this picks which it tests
+    mutants, by_path = collect(mutant_names=())
+    keep = [(m, k, r) for m, k, r in mutants if r is None and in_scope(k)
+            and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
+    if not keep:
+      print("every mutant in scope has a result: python scripts/mutants.py report")
+      raise SystemExit(0)
+    chosen.extend(k for _, k, _ in keep)
+    print(f"{len(keep)} mutants to test")
+    return keep, by_path
+
+  tests_for = mm.tests_for_mutant_names  # the clean baseline runs only the chosen mutants' tests
+  mm.collect_source_file_mutation_data = scoped
+  mm.tests_for_mutant_names = lambda names: tests_for(names or chosen)
+  os.chdir(ROOT)
+  mm._run((), jobs)
+  return 0
+
+
+def report(goal: float) -> int:
+  """Print the kill rate of SCOPE per module; write every survivor's diff to mutants/report.md."""
+  res = {m: {k: s for k, s in r.items() if in_scope(k)} for m, r in results(ROOT / "mutants").items()}
+  res = {m: r for m, r in res.items() if r}
   if not res:
     print("no mutation results under mutants/: run make mutants", file=sys.stderr)
     return 2
   statuses = sorted({s for r in res.values() for s in r.values()})
-  print(f"{'module':<28} " + " ".join(f"{s:>11}" for s in statuses) + "   kill rate")
-  short = []
+  print(f"{'module':<32} " + " ".join(f"{s:>11}" for s in statuses) + "   kill rate")
+  short, untested = [], 0
   lines = ["# Mutants not killed\n"]
   for module, r in res.items():
     n = {s: sum(v == s for v in r.values()) for s in statuses}
+    untested += n.get("not checked", 0)
     tried = sum(c for s, c in n.items() if s not in ("not checked", "skipped"))
     rate = n.get("killed", 0) / tried if tried else float("nan")
-    print(f"{module:<28} " + " ".join(f"{n[s]:>11}" for s in statuses) + f"   {rate:9.1%}")
-    if not rate >= args.goal:
+    print(f"{module:<32} " + " ".join(f"{n[s]:>11}" for s in statuses) + f"   {rate:9.1%}")
+    if not rate >= goal:
       short.append(module)
     for name, status in r.items():
       if status not in ("killed", "not checked", "skipped"):
         lines += [f"## {name}: {status}\n", "```diff", diff(name), "```\n"]
   (ROOT / "mutants" / "report.md").write_text("\n".join(lines))
   print(f"survivors and their diffs: {ROOT / 'mutants' / 'report.md'}")
+  if untested:
+    print(f"{untested} mutants in scope not tested yet: make mutants resumes", file=sys.stderr)
   if short:
-    print(f"below the goal of {args.goal:.0%}: {', '.join(short)}", file=sys.stderr)
-    return 1
-  return 0
+    print(f"below the goal of {goal:.0%}: {', '.join(short)}", file=sys.stderr)
+  return 1 if short or untested else 0
+
+
+def main(argv=None) -> int:
+  ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+  sub = ap.add_subparsers(dest="cmd", required=True)
+  r = sub.add_parser("run", help="test the mutants in scope that have no result yet")
+  r.add_argument("--jobs", type=int, default=os.cpu_count(), help="mutants tested at once")
+  r.add_argument("--only", nargs="+", default=[], metavar="PATTERN",
+                 help="only mutants whose name holds one of these (e.g. controllers.x_next_phase)")
+  p = sub.add_parser("report", help="the kill rate per module and the survivors")
+  p.add_argument("--goal", type=float, default=0.9, help="the kill rate each module must reach")
+  args = ap.parse_args(argv)
+  return run(args.jobs, args.only) if args.cmd == "run" else report(args.goal)
 
 
 if __name__ == "__main__":
