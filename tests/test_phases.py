@@ -1053,3 +1053,28 @@ def test_a_step_that_starts_a_release_regrasp_applies_no_grip(st, program):
   new, cmd = step(P, s, _evaluating_obs(st, 1.35, BACK_SMALL))
   assert int(new.phase) == ctl.REGRASP and int(new.plan) == PB
   np.testing.assert_array_equal(cmd.tau_ff, np.zeros(8))
+
+
+# ----------------------------------------------------------------------------- the registry
+
+
+def test_each_named_controller_starts_its_own_variant_from_its_own_open_pose():
+  scene = scn.build_scene("cup")
+  controllers = ctl.make_controllers(scene)
+  assert list(controllers) == ["baseline", "partial", "full"]
+  key = jax.random.PRNGKey(0)
+  poses = {}
+  for name, c in controllers.items():
+    assert (c.name, c.index) == (name, ctl.controller_index(name))
+    s = c.init(P, key)
+    assert int(s.variant) == c.index and int(s.phase) == ctl.APPROACH
+    poses[name] = np.asarray(s.goal)
+  base, wide = ctl.open_poses(ctl.static_of(scene), P, ctl.planned_radius(ctl.static_of(scene),
+                                                                          jnp.zeros(2)))
+  np.testing.assert_array_equal(poses["baseline"], base)
+  np.testing.assert_array_equal(poses["full"], wide)
+  np.testing.assert_array_equal(poses["partial"], wide)
+  got = ctl.get_controller("partial", scene)
+  assert (got.name, got.index) == ("partial", ctl.PARTIAL)
+  with pytest.raises(ValueError, match="unknown controller 'fast'.*baseline, partial, full"):
+    ctl.get_controller("fast", scene)
