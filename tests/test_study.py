@@ -210,17 +210,26 @@ def test_a_damaged_variant_is_run_again_not_trusted(tmp_path, fake, capsys):
                                   pd.read_parquet(twin / "results.parquet"))
 
 
-def test_jobs_refuse_mjx_and_skip_finished_variants(tmp_path, monkeypatch):
+def test_jobs_refuse_mjx_and_skip_finished_variants(tmp_path, monkeypatch, fake):
   """--jobs runs variants in processes on the C engine only; variants already finished start
-  no process at all (the study's own pass then resumes them)."""
+  no process at all (the study's own pass then resumes them); one with a chunk gone does."""
   cfg = config.parse_config(STUDY)
   with pytest.raises(config.ConfigError, match="--engine c"):
     study.run_in_processes([(cfg, tmp_path / "v")], 2, engine="mjx")
-  (tmp_path / "v").mkdir()
-  (tmp_path / "v" / "summary.json").write_text("{}")
+  study.run_study(cfg, tmp_path, engine="c", quiet=True, figures=False)
+  jobs = [(v.config, tmp_path / "variants" / v.id) for v in config.variants(cfg)]
   import multiprocessing
-  monkeypatch.setattr(multiprocessing, "get_context", lambda *a: pytest.fail("a process ran"))
-  study.run_in_processes([(cfg, tmp_path / "v")], 2, engine="c", quiet=True)
+
+  class Started(Exception):
+    pass
+
+  def pool(*a):
+    raise Started
+  monkeypatch.setattr(multiprocessing, "get_context", pool)
+  study.run_in_processes(jobs, 2, engine="c", quiet=True)
+  (tmp_path / "variants" / "v002" / "chunks" / "chunk_00000.csv").unlink()
+  with pytest.raises(Started):
+    study.run_in_processes(jobs, 2, engine="c", quiet=True)
 
 
 @pytest.mark.slow  # two processes each compile the C engine's programs
@@ -239,3 +248,27 @@ def test_variants_run_in_processes_come_out_as_they_run_alone(tmp_path):
     a, b = (pd.read_parquet(tmp_path / w / "variants" / v / "results.parquet")
             for w in ("two", "one"))
     pd.testing.assert_frame_equal(a, b)
+
+
+def test_a_variant_counts_as_finished_only_with_its_summary_and_every_chunk(tmp_path, fake):
+  """What the process pool of --jobs skips (sweep.finished) is what a resume would not run
+  again: a variant whose chunks are gone has a summary, yet its sweep runs it again."""
+  from mjx_reflex.experiments import sweep
+  cfg = config.parse_config(STUDY)
+  study.run_study(cfg, tmp_path, engine="c", quiet=True, figures=False)
+  vs = {v.id: v.config for v in config.variants(cfg)}
+  v1 = tmp_path / "variants" / "v001"
+  assert all(sweep.finished(c, tmp_path / "variants" / i) for i, c in vs.items())
+  assert not sweep.finished(vs["v002"], v1)  # another variant's folder
+  assert not sweep.finished(vs["v001"], tmp_path / "variants" / "none")
+  n_chunks = len(list((v1 / "chunks").glob("chunk_*.csv")))
+  assert n_chunks == -(-cfg.n_rollouts // 20) > 1
+  last = v1 / "chunks" / f"chunk_{n_chunks - 1:05d}.csv"
+  last.unlink()
+  assert not sweep.finished(vs["v001"], v1)
+  before = fake.rollouts
+  sweep.run_sweep(vs["v001"], v1, engine="c", quiet=True, figures=False)
+  assert fake.rollouts - before == cfg.n_rollouts - 20 * (n_chunks - 1)  # the missing chunk only
+  assert sweep.finished(vs["v001"], v1)
+  (v1 / "summary.json").unlink()
+  assert not sweep.finished(vs["v001"], v1)

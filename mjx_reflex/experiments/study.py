@@ -92,11 +92,11 @@ def run_in_processes(jobs: list[tuple[SweepConfig, pathlib.Path]], processes: in
   """
   import multiprocessing as mp
   import os
-  from mjx_reflex.experiments.sweep import pick_engine
+  from mjx_reflex.experiments.sweep import finished, pick_engine
   if pick_engine(engine or "auto") != "c":
     raise ConfigError("--jobs runs a study's variants in processes on the C engine (add "
                       "--engine c); MJX runs one batch at a time on its device")
-  todo = [(c, pathlib.Path(w)) for c, w in jobs if not (pathlib.Path(w) / "summary.json").exists()]
+  todo = [(c, pathlib.Path(w)) for c, w in jobs if not finished(c, w)]
   if not todo:
     return
   threads = max(1, (os.cpu_count() or 1) // processes)

@@ -284,6 +284,23 @@ def read_chunk(path: pathlib.Path, want: dict, keys: list[tuple], stamped: bool)
   return check_chunk(data, stamp, want, keys, stamped)
 
 
+def chunk_path(chunks: pathlib.Path, i: int) -> pathlib.Path:
+  """Batch i's chunk file in the run's ``chunks`` folder."""
+  return chunks / f"chunk_{i:05d}.csv"
+
+
+def finished(cfg: SweepConfig, out: str | os.PathLike) -> bool:
+  """Whether ``out`` holds a finished run of ``cfg``: its summary, and every chunk file that
+  ``run_sweep`` resumes from (a run whose chunks are gone is run again, so it is not finished;
+  their contents are checked only by the resume itself)."""
+  out = pathlib.Path(out)
+  stamp, _ = read_stamp(out / "sweep.json")
+  if not (out / "summary.json").exists() or not stamp or stamp.get("digest") != cfg.digest():
+    return False
+  n_chunks = -(-len(rollout_table(cfg)["controller"]) // int(stamp["batch_size"]))
+  return all(chunk_path(out / "chunks", i).exists() for i in range(n_chunks))
+
+
 def _say(msg: str) -> None:
   # even when quiet: the run is replacing a result it would otherwise have trusted
   print(msg, file=sys.stderr)
@@ -480,7 +497,7 @@ class _Batches:
     self.frames = {}  # batch -> its table, checked or just run
 
   def path(self, i: int) -> pathlib.Path:
-    return self.chunks / f"chunk_{i:05d}.csv"
+    return chunk_path(self.chunks, i)
 
   def slice(self, i: int) -> slice:
     return slice(i * self.bs, min((i + 1) * self.bs, self.n))
