@@ -33,7 +33,7 @@ SCOPE = {
   "mjx_reflex.control.reflexes": ["*"],
   "mjx_reflex.experiments.clutter": [
     "run", "run_trials", "resume", "plan", "advance", "first_state", "aims", "footprint", "_gap",
-    "_tilt", "upright_on_board", "state_problem", "step_problem", "trials_problem", "_state_at",
+    "_tilt", "upright_on_board", "state_problem", "step_problem", "trials_problem",
     "state_path", "trials_path", "summarize", "ClutterConfig.digest", "State.save", "State.load",
     "World.__init__", "World.shelf_qpos", "World.settle", "World.rollout_poses",
     "World.clear_start"],

@@ -1078,3 +1078,21 @@ def test_each_named_controller_starts_its_own_variant_from_its_own_open_pose():
   assert (got.name, got.index) == ("partial", ctl.PARTIAL)
   with pytest.raises(ValueError, match="unknown controller 'fast'.*baseline, partial, full"):
     ctl.get_controller("fast", scene)
+
+
+def test_a_command_becomes_the_joint_law_wrist_first():
+  """MuJoCo's ctrl (11,) is u = Kp q_des + Kd qd_des + tau_ff, the wrist's three axes first
+  and no feed-forward on them."""
+  rng = np.random.default_rng(0)
+  kp, kd = rng.uniform(1, 9, 11), rng.uniform(0.1, 0.9, 11)
+  cmd = ctl.Command(q_des=jnp.asarray(rng.normal(size=8), jnp.float32),
+                    qd_des=jnp.asarray(rng.normal(size=8), jnp.float32),
+                    tau_ff=jnp.asarray(rng.normal(size=8), jnp.float32),
+                    wrist_des=jnp.asarray(rng.normal(size=3), jnp.float32),
+                    wrist_vel_des=jnp.asarray(rng.normal(size=3), jnp.float32))
+  u = np.asarray(ctl.command_to_ctrl(kp, kd, cmd))
+  pos = np.concatenate([cmd.wrist_des, cmd.q_des])
+  vel = np.concatenate([cmd.wrist_vel_des, cmd.qd_des])
+  ff = np.concatenate([np.zeros(3), cmd.tau_ff])
+  assert u.shape == (11,) and u.dtype == np.float32
+  np.testing.assert_allclose(u, kp * pos + kd * vel + ff, rtol=1e-6, atol=1e-6)
