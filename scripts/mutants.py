@@ -7,7 +7,7 @@ mutants of SCOPE per status and module with the kill rate, and writes mutants/re
 diff of every mutant that was not killed, so that each can be killed by a new test or explained
 as equivalent (docs/testing.md). It exits 1 when a module's kill rate is below --goal.
 
-usage: python scripts/mutants.py run [--jobs N] [--only PATTERN ...]
+usage: python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
        python scripts/mutants.py report [--goal 0.9]
 """
 
@@ -74,15 +74,21 @@ def diff(name: str) -> str:
   return proc.stdout.strip() or proc.stderr.strip()
 
 
-def run(jobs: int, only: list[str]) -> int:
-  """Test the mutants of SCOPE (and of ``only``, if given) that have no result yet."""
+def run(jobs: int, only: list[str], retest: bool = False) -> int:
+  """Test the mutants of SCOPE (and of ``only``, if given) that have no result yet; with
+  ``retest``, also those that have one but were not killed (after a new test)."""
   import mutmut.__main__ as mm
   collect, chosen = mm.collect_source_file_mutation_data, []
 
+  def again(r) -> bool:
+    return r is None or (retest and status_by_exit_code[r] != "killed")
+
   def scoped(*, mutant_names):  # mutmut generates every mutant; this picks which it tests
     mutants, by_path = collect(mutant_names=())
-    keep = [(m, k, r) for m, k, r in mutants if r is None and in_scope(k)
+    keep = [(m, k, None) for m, k, r in mutants if again(r) and in_scope(k)
             and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
+    for m, k, _ in keep:  # mutmut tests only the mutants without a result
+      m.exit_code_by_key[k] = None
     if not keep:
       print("every mutant in scope has a result: python scripts/mutants.py report")
       raise SystemExit(0)
@@ -136,10 +142,12 @@ def main(argv=None) -> int:
   r.add_argument("--jobs", type=int, default=os.cpu_count(), help="mutants tested at once")
   r.add_argument("--only", nargs="+", default=[], metavar="PATTERN",
                  help="only mutants whose name holds one of these (e.g. controllers.x_next_phase)")
+  r.add_argument("--retest", action="store_true",
+                 help="test again the mutants in scope that survived (after new tests)")
   p = sub.add_parser("report", help="the kill rate per module and the survivors")
   p.add_argument("--goal", type=float, default=0.9, help="the kill rate each module must reach")
   args = ap.parse_args(argv)
-  return run(args.jobs, args.only) if args.cmd == "run" else report(args.goal)
+  return run(args.jobs, args.only, args.retest) if args.cmd == "run" else report(args.goal)
 
 
 if __name__ == "__main__":

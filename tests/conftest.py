@@ -12,6 +12,7 @@ import os
 import pathlib
 
 import jax
+import pytest
 
 if os.environ.get("MJX_REFLEX_TEST_CACHE", "1") != "0":
   _dir = pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"
@@ -30,3 +31,15 @@ _LONG_FIRST = ("test_regression.py", "test_engine_c.py", "test_bandwidth.py", "t
 def pytest_collection_modifyitems(config, items):
   rank = {name: i for i, name in enumerate(_LONG_FIRST)}
   items.sort(key=lambda item: rank.get(item.path.name, len(rank)))  # stable: keeps the rest's order
+
+
+@pytest.fixture(autouse=True)
+def _trace_afresh_for_mutmut():
+  """mutmut (make mutants) first runs every test once to learn which tests reach which function
+  (MUTANT_UNDER_TEST=stats). A jitted program runs its Python functions only while it is traced,
+  so a test that reuses a program an earlier test traced reaches none of them, and mutmut would
+  never run it against their mutants. In that run every test traces its programs afresh (their
+  compiled code then comes from the cache above); in any other run this does nothing."""
+  if os.environ.get("MUTANT_UNDER_TEST") == "stats":
+    jax.clear_caches()
+  yield

@@ -1066,6 +1066,7 @@ def test_each_named_controller_starts_its_own_variant_from_its_own_open_pose():
   poses = {}
   for name, c in controllers.items():
     assert (c.name, c.index) == (name, ctl.controller_index(name))
+    assert callable(c.step) and c.step is controllers["baseline"].step  # one program for all
     s = c.init(P, key)
     assert int(s.variant) == c.index and int(s.phase) == ctl.APPROACH
     poses[name] = np.asarray(s.goal)
