@@ -284,6 +284,11 @@ def read_chunk(path: pathlib.Path, want: dict, keys: list[tuple], stamped: bool)
   return check_chunk(data, stamp, want, keys, stamped)
 
 
+def n_chunks(n_rollouts: int, batch_size: int) -> int:
+  """How many chunk files a run of ``n_rollouts`` in batches of ``batch_size`` writes."""
+  return -(-n_rollouts // batch_size)
+
+
 def chunk_path(chunks: pathlib.Path, i: int) -> pathlib.Path:
   """Batch i's chunk file in the run's ``chunks`` folder."""
   return chunks / f"chunk_{i:05d}.csv"
@@ -297,8 +302,8 @@ def finished(cfg: SweepConfig, out: str | os.PathLike) -> bool:
   stamp, _ = read_stamp(out / "sweep.json")
   if not (out / "summary.json").exists() or not stamp or stamp.get("digest") != cfg.digest():
     return False
-  n_chunks = -(-len(rollout_table(cfg)["controller"]) // int(stamp["batch_size"]))
-  return all(chunk_path(out / "chunks", i).exists() for i in range(n_chunks))
+  n = n_chunks(len(rollout_table(cfg)["controller"]), int(stamp["batch_size"]))
+  return all(chunk_path(out / "chunks", i).exists() for i in range(n))
 
 
 def _say(msg: str) -> None:
@@ -490,7 +495,7 @@ class _Batches:
     self.ident, self.stamped = ident, stamped  # the sweep's identity; whether chunks have stamps
     self.bs = ident["batch_size"]
     self.n = len(table["controller"])
-    self.n_chunks = -(-self.n // self.bs)
+    self.n_chunks = n_chunks(self.n, self.bs)
     self.engines = engines  # shared by a study's sweeps (run_sweep's ``engines``)
     self.scene, self.eng = scene, eng
     self.ran = None  # the engine that ran this process's last batch
