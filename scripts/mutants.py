@@ -106,7 +106,8 @@ def run(jobs: int, only: list[str], retest: bool = False) -> int:
 
 def report(goal: float) -> int:
   """Print the kill rate of SCOPE per module; write every survivor's diff to mutants/report.md."""
-  res = {m: {k: s for k, s in r.items() if in_scope(k)} for m, r in results(ROOT / "mutants").items()}
+  res = {m: {k: s for k, s in r.items() if in_scope(k)}
+         for m, r in results(ROOT / "mutants").items()}
   res = {m: r for m, r in res.items() if r}
   if not res:
     print("no mutation results under mutants/: run make mutants", file=sys.stderr)
