@@ -1070,8 +1070,8 @@ def test_each_named_controller_starts_its_own_variant_from_its_own_open_pose():
     s = c.init(P, key)
     assert int(s.variant) == c.index and int(s.phase) == ctl.APPROACH
     poses[name] = np.asarray(s.goal)
-  base, wide = ctl.open_poses(ctl.static_of(scene), P, ctl.planned_radius(ctl.static_of(scene),
-                                                                          jnp.zeros(2)))
+  st = ctl.static_of(scene)
+  base, wide = ctl.open_poses(st, P, ctl.planned_radius(st, jnp.zeros(2)))
   np.testing.assert_array_equal(poses["baseline"], base)
   np.testing.assert_array_equal(poses["full"], wide)
   np.testing.assert_array_equal(poses["partial"], wide)
