@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves mutants clean
+.PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves tune mutants clean
 
 # uv installs the wheels in parallel and byte-compiles them on every core: under a minute of a
 # fresh clone's set-up on 2 cores, against two with pip (pip stays the fallback where uv cannot
@@ -77,6 +77,12 @@ clutter: $(STAMP)
 ## (docs/objects-and-shelf.md); on the C engine unless ENGINE names another, as make clutter
 shelves: $(STAMP)
 	$(PY) -m mjx_reflex.cli shelf-study sweeps/studies/shelf_density.toml --out runs/shelf_density --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
+
+## the full-reflex controller tuned by the benchmark: an Optuna study on training grids and
+## shelves, checked on fresh seeds, reported on a held-out object and shelves (docs/tuning.md;
+## the C engine with one worker a core, or MJX alone on a GPU; rerun to resume)
+tune: $(STAMP)
+	$(PY) -m mjx_reflex.cli tune sweeps/tune/full_reflex.toml --out runs/tune --engine $(ENGINE) --figures figures/tune
 
 ## mutation testing of the controller, the reflexes, the shelf loop and the sweep runner against
 ## the default tests: the kill rate and every survivor (docs/testing.md); resumes where it stopped

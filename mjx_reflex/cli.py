@@ -184,6 +184,16 @@ def cmd_shelf_study(args) -> int:
   return 0
 
 
+def cmd_tune(args) -> int:
+  from mjx_reflex.experiments import tune_report
+  tune_report.run(args.config, args.out, engine=args.engine, workers=args.workers,
+                  storage=args.storage, worker_only=args.worker, quiet=args.quiet,
+                  figures_dir=args.figures)
+  if not args.worker:
+    print(f"tuning run in {args.out}", file=sys.stderr)
+  return 0
+
+
 def cmd_scale(args) -> int:
   from mjx_reflex.experiments import scaling
   return scaling.main(args)
@@ -197,7 +207,7 @@ def cmd_cells(args) -> int:
 
 def _add_run_parsers(sub) -> None:
   """The commands that run (or resume) something: sweep, study, calibrate, bandwidth, targets,
-  clutter."""
+  clutter, shelf-study, tune."""
   s = sub.add_parser("sweep", help="run (or resume) a grid sweep")
   s.add_argument("config", help="sweep file (TOML), e.g. sweeps/paper_grid.toml")
   s.add_argument("--out", help="output directory (default runs/NAME); rerun to resume")
@@ -275,6 +285,23 @@ def _add_run_parsers(sub) -> None:
   s.add_argument("--engine", choices=("mjx", "c", "auto"))
   s.add_argument("--quiet", action="store_true")
   s.set_defaults(func=cmd_shelf_study)
+
+  s = sub.add_parser("tune", help="run (or resume) an Optuna study of the reflexes' parameters "
+                     "on a training set, then check and report it on held-out grasps")
+  s.add_argument("config", nargs="?", default="sweeps/tune/full_reflex.toml",
+                 help="a tune file (default %(default)s)")
+  s.add_argument("--out", default="runs/tune")
+  s.add_argument("--engine", choices=("mjx", "c", "auto"))
+  s.add_argument("--workers", type=_positive_int,
+                 help="trials run at once on this host, each in its own process with an equal "
+                 "share of the cores (default: one a core on the C engine; MJX runs one)")
+  s.add_argument("--storage", help="an Optuna storage URL shared by every worker (default: "
+                 "[tune] storage, else sqlite:///OUT/study.db)")
+  s.add_argument("--worker", action="store_true",
+                 help="only join the study's trials (a worker on another host) and exit")
+  s.add_argument("--figures", help="also copy the figures here")
+  s.add_argument("--quiet", action="store_true")
+  s.set_defaults(func=cmd_tune)
 
 
 def _add_read_parsers(sub) -> None:

@@ -273,6 +273,10 @@ def test_every_shipped_sweep_and_study_file_loads():
       from mjx_reflex.experiments import shelf_study
       assert len(shelf_study.check(path)) >= 2, path
       continue
+    if "[tune]" in text:  # a tune file (mjx-reflex tune): its base and shelf files load too
+      from mjx_reflex.experiments import tune
+      assert tune.load(path).space, path
+      continue
     if "[shelf]" in text:  # a clutter file: a sweep file plus [shelf] and [camera]
       from mjx_reflex.experiments import clutter
       assert clutter.load(path).shelf.scenes >= 1, path

@@ -395,6 +395,19 @@ def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tm
   assert calls == [] and again == whole
 
 
+
+def test_the_tuning_objectives_shelves_are_the_runs_trials(monkeypatch, small_file, tmp_path):
+  """mjx-reflex tune clears its training shelves in memory (tune.clear_shelves): the same
+  trials, round by round, as clutter.run writes."""
+  from mjx_reflex.experiments import tune
+  _counted_run(monkeypatch, small_file, tmp_path / "run")
+  want = pd.read_parquet(tmp_path / "run" / clutter.RESULTS)
+  CountingEngine.calls = []
+  rows, st = tune.clear_shelves(clutter.load(small_file), {}, "c")
+  assert CountingEngine.calls == ["can", "cup"]
+  pd.testing.assert_frame_equal(rows, want)
+  assert st.done.all() and (st.status == clutter.PICKED).all() and st.round == 3
+
 # ----------------------------------------------------------------------------- damaged rounds
 
 

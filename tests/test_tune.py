@@ -1,0 +1,334 @@
+"""mjx-reflex tune (mjx_reflex/experiments/tune.py, tune_report.py): the tune file and what it
+refuses, the parameters a trial sets reaching the sweeps and shelves it runs, the study shared
+by worker processes (none of its trials lost or run twice, a killed worker's trial run again),
+the check that picks the tuned set, and the tuned sweep file."""
+
+import json
+import os
+import pathlib
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import optuna
+import pytest
+
+from mjx_reflex.experiments import clutter, config, sweep, tune, tune_report
+from mjx_reflex.experiments.config import ConfigError
+import fakes
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+SMALL = f"""
+[tune]
+name = "small"
+base = "{ROOT}/sweeps/paper_grid.toml"
+shelf = "{ROOT}/sweeps/clutter.toml"
+trials = 4
+[train]
+objects = ["cup", "can"]
+pitch_mm = 25.0
+x_mm = [-50.0, 50.0]
+y_mm = [-50.0, 50.0]
+shelves = 2
+shelf_objects = ["can", "cup"]
+shelf_seed = 1
+[check]
+top = 2
+shelf_seed = 2
+[heldout]
+objects = ["bowl"]
+shelves = 3
+shelf_seed = 3
+[space]
+"reflex.k_in" = {{low = 5.0, high = 30.0, log = true}}
+"reflex.d_occlude" = [0.02, 0.06]
+"reflex.t_fail" = {{low = 2.0, high = 4.0, step = 0.5}}
+"controller.open_spread" = [0.0, 0.03]
+"controller.trigger" = ["any", "palm_sees_occlusion"]
+"""
+
+
+def _load(tmp_path, text=SMALL, name="small.toml") -> tune.TuneConfig:
+  path = tmp_path / name
+  path.write_text(text)
+  return tune.load(path)
+
+
+def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
+  tc = tune.load(ROOT / "sweeps" / "tune" / "full_reflex.toml")
+  base = tc.base_values()
+  assert base["reflex.k_in"] == 12.0 and base["reflex.t_fail"] == 3.0
+  assert base["controller.open_spread"] == 0.02  # the reading chosen on the grid
+  assert all(r.contains(base[r.name]) for r in tc.space)
+  assert not set(tc.heldout_objects) & (set(tc.train_objects) | set(tc.train_shelves.objects))
+  assert len({tc.train_shelves.seed, tc.check_shelves.seed, tc.heldout_shelves.seed,
+              clutter.CLUTTER_SEED}) == 4
+
+
+@pytest.mark.parametrize("edit, says", [
+    (("[space]", '[space]\n"hand.tip_friction" = [1.0, 2.0]'), "not a controller parameter"),
+    (("[space]", '[space]\n"reflex.nope" = [1.0, 2.0]'), "not a controller parameter"),
+    (("[space]", '[space]\n"controller.stage_time" = [0.1, 0.2]'), "list of values"),
+    (("[0.02, 0.06]", "[0.06, 0.02]"), "must be below high"),
+    (("[0.02, 0.06]", "[0.05, 0.06]"), "outside the range"),  # Table II d_occlude 0.04
+    (('["any", "palm_sees_occlusion"]', '["palm_sees_occlusion", "occlusion_regrasps"]'),
+     "outside the range"),
+    (("step = 0.5", "step = 0.7"), "step 0.7"),
+    (("log = true", "log = true, step = 1.0"), "step 1.0"),
+    (('objects = ["bowl"]', 'objects = ["cup"]'), "also in [train]"),
+    (('objects = ["bowl"]', 'objects = ["mug"]'), "unknown object 'mug'"),
+    (("shelf_seed = 2", "shelf_seed = 1"), "must differ"),
+    (("shelf_seed = 3", "shelf_seed = 20230601"), "must differ"),
+    (("[check]", "[check]\nseeds = [0]"), "fresh"),
+    (('name = "small"', 'name = "small"\ncontroller = "baseline"'), "reflex controller"),
+    (('name = "small"', 'name = "small"\nsampler = "grid"'), "sampler must be one of"),
+    (("shelves = 2\n", "shelves = 0\n"), "grid_weight"),
+    (("[train]", "[train]\ngrid_weight = 1.5"), "grid_weight"),
+    (("[heldout]", "[heldout]\nrounds = 2"), "unknown key"),
+    (("[space]", "[shelf]\n[space]"), "unknown section"),
+    (("pitch_mm = 25.0", "pitch_mm = 50.0"), "fewer than 5 cells"),
+])
+def test_a_bad_tune_file_is_refused_saying_what_to_fix(tmp_path, edit, says):
+  old, new = edit
+  assert old in SMALL
+  with pytest.raises(ConfigError, match=says.replace("[", r"\[").replace("]", r"\]")):
+    _load(tmp_path, SMALL.replace(old, new, 1))
+
+
+def test_a_range_suggests_and_contains_what_its_file_says(tmp_path):
+  space = {r.name: r for r in _load(tmp_path).space}
+  assert space["reflex.k_in"].log and space["reflex.t_fail"].step == 0.5
+  assert space["controller.trigger"].choices == ("any", "palm_sees_occlusion")
+  assert space["reflex.t_fail"].contains(3.5) and not space["reflex.t_fail"].contains(3.25)
+  assert not space["reflex.k_in"].contains(31.0)
+  trial = optuna.trial.FixedTrial({"reflex.k_in": 7.5, "reflex.t_fail": 2.5,
+                                   "controller.trigger": "any"})
+  assert space["reflex.k_in"].suggest(trial) == 7.5
+  assert space["reflex.t_fail"].suggest(trial) == 2.5
+
+
+def test_a_trials_values_reach_its_sweeps_and_shelves(tmp_path):
+  tc = _load(tmp_path)
+  values = {"reflex.k_in": 20.0, "reflex.t_fail": 3.5, "controller.open_spread": 0.01,
+            "controller.trigger": "palm_sees_occlusion"}
+  cup = tune.grid_config(tc, values, "cup", ["full"], [4])
+  assert cup.cparams.reflex.k_in == 20.0 and cup.cparams.reflex.t_fail == 3.5
+  assert cup.cparams.open_spread == 0.01 and cup.cparams.trigger == "palm_sees_occlusion"
+  assert cup.cparams.reflex.k_out == 20.0  # untouched: Table II
+  assert cup.controllers == ("full",) and cup.seeds == (4,) and cup.pitch_mm == 25.0
+  assert cup.object.friction == 0.2  # the base's cup keeps its calibrated table friction
+  assert cup.scene_args()["t_fail"] == 3.5  # the horizon follows the trial's t_fail
+  can = tune.grid_config(tc, values, "can", ["full"], [4])
+  assert can.object.friction == 0.4  # its own, not the cup's
+  coffee = tune.grid_config(tc, {}, "coffee", ["full"], [0])
+  assert coffee.perturb.yaw == 0.1  # a box stands square to the approach
+  cc = tune._clutter_config(tune.shelf_raw(tc, values, tc.train_shelves, ["full"]), "t")
+  assert cc.shelf.seed == 1 and cc.shelf.scenes == 2 and cc.shelf.lead == "full"
+  assert cc.shelf.objects == ("can", "cup") and [s.name for s in cc.specs] == ["can", "cup"]
+  assert cc.sweep.cparams.reflex.k_in == 20.0 and cc.sweep.controllers == ("full",)
+  assert cc.sweep.cparams.trigger == "palm_sees_occlusion"
+
+
+class _Recording(fakes.FakeEngine):
+  """A fake engine that keeps the controller parameters of every batch it runs."""
+
+  seen = []
+
+  def run(self, batch, cparams=None, sparams=None):
+    _Recording.seen.append((self.scene.obj.name, cparams))
+    return super().run(batch, cparams, sparams)
+
+
+def test_the_objective_is_the_weighted_success_of_what_the_trial_ran(tmp_path, monkeypatch):
+  tc = _load(tmp_path, SMALL.replace("shelves = 2\n", "shelves = 0\n").replace(
+      "[train]", "[train]\ngrid_weight = 1.0"))
+  fakes.install(monkeypatch, _Recording)
+  _Recording.seen = []
+  res = tune.evaluate(tc, {"reflex.k_in": 25.0}, [0], None, tmp_path / "t", "c", {})
+  # the fake's full controller succeeds within 35 mm of where each rollout's object started
+  import pandas as pd
+  for obj in ("cup", "can"):
+    df = pd.read_parquet(tmp_path / "t" / f"grid_{obj}" / "results.parquet")
+    assert len(df) == 25 and set(df.controller) == {"full"}
+    assert res["grid"][obj] == np.mean(np.hypot(df.x0_mm, df.y0_mm) < 35.0)
+  assert 4 / 25 < res["grid"]["cup"] < 10 / 25
+  assert res["score"] == pytest.approx((res["grid"]["cup"] + res["grid"]["can"]) / 2)
+  assert {name for name, _ in _Recording.seen} == {"cup", "can"}
+  assert all(c.reflex.k_in == 25.0 for _, c in _Recording.seen)
+  with pytest.raises(ConfigError, match="reflex"):  # a set no controller can run
+    tune.evaluate(tc, {"reflex.d_des_in": 0.2}, [0], None, tmp_path / "u", "c", {})
+
+
+def _study(url: str, name: str = "s"):
+  return optuna.create_study(study_name=name, storage=tune._storage(url, 1.0),
+                             direction="maximize")
+
+
+def _worker(url, log, n, slow=-1):
+  return subprocess.Popen([sys.executable, str(ROOT / "tests" / "tune_worker.py"), url, "s",
+                           str(n), str(log), str(slow)], cwd=ROOT)
+
+
+def _log(path) -> list[dict]:
+  return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def test_two_workers_share_one_study_no_trial_lost_or_run_twice(tmp_path):
+  url = f"sqlite:///{tmp_path / 'study.db'}"
+  _study(url)
+  log = tmp_path / "log.jsonl"
+  procs = [_worker(url, log, 12) for _ in range(2)]
+  assert [p.wait(timeout=240) for p in procs] == [0, 0]
+  trials = optuna.load_study(study_name="s", storage=url).get_trials()
+  done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+  ran = _log(log)
+  assert len(done) == 12
+  assert sorted(r["number"] for r in ran) == sorted(t.number for t in done)  # each once
+  assert {r["x"] for r in ran} == {t.params["x"] for t in done}
+  assert len({r["pid"] for r in ran}) == 2  # both did some
+  assert not [t for t in trials if t.state == optuna.trial.TrialState.RUNNING]
+
+
+def test_a_killed_worker_loses_no_trial_the_rerun_runs_it_again(tmp_path):
+  url = f"sqlite:///{tmp_path / 'study.db'}"
+  _study(url)
+  log = tmp_path / "log.jsonl"
+  p = _worker(url, log, 5, slow=2)
+  deadline = time.time() + 120
+  while time.time() < deadline and not (log.exists() and any(
+      r["number"] == 2 for r in _log(log))):
+    time.sleep(0.2)
+  os.kill(p.pid, signal.SIGKILL)  # in the middle of trial 2
+  p.wait()
+  killed = [r for r in _log(log) if r["number"] == 2][0]
+  assert _worker(url, log, 5).wait(timeout=240) == 0
+  trials = optuna.load_study(study_name="s", storage=url).get_trials()
+  states = {t.number: t.state for t in trials}
+  assert states[2] == optuna.trial.TrialState.FAIL  # stale: its worker stopped beating
+  done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+  assert len(done) == 5
+  # run again with the same parameters, once
+  assert [t.params["x"] for t in done].count(killed["x"]) == 1
+  again = [t for t in done if t.params["x"] == killed["x"]][0]
+  assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(again) == 2
+
+
+def test_a_late_starter_stands_down_so_the_study_does_not_overshoot():
+  study = optuna.create_study(direction="maximize")
+  first = study.ask()
+  second = study.ask()
+  assert not tune._surplus(study, first, 1)
+  assert tune._surplus(study, second, 1)  # trial 0 is under way: one is all the study needs
+  assert not tune._surplus(study, second, 2)
+
+
+def test_the_study_starts_from_the_base_and_refuses_another_files_storage(tmp_path):
+  tc = _load(tmp_path)
+  url = f"sqlite:///{tmp_path / 'study.db'}"
+  with pytest.raises(ConfigError, match="holds no study"):
+    tune.open_study(tc, url)
+  study = tune.open_study(tc, url, create=True)
+  (waiting,) = study.get_trials()
+  assert waiting.state == optuna.trial.TrialState.WAITING and waiting.user_attrs[tune.TABLE_II]
+  assert waiting.system_attrs["fixed_params"] == tc.base_values()
+  assert len(tune.open_study(tc, url, create=True).get_trials()) == 1  # not queued twice
+  other = _load(tmp_path, SMALL.replace("[0.02, 0.06]", "[0.02, 0.07]"), "other.toml")
+  with pytest.raises(ConfigError, match="another tune file"):
+    tune.open_study(other, url)
+
+
+def _row(number, train, check, base=False):
+  return {"number": number, "train": train, "check": check, "base": base,
+          "params": {"reflex.k_in": float(number)}}
+
+
+def test_the_tuned_set_is_the_best_on_fresh_seeds_not_in_training():
+  rows = [_row(0, 0.5, 0.9, base=True), _row(3, 0.8, 0.55), _row(5, 0.7, 0.65), _row(7, 0.6, 0.6)]
+  assert tune_report.pick(rows)["number"] == 5  # not 3, the training winner
+  assert tune_report.pick([_row(0, 0.5, 0.5, True), _row(2, 0.6, 0.6), _row(1, 0.7, 0.6)])[
+      "number"] == 1  # a tie on fresh seeds: the better in training
+  with pytest.raises(ConfigError, match="trials >= 2"):
+    tune_report.pick([_row(0, 0.5, 0.5, True)])
+
+
+def test_the_tuned_file_is_a_sweep_file_with_the_tuned_values(tmp_path):
+  tc = _load(tmp_path)
+  params = {"reflex.k_in": 17.25, "reflex.t_fail": 2.5, "controller.open_spread": 0.013,
+            "controller.trigger": "palm_sees_occlusion", "reflex.d_occlude": 0.041}
+  out = tmp_path / "run"
+  out.mkdir()
+  tune_report.write_tuned(tc, params, out / "tuned.toml", _row(4, 0.7, 0.6))
+  text = (out / "tuned.toml").read_text()
+  assert text.startswith("# TUNED parameters, not the paper's Table II")
+  cfg = config.load_config(out / "tuned.toml")
+  base = tc.base_cfg
+  assert cfg.cparams.reflex.k_in == 17.25 and cfg.cparams.reflex.t_fail == 2.5
+  assert cfg.cparams.open_spread == 0.013 and cfg.cparams.trigger == "palm_sees_occlusion"
+  assert cfg.cparams.reflex.d_occlude == 0.041
+  # everything else is the base's: the grid, the object, the hand
+  assert (cfg.xs_mm == base.xs_mm).all() and cfg.object == base.object and cfg.hand == base.hand
+  assert cfg.cparams.reflex.k_out == base.cparams.reflex.k_out
+  assert cfg.seeds == base.seeds and cfg.controllers == base.controllers
+
+
+def test_workers_run_on_the_c_engine_only(tmp_path):
+  path = tmp_path / "small.toml"
+  path.write_text(SMALL)
+  with pytest.raises(ConfigError, match="--workers runs trials in processes on the C engine"):
+    tune_report.run(path, tmp_path / "out", engine="mjx", workers=2)
+
+
+class _Stiffer(fakes.FakeEngine):
+  """A fake whose reflex controllers reach further the stiffer the inward field (k_in)."""
+
+  def run(self, batch, cparams=None, sparams=None):
+    fakes.FakeEngine.calls += 1
+    r = np.hypot(batch.dx, batch.dy)
+    reach = np.where(batch.variant == 0, 0.02, 0.004 * cparams.reflex.k_in)
+    success = r < reach
+    n = len(batch)
+    out = fakes.ep.Outcome(
+        success=success, reason=np.where(success, 0, 1).astype(np.int32),
+        t_trigger=np.full(n, 0.5), t_success=np.full(n, 0.8), t_end=np.full(n, 2.0),
+        regrasps=np.zeros(n, np.int32), peak_force=np.ones(n),
+        final_phase=np.full(n, 6, np.int32), nan=np.zeros(n, bool), **fakes.still(n))
+    return out, None
+
+
+GRID_ONLY = (SMALL.replace("shelves = 2\n", "shelves = 0\n").replace("shelves = 3\n", "")
+             .replace("[train]", "[train]\ngrid_weight = 1.0").replace("trials = 4", "trials = 6")
+             .replace("[heldout]", "[heldout]\nreplicas = 1\npitch_mm = 25.0\n"
+                      "x_mm = [-50.0, 50.0]\ny_mm = [-50.0, 50.0]"))
+
+
+def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, monkeypatch):
+  """The whole of mjx-reflex tune on a fake engine: the study (the base first), the check, the
+  tuned file, the held-out table and the figures; run again, it runs nothing."""
+  path = tmp_path / "grid.toml"
+  path.write_text(GRID_ONLY)
+  fakes.install(monkeypatch, _Stiffer)
+  out = tmp_path / "run"
+  summary = tune_report.run(path, out, engine="c", workers=1, quiet=True)
+  assert summary["trials"]["complete"] == 6
+  base, *top = summary["check"]
+  assert base["base"] and base["params"]["reflex.k_in"] == 12.0 and len(top) == 2
+  assert summary["tuned"] == max(top, key=lambda r: r["check"])
+  # the fake rewards k_in; the tuned set's held-out reach follows its own k_in
+  k = summary["tuned"]["params"]["reflex.k_in"]
+  rows = {(r["set"], r["params"]): r for r in summary["heldout"]}
+  assert set(rows) == {("grid: bowl", p) for p in ("baseline", "table_ii", "tuned")} | {
+      ("grid: cup", p) for p in ("baseline", "table_ii", "tuned")}
+  tuned_cfg = config.load_config(out / tune.TUNED)
+  assert tuned_cfg.cparams.reflex.k_in == k
+  t, b = (rows[("grid: bowl", p)]["cells"] for p in ("tuned", "table_ii"))
+  assert (t >= b) if k >= 12.0 else (t <= b)  # reach grows with k_in
+  for name in ("tune_history", "tune_parameters"):
+    assert (out / f"{name}.png").stat().st_size > 0
+  assert json.loads((out / tune.SUMMARY).read_text())["tuned"]["number"] == summary["tuned"][
+      "number"]
+  calls = fakes.FakeEngine.calls
+  again = tune_report.run(path, out, engine="c", workers=1, quiet=True)
+  assert fakes.FakeEngine.calls == calls  # every trial, check and held-out sweep was kept
+  assert again["tuned"] == summary["tuned"] and again["heldout"] == summary["heldout"]
