@@ -451,8 +451,8 @@ def _a_row_short(rounds):
     (lambda d: _cut(d / "state_002.npz"), "state_002.npz cannot be read", ["cup"]),
     (lambda d: _copy(d / "state_001.npz", d / "state_002.npz"),
      "state_002.npz is damaged: it holds the shelves after 1 rounds, not 2", ["cup"]),
-    (_two_shelves, "state_002.npz is damaged: its poses has the shape (2, 2, 7), not (1, 2, 7)",
-     ["cup"]),
+    (_two_shelves, "state_002.npz is damaged: its poses has the shape (2, 2, 7), not (1, 2, 7) "
+                   "(the file's 1 scenes of 2 objects): running", ["cup"]),
     (lambda d: (d / "state_001.npz").unlink(), "state_001.npz is missing", ["can", "cup"]),
     (lambda d: _cut(d / "state_003.npz"), "state_003.npz cannot be read", []),
     (lambda d: (d / "trials_000.parquet").unlink(),
@@ -482,6 +482,44 @@ def test_a_damaged_round_runs_again_with_every_later_one(monkeypatch, small_file
                                 pd.read_parquet(whole_dir / clutter.RESULTS))
   assert sorted(p.name for p in (out / "rounds").iterdir()) == sorted(
       p.name for p in (whole_dir / "rounds").iterdir())
+
+
+def _damaged(first, how):
+  st = clutter.State(**{k: np.copy(getattr(first, k)) for k in
+                        ("poses", "status", "tries", "left", "done")}, round=2)
+  how(st)
+  return st
+
+
+@pytest.mark.parametrize("how, says", [
+    (lambda st: st.poses.__setitem__((0, 1, 0), np.nan), "its poses are not all finite"),
+    (lambda st: st.status.__setitem__((0, 0), 7),
+     "its object status holds values other than absent, on the shelf and picked"),
+    (lambda st: st.status.__setitem__((0, 1), clutter.ABSENT),
+     "its shelves hold other objects than the file's layouts"),
+    (lambda st: setattr(st, "round", 3), "it holds the shelves after 3 rounds, not 2"),
+    (lambda st: st.status.__setitem__((0, 1), clutter.PICKED), None),
+], ids=["not finite", "unknown status", "other objects", "other round", "sound"])
+def test_state_problem_names_what_is_wrong_with_a_saved_state(world, how, says):
+  first = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  assert clutter.state_problem(first, _damaged(first, how), 2) == says
+
+
+@pytest.mark.parametrize("how, bad", [
+    (lambda prev, st: st.tries.__setitem__((0, 0), 0), True),  # a trial undone
+    (lambda prev, st: prev.done.__setitem__(0, True), True),  # an ended scene open again
+    (lambda prev, st: (prev.done.__setitem__(0, True), st.done.__setitem__(0, True)), False),
+    (lambda prev, st: st.tries.__setitem__((0, 1), 2), False),  # more trials: a round ran
+], ids=["fewer tries", "reopened", "both ended", "more tries"])
+def test_step_problem_refuses_a_state_that_cannot_follow_the_last(world, how, bad):
+  prev = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  prev.tries[0] = 1
+  prev.round = 1
+  st = _damaged(prev, lambda st: None)
+  how(prev, st)
+  said = clutter.step_problem(prev, st)
+  assert (said == "it has fewer trials or more open scenes than the shelves after 1 rounds"
+          if bad else said is None)
 
 
 def test_the_shelf_readings_send_the_hand_to_the_targets_height_and_width(world):

@@ -500,3 +500,30 @@ def test_a_damaged_chunk_of_another_process_is_run_again(tmp_path, fake, capsys)
   assert merged["controllers"] == one["controllers"]
   pd.testing.assert_frame_equal(pd.read_parquet(two / "results.parquet"),
                                 pd.read_parquet(tmp_path / "one" / "results.parquet"))
+
+
+class _Clock:
+  """Stands for the time module in sweep: a clock that moves only when slept on."""
+
+  def __init__(self):
+    self.t, self.sleeps = 100.0, []
+
+  def monotonic(self):
+    return self.t
+
+  def sleep(self, s):
+    self.sleeps.append(s)
+    self.t += s
+
+
+def test_wait_for_polls_until_ready_and_gives_up_only_past_its_timeout(monkeypatch):
+  clock = _Clock()
+  monkeypatch.setattr(sweep, "time", clock)
+  answers = iter([None, 0, "chunk"])
+  assert sweep._wait_for("x", lambda: next(answers), timeout_s=10.0) == "chunk"
+  assert clock.sleeps == [1.0, 1.0]  # polled every second by default
+  clock.sleeps = []
+  with pytest.raises(TimeoutError, match="gave up after 3 s waiting for the chunks"):
+    sweep._wait_for("the chunks", lambda: None, timeout_s=3.0, poll_s=1.5)
+  # polls at 0, 1.5 and 3.0 s (the timeout itself: once more), gives up at 4.5 s
+  assert clock.sleeps == [1.5, 1.5, 1.5]
