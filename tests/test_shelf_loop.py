@@ -233,6 +233,38 @@ def test_a_picked_neighbour_stays_parked(world):
   assert st.status[0, CUP] == clutter.PICKED and st.tries[0, CUP] == 0
 
 
+def test_the_engines_single_precision_poses_come_back_in_double(world):
+  """The engines report poses in float32; the aim point is added in float64, so the shelf does
+  not drift by float32's rounding from trial to trial."""
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  end = np.array([_pose(world, CAN, 0.0101, -0.0203), _pose(world, CUP, 0.0502, 0.0307)],
+                 np.float32)
+  aim = (-0.0803, -0.0301)
+  lead = {0: (CAN, _est([*aim, 0.1]), {"poses": end, "success": False})}
+  clutter.advance(world, st, lead)
+  want = end.astype(float)[0, :2] + aim
+  np.testing.assert_allclose(st.poses[0, CAN, :2], want, rtol=0, atol=1e-15)
+
+
+def test_each_try_of_an_object_counts(world):
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  end = [_pose(world, CAN, 0.0, 0.0), _pose(world, CUP, 0.1, 0.16)]
+  for tries in (1, 2):
+    clutter.advance(world, st, _lead(CAN, (-0.05, -0.08), end, False))
+    assert list(st.tries[0]) == [0, tries]
+
+
+def test_a_clutter_runs_digest_holds_every_part_of_its_file(small_file):
+  import dataclasses
+  cc = clutter.load(small_file)
+  others = [dataclasses.replace(cc, shelf=dataclasses.replace(cc.shelf, seed=7)),
+            dataclasses.replace(cc, camera=dataclasses.replace(cc.camera, offset=(-0.2, 0.0, 0.7))),
+            dataclasses.replace(cc, specs=cc.specs[::-1]),
+            dataclasses.replace(cc, sweep=dataclasses.replace(cc.sweep, seeds=(3,)))]
+  digests = {cc.digest(), *(o.digest() for o in others)}
+  assert len(digests) == 5 and clutter.load(small_file).digest() == cc.digest()
+
+
 @pytest.mark.parametrize("target", [CUP, CAN])
 def test_a_trial_that_moves_nothing_leaves_the_shelf_as_it_was(world, target):
   """rollout_poses takes the shelf into the hand's frame, advance takes it back."""
@@ -482,6 +514,37 @@ def test_a_damaged_round_runs_again_with_every_later_one(monkeypatch, small_file
                                 pd.read_parquet(whole_dir / clutter.RESULTS))
   assert sorted(p.name for p in (out / "rounds").iterdir()) == sorted(
       p.name for p in (whole_dir / "rounds").iterdir())
+
+
+def _rounds_of(tmp_path, first, rows):
+  """A rounds folder whose round 0 ran one trial (of two controllers) with the rows ``rows``
+  of a real trials file's."""
+  st = _damaged(first, lambda st: None)
+  st.round, st.tries[0, CAN] = 1, 1
+  rounds = tmp_path / "rounds"
+  rounds.mkdir()
+  rows.to_parquet(clutter.trials_path(rounds, 0), index=False)
+  return rounds, st
+
+
+def test_trials_problem_checks_the_rows_and_the_lead_apart(world, whole_run, tmp_path):
+  first = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  first.round = 0
+  rows = pd.read_parquet(whole_run[0] / "rounds" / "trials_000.parquet")
+  assert len(rows) == 2 and rows.lead.sum() == 1
+  rounds, st = _rounds_of(tmp_path, first, pd.concat([rows, rows[~rows.lead]]))
+  assert clutter.trials_problem(rounds, first, st, 2) == (
+      "trials_000.parquet holds 3 rows (1 of the lead controller), not 1 trial(s) x 2 controllers")
+  idle = _damaged(first, lambda st: None)  # a round that tried nothing, yet left a file
+  idle.round = 1
+  assert clutter.trials_problem(rounds, first, idle, 2) == (
+      "trials_000.parquet is there, though round 0 ran no trial")
+  clutter.trials_path(rounds, 0).write_text("not parquet")
+  said = clutter.trials_problem(rounds, first, st, 2)
+  head = "trials_000.parquet cannot be read ("
+  assert said.startswith(head) and said.endswith(")")
+  kind, _, words = said[len(head):-1].partition(": ")  # the reader's error: its type, its words
+  assert kind.isidentifier() and kind != "NoneType" and words and words != "None"
 
 
 def _damaged(first, how):
