@@ -32,7 +32,8 @@ SCOPE = {
   "mjx_reflex.control.controllers": ["*"],
   "mjx_reflex.control.reflexes": ["*"],
   "mjx_reflex.experiments.clutter": [
-    "run", "run_trials", "resume", "plan", "advance", "first_state", "aims", "footprint", "_gap",
+    "run", "play_round", "run_trials", "resume", "plan", "advance", "first_state", "aims",
+    "footprint", "_gap",
     "_tilt", "upright_on_board", "state_problem", "step_problem", "trials_problem",
     "state_path", "trials_path", "summarize", "ClutterConfig.digest", "State.save", "State.load",
     "World.__init__", "World.shelf_qpos", "World.settle", "World.rollout_poses",

@@ -489,6 +489,18 @@ def advance(world: World, st: State, lead: dict) -> None:
 # ----------------------------------------------------------------------------- the run
 
 
+def play_round(world: World, engines: dict, st: State, engine_name: str):
+  """One round: every unfinished scene planned, its trial run on every controller, the shelves
+  advanced by the lead's outcomes. Returns the round's rows (None: no scene had a trial); the
+  caller moves ``st.round`` on."""
+  trials = [(s, *pick) for s in np.flatnonzero(~st.done) if (pick := plan(world, st, s))]
+  if not trials:
+    return None
+  rows, lead = run_trials(world, engines, st, trials, engine_name)
+  advance(world, st, lead)
+  return rows
+
+
 def _stamp(cc: ClutterConfig, engine_name: str) -> dict:
   return {"digest": cc.digest(), "engine": engine_name}
 
@@ -619,15 +631,14 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
   engines: dict = {}
   t0 = time.perf_counter()
   while not st.done.all():
-    trials = [(s, *pick) for s in np.flatnonzero(~st.done) if (pick := plan(world, st, s))]
-    if trials:
-      rows, lead = run_trials(world, engines, st, trials, engine_name)
-      advance(world, st, lead)
+    rows = play_round(world, engines, st, engine_name)
+    if rows is not None:
       tmp = rounds / f".trials_{st.round:03d}.tmp.parquet"
       rows.to_parquet(tmp, index=False)
       tmp.replace(trials_path(rounds, st.round))  # whole or absent, and before the round's state
     if not quiet:
-      print(f"clutter: round {st.round}, {len(trials)} trials, {int(st.done.sum())} of "
+      n = 0 if rows is None else int(rows.lead.sum())
+      print(f"clutter: round {st.round}, {n} trials, {int(st.done.sum())} of "
             f"{len(st.done)} scenes ended, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     st.round += 1
     st.save(state_path(rounds, st.round))  # a round is whole or absent

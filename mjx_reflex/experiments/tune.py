@@ -354,18 +354,13 @@ def _check(tc: TuneConfig, shelf_file, where: str) -> None:
 # ----------------------------------------------------------------------------- the objective
 
 
-def _values_raw(raw: dict, values: dict) -> dict:
-  """A sweep file's tables (``config.read_raw``) with the tuned ``values`` set."""
-  return config._with(raw, values)
-
-
 def grid_config(tc: TuneConfig, values: dict, obj: str, controllers, seeds, grid=None,
                 name: str = "") -> config.SweepConfig:
   """The sweep of ``obj`` on ``grid`` (the training grid by default) with ``values`` set: the
   base's object keeps its [object] table, any other object its registered coefficients (and a
   box stands square to the approach, as on the shelf)."""
   from mjx_reflex.sim.objects import OBJECTS
-  raw = _values_raw(tc.base_cfg.raw, values)
+  raw = config._with(tc.base_cfg.raw, values)
   if obj != tc.base_cfg.object.name:
     raw.pop("object", None)
     if OBJECTS[obj].shape == "box":
@@ -381,7 +376,7 @@ def shelf_raw(tc: TuneConfig, values: dict, shelves: Shelves, controllers) -> di
   """The shelf file's tables (its [sweep] file's beneath) with ``values`` set, the lead the
   tuned controller, and the shelves' number, seed and objects."""
   raw = config.read_raw(tc.shelf.read_text(), str(tc.shelf), tc.shelf.parent)
-  raw = _values_raw(raw, values)
+  raw = config._with(raw, values)
   raw["sweep"]["controllers"] = list(controllers)
   raw["shelf"] = {**raw.get("shelf", {}), "scenes": shelves.scenes, "seed": shelves.seed,
                   "lead": tc.controller, **({"objects": list(shelves.objects)}
@@ -410,10 +405,8 @@ def clear_shelves(cc, engines: dict, engine_name: str):
   world = clutter.World(cc)
   st, frames = clutter.first_state(world), []
   while not st.done.all():
-    trials = [(s, *p) for s in np.flatnonzero(~st.done) if (p := clutter.plan(world, st, s))]
-    if trials:
-      rows, lead = clutter.run_trials(world, engines, st, trials, engine_name)
-      clutter.advance(world, st, lead)
+    rows = clutter.play_round(world, engines, st, engine_name)
+    if rows is not None:
       frames.append(rows)
     st.round += 1
   return (pd.concat(frames, ignore_index=True) if frames else None), st
