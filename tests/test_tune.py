@@ -15,7 +15,7 @@ import numpy as np
 import optuna
 import pytest
 
-from mjx_reflex.experiments import clutter, config, sweep, tune, tune_report
+from mjx_reflex.experiments import clutter, config, tune, tune_report
 from mjx_reflex.experiments.config import ConfigError
 import fakes
 

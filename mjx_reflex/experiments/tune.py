@@ -28,8 +28,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import json
-import math
 import os
 import pathlib
 import sys
@@ -46,7 +44,7 @@ TUNABLE = ("reflex", "controller")  # the controller's parameters; the hand and 
 SAMPLERS = ("cmaes", "tpe", "random")  # for the numbers
 CATEGORICAL_SAMPLERS = ("tpe", "random")  # for the readings (CMA-ES samples numbers only)
 TABLE_II = "table_ii"  # the user attribute that marks the base's own trial
-STUDY_FILE, SUMMARY, TUNED = "tune_run.json", "tune.json", "tuned.toml"
+SUMMARY, TUNED = "tune.json", "tuned.toml"
 SECTIONS = {"tune": ("name", "base", "shelf", "controller", "trials", "sampler",
                      "categorical_sampler", "seed", "storage", "heartbeat_s"),
             "space": None,

@@ -43,9 +43,8 @@ def base_trial(study):
 
 
 def _write_json(path: pathlib.Path, value) -> None:
-  tmp = path.with_name(f".{path.name}.tmp")
-  tmp.write_text(json.dumps(value, indent=1, sort_keys=True))
-  tmp.replace(path)
+  from mjx_reflex.experiments.sweep import _write_atomic
+  _write_atomic(path, json.dumps(value, indent=1, sort_keys=True))
 
 
 def check(tc: tune.TuneConfig, study, out: pathlib.Path, engine_name: str, cache: dict,
