@@ -147,11 +147,24 @@ class RolloutProgram:
 
 
 def until_decided(tick, carry, n_ticks: int, horizon: float, upright: bool = True):
-  """A rollout's ticks (``RolloutProgram.tick``) from ``carry`` until it is decided: whole chunks
-  of ``episode.DECIDE_TICKS`` ticks in a while loop, then the rest of the ``n_ticks``, the state
-  frozen where it was decided; (the Outcome, None)."""
+  """A rollout's ticks (``RolloutProgram.tick``) from ``carry`` until it is decided or the
+  ``n_ticks`` are done: whole chunks of ``episode.DECIDE_TICKS`` ticks in a while loop, the state
+  frozen where it was decided; (the Outcome, None).
+
+  When ``n_ticks`` is not a whole number of chunks, the last chunk's ticks past the horizon
+  still step the physics but leave the controller and the tracker as they were, so the
+  outcome is the horizon's. The one tick body serves every chunk: a separate scan for the last
+  ticks would put a second copy of it (and of the physics step) into the program, a third of
+  its size with the kinematics start, half of the time XLA takes to compile it."""
   k = ep.DECIDE_TICKS
-  n_chunks, rest = divmod(n_ticks, k)
+  n_chunks = -(-n_ticks // k)
+
+  def live_tick(carry, j):
+    """``tick`` number ``j``; past the horizon, it keeps the controller and the tracker."""
+    (d, cs, ss, tr, key), out = tick(carry, None)
+    keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(j < n_ticks, a, b), new, old)
+    cs, tr = keep((cs, tr), (carry[1], carry[3]))
+    return (d, cs, ss, tr, key), out
 
   def undecided(c):
     i, (_, _, _, tr, _) = c
@@ -159,13 +172,10 @@ def until_decided(tick, carry, n_ticks: int, horizon: float, upright: bool = Tru
 
   def chunk(c):
     i, carry = c
-    return i + 1, jax.lax.scan(tick, carry, None, length=k)[0]
+    ticks = i * k + jnp.arange(k, dtype=jnp.int32)
+    return i + 1, jax.lax.scan(live_tick, carry, ticks)[0]
 
   _, carry = jax.lax.while_loop(undecided, chunk, (jnp.int32(0), carry))
-  if rest:
-    stopped = ep.decided(carry[3])
-    after = jax.lax.scan(tick, carry, None, length=rest)[0]
-    carry = jax.tree.map(lambda a, b: jnp.where(stopped, a, b), carry, after)
   _, cs, _, tr, _ = carry
   return ep.finish(tr, cs, horizon, upright), None
 
