@@ -23,17 +23,35 @@ __version__ = "0.1.0"
 # does not prevent that. Both flags here take effect only if this package is imported before JAX
 # starts its backend; the Eigen one does nothing on a GPU.
 _NO_EIGEN_POOL = "--xla_cpu_multi_thread_eigen=false"
-# Deterministic GPU kernels (scatter-adds without atomics): without them one H200 gave the same
-# compiled paper-sweep program 69, then 68 full-controller cells, and once a NaN rollout, from one
-# run to the next (BENCHMARKS.md). A benchmark must give the same answer twice; the price is about
-# twice the run time of the 867-rollout sweep. XLA_FLAGS=--xla_gpu_deterministic_ops=false opts
-# out. The flag is parsed but unused on a CPU, whose programs are deterministic already.
-_DETERMINISTIC_GPU = "--xla_gpu_deterministic_ops=true"
+# GPU kernels (GPU_KERNELS): "fast" (the default) lets XLA's scatter-adds use atomics, whose
+# order of summation changes from run to run, so a rerun may move a rollout near a success set's
+# edge (one H200 gave the same compiled paper-sweep program 69, then 68 full-controller cells);
+# the areas are statistical already (replicas, 95 % intervals), and fast kernels run the
+# rollouts about twice as fast (BENCHMARKS.md). "deterministic" (MJX_REFLEX_GPU_KERNELS, or
+# ``mjx-reflex --deterministic``) repeats a run bit for bit: the goldens' exact checks need it.
+# A user's own --xla_gpu_deterministic_ops in XLA_FLAGS wins over both. On a CPU the flag is
+# parsed but unused: its programs are deterministic already.
+GPU_KERNELS = ("fast", "deterministic")
+
+
+def _gpu_kernels_flag(mode: str) -> str:
+  if mode not in GPU_KERNELS:
+    raise ValueError(f"MJX_REFLEX_GPU_KERNELS must be one of {GPU_KERNELS}, got {mode!r}")
+  return f"--xla_gpu_deterministic_ops={'true' if mode == 'deterministic' else 'false'}"
+
+
 for _name, _flag in (("xla_cpu_multi_thread_eigen", _NO_EIGEN_POOL),
-                     ("xla_gpu_deterministic_ops", _DETERMINISTIC_GPU)):
+                     ("xla_gpu_deterministic_ops",
+                      _gpu_kernels_flag(os.environ.get("MJX_REFLEX_GPU_KERNELS", "fast")))):
   if _name not in os.environ.get("XLA_FLAGS", ""):  # a user's own setting wins
     os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_flag}".strip()
 del _name, _flag
+
+
+def use_gpu_kernels(mode: str) -> None:
+  """Ask for ``mode`` GPU kernels (GPU_KERNELS) in this process: the last setting of the XLA
+  flag wins. Takes effect only before JAX starts its backend (the command line calls it first)."""
+  os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_gpu_kernels_flag(mode)}".strip()
 
 
 def gpu_deterministic_ops() -> bool:

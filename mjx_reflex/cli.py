@@ -383,6 +383,9 @@ def _positive_int(text: str) -> int:
 def parser() -> argparse.ArgumentParser:
   """The command line's parser, its subcommands in the order ``--help`` lists them."""
   p = argparse.ArgumentParser(prog="mjx-reflex", description=__doc__)
+  p.add_argument("--deterministic", action="store_true",
+                 help="deterministic GPU kernels: a rerun repeats every rollout bit for bit, at "
+                      "about twice the run time (the default kernels are fast; see README)")
   sub = p.add_subparsers(dest="cmd", required=True)
   _add_run_parsers(sub)
   _add_read_parsers(sub)
@@ -392,6 +395,9 @@ def parser() -> argparse.ArgumentParser:
 
 def main(argv=None) -> int:
   args = parser().parse_args(argv)
+  if args.deterministic:  # before anything starts JAX's backend, which reads the flag once
+    import mjx_reflex
+    mjx_reflex.use_gpu_kernels("deterministic")
   _enable_compile_cache()
   try:
     return args.func(args)

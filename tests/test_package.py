@@ -11,29 +11,55 @@ import pytest
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def _flags_after_import(xla_flags):
-  env = {k: v for k, v in os.environ.items() if k != "XLA_FLAGS"}
+def _flags_after_import(xla_flags, kernels=None, check=True):
+  env = {k: v for k, v in os.environ.items() if k not in ("XLA_FLAGS", "MJX_REFLEX_GPU_KERNELS")}
   if xla_flags is not None:
     env["XLA_FLAGS"] = xla_flags
+  if kernels is not None:
+    env["MJX_REFLEX_GPU_KERNELS"] = kernels
   env["PYTHONPATH"] = str(ROOT)
   code = "import os, mjx_reflex; print(os.environ['XLA_FLAGS'])"
-  return subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
-                        check=True).stdout.strip()
+  proc = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                        check=check)
+  return proc.stdout.strip() if check else proc
 
 
 EIGEN = "--xla_cpu_multi_thread_eigen=false"
 DETERMINISTIC = "--xla_gpu_deterministic_ops=true"
+FAST = "--xla_gpu_deterministic_ops=false"
 
 
 def test_import_sets_its_xla_flags_and_keeps_user_flags():
-  assert _flags_after_import(None).split() == [EIGEN, DETERMINISTIC]
+  assert _flags_after_import(None).split() == [EIGEN, FAST]  # fast GPU kernels by default
   both = _flags_after_import("--xla_force_host_platform_device_count=2")
-  assert both.split() == ["--xla_force_host_platform_device_count=2", EIGEN, DETERMINISTIC]
+  assert both.split() == ["--xla_force_host_platform_device_count=2", EIGEN, FAST]
   # a user who sets a flag either way keeps their choice
   assert _flags_after_import("--xla_cpu_multi_thread_eigen=true").split() == \
-      ["--xla_cpu_multi_thread_eigen=true", DETERMINISTIC]
-  assert _flags_after_import("--xla_gpu_deterministic_ops=false").split() == \
-      ["--xla_gpu_deterministic_ops=false", EIGEN]
+      ["--xla_cpu_multi_thread_eigen=true", FAST]
+  assert _flags_after_import(DETERMINISTIC).split() == [DETERMINISTIC, EIGEN]
+  assert _flags_after_import(DETERMINISTIC, kernels="fast").split() == [DETERMINISTIC, EIGEN]
+
+
+def test_gpu_kernels_are_chosen_by_name():
+  assert _flags_after_import(None, kernels="deterministic").split() == [EIGEN, DETERMINISTIC]
+  assert _flags_after_import(None, kernels="fast").split() == [EIGEN, FAST]
+  proc = _flags_after_import(None, kernels="exact", check=False)
+  assert proc.returncode != 0
+  assert "MJX_REFLEX_GPU_KERNELS must be one of ('fast', 'deterministic'), got 'exact'" in \
+      proc.stderr
+
+
+def test_the_command_line_asks_for_deterministic_kernels_before_jax_starts(monkeypatch):
+  import mjx_reflex
+  from mjx_reflex import cli
+  seen = []
+  # the cache set-up is the first thing that starts JAX: the flag must be in place by then
+  monkeypatch.setattr(cli, "_enable_compile_cache", lambda: seen.append(os.environ["XLA_FLAGS"]))
+  monkeypatch.setattr(cli, "cmd_sweep", lambda args: 0)
+  for argv, want in ((["--deterministic", "sweep", "any.toml"], True), (["sweep", "any.toml"], False)):
+    monkeypatch.setenv("XLA_FLAGS", f"{EIGEN} {FAST}")
+    assert cli.main(argv) == 0
+    assert mjx_reflex.gpu_deterministic_ops() is want and seen[-1] == os.environ["XLA_FLAGS"]
 
 
 def test_gpu_deterministic_ops_reads_the_last_setting(monkeypatch):

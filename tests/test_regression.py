@@ -98,6 +98,23 @@ def test_one_rollout_that_changes_fails_where_the_run_is_exact(ci_golden):
       == (tol >= 1)
 
 
+def test_gpu_only_flags_do_not_make_a_cpu_run_another_machine(ci_golden):
+  """The GPU kernels' default changed after the CPU goldens were made: off a GPU the flag does
+  nothing, so those goldens stay exact; on a GPU it decides the bits, so it counts."""
+  g, _ = ci_golden
+  fp = g["fingerprint"]
+  flip = lambda f, new: {**f, "xla_flags": f["xla_flags"].replace(
+      "--xla_gpu_deterministic_ops=true", new)}
+  assert "--xla_gpu_deterministic_ops=true" in fp["xla_flags"]
+  assert golden.same_machine(flip(fp, "--xla_gpu_deterministic_ops=false"), fp)
+  assert golden.same_machine(flip(fp, ""), fp)
+  assert not golden.same_machine(flip(fp, "--xla_cpu_other=1"), fp)  # a CPU flag counts
+  assert not golden.same_machine({**fp, "jax": "0.0.1"}, fp) and not golden.same_machine(None, fp)
+  gpu = {**fp, "engine": "mjx", "device": "gpu:NVIDIA H200"}
+  assert golden.same_machine(gpu, gpu)
+  assert not golden.same_machine(flip(gpu, "--xla_gpu_deterministic_ops=false"), gpu)
+
+
 def test_counts_beyond_the_tolerance_fail_on_another_machine(ci_golden):
   g, table = ci_golden
   other = {"engine": "c", "elsewhere": True}
@@ -130,7 +147,7 @@ def _check(golden_name, sweep_file, engine, tmp_path):
   assert cfg.replicas == g["replicas"]
   summary = sweep.run_sweep(cfg, tmp_path, engine=engine, quiet=True, figures=False)
   problems = golden.check(g, summary, read_results(tmp_path), GOLDEN)
-  exact = summary["provenance"]["fingerprint"] == g["fingerprint"]
+  exact = golden.same_machine(summary["provenance"]["fingerprint"], g["fingerprint"])
   mode = "exact (same fingerprint)" if exact else "within tolerance (another machine or version)"
   assert not problems, f"{golden_name}, checked {mode}:\n" + "\n".join(problems)
 

@@ -115,6 +115,21 @@ def compare(ref_dir, others: dict) -> dict:
   return out
 
 
+def _machine(fp: dict | None) -> dict | None:
+  """A fingerprint as far as it decides the bits: off a GPU, the GPU-only XLA flags (the
+  kernels' determinism, say) do nothing, and a golden made before a default of theirs changed
+  stays exact."""
+  if not fp or str(fp.get("device", "")).startswith("gpu"):
+    return fp
+  flags = [f for f in str(fp.get("xla_flags", "")).split() if not f.startswith("--xla_gpu_")]
+  return {**fp, "xla_flags": " ".join(flags)}
+
+
+def same_machine(run_fp: dict | None, golden_fp: dict | None) -> bool:
+  """Whether a run's fingerprint is the golden's, so that it must repeat it exactly."""
+  return run_fp is not None and _machine(run_fp) == _machine(golden_fp)
+
+
 def check(golden: dict, summary: dict, df, golden_dir) -> list[str]:
   """What is wrong with a run against ``golden``: an empty list when it passes. Exact where the
   run's fingerprint is the golden's, within the golden's tolerance otherwise; the order always."""
@@ -122,7 +137,7 @@ def check(golden: dict, summary: dict, df, golden_dir) -> list[str]:
   want = {n: {k: g[k] for k in ("cells", "reasons", "regrasped_successes")}
           for n, g in golden["controllers"].items()}
   problems = []
-  exact = summary["provenance"].get("fingerprint") == golden["fingerprint"]
+  exact = same_machine(summary["provenance"].get("fingerprint"), golden["fingerprint"])
   if exact:
     r0 = pathlib.Path(golden_dir) / golden["rollouts"]
     import pandas as pd
