@@ -117,6 +117,57 @@ def test_nan_physics_is_a_clear_error(tmp_path, fake, monkeypatch):
     sweep.run_sweep(config.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=False)
 
 
+def _nan_once(monkeypatch, fast: bool, times: int):
+  """The fake engine with NaN in the rollouts at dx = dy = 0 for their first ``times`` runs,
+  under fast (nondeterministic) or deterministic GPU kernels; returns the batch sizes it ran."""
+  from mjx_reflex.report import summary as sm
+  monkeypatch.setattr(sm, "gpu_determinism", lambda: not fast)
+  real_run, sizes, seen = FakeEngine.run, [], {}
+
+  def run(self, batch, cparams=None, sparams=None):
+    out, frames = real_run(self, batch, cparams, sparams)
+    sizes.append(len(batch))
+    centre = (np.abs(batch.dx) < 1e-6) & (np.abs(batch.dy) < 1e-6)
+    nan = np.zeros(len(batch), bool)
+    for j in np.flatnonzero(centre):
+      key = (int(batch.variant[j]), tuple(batch.key[j]))
+      seen[key] = seen.get(key, 0) + 1
+      nan[j] = seen[key] <= times
+    return out._replace(nan=nan, success=out.success & ~nan), frames
+
+  monkeypatch.setattr(FakeEngine, "run", run)
+  return sizes
+
+
+def test_a_nan_under_fast_gpu_kernels_is_run_again(tmp_path, fake, monkeypatch):
+  cfg = config.parse_config(TOML)
+  sizes = _nan_once(monkeypatch, fast=True, times=1)
+  summary = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  # 4 centre rollouts (2 controllers x 2 seeds), each run once more, alone with its batch's others
+  assert summary["provenance"]["nan_reruns"] == 4
+  assert sizes.count(7) == cfg.n_rollouts // 7 and sum(sizes) - 7 * sizes.count(7) == 4
+  assert len(sizes) > cfg.n_rollouts // 7 and all(0 < k < 7 for k in sizes if k != 7), sizes
+  df = pd.read_parquet(tmp_path / "results.parquet")
+  centre = df[(df.dx_mm == 0) & (df.dy_mm == 0)]
+  assert len(centre) == 4 and centre.success.all()  # the rerun's outcomes replaced the NaN
+  # the count comes from the chunks' stamps: a resumed run reports the same
+  ran = len(sizes)
+  again = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert again["provenance"]["nan_reruns"] == 4 and len(sizes) == ran
+
+
+def test_a_nan_twice_or_under_deterministic_kernels_is_an_error(tmp_path, fake, monkeypatch):
+  cfg = config.parse_config(TOML)
+  sizes = _nan_once(monkeypatch, fast=True, times=2)
+  with pytest.raises(sweep.PhysicsError, match="NaN/inf in 1 rollout"):
+    sweep.run_sweep(cfg, tmp_path / "twice", engine="mjx", quiet=True, figures=False)
+  assert sizes[-1] == 1  # it was run again before the error
+  sizes = _nan_once(monkeypatch, fast=False, times=1)
+  with pytest.raises(sweep.PhysicsError, match="NaN/inf in 1 rollout"):
+    sweep.run_sweep(cfg, tmp_path / "det", engine="mjx", quiet=True, figures=False)
+  assert 1 not in sizes  # deterministic kernels would repeat it: no rerun
+
+
 @pytest.mark.parametrize("edit, message", [
     (("object = \"cup\"", "object = \"mug\""), "unknown object 'mug'"),
     (("\"baseline\", \"full\"", "\"baseline\", \"psychic\""), "unknown controller 'psychic'"),

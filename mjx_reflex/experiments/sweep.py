@@ -339,6 +339,25 @@ def _frame(cfg: SweepConfig, table: dict, sl: slice, batch: ep.Batch, res: dict)
   })
 
 
+def rerun_nan(eng, batch: ep.Batch, cfg: SweepConfig, res: dict) -> tuple[dict, int]:
+  """Under fast GPU kernels (``mjx_reflex.GPU_KERNELS``) a non-finite rollout may be an accident
+  of one run's order of summation: its rollouts run once more and their outcomes replace the
+  first ones. Returns (the outcomes, how many were run again). Where the kernels are
+  deterministic (and off a GPU) a rerun would repeat the NaN, so there is none; a rollout that
+  is non-finite twice is left to ``_check_finite``, as a deterministic one is."""
+  bad = np.flatnonzero(res["nan"])
+  if not bad.size or sm.gpu_determinism() is not False:
+    return res, 0
+  again, _ = eng.run(batch.take(bad), cfg.cparams, cfg.sensors)
+  res = {k: v.copy() for k, v in res.items()}
+  for k, v in again._asdict().items():
+    if v is not None:
+      res[k][bad] = np.asarray(v)
+  _say(f"sweep {cfg.name}: {bad.size} rollout(s) gave NaN/inf under fast GPU kernels and were "
+       f"run again: {int(res['nan'][bad].sum())} of them still do")
+  return res, int(bad.size)
+
+
 def _check_finite(cfg, table, sl, i, res):
   if res["nan"].any():
     bad = np.flatnonzero(res["nan"])[:5] + sl.start
@@ -510,6 +529,12 @@ class _Batches:
   def size(self, i: int) -> int:
     return self.slice(i).stop - self.slice(i).start
 
+  def nan_reruns(self) -> int:
+    """Rollouts that gave NaN/inf under fast GPU kernels and were run again (``rerun_nan``),
+    over every batch, whichever run made it (from the chunks' stamps)."""
+    stamps = (read_stamp(self.path(i).with_suffix(".json"))[0] for i in range(self.n_chunks))
+    return sum(int((st or {}).get("nan_reruns", 0)) for st in stamps)
+
   def reuse(self, i: int, whose: str = "", who_runs: str = "running it again") -> bool:
     """Whether chunk i holds what batch i was to hold (its table then kept in ``frames``)."""
     cfg, sl = self.cfg, self.slice(i)
@@ -541,13 +566,16 @@ class _Batches:
     batch = table_batch(cfg, table, sl)
     res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
     res = {k: np.asarray(v) for k, v in res._asdict().items()}
+    res, reruns = rerun_nan(eng, batch, cfg, res)
     _check_finite(cfg, table, sl, i, res)
     # the batch's own run time, kept beside it: a resumed sweep still knows what it cost
     self.path(i).with_suffix(".s").write_text(f"{time.perf_counter() - t_batch:.3f}\n")
     data = _frame(cfg, table, sl, batch, res).to_csv(index=False).encode()
+    stamp = chunk_stamp(self.ident, i, sl.stop - sl.start, data)
+    if reruns:
+      stamp["nan_reruns"] = reruns
     # the stamp first: a chunk in place always has the stamp it was written with beside it
-    _write_atomic(self.path(i).with_suffix(".json"),
-                  json.dumps(chunk_stamp(self.ident, i, sl.stop - sl.start, data), sort_keys=True))
+    _write_atomic(self.path(i).with_suffix(".json"), json.dumps(stamp, sort_keys=True))
     _write_atomic(self.path(i), data)  # a chunk is either whole or absent
     self.frames[i] = pd.read_csv(io.BytesIO(data))  # as a resume would read it
     return sl.stop - sl.start
@@ -583,7 +611,7 @@ def _finish(cfg: SweepConfig, out: pathlib.Path, df, batches: _Batches, engine_n
   times = [t for i in range(batches.n_chunks)
            if (t := _batch_seconds(batches.path(i).with_suffix(".s"))) is not None]
   prov.update(batch_size=batches.bs, processes=n_proc, batches_s=round(sum(times), 2),
-              batches_timed=len(times))
+              batches_timed=len(times), nan_reruns=batches.nan_reruns())
   # what the engine records of how it ran (MJX: its start mode), and what of that changes the
   # last bits of its outcomes; so does the batch shape, on either engine (the C engine's
   # controller is one XLA program per batch shape)

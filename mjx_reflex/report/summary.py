@@ -115,9 +115,9 @@ def gpu_determinism() -> bool | None:
 def nondeterminism_hint() -> str:
   if gpu_determinism() is not False:
     return ""
-  return (" This GPU run has nondeterministic kernels (XLA_FLAGS sets "
-          "--xla_gpu_deterministic_ops=false), so a rerun may or may not repeat it; drop that "
-          "flag to get the same answer every run.")
+  return (" This GPU run has fast (nondeterministic) kernels, and the rollouts stayed non-finite "
+          "when run again; mjx-reflex --deterministic (MJX_REFLEX_GPU_KERNELS=deterministic) "
+          "repeats a run bit for bit, to study it.")
 
 
 PROJECT = "mjx-reflex"  # the name in pyproject.toml of the checkout whose commit is recorded
