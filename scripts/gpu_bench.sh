@@ -6,28 +6,65 @@
 #
 #   bash scripts/gpu_bench.sh OUT golden   # the paper sweep end to end, cold then warm (fresh
 #                                          # processes, empty then warm XLA disk cache), with
-#                                          # deterministic kernels: its cold summary is
-#                                          # sweeps/golden/paper_grid.json's source
+#                                          # deterministic kernels: its cold summary is an MJX
+#                                          # golden's source
 #   bash scripts/gpu_bench.sh OUT det      # MJX, the physics floor and the C MuJoCo peer on every
-#                                          # host core, deterministic kernels (the default)
-#   bash scripts/gpu_bench.sh OUT nondet   # the same MJX and floor rows without them
+#                                          # host core, deterministic kernels
+#   bash scripts/gpu_bench.sh OUT nondet   # the same MJX and floor rows with fast kernels (the
+#                                          # default)
+#   bash scripts/gpu_bench.sh OUT targets  # the targets in one ten-minute run, each written as
+#                                          # soon as it is measured: the paper sweep on MJX cold
+#                                          # then warm (fast kernels, the default), the C engine
+#                                          # on every host core, MJX with deterministic kernels
+#                                          # (the golden's source), then the same with a 2 ms step
+#                                          # while time is left; OUT/targets/areas.txt compares them
 #   SWEEP=file.toml and BENCH_ARGS="..." override the sweep file and add bench arguments.
 set -uo pipefail
-out=${1:?usage: gpu_bench.sh OUT golden|det|nondet}
-part=${2:?usage: gpu_bench.sh OUT golden|det|nondet}
+out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets}
+part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets}
 sweep=${SWEEP:-sweeps/paper_grid.toml}
 mkdir -p "$out/$part"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
   python3 -c "import mjx_reflex, jax, mujoco; print('jax', jax.__version__, 'mujoco', mujoco.__version__, jax.devices())"
 } > "$out/$part/machine.txt" 2>&1
 cat "$out/$part/machine.txt"
-bench() { python3 -m mjx_reflex.cli bench "$sweep" --out "$out/$part" "$@" ${BENCH_ARGS:-} \
+bench() { python3 -m mjx_reflex.cli ${KERNELS:-} bench "$sweep" --out "$out/$part" "$@" ${BENCH_ARGS:-} \
             2> >(grep -v -i -e warp -e 'Failed to import' | tee "$out/$part/log.txt" >&2); }
+t0=$(date +%s)
+# one end-to-end sweep in a fresh process, if the time left (of LIMIT_S, default 570 s) allows;
+# its summary and log are kept in OUT/PART as soon as it ends
+sweep() {
+  local name=$1 cache=$2; shift 2
+  local left=$(( ${LIMIT_S:-570} - ($(date +%s) - t0) - 10 ))
+  [ "$left" -lt 30 ] && { echo "$name: skipped, ${left} s left" | tee -a "$out/$part/times.txt"; return; }
+  local s=$(date +%s%N)
+  MJX_REFLEX_CACHE="$cache" timeout "$left" python3 -m mjx_reflex.cli "$@" --out "/tmp/gpu_bench/$name" \
+    --no-figures --quiet > "$out/$part/$name.log" 2>&1
+  local rc=$?
+  echo "$name rc=$rc wall_s=$(awk "BEGIN{printf \"%.1f\", ($(date +%s%N) - $s) / 1e9}")" | tee -a "$out/$part/times.txt"
+  cp "/tmp/gpu_bench/$name/summary.json" "$out/$part/$name.json" 2>/dev/null
+  cp "/tmp/gpu_bench/$name"/results.* "$out/$part/" 2>/dev/null && \
+    for f in "$out/$part"/results.*; do mv "$f" "$out/$part/$name.${f##*.}"; done
+}
+targets() {
+  rm -rf /tmp/gpu_bench /tmp/gpu_bench_xla*
+  printf '[sweep]\nname = "paper_grid_2ms"\nextends = "%s"\n[timing]\ndt = 0.002\ncontrol_substeps = 2\n' \
+    "$PWD/$sweep" > /tmp/paper_grid_2ms.toml
+  sweep mjx_cold /tmp/gpu_bench_xla sweep "$sweep" --engine mjx
+  sweep mjx_warm /tmp/gpu_bench_xla sweep "$sweep" --engine mjx
+  sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
+  sweep mjx_det_cold /tmp/gpu_bench_xla_det --deterministic sweep "$sweep" --engine mjx
+  sweep mjx_2ms_cold /tmp/gpu_bench_xla_2ms sweep /tmp/paper_grid_2ms.toml --engine mjx
+  sweep mjx_2ms_warm /tmp/gpu_bench_xla_2ms sweep /tmp/paper_grid_2ms.toml --engine mjx
+  sweep c_2ms /tmp/gpu_bench_xla_c sweep /tmp/paper_grid_2ms.toml --engine c
+  python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"
+}
 case "$part" in
-  golden) bench --engine mjx --batch-sizes 1024 --sweep --sweep-engines mjx ;;
-  det) bench --engine mjx,floor,c --batch-sizes 16384 --floor-batch-sizes 16384 \
+  golden) KERNELS=--deterministic bench --engine mjx --batch-sizes 1024 --sweep --sweep-engines mjx ;;
+  det) KERNELS=--deterministic bench --engine mjx,floor,c --batch-sizes 16384 --floor-batch-sizes 16384 \
          --c-batch-sizes 2048 --no-sweep --max-run-s 240 ;;
   nondet) XLA_FLAGS=--xla_gpu_deterministic_ops=false bench --engine mjx,floor \
             --batch-sizes 16384,32768 --floor-batch-sizes 16384 --no-sweep --max-run-s 200 ;;
-  *) echo "unknown part $part: golden, det or nondet" >&2; exit 2 ;;
+  targets) targets ;;
+  *) echo "unknown part $part: golden, det, nondet or targets" >&2; exit 2 ;;
 esac

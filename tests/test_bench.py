@@ -69,8 +69,8 @@ def test_c_engine_bench_writes_rows_sweeps_and_summary(tiny, tmp_path):
   _rows_are_measurements(rows, steps=600)  # 200 ticks of 3 physics steps
   assert result["summary"]["best_c"]["batch"] in (4, 8)
   assert result["summary"]["best_mjx"] is None and "mjx_over_c" not in result["summary"]
-  assert result["summary"]["targets"]["mjx_over_c"]["met"] is None
-  assert "target mjx_over_c: None against 3: not measured" in text
+  assert result["summary"]["targets"]["sweep_mjx_over_c"]["met"] is None  # no MJX sweep
+  assert "target sweep_mjx_over_c: None against 3: not measured" in text
   # the end-to-end sweeps, cold then warm, each with its summary kept beside bench.json
   assert [(r["engine"], r["cache"]) for r in result["sweeps"]] == [("c", "cold"), ("c", "warm")]
   kept = [json.loads((out / f"sweep_c_{c}.json").read_text()) for c in ("cold", "warm")]
@@ -96,9 +96,20 @@ def test_summary_ratios_and_targets_follow_the_rows():
   assert s["best_mjx"] == {"batch": 4096, "env_steps_per_s": 3_500_000}
   assert s["mjx_over_c"] == 3.5 and s["mjx_over_rollout"] == 2.5
   t = s["targets"]
-  assert t["env_steps_per_s"]["met"] and t["mjx_over_c"]["met"]
   assert t["compile_s"] == {"target": 20.0, "measured": 25.0, "met": False}
   assert t["sweep_cold_s"]["met"] is False and t["sweep_warm_s"]["met"] is None
+  assert t["sweep_mjx_over_c"]["met"] is None and "sweep_mjx_over_c" not in s
+  # the end-to-end ratio: the C engine's sweep (its faster cache) over MJX's warm sweep
+  for warm, c_cold, c_warm, met in ((19.0, 60.0, 57.0, True), (20.0, 60.0, 59.0, False)):
+    s = bench.summarize({"rows": rows, "sweeps": [
+        {"engine": "mjx", "cache": "cold", "wall_s": 44.0},
+        {"engine": "mjx", "cache": "warm", "wall_s": warm},
+        {"engine": "c", "cache": "cold", "wall_s": c_cold},
+        {"engine": "c", "cache": "warm", "wall_s": c_warm}]})
+    assert s["sweep_mjx_over_c"] == round(c_warm / warm, 2)
+    t = s["targets"]
+    assert t["sweep_mjx_over_c"]["met"] is met and t["sweep_warm_s"]["met"] is met
+    assert t["sweep_cold_s"]["met"]
 
 
 def test_table_header_says_whether_gpu_kernels_were_deterministic():
