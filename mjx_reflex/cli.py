@@ -38,18 +38,26 @@ def cmd_sweep(args) -> int:
     return _study(cfg, out, args)
   process = _distributed(args)
   sweep.run_sweep(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
-                  figures_dir=args.figures, process=process)
+                  figures_dir=args.figures, process=process,
+                  jobs=1 if args.distributed else args.jobs)
   if process[0] > 0:
     return 0
   print(f"results in {out}", file=sys.stderr)
   return 0
 
 
+def _study_jobs(jobs, engine: str) -> int:
+  """A study's processes: a count, or for "auto" (the sweep command's default) what
+  ``sweep.sweep_jobs`` gives its engine: one per core for the C engine on a many-core host."""
+  from mjx_reflex.experiments import sweep
+  return sweep.sweep_jobs(jobs, sweep.pick_engine(engine)) if jobs == "auto" else jobs
+
+
 def _study(cfg, out, args) -> int:
   from mjx_reflex.experiments import study
   study.run_study(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
                   grids=getattr(args, "grids", False), figures_dir=args.figures,
-                  jobs=getattr(args, "jobs", 1))
+                  jobs=_study_jobs(getattr(args, "jobs", 1), args.engine or cfg.engine))
   print(f"study in {out}", file=sys.stderr)
   return 0
 
@@ -217,6 +225,9 @@ def _add_run_parsers(sub) -> None:
   s.add_argument("--quiet", action="store_true")
   s.add_argument("--grids", action="store_true",
                  help="for a study: also draw each variant's success grid")
+  s.add_argument("--jobs", type=_jobs, default="auto",
+                 help="processes of this host for a C-engine sweep, each with an equal share of "
+                 "the cores (default auto: one per core on a host of 8 or more cores, else 1)")
   d = s.add_argument_group(
       "several hosts", "every host runs the same command with the same --out on a shared file "
       "system; each takes its share of the batches, process 0 writes the summary")
@@ -368,6 +379,10 @@ def _add_jobs(s) -> None:
   s.add_argument("--jobs", type=_positive_int, default=1,
                  help="run the variants in this many processes first, each with an equal share "
                  "of the cores (C engine; a 16-core host runs 16 one-thread sweeps at once)")
+
+
+def _jobs(text: str):
+  return "auto" if text == "auto" else _positive_int(text)
 
 
 def _positive_int(text: str) -> int:

@@ -117,6 +117,48 @@ def test_nan_physics_is_a_clear_error(tmp_path, fake, monkeypatch):
     sweep.run_sweep(config.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=False)
 
 
+def test_jobs_one_process_per_core_on_a_many_core_host_for_the_c_engine_only():
+  assert sweep.sweep_jobs("auto", "c", cores=16) == 16
+  assert sweep.sweep_jobs("auto", "c", cores=sweep.AUTO_JOBS_MIN_CORES) == 8
+  assert sweep.sweep_jobs("auto", "c", cores=sweep.AUTO_JOBS_MIN_CORES - 1) == 1  # CI's 2 too
+  assert sweep.sweep_jobs("auto", "mjx", cores=64) == 1
+  assert sweep.sweep_jobs(3, "c", cores=2) == 3
+  with pytest.raises(config.ConfigError, match="jobs = 2 runs the sweep in processes on the C "
+                     "engine"):
+    sweep.sweep_jobs(2, "mjx")
+  for bad in (0, -1, 1.5, True, "many"):
+    with pytest.raises(config.ConfigError, match="jobs must be a whole number >= 1 or 'auto'"):
+      sweep.sweep_jobs(bad, "c")
+
+
+def test_auto_batches_give_every_process_a_share_on_the_c_engine(fake):
+  eng = FakeEngine(None)
+  assert sweep.auto_batch(eng, 7344) == (4096, {"rule": "C engine default"})
+  assert sweep.auto_batch(eng, 7344, 16)[0] == 459  # 16 chunks, one a process
+  assert sweep.auto_batch(eng, 7344, 16)[1]["rule"] == "C engine, a share for each of 16 processes"
+  assert sweep.auto_batch(eng, 100000, 2)[0] == 4096  # never above the default chunk
+  assert sweep.auto_batch(eng, 10, 16)[0] == 1
+
+
+def test_process_0_runs_the_batches_of_a_process_that_is_gone(tmp_path, fake, capsys):
+  cfg = config.parse_config(TOML)
+  alone = sweep.run_sweep(cfg, tmp_path / "one", engine="c", quiet=True, figures=False)
+  calls = FakeEngine.calls
+  # process 1 of 2 never ran: once it is gone, process 0 runs its batches too, and says so
+  summary = sweep.run_sweep(cfg, tmp_path / "two", engine="c", quiet=True, figures=False,
+                            process=(0, 2), others_alive=lambda: False, wait_s=5.0)
+  n_chunks = -(-cfg.n_rollouts // 7)
+  assert FakeEngine.calls - calls == n_chunks
+  assert summary["controllers"] == alone["controllers"]
+  err = capsys.readouterr().err
+  assert f"batch 1 of process 1 was not written: process 0 runs it" in err
+  assert err.count("was not written") == n_chunks // 2
+  # while another process lives, process 0 waits for it (and gives up after wait_s)
+  with pytest.raises(TimeoutError, match="batches missing"):
+    sweep.run_sweep(cfg, tmp_path / "three", engine="c", quiet=True, figures=False,
+                    process=(0, 2), others_alive=lambda: True, wait_s=1.0)
+
+
 def _nan_once(monkeypatch, fast: bool, times: int):
   """The fake engine with NaN in the rollouts at dx = dy = 0 for their first ``times`` runs,
   under fast (nondeterministic) or deterministic GPU kernels; returns the batch sizes it ran."""

@@ -78,6 +78,27 @@ def make_engine(name: str, scene, **kw):
 # when a sweep is stopped
 AUTO_MAX_PER_DEVICE = 65536
 AUTO_C_BATCH = 4096  # C MuJoCo: enough rollouts per tick to keep every core busy
+# A C-engine sweep on a host of at least this many cores runs in one process per core
+# (``jobs = "auto"``, each process one C thread): one process's control ticks (sensors,
+# controller and bookkeeping in JAX, one Python thread) leave most of a many-core host's physics
+# threads waiting (BENCHMARKS.md, "A 16-core host's CPU: sweeps side by side"). Below it one
+# process, whose C threads fill the cores: a 2-core machine's runs, CI's goldens among them,
+# keep their batch size.
+AUTO_JOBS_MIN_CORES = 8
+
+
+def sweep_jobs(jobs, engine_name: str, cores: int | None = None) -> int:
+  """How many processes of this host run a sweep: ``jobs`` (a count or "auto", see
+  AUTO_JOBS_MIN_CORES) for the C engine; MJX runs one program at a time on its devices."""
+  cores = cores or os.cpu_count() or 1
+  if jobs == "auto":
+    return cores if engine_name == "c" and cores >= AUTO_JOBS_MIN_CORES else 1
+  if not isinstance(jobs, int) or isinstance(jobs, bool) or jobs < 1:
+    raise ConfigError(f"jobs must be a whole number >= 1 or 'auto', got {jobs!r}")
+  if jobs > 1 and engine_name != "c":
+    raise ConfigError(f"jobs = {jobs} runs the sweep in processes on the C engine (add --engine "
+                      f"c); MJX runs one batch at a time on its device")
+  return jobs
 
 
 def fit_batch(bytes_per_rollout: float, free_bytes: float, n_devices: int, n_rollouts: int,
@@ -127,9 +148,13 @@ def free_device_bytes(devices) -> float:
   return float(info["MemAvailable"]) * 1024 / max(len(devices), 1)
 
 
-def auto_batch(eng, n_rollouts: int) -> tuple[int, dict]:
-  """The chunk size for ``batch_size = "auto"`` and how it was chosen."""
+def auto_batch(eng, n_rollouts: int, n_proc: int = 1) -> tuple[int, dict]:
+  """The chunk size for ``batch_size = "auto"`` and how it was chosen; ``n_proc`` processes
+  share the sweep's chunks."""
   if not eng.whole_program:  # C MuJoCo: the host's memory holds any sweep's batch
+    if n_proc > 1:  # at least one chunk for every process
+      bs = min(n_rollouts, AUTO_C_BATCH, -(-n_rollouts // n_proc))
+      return bs, {"rule": f"C engine, a share for each of {n_proc} processes"}
     return min(n_rollouts, AUTO_C_BATCH), {"rule": "C engine default"}
   per = eng.memory_per_rollout()
   free = free_device_bytes(eng.devices)
@@ -372,7 +397,8 @@ def _check_finite(cfg, table, sl, i, res):
 def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = None,
               quiet: bool = False, figures: bool = True, figures_dir=None,
               process: tuple[int, int] = (0, 1), wait_s: float = 24 * 3600.0,
-              engines: dict | None = None, progress_bar: bool | None = None) -> dict | None:
+              engines: dict | None = None, progress_bar: bool | None = None,
+              jobs: int | str = 1, others_alive=None) -> dict | None:
   """Run (or resume) a sweep into ``out``; returns the summary dict.
 
   Args:
@@ -386,7 +412,18 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
       study, so that variants that differ only in controller or sensor parameters reuse one
       compiled program.
     progress_bar: show the progress bar (default: unless ``quiet``).
+    jobs: processes of this host (C engine; "auto": ``sweep_jobs``). This process is process 0
+      and starts the others (``process`` (k, jobs), one C thread each of an equal share of the
+      cores); a batch a process has not written when the others are gone, one that died say,
+      is run by process 0. A rollout's outcome does not depend on the process that ran it.
+    others_alive: for process 0, whether any other process may still write a batch (None: one
+      can, until ``wait_s``); once none can, process 0 runs what is missing.
   """
+  if process == (0, 1):
+    n_jobs = sweep_jobs(jobs, pick_engine(engine or cfg.engine))
+    if n_jobs > 1:
+      return _run_jobs(cfg, out, n_jobs, quiet, figures, figures_dir, wait_s, engines,
+                       progress_bar)
   import pandas as pd
 
   if cfg.vary is not None:
@@ -406,7 +443,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
   old = _bound_stamp(cfg, out, stamp, engine_name, rank, wait_s)
 
   engines = {} if engines is None else engines
-  bs, how, scene, eng = _batch_size(cfg, out, old, n, engine_name)
+  bs, how, scene, eng = _batch_size(cfg, out, old, n, engine_name, n_proc)
   meta = old
   if meta is None:
     meta = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs, "config": cfg.raw,
@@ -439,11 +476,64 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
       print(f"process {rank}: its {len(mine)} batches are written; process 0 writes the summary",
             file=sys.stderr)
     return None
-  _gather(batches, n_proc, wait_s)
+  _gather(batches, n_proc, wait_s, others_alive)
   wall = time.perf_counter() - t0
   df = pd.concat([batches.frames[i] for i in range(batches.n_chunks)], ignore_index=True)
   return _finish(cfg, out, df, batches, engine_name, wall, bool(done), n_proc, quiet, figures,
                  figures_dir)
+
+
+# the XLA disk cache's settings, handed from process 0 to the processes it starts: they then
+# load the programs it compiled (or compile them once for all)
+_CACHE_SETTINGS = ("jax_compilation_cache_dir", "jax_persistent_cache_min_compile_time_secs",
+                   "jax_persistent_cache_min_entry_size_bytes")
+
+
+def _sweep_worker(cfg: SweepConfig, out: str, k: int, n_jobs: int, threads: int,
+                  wait_s: float, cache: dict) -> None:
+  """Process k of a sweep's ``jobs`` on one host (``_run_jobs``), its C engine on ``threads``."""
+  import jax
+  jax.config.update("jax_platforms", "cpu")  # the C engine's JAX runs on the host; no GPU memory
+  for name, value in cache.items():
+    jax.config.update(name, value)
+  os.environ["MJX_REFLEX_C_THREADS"] = str(threads)
+  run_sweep(cfg, out, engine="c", quiet=True, figures=False, process=(k, n_jobs), wait_s=wait_s,
+            progress_bar=False)
+
+
+def _run_jobs(cfg: SweepConfig, out, n_jobs: int, quiet: bool, figures: bool, figures_dir,
+              wait_s: float, engines: dict | None, progress_bar) -> dict:
+  """A C-engine sweep in ``n_jobs`` processes of this host: processes 1.. are started here
+  (spawned: JAX is not fork-safe once it has run), this one is process 0."""
+  import multiprocessing as mp
+  threads = max(1, (os.cpu_count() or 1) // n_jobs)
+  if not quiet:
+    print(f"sweep {cfg.name}: {n_jobs} processes on this host, {threads} C thread(s) each",
+          file=sys.stderr)
+  import jax
+  cache = {name: getattr(jax.config, name) for name in _CACHE_SETTINGS}
+  ctx = mp.get_context("spawn")
+  workers = [ctx.Process(target=_sweep_worker, daemon=True,
+                         args=(cfg, str(out), k, n_jobs, threads, wait_s, cache))
+             for k in range(1, n_jobs)]
+  for w in workers:
+    w.start()
+  before = os.environ.get("MJX_REFLEX_C_THREADS")
+  os.environ["MJX_REFLEX_C_THREADS"] = str(threads)
+  try:
+    return run_sweep(cfg, out, engine="c", quiet=quiet, figures=figures, figures_dir=figures_dir,
+                     process=(0, n_jobs), wait_s=wait_s, engines=engines,
+                     progress_bar=progress_bar,
+                     others_alive=lambda: any(w.is_alive() for w in workers))
+  finally:
+    if before is None:
+      os.environ.pop("MJX_REFLEX_C_THREADS", None)
+    else:
+      os.environ["MJX_REFLEX_C_THREADS"] = before
+    for w in workers:
+      w.join(timeout=5.0)
+      if w.is_alive():  # process 0 stopped early (an error, ^C): its helpers go with it
+        w.terminate()
 
 
 def _bound_stamp(cfg: SweepConfig, out: pathlib.Path, stamp: pathlib.Path, engine_name: str,
@@ -468,7 +558,8 @@ def _bound_stamp(cfg: SweepConfig, out: pathlib.Path, stamp: pathlib.Path, engin
   return old
 
 
-def _batch_size(cfg: SweepConfig, out: pathlib.Path, old: dict | None, n: int, engine_name: str):
+def _batch_size(cfg: SweepConfig, out: pathlib.Path, old: dict | None, n: int, engine_name: str,
+                n_proc: int = 1):
   """(the run's batch size, how "auto" chose it or None, the scene and engine "auto" built to
   choose it or None): a resumed run keeps the size it was started with."""
   scene = None
@@ -484,7 +575,7 @@ def _batch_size(cfg: SweepConfig, out: pathlib.Path, old: dict | None, n: int, e
   elif auto:
     scene = cfg.scene()
     eng = make_engine(engine_name, scene)
-    bs, how = auto_batch(eng, n)
+    bs, how = auto_batch(eng, n, n_proc)
   else:
     bs = min(cfg.batch_size, n)
   return bs, how, scene, eng
@@ -581,17 +672,23 @@ class _Batches:
     return sl.stop - sl.start
 
 
-def _gather(batches: _Batches, n_proc: int, wait_s: float) -> None:
+def _gather(batches: _Batches, n_proc: int, wait_s: float, others_alive=None) -> None:
   """Process 0's wait for the other processes' chunks, each checked: any that fails its check is
-  run again here."""
+  run again here, and so is any still missing once no other process is alive
+  (``others_alive``, for the processes of one host)."""
   missing = lambda: [i for i in range(batches.n_chunks) if not batches.path(i).exists()]
+  gone = others_alive is not None and (lambda: not others_alive())
   if missing():
     try:
-      _wait_for(f"the other processes' batches in {batches.chunks}", lambda: not missing(),
-                wait_s)
+      _wait_for(f"the other processes' batches in {batches.chunks}",
+                lambda: not missing() or (gone and gone()), wait_s)
     except TimeoutError as e:
       raise TimeoutError(f"{e}: {len(missing())} batches missing (e.g. {missing()[:5]}); rerun "
                          "the sweep to run them") from None
+  for i in missing():  # their process ended without them
+    _say(f"sweep {batches.cfg.name}: batch {i} of process {i % n_proc} was not written: "
+         "process 0 runs it")
+    batches.run(i)
   # the other processes' chunks: process 0 runs again any that fails its check
   for i in range(batches.n_chunks):
     if i not in batches.frames and not batches.reuse(i, f", written by process {i % n_proc},",
