@@ -15,9 +15,10 @@
 #   bash scripts/gpu_bench.sh OUT targets  # the targets in one ten-minute run, each written as
 #                                          # soon as it is measured: the paper sweep on MJX cold
 #                                          # then warm (fast kernels, the default), the C engine
-#                                          # on every host core, MJX with deterministic kernels
-#                                          # (the golden's source), then the same with a 2 ms step
-#                                          # while time is left; OUT/targets/areas.txt compares them
+#                                          # on every host core (one process each), MJX with
+#                                          # deterministic kernels (a golden's source), the C
+#                                          # engine in one process, then a 2 ms step while time
+#                                          # is left; OUT/targets/areas.txt compares them
 #   SWEEP=file.toml and BENCH_ARGS="..." override the sweep file and add bench arguments.
 set -uo pipefail
 out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets}
@@ -54,6 +55,7 @@ targets() {
   sweep mjx_warm /tmp/gpu_bench_xla sweep "$sweep" --engine mjx
   sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
   sweep mjx_det_cold /tmp/gpu_bench_xla_det --deterministic sweep "$sweep" --engine mjx
+  sweep c_one_process /tmp/gpu_bench_xla_c sweep "$sweep" --engine c --jobs 1
   sweep mjx_2ms_cold /tmp/gpu_bench_xla_2ms sweep /tmp/paper_grid_2ms.toml --engine mjx
   sweep mjx_2ms_warm /tmp/gpu_bench_xla_2ms sweep /tmp/paper_grid_2ms.toml --engine mjx
   sweep c_2ms /tmp/gpu_bench_xla_c sweep /tmp/paper_grid_2ms.toml --engine c

@@ -40,7 +40,8 @@ SCOPE = {
     "World.clear_start"],
   "mjx_reflex.experiments.sweep": [
     "run_sweep", "finished", "n_chunks", "chunk_path", "_Batches.*", "_gather", "_finish",
-    "_frame", "_check_finite", "chunk_stamp", "expected_keys", "_stamp_problem", "_rows_problem",
+    "_frame", "_check_finite", "rerun_nan", "chunk_stamp", "expected_keys", "_stamp_problem",
+    "_rows_problem",
     "check_chunk", "read_stamp", "read_chunk", "_bound_stamp", "_write_atomic", "_wait_for"],
 }
 
