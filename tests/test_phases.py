@@ -1081,6 +1081,30 @@ def test_each_named_controller_starts_its_own_variant_from_its_own_open_pose():
     ctl.get_controller("fast", scene)
 
 
+def test_a_planners_aim_reaches_the_state_and_the_baselines_opening(program, st):
+  """init(variant, params, key, aim): the aim (dz, width) is kept in the state, and a measured
+  width sets the baseline's open tips (half of it as the object's radius) while the reflex
+  hand's wide pose does not depend on it; no aim is (0, 0): the scene object's radius."""
+  init, _ = program
+  key = jax.random.PRNGKey(3)
+  width = 2 * st.r_obj + 0.03  # the planner saw the object 3 cm wider than it is
+  aim = jnp.asarray([0.012, width], jnp.float32)
+  for variant in (ctl.BASELINE, ctl.FULL):
+    s = init(variant, P, key, aim)
+    np.testing.assert_array_equal(np.asarray(s.aim), np.asarray(aim))
+    np.testing.assert_array_equal(np.asarray(s.key), np.asarray(key))
+    base, wide = ctl.open_poses(st, P, ctl.planned_radius(st, aim))
+    np.testing.assert_array_equal(np.asarray(s.goal), base if variant == ctl.BASELINE else wide)
+    np.testing.assert_array_equal(np.asarray(s.target), np.asarray(s.goal))
+    plain = init(variant, P, key)
+    np.testing.assert_array_equal(np.asarray(plain.aim), np.zeros(2, np.float32))
+    if variant == ctl.BASELINE:  # opens 1.5 cm wider a side for the wider measured object
+      np.testing.assert_allclose(np.abs(np.asarray(s.goal)[:, 1]) -
+                                 np.abs(np.asarray(plain.goal)[:, 1]), 0.015, atol=1e-6)
+    else:
+      np.testing.assert_array_equal(np.asarray(s.goal), np.asarray(plain.goal))
+
+
 def test_a_command_becomes_the_joint_law_wrist_first():
   """MuJoCo's ctrl (11,) is u = Kp q_des + Kd qd_des + tau_ff, the wrist's three axes first
   and no feed-forward on them."""
