@@ -226,6 +226,50 @@ def test_grasp_trigger_reflex_and_baseline(st, case):
   assert bool(ctl.grasp_trigger(st, P.reflex, obs, f, jnp.asarray(False))) == baseline
 
 
+# name: (d, left and right flexion, wrist, whether a re-grasping controller re-grasps what the
+# palm sees under the "occlusion_regrasps" reading): only a palm reading beyond d_far (9 cm; a
+# grasp trigger of its own) and short of the cut-off, the target not reached
+OCCLUSIONS = {
+    "left_occluded_palm_sees": (_d(D_L_FORWARD=0.03, D_PALM=0.12), (UNWRAPPED, UNWRAPPED), SHORT,
+                                True),
+    "right_occluded_palm_sees": (_d(D_R_FORWARD=0.03, D_PALM=0.12), (UNWRAPPED, UNWRAPPED), SHORT,
+                                 True),
+    "occluded_palm_just_beyond_d_far": (_d(D_L_FORWARD=0.03, D_PALM=0.095), (WRAPPED, WRAPPED),
+                                        SHORT, True),
+    "occluded_palm_within_d_far": (_d(D_L_FORWARD=0.03, D_PALM=0.085), (UNWRAPPED, UNWRAPPED),
+                                   SHORT, False),
+    "forward_reading_not_occluding": (_d(D_L_FORWARD=0.05, D_PALM=0.12), (UNWRAPPED, UNWRAPPED),
+                                      SHORT, False),
+    # the boundaries: a palm reading 0.1 mm short of the cut-off saw nothing, and a wrist within
+    # a mm of the grasp pose has reached it
+    "palm_at_the_cut_off": (_d(D_L_FORWARD=0.03, D_PALM=sn.TOF_RANGE - 1e-4),
+                            (UNWRAPPED, UNWRAPPED), SHORT, False),
+    "a_mm_short_of_target": (_d(D_L_FORWARD=0.03, D_PALM=0.12), (UNWRAPPED, UNWRAPPED),
+                             (-0.001, 0.0, 0.0), False),
+    "occluded_near": (_d(D_L_FORWARD=0.03, D_PALM=0.04), (UNWRAPPED, UNWRAPPED), SHORT, False),
+    "occluded_palm_sees_nothing": (_d(D_L_FORWARD=0.03, D_PALM=0.255), (UNWRAPPED, UNWRAPPED),
+                                   SHORT, False),
+    "occluded_at_target": (_d(D_L_FORWARD=0.03, D_PALM=0.12), (UNWRAPPED, UNWRAPPED),
+                           (0.0, 0.0, 0.0), False),
+    "palm_sees_nothing_occluded": (_d(D_PALM=0.12), (UNWRAPPED, UNWRAPPED), SHORT, False),
+}
+
+
+@pytest.mark.parametrize("case", OCCLUSIONS)
+def test_an_occluded_finger_starts_a_regrasp_under_its_reading_only(st, case):
+  d, (left, right), wrist, want = OCCLUSIONS[case]
+  obs = _obs(t=0.3, q=_q(left, right), wrist=wrist, reading=_reading(d=d))
+  f = ctl.fingers_of(st.k, obs)
+  got = lambda regrasping, rule: bool(ctl.occlusion_regrasp(P.reflex, obs, f,
+                                                             jnp.asarray(regrasping), rule))
+  assert got(True, "occlusion_regrasps") == want
+  assert not got(False, "occlusion_regrasps")  # only the re-grasping controller
+  for rule in ("any", "palm_sees_occlusion"):
+    assert not got(True, rule)
+  with pytest.raises(ValueError, match="unknown trigger"):
+    got(True, "anything")
+
+
 @pytest.mark.parametrize("variant", [ctl.BASELINE, ctl.PARTIAL, ctl.FULL])
 @pytest.mark.parametrize("case", TRIGGERS)
 def test_step_starts_the_grasp_on_its_triggers_only(program, variant, case):
