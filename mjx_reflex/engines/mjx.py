@@ -154,8 +154,9 @@ def until_decided(tick, carry, n_ticks: int, horizon: float, upright: bool = Tru
   When ``n_ticks`` is not a whole number of chunks, the last chunk's ticks past the horizon
   still step the physics but leave the controller and the tracker as they were, so the
   outcome is the horizon's. The one tick body serves every chunk: a separate scan for the last
-  ticks would put a second copy of it (and of the physics step) into the program, a third of
-  its size with the kinematics start, half of the time XLA takes to compile it."""
+  ticks would put a second copy of it (and of the physics step) into the program, 38 % of its
+  HLO instructions with the kinematics start (BENCHMARKS.md, "The MJX rollout program's
+  size")."""
   k = ep.DECIDE_TICKS
   n_chunks = -(-n_ticks // k)
 

@@ -506,11 +506,12 @@ def _run_jobs(cfg: SweepConfig, out, n_jobs: int, quiet: bool, figures: bool, fi
   """A C-engine sweep in ``n_jobs`` processes of this host: processes 1.. are started here
   (spawned: JAX is not fork-safe once it has run), this one is process 0."""
   import multiprocessing as mp
+
+  import jax
   threads = max(1, (os.cpu_count() or 1) // n_jobs)
   if not quiet:
     print(f"sweep {cfg.name}: {n_jobs} processes on this host, {threads} C thread(s) each",
           file=sys.stderr)
-  import jax
   cache = {name: getattr(jax.config, name) for name in _CACHE_SETTINGS}
   ctx = mp.get_context("spawn")
   workers = [ctx.Process(target=_sweep_worker, daemon=True,
