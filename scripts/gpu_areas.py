@@ -11,9 +11,8 @@ import sys
 
 
 def main(folder: str) -> int:
-  runs = {p.stem: json.loads(p.read_text()) for p in sorted(pathlib.Path(folder).glob("*.json"))
-          if p.stem not in ("bench",)}
-  runs = {k: v for k, v in runs.items() if "controllers" in v}
+  runs = {p.stem: json.loads(p.read_text()) for p in sorted(pathlib.Path(folder).glob("*.json"))}
+  runs = {k: v for k, v in runs.items() if "controllers" in v}  # the sweeps' summaries only
   if not runs:
     print("no sweep summaries in", folder)
     return 1
