@@ -1115,7 +1115,7 @@ def test_each_named_controller_starts_its_own_variant_from_its_own_open_pose():
     assert int(s.variant) == c.index and int(s.phase) == ctl.APPROACH
     poses[name] = np.asarray(s.goal)
   st = ctl.static_of(scene)
-  base, wide = ctl.open_poses(st, P, ctl.planned_radius(st, jnp.zeros(2)))
+  base, wide = ctl.open_poses(st, P, ctl.planned_radius(st, jnp.zeros(4)))
   np.testing.assert_array_equal(poses["baseline"], base)
   np.testing.assert_array_equal(poses["full"], wide)
   np.testing.assert_array_equal(poses["partial"], wide)
@@ -1126,13 +1126,14 @@ def test_each_named_controller_starts_its_own_variant_from_its_own_open_pose():
 
 
 def test_a_planners_aim_reaches_the_state_and_the_baselines_opening(program, st):
-  """init(variant, params, key, aim): the aim (dz, width) is kept in the state, and a measured
-  width sets the baseline's open tips (half of it as the object's radius) while the reflex
-  hand's wide pose does not depend on it; no aim is (0, 0): the scene object's radius."""
+  """init(variant, params, key, aim): the aim (dz, width, radius, raise) is kept in the state,
+  and a measured width sets the baseline's open tips (half of it as the object's radius) while
+  the reflex hand's wide pose does not depend on it; no aim is zeros: the scene object's
+  radius."""
   init, _ = program
   key = jax.random.PRNGKey(3)
   width = 2 * st.r_obj + 0.03  # the planner saw the object 3 cm wider than it is
-  aim = jnp.asarray([0.012, width], jnp.float32)
+  aim = jnp.asarray([0.012, width, 0.0, 0.0], jnp.float32)
   for variant in (ctl.BASELINE, ctl.FULL):
     s = init(variant, P, key, aim)
     np.testing.assert_array_equal(np.asarray(s.aim), np.asarray(aim))
@@ -1141,7 +1142,7 @@ def test_a_planners_aim_reaches_the_state_and_the_baselines_opening(program, st)
     np.testing.assert_array_equal(np.asarray(s.goal), base if variant == ctl.BASELINE else wide)
     np.testing.assert_array_equal(np.asarray(s.target), np.asarray(s.goal))
     plain = init(variant, P, key)
-    np.testing.assert_array_equal(np.asarray(plain.aim), np.zeros(2, np.float32))
+    np.testing.assert_array_equal(np.asarray(plain.aim), np.zeros(4, np.float32))
     if variant == ctl.BASELINE:  # opens 1.5 cm wider a side for the wider measured object
       np.testing.assert_allclose(np.abs(np.asarray(s.goal)[:, 1]) -
                                  np.abs(np.asarray(plain.goal)[:, 1]), 0.015, atol=1e-6)
@@ -1165,3 +1166,35 @@ def test_a_command_becomes_the_joint_law_wrist_first():
   ff = np.concatenate([np.zeros(3), cmd.tau_ff])
   assert u.shape == (11,) and u.dtype == np.float32
   np.testing.assert_allclose(u, kp * pos + kd * vel + ff, rtol=1e-6, atol=1e-6)
+
+
+def test_a_targets_radius_in_the_aim_opens_every_controller_by_it(program, st):
+  """A shelf trial's target (aim[2], its radius at the grasp height) stands in for the scene's
+  object: both open poses widen by the difference a side, a measured width still wins for the
+  baseline, and a radius of 0 is the scene object's."""
+  init, _ = program
+  key = jax.random.PRNGKey(3)
+  wider = st.r_obj + 0.01
+  for variant in (ctl.BASELINE, ctl.FULL):
+    plain = np.asarray(init(variant, P, key).goal)
+    same = np.asarray(init(variant, P, key, jnp.asarray([0.0, 0.0, st.r_obj, 0.0])).goal)
+    np.testing.assert_allclose(same, plain, atol=1e-7)
+    got = np.asarray(init(variant, P, key, jnp.asarray([0.0, 0.0, wider, 0.0])).goal)
+    np.testing.assert_allclose(np.abs(got[:, 1]) - np.abs(plain[:, 1]), 0.01, atol=1e-6)
+  measured = jnp.asarray([0.0, 2 * st.r_obj, wider, 0.0])
+  np.testing.assert_allclose(np.asarray(init(ctl.BASELINE, P, key, measured).goal),
+                             np.asarray(init(ctl.BASELINE, P, key).goal), atol=1e-7)
+
+
+def test_the_place_position_keeps_the_targets_own_grasp_height(st):
+  """aim[3], the target's grasp height above the scene's, lifts the place position with it
+  (the hand carries a taller target as high above its own grasp height), while aim[0], where
+  the hand was sent, moves only the approach."""
+  start = (-0.05, 0.002, 0.021)
+  for aim, z in [((0.0, 0.0, 0.0, 0.0), 0.0), ((0.021, 0.0, 0.0, 0.021), 0.021),
+                 ((0.005, 0.0, 0.0, 0.0), 0.0)]:
+    s = _state(ctl.TRANSPORT, wrist_goal=start)._replace(aim=jnp.asarray(aim, jnp.float32))
+    des, _, _ = _wrist(st, s, _tr(ctl.DONE), 5.0, 5.0)
+    np.testing.assert_allclose(des, [*st.place_offset, st.lift_height + z], atol=1e-6)
+    des, _, _ = _wrist(st, s._replace(phase=jnp.int32(ctl.APPROACH)), _tr(ctl.APPROACH), 0.0, 0.0)
+    np.testing.assert_allclose(des[2], aim[0], atol=1e-7)

@@ -559,5 +559,6 @@ def test_a_rolled_sphere_is_not_knocked_over(name, knocked):
   mujoco.mj_forward(m, d)
   kin = sn.kinematics_of(sc, d)._replace(time=jnp.float32(0.1))
   reading = sn.read(sn.SensorModel.from_scene(sc), kin, sn.SensorParams())
-  tr = ep.track(em, ep.init_tracker(ep.object_poses(em, kin.qpos)), kin, cs, reading)
+  tr = ep.track(em, ep.init_tracker(ep.object_poses(ep.target_of(em), kin.qpos)), kin, cs,
+                reading)
   assert bool(tr.knocked) == knocked

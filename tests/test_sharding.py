@@ -50,7 +50,7 @@ from mjx_reflex.sim.scene import build_scene
 assert len(jax.devices()) == 2
 eng = MJXEngine(build_scene("cup"), chunk=6)
 seen = []
-def fn(cparams, sparams, variant, dx, dy, yaw, key, poses, aim):
+def fn(cparams, sparams, variant, dx, dy, yaw, key, poses, aim, target):
   seen.append((next(iter(dx.devices())).id, np.asarray(dx).tolist()))
   return dx * 2 + yaw, variant
 batch = ep.make_batch(np.arange(7) % 3, np.arange(7) * 1e-3, np.zeros(7), np.arange(7))

@@ -21,7 +21,7 @@ from mjx_reflex.engines import episode as ep
 from mjx_reflex.experiments import clutter, sweep
 from fakes import still
 from mjx_reflex.sim.perception import Estimate
-from mjx_reflex.sim.scene import pose_qpos
+from mjx_reflex.sim.scene import pose_qpos, target_raise
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # two objects, one scene, a short settle: a World of two scenes, built in milliseconds
@@ -75,7 +75,7 @@ def _fake_camera(monkeypatch, world, ests, blocked=()):
   the picture is ``ests``, and the targets in ``blocked`` have a hand start that touches."""
   monkeypatch.setattr(world, "settle", lambda poses: poses)
   monkeypatch.setattr(world, "picture", lambda poses, rng: (CAMERA, list(ests)))
-  monkeypatch.setattr(world, "clear_start", lambda i, rposes: i not in blocked)
+  monkeypatch.setattr(world, "clear_start", lambda i, rposes, dz=0.0: i not in blocked)
 
 
 # a cup 0.2 m and a can 0.4 m from the camera: the cup is the closer
@@ -148,9 +148,10 @@ def test_a_picked_object_is_neither_tried_nor_given_a_reason(monkeypatch, world)
 
 def _left_tip_xy(world, target):
   """The left fingertip's (x, y) at the hand's start pose, rollout frame, m."""
-  sc = world.scenes[target]
+  sc = world.scene
   d = mujoco.MjData(sc.model)
-  d.qpos[:] = pose_qpos(sc, world.rollout_poses(target, world.parked, (0.0, 0.0)))
+  d.qpos[:] = pose_qpos(sc, world.rollout_poses(target, world.parked, (0.0, 0.0)), target,
+                        target_raise(sc, target))
   mujoco.mj_forward(sc.model, d)
   return d.site_xpos[sc.tip_sites[0]][:2].copy()
 
@@ -311,18 +312,19 @@ def _round(world, engine_name):
   st.round = 4
   ests = {s: _est([*AIMS[s], 0.1]) for s in AIMS}
   trials = [(0, CAN, ests[0]), (1, CUP, ests[1]), (2, CAN, ests[2])]
-  engines = {CUP: RecordingEngine(), CAN: RecordingEngine()}
+  engines = {"shelf": RecordingEngine()}
   rows, lead = clutter.run_trials(world, engines, st, trials, engine_name)
   return st, ests, engines, rows, lead
 
 
-def test_run_trials_batches_each_target_once_with_every_controller(world):
+def test_run_trials_batches_every_target_at_once_with_every_controller(world):
   _, _, engines, rows, _ = _round(world, "c")
-  assert len(engines[CAN].batches) == 1 and len(engines[CUP].batches) == 1
-  b = engines[CAN].batches[0]
+  assert len(engines["shelf"].batches) == 1
+  b = engines["shelf"].batches[0]
   full, base = ctl.controller_index("full"), ctl.controller_index("baseline")
-  # two trials x two controllers, padded to the C engine's bucket of 8
-  assert len(b) == 8 and list(b.variant[:4]) == [base, full, base, full]
+  # three trials x two controllers, padded to the C engine's bucket of 8; the target is data
+  assert len(b) == 8 and list(b.variant[:6]) == [base, full] * 3
+  assert list(b.target[:6]) == [CAN, CAN, CUP, CUP, CAN, CAN]
   # both controllers of a trial share its sensor noise; two trials do not
   np.testing.assert_array_equal(b.key[0], b.key[1])
   assert not np.array_equal(b.key[0], b.key[2])
@@ -334,39 +336,39 @@ def test_run_trials_batches_each_target_once_with_every_controller(world):
 
 def test_run_trials_pads_by_repeating_the_last_rollout(world):
   _, _, engines, _, _ = _round(world, "c")
-  b = engines[CAN].batches[0]
-  for f in ("variant", "dx", "dy", "yaw", "key", "poses"):
+  b = engines["shelf"].batches[0]
+  for f in ("variant", "dx", "dy", "yaw", "key", "poses", "target"):
     v = np.asarray(getattr(b, f))
-    for j in range(4, 8):
-      np.testing.assert_array_equal(v[j], v[3], err_msg=f)
+    for j in range(6, 8):
+      np.testing.assert_array_equal(v[j], v[5], err_msg=f)
 
 
 def test_run_trials_does_not_pad_for_mjx(world):
   _, _, engines, _, _ = _round(world, "mjx")
-  assert len(engines[CAN].batches[0]) == 4 and len(engines[CUP].batches[0]) == 2
+  assert len(engines["shelf"].batches) == 1 and len(engines["shelf"].batches[0]) == 6
 
 
 def test_run_trials_starts_in_the_target_scenes_order_and_the_hands_frame(world):
   st, _, engines, _, _ = _round(world, "c")
-  b = engines[CAN].batches[0]
-  # scene 2: the can at (0.08, 0.0), the cup at (-0.02, 0.1), aimed at (0.081, 0.004);
-  # the can's scene puts the can first
-  np.testing.assert_allclose(b.poses[2, :, :2], [[-0.001, -0.004], [-0.101, 0.096]], atol=1e-6)
-  np.testing.assert_allclose(b.poses[2, :, 2], [st.poses[2, CAN, 2], st.poses[2, CUP, 2]],
+  b = engines["shelf"].batches[0]
+  # scene 2 (rows 4, 5): the can at (0.08, 0.0), the cup at (-0.02, 0.1), aimed at
+  # (0.081, 0.004); a trial of the can lists the can first
+  np.testing.assert_allclose(b.poses[4, :, :2], [[-0.001, -0.004], [-0.101, 0.096]], atol=1e-6)
+  np.testing.assert_allclose(b.poses[4, :, 2], [st.poses[2, CAN, 2], st.poses[2, CUP, 2]],
                              atol=1e-6)
   # dx, dy label the target's start offset from the nominal grasp location
-  np.testing.assert_allclose([b.dx[2], b.dy[2]], [-0.001, -0.004], atol=1e-6)
-  c = engines[CUP].batches[0]
-  np.testing.assert_allclose(c.poses[0, :, :2], [[-0.002, -0.002], [-0.132, 0.148]], atol=1e-6)
+  np.testing.assert_allclose([b.dx[4], b.dy[4]], [-0.001, -0.004], atol=1e-6)
+  # scene 1 (rows 2, 3): the cup's trial lists the cup first
+  np.testing.assert_allclose(b.poses[2, :, :2], [[-0.002, -0.002], [-0.132, 0.148]], atol=1e-6)
 
 
 def test_run_trials_follows_the_lead_controllers_rows(world):
   _, ests, _, rows, lead = _round(world, "c")
   assert sorted(lead) == [0, 1, 2]
-  # rows of the can's batch: scene 0 -> 0 baseline, 1 full; scene 2 -> 2 baseline, 3 full
+  # rows of the batch: scene 0 -> 0 baseline, 1 full; scene 1 -> 2, 3; scene 2 -> 4, 5
   assert lead[0][0] == CAN and lead[0][1] is ests[0] and lead[0][2]["t_end"] == 1.0
-  assert lead[2][0] == CAN and lead[2][2]["t_end"] == 3.0
-  assert lead[1][0] == CUP and lead[1][2]["t_end"] == 1.0
+  assert lead[2][0] == CAN and lead[2][2]["t_end"] == 5.0
+  assert lead[1][0] == CUP and lead[1][2]["t_end"] == 3.0
   assert all(bool(lead[s][2]["success"]) for s in lead)  # the full controller's
   assert lead[2][2]["poses"].shape == (2, 7)
   assert rows[rows.lead].controller.unique().tolist() == ["full"]
@@ -380,7 +382,7 @@ class _Stop(Exception):
 
 
 class CountingEngine(RecordingEngine):
-  """A RecordingEngine per scene that counts, over all of them, the calls of one run."""
+  """A RecordingEngine that notes, for each call of one run, the target objects it ran."""
 
   calls: list = []
   stop_at = None  # raise _Stop at this call (1-based)
@@ -390,7 +392,8 @@ class CountingEngine(RecordingEngine):
     self.scene = scene
 
   def run(self, batch, cparams=None, sparams=None):
-    CountingEngine.calls.append(self.scene.obj.name)
+    CountingEngine.calls.append(
+        "+".join(sorted({self.scene.objects[t].name for t in batch.target})))
     if CountingEngine.stop_at == len(CountingEngine.calls):
       raise _Stop
     return super().run(batch, cparams, sparams)

@@ -250,9 +250,13 @@ class ControllerState(NamedTuple):
     obj: (3,) object estimate (x, y, r) used by the re-grasp.
     regrasps: () int32 number of re-grasps started.
     key: PRNG key.
-    aim: (2,) what the planner told this rollout besides its target's x and y: how far above
-      the scene's grasp height to send the hand, m, and the object's width it measured, m (0:
-      the scene object's true width at the grasp height), which the baseline opens to.
+    aim: (4,) what the planner told this rollout besides its target's x and y
+      (``episode.Batch.aims``), m: how far above the scene's grasp height to send the hand;
+      the object's width it measured (0: none), which the baseline opens to; the target's
+      true radius at the grasp height (0: the scene object's, ``Static.r_obj``), which the
+      reflex controllers open by and the baseline by default; and how far above the scene's
+      grasp height the target's own grasp height lies (a shelf scene's other objects as the
+      target), which the place position keeps.
   """
 
   variant: jax.Array
@@ -268,7 +272,7 @@ class ControllerState(NamedTuple):
   obj: jax.Array
   regrasps: jax.Array
   key: jax.Array
-  aim: jax.Array | tuple = (0.0, 0.0)
+  aim: jax.Array | tuple = (0.0, 0.0, 0.0, 0.0)
 
 
 class Controller(NamedTuple):
@@ -371,13 +375,20 @@ def static_of(scene: Scene) -> Static:
                 palm_tof_x=float(scene.model.site_pos[scene.palm_site][0]))
 
 
+def true_radius(st: Static, aim) -> jax.Array:
+  """The target's radius at the grasp height: the aim's (``ControllerState.aim``) where it
+  gives one, else the scene object's."""
+  return jnp.where(aim[2] > 0, aim[2], st.r_obj)
+
+
 def planned_radius(st: Static, aim) -> jax.Array:
   """The object's half-width the planner gives the baseline: the measured width's half where
-  one was measured (``ControllerState.aim``), else the scene object's at the grasp height."""
-  return jnp.where(aim[1] > 0, 0.5 * aim[1], st.r_obj)
+  one was measured (``ControllerState.aim``), else the target's at the grasp height."""
+  return jnp.where(aim[1] > 0, 0.5 * aim[1], true_radius(st, aim))
 
 
-def open_poses(st: Static, params: ControllerParams, r_plan=None) -> tuple[jax.Array, jax.Array]:
+def open_poses(st: Static, params: ControllerParams, r_plan=None,
+               r_true=None) -> tuple[jax.Array, jax.Array]:
   """The baseline's and the reflex controllers' open-hand poses, (2, 3) each: per finger (x, y, flex).
 
   The baseline opens to the object's width plus ``clearance`` per side: with the pinch close its
@@ -389,8 +400,9 @@ def open_poses(st: Static, params: ControllerParams, r_plan=None) -> tuple[jax.A
   """
   k = st.k
   side = jnp.asarray(k.side, jnp.float32)
-  y_base = (st.r_obj if r_plan is None else r_plan) + params.clearance + k.tip_radius
-  y_reflex = st.r_obj + params.reflex.d_des_in + params.open_spread + k.tip_radius
+  r_true = st.r_obj if r_true is None else r_true
+  y_base = (r_true if r_plan is None else r_plan) + params.clearance + k.tip_radius
+  y_reflex = r_true + params.reflex.d_des_in + params.open_spread + k.tip_radius
   if params.baseline_close == "joint":
     l1, l2, l3 = (float(v) for v in k.links)
     reach = jnp.sqrt(jnp.maximum(l1 * l1 - (y_base - float(k.mcp[0][1])) ** 2, 0.0))
@@ -629,7 +641,9 @@ def wrist_command(st: Static, s: ControllerState, obs: Observation, tr: Transiti
   stops = (s.phase == APPROACH) | (ph == GRASP) | (ph == LIFT)
   anchor = jnp.where(changed & stops, obs.wrist, s.wrist_goal)
   up = jnp.array([0.0, 0.0, st.lift_height])
-  place = jnp.array([st.place_offset[0], st.place_offset[1], st.lift_height])
+  # the place position is the target's: its own grasp height plus the lift
+  place = jnp.stack([jnp.float32(st.place_offset[0]), jnp.float32(st.place_offset[1]),
+                     st.lift_height + jnp.asarray(s.aim[3], jnp.float32)])
   wrist_des = jnp.select(
       [ph == APPROACH, ph == LIFT, ph == TRANSPORT, ph == DONE],
       [jnp.stack([approach_x, jnp.float32(0.0), dz]),
@@ -668,8 +682,8 @@ def make_program(scene: Scene):
 
   def init(variant: int, params: ControllerParams, key: jax.Array,
            aim=None) -> ControllerState:
-    aim = jnp.zeros(2, jnp.float32) if aim is None else jnp.asarray(aim, jnp.float32)
-    base, wide = open_poses(st, params, planned_radius(st, aim))
+    aim = jnp.zeros(4, jnp.float32) if aim is None else jnp.asarray(aim, jnp.float32)
+    base, wide = open_poses(st, params, planned_radius(st, aim), true_radius(st, aim))
     pose = jnp.where(variant == BASELINE, base, wide)
     inf = jnp.float32(jnp.inf)
     return ControllerState(
@@ -681,7 +695,7 @@ def make_program(scene: Scene):
   def step(params: ControllerParams, s: ControllerState, obs: Observation):
     reflexive = s.variant != BASELINE
     regrasping = s.variant == FULL
-    base, wide = open_poses(st, params, planned_radius(st, s.aim))
+    base, wide = open_poses(st, params, planned_radius(st, s.aim), true_radius(st, s.aim))
     open_pose = jnp.where(reflexive, wide, base)
     f = fingers_of(st.k, obs)
     trigger = grasp_trigger(st, params.reflex, obs, f, reflexive, params.trigger)

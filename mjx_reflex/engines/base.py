@@ -49,13 +49,20 @@ class Engine:
 
   def __init__(self, scene: Scene):
     self.scene = scene
+    self.em = ep.EpisodeModel.from_scene(scene)  # the episode's static facts
     self._clear = {}  # (dx, dy, yaw) -> whether that start is free of gripper contact
 
   def check_start(self, batch: ep.Batch) -> None:
     """Raise ``StartError`` if any rollout of ``batch`` starts with the gripper touching an
     object (C MuJoCo collision on the host; a cell checked once is remembered)."""
     if batch.poses is not None:  # a shelf scene: each rollout's whole start, no cache
-      touching = np.flatnonzero(~starts_clear(self.scene, batch.poses))
+      n_obj = len(self.scene.objects)
+      if np.shape(batch.poses)[1] != n_obj:
+        raise ValueError(f"Batch.poses holds {np.shape(batch.poses)[1]} objects a rollout, but "
+                         f"the scene has {n_obj}")
+      targets = np.zeros(len(batch), int) if batch.target is None else batch.targets()
+      raise_z = batch.aims(self.em)[:, 0]
+      touching = np.flatnonzero(~starts_clear(self.scene, batch.poses, targets, raise_z))
       if len(touching):
         raise StartError(f"rollout {touching[0]} of the batch starts with the gripper touching "
                          "an object; a shelf's trial must start clear (clutter picks such "

@@ -20,7 +20,6 @@ solver needs more iterations than MJX's to converge on the pinch contacts with e
 from __future__ import annotations
 
 import copy
-import functools
 import os
 
 import jax
@@ -57,32 +56,36 @@ class CEngine(Engine):
     self.model = copy.deepcopy(scene.model)
     self.model.opt.iterations = scene.timing.c_solver_iterations
     self.model.opt.ls_iterations = scene.timing.c_solver_iterations
-    self.em = ep.EpisodeModel.from_scene(scene)
     self.log_every = log_every
     self.nthread = int(os.environ.get("MJX_REFLEX_C_THREADS", 0)) if nthread is None else nthread
     self._init, self._step = ctl.make_program(scene)
     em = self.em
-    start = functools.partial(ep.begin, em, self._init)
     keep = lambda active, new, old: jax.tree.map(lambda a, b: jnp.where(active, a, b), new, old)
+
+    def start(cparams, sparams, variant, key, kin, aim, target):
+      return ep.begin(em, self._init, cparams, sparams, variant, key, kin, aim,
+                      ep.target_of(em, target))
 
     def control(cparams, sparams, cs, ss, key, kin, active):
       """One control tick; a stopped rollout (``active`` False) keeps its state."""
       cs_new, ss_new, key_new, u = ep.control(em, self._step, cparams, sparams, cs, ss, key, kin)
       return (*keep(active, (cs_new, ss_new, key_new), (cs, ss, key)), u)
 
-    def track(tr, kin, cs, ss, active):
-      return keep(active, ep.track(em, tr, kin, cs, ss.held), tr)
+    def track(tr, kin, cs, ss, active, target):
+      return keep(active, ep.track(em, tr, kin, cs, ss.held, ep.target_of(em, target)), tr)
 
-    def frame(kin, cs, ss):
-      return ep.log_frame(em, kin, cs, ss.held)
+    def frame(kin, cs, ss, target):
+      return ep.log_frame(em, kin, cs, ss.held, ep.target_of(em, target))
+
+    def finish(tr, cs, target):
+      return ep.finish(tr, cs, scene.timing.horizon, ep.target_of(em, target).upright)
 
     batched = lambda f, axes: jax.jit(jax.vmap(f, in_axes=axes))
-    self._start = batched(start, (None, None, 0, 0, 0, 0))
+    self._start = batched(start, (None, None, 0, 0, 0, 0, 0))
     self._control = batched(control, (None, None, 0, 0, 0, 0, 0))
-    self._track = batched(track, (0, 0, 0, 0, 0))
-    self._frame = batched(frame, (0, 0, 0))
-    self._finish = jax.jit(jax.vmap(functools.partial(ep.finish, horizon=scene.timing.horizon,
-                                                      upright=em.upright)))
+    self._track = batched(track, (0, 0, 0, 0, 0, 0))
+    self._frame = batched(frame, (0, 0, 0, 0))
+    self._finish = batched(finish, (0, 0, 0))
 
   def _kinematics(self, b) -> sn.Kinematics:
     g = self.scene.object_body  # its frame, not the geom's: a mesh's geom frame is turned
@@ -126,16 +129,19 @@ class CEngine(Engine):
     qpos[:, oq:oq + 2] += np.stack([batch.dx, batch.dy], 1).astype(np.float32)
     qpos[:, oq + 3:oq + 7] = np.stack([yaw_quat(float(a)) for a in
                                        np.asarray(batch.yaw, np.float32)])
-    if batch.poses is not None:  # a shelf scene: every object's pose as given
-      for j, adr in enumerate(scene.objects_qpos):
-        qpos[:, adr:adr + 7] = np.asarray(batch.poses[:, j], np.float32)
-    aim = batch.aims()
+    target = batch.targets()
+    if batch.poses is not None:  # a shelf scene: every object's pose as given, target first
+      rows = np.array(self.em.targets_qpos)[np.zeros(n, int) if target is None else target]
+      for j in range(rows.shape[1]):
+        cols = rows[:, j, None] + np.arange(7)
+        qpos[np.arange(n)[:, None], cols] = np.asarray(batch.poses[:, j], np.float32)
+    aim = batch.aims(self.em)
     qpos[:, scene.wrist_qpos[2]] += aim[:, 0]  # the hand raised to the planner's grasp height
     b.bind("qpos")[:] = qpos
     b.forward()
     kin = self._kinematics(b)
     cs, ss, tr, key = self._start(cparams, sparams, jnp.asarray(batch.variant),
-                                  jnp.asarray(batch.key), kin, jnp.asarray(aim))
+                                  jnp.asarray(batch.key), kin, jnp.asarray(aim), target)
     ctrl = b.bind("ctrl")
     substeps = scene.timing.control_substeps
     n_ticks = scene.n_ticks
@@ -159,10 +165,10 @@ class CEngine(Engine):
       if on_tick is not None:
         on_tick(b, active)
       kin = self._kinematics(b)
-      tr = self._track(tr, kin, cs, ss, on)
+      tr = self._track(tr, kin, cs, ss, on, target)
       if every and (k + 1) % every == 0:
-        frames.append(self._frame(kin, cs, ss))
-    out = jax.tree.map(np.asarray, self._finish(tr, cs))
+        frames.append(self._frame(kin, cs, ss, target))
+    out = jax.tree.map(np.asarray, self._finish(tr, cs, target))
     if not every:
       return out, None
     log = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs], 1), *frames)

@@ -35,7 +35,7 @@ import numpy as np
 
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.sim import sensors as sn
-from mjx_reflex.sim.scene import Scene
+from mjx_reflex.sim.scene import Scene, target_order, target_raise
 
 # Failure reasons, by code
 REASONS = ("success", "missed", "knocked_over", "dropped", "timed_out", "unstable")
@@ -173,12 +173,23 @@ class EpisodeModel:
   sensor_period: float
   sensor_buffer: int
   lift_height: float
+  # the same facts for each object of the scene as the target (``Batch.target``), one row per
+  # object (row 0 is the fields above), and the target's radius at the grasp height and how far
+  # above the scene's grasp height its own lies (controllers.ControllerState.aim)
+  targets_qpos: tuple = ()
+  targets_home: tuple = ()
+  targets_place: tuple = ()
+  targets_upright: tuple = ()
+  targets_radius: tuple = ()
+  targets_raise: tuple = ()
 
   @classmethod
   def from_scene(cls, scene: Scene) -> "EpisodeModel":
     t = scene.task
     home = scene.object_home
-    place = home + np.array([t.place_offset[0], t.place_offset[1], t.lift_height])
+    lift = np.array([t.place_offset[0], t.place_offset[1], t.lift_height])
+    place = home + lift
+    homes = [np.array([home[0], home[1], o.com_height]) for o in scene.objects]
     return cls(
         sensor=sn.SensorModel.from_scene(scene),
         finger_qpos=tuple(int(i) for i in scene.finger_qpos),
@@ -192,7 +203,54 @@ class EpisodeModel:
         upright=scene.obj.shape != "sphere", hold_time=t.hold_time,
         sensor_period=scene.timing.sensor_period, sensor_buffer=scene.timing.sensor_buffer,
         lift_height=t.lift_height,
+        targets_qpos=tuple(tuple(int(a) for a in scene.objects_qpos[target_order(scene, j)])
+                           for j in range(len(homes))),
+        targets_home=tuple(tuple(float(x) for x in h) for h in homes),
+        targets_place=tuple(tuple(float(x) for x in h + lift) for h in homes),
+        targets_upright=tuple(o.shape != "sphere" for o in scene.objects),
+        targets_radius=tuple(float(o.radius_at(t.grasp_height)) for o in scene.objects),
+        targets_raise=tuple(float(target_raise(scene, j)) for j in range(len(homes))),
     )
+
+
+class Target(NamedTuple):
+  """The facts of the object a rollout grasps (``target_of``): numpy constants for the scene's
+  first object when the batch names no target, else gathered from ``EpisodeModel``'s rows.
+
+  Attributes:
+    index: () the object's index in ``Scene.objects`` (the int 0 when static).
+    qpos: (1 + K,) every object's free-joint qpos address, the target's first.
+    home: (3,) the target's centre of mass at the nominal grasp location, m.
+    place: (3,) the world point its centre should reach, m.
+    upright: () whether it has an upright to keep (not a sphere).
+  """
+
+  index: jax.Array | int
+  qpos: jax.Array | tuple
+  home: jax.Array | np.ndarray
+  place: jax.Array | np.ndarray
+  upright: jax.Array | bool
+
+
+def target_of(em: EpisodeModel, target=None) -> Target:
+  """The ``Target`` of a rollout whose target object is ``target`` (a traced () int32), or of
+  the scene's first object when None (static: a one-object sweep's program is as it was)."""
+  if target is None:
+    return Target(index=0, qpos=em.objects_qpos, home=np.array(em.object_home),
+                  place=np.array(em.place), upright=em.upright)
+  row = lambda table, dtype: jnp.asarray(np.array(table, dtype))[target]
+  return Target(index=target, qpos=row(em.targets_qpos, np.int32),
+                home=row(em.targets_home, np.float32), place=row(em.targets_place, np.float32),
+                upright=row(em.targets_upright, bool))
+
+
+def target_pose(kin: sn.Kinematics, tg: Target):
+  """The target's body position (3,) and rotation (9,) in ``kin``."""
+  if isinstance(tg.index, int) and tg.index == 0:
+    return kin.obj_pos, kin.obj_mat
+  pos = jnp.concatenate([kin.obj_pos[None], kin.nb_pos])
+  mat = jnp.concatenate([kin.obj_mat[None], kin.nb_mat])
+  return pos[tg.index], mat[tg.index]
 
 
 # ----------------------------------------------------------------------------- a batch's inputs
@@ -235,11 +293,15 @@ class Batch:
     key: (n, 2) uint32 PRNG keys (one per rollout: sensor noise and anything random).
     poses: None, or for a shelf scene (``Scene.neighbours``) (n, 1 + K, 7) every object's
       start pose (position m, unit quaternion) in the rollout's frame, the grasped object
-      first: it replaces the pose that dx, dy and yaw give, which then only label the rollout.
-    dz: None, or (n,) how far above the scene's grasp height each rollout's hand is sent, m
+      first and the others in scene order (``scene.target_order``): it replaces the pose that
+      dx, dy and yaw give, which then only label the rollout.
+    dz: None, or (n,) how far above the target's grasp height each rollout's hand is sent, m
       (a target's height from a camera); None: 0.
     width: None, or (n,) the object's width the planner measured, which the baseline opens to,
-      m (a camera's view of it); None, or 0: the scene object's true width at the grasp height.
+      m (a camera's view of it); None, or 0: the target's true width at the grasp height.
+    target: None, or (n,) int32 which object of a shelf scene each rollout grasps (its index
+      in ``Scene.objects``), so that one compiled program serves every target; None: the
+      scene's first object.
   """
 
   variant: np.ndarray
@@ -250,6 +312,7 @@ class Batch:
   poses: np.ndarray | None = None
   dz: np.ndarray | None = None
   width: np.ndarray | None = None
+  target: np.ndarray | None = None
 
   def __post_init__(self):
     n = len(self.variant)
@@ -264,16 +327,40 @@ class Batch:
                                    or np.shape(self.poses)[2] != 7):
       raise ValueError(f"Batch.poses must be (n, objects, 7) with n = {n}, got "
                        f"{np.shape(self.poses)}")
+    if self.target is not None:
+      t = np.asarray(self.target)
+      if t.shape != (n,) or t.dtype.kind not in "iu" or (t < 0).any():
+        raise ValueError(f"Batch.target must be (n,) object indices >= 0 with n = {n}, got "
+                         f"{t.shape} {t.dtype}")
+      if self.poses is None:
+        raise ValueError("Batch.target names objects of a shelf scene: give Batch.poses too")
+      if (t >= np.shape(self.poses)[1]).any():
+        raise ValueError(f"Batch.target {int(t.max())} is not one of the "
+                         f"{np.shape(self.poses)[1]} objects of Batch.poses")
 
   def __len__(self):
     return len(self.variant)
 
-  def aims(self) -> np.ndarray:
-    """(n, 2) float32 each rollout's (dz, width): what the controller is told besides its cell
-    (``controllers.ControllerState.aim``), zeros where not given."""
-    z = np.zeros(len(self), np.float32)
-    return np.stack([z if self.dz is None else np.asarray(self.dz, np.float32),
-                     z if self.width is None else np.asarray(self.width, np.float32)], 1)
+  def targets(self) -> np.ndarray | None:
+    """(n,) int32 each rollout's target object, or None (the scene's first for all)."""
+    return None if self.target is None else np.asarray(self.target, np.int32)
+
+  def aims(self, em: "EpisodeModel") -> np.ndarray:
+    """(n, 4) float32 what the controller is told besides its cell
+    (``controllers.ControllerState.aim``): how far above the scene's grasp height the hand is
+    sent (``dz`` plus the target's own grasp height above the scene's), the measured width
+    (0: none), the target's radius at the grasp height and its grasp height above the
+    scene's (both 0 without a target: the scene's first object)."""
+    n = len(self)
+    z = np.zeros(n, np.float32)
+    dz = z if self.dz is None else np.asarray(self.dz, np.float32)
+    width = z if self.width is None else np.asarray(self.width, np.float32)
+    if self.target is None:
+      return np.stack([dz, width, z, z], 1)
+    t = np.asarray(self.target)
+    radius = np.asarray(em.targets_radius, np.float32)[t]
+    base = np.asarray(em.targets_raise, np.float32)[t]
+    return np.stack([dz + base, width, radius, base], 1).astype(np.float32)
 
   def take(self, idx) -> "Batch":
     """The rollouts ``idx`` (an index array) of this batch."""
@@ -333,13 +420,14 @@ def ctrl_of(em: EpisodeModel, cmd: ctl.Command) -> jax.Array:
 
 
 def begin(em: EpisodeModel, init, cparams, sparams, variant, key, kin: sn.Kinematics,
-          aim=None):
+          aim=None, tg: Target | None = None):
   """A rollout's first state from its start kinematics: (controller, sensors, tracker, key).
-  ``aim``: the rollout's (dz, width) (``Batch.aims``)."""
+  ``aim``: the rollout's (``Batch.aims``); ``tg``: its target (default: the scene's first
+  object)."""
   key, kc, ks = jax.random.split(key, 3)
   cs = init(variant, cparams, kc, aim)
   ss = sn.init_sensor_state(sn.measure(em.sensor, kin, sparams, ks), em.sensor_buffer)
-  return cs, ss, init_tracker(object_poses(em, kin.qpos)), key
+  return cs, ss, init_tracker(object_poses(tg or target_of(em), kin.qpos)), key
 
 
 def control(em: EpisodeModel, step, cparams, sparams, cs, ss, key, kin: sn.Kinematics):
@@ -354,9 +442,11 @@ def _tilt(obj_mat: jax.Array) -> jax.Array:
   return jnp.arccos(jnp.clip(obj_mat.reshape(3, 3)[2, 2], -1.0, 1.0))
 
 
-def object_poses(em: EpisodeModel, qpos: jax.Array) -> jax.Array:
-  """(1 + K, 7) every object's free-joint qpos, the grasped object first."""
-  return jnp.stack([qpos[a:a + 7] for a in em.objects_qpos])
+def object_poses(tg: Target, qpos: jax.Array) -> jax.Array:
+  """(1 + K, 7) every object's free-joint qpos, the target first, the others in scene order."""
+  if isinstance(tg.qpos, tuple):  # static addresses: slices
+    return jnp.stack([qpos[a:a + 7] for a in tg.qpos])
+  return qpos[tg.qpos[:, None] + jnp.arange(7)]
 
 
 def init_tracker(poses: jax.Array) -> Tracker:
@@ -370,24 +460,30 @@ def init_tracker(poses: jax.Array) -> Tracker:
 
 
 def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerState,
-          reading: sn.Reading) -> Tracker:
-  """Update the rollout record after a control tick."""
+          reading: sn.Reading, tg: Target | None = None) -> Tracker:
+  """Update the rollout record after a control tick (``tg``: the rollout's target, default
+  the scene's first object)."""
+  tg = tg or target_of(em)
+  obj_pos, obj_mat = target_pose(kin, tg)
   # a sphere that rolls is neither knocked over nor badly placed: only its position counts
-  tilt = _tilt(kin.obj_mat) if em.upright else jnp.float32(0.0)
-  home = jnp.array(em.object_home)
-  rise = kin.obj_pos[2] - home[2]
+  if isinstance(tg.upright, bool):
+    tilt = _tilt(obj_mat) if tg.upright else jnp.float32(0.0)
+  else:
+    tilt = jnp.where(tg.upright, _tilt(obj_mat), jnp.float32(0.0))
+  home = jnp.asarray(tg.home)
+  rise = obj_pos[2] - home[2]
   before_lift = cs.phase < ctl.LIFT
   carrying = (cs.phase >= ctl.LIFT) & (cs.phase <= ctl.DONE)
   done = cs.phase == ctl.DONE
   at_place = done & (
-      jnp.linalg.norm(kin.obj_pos[:2] - jnp.array(em.place)[:2]) < em.place_tolerance) & (
+      jnp.linalg.norm(obj_pos[:2] - jnp.asarray(tg.place)[:2]) < em.place_tolerance) & (
       rise > 0.5 * em.lift_height)
   placed = at_place & (tilt < em.max_tilt)
   placed_since = jnp.where(placed, jnp.minimum(tr.placed_since, kin.time), jnp.inf)
   finite = jnp.all(jnp.isfinite(kin.qpos)) & jnp.all(jnp.isfinite(kin.qvel))
   peak = jnp.maximum(tr.peak_force, jnp.max(jnp.where(finite, reading.force[:, 2], 0.0)))
   frozen = decided(tr)  # what is measured until the decision stops there
-  shift = jnp.linalg.norm(kin.obj_pos[:2] - tr.start[:2])
+  shift = jnp.linalg.norm(obj_pos[:2] - tr.start[:2])
   both = reading.contact[0] & reading.contact[1]
   new = Tracker(
       peak_force=jnp.where(frozen, tr.peak_force, peak),
@@ -400,11 +496,11 @@ def track(em: EpisodeModel, tr: Tracker, kin: sn.Kinematics, cs: ctl.ControllerS
       tilted_at_place=tr.tilted_at_place | (at_place & (tilt >= em.max_tilt)),
       nan=tr.nan | ~finite,
       decided_at=tr.decided_at,
-      poses=jnp.where(frozen, tr.poses, object_poses(em, kin.qpos)),
+      poses=jnp.where(frozen, tr.poses, object_poses(tg, kin.qpos)),
       start=tr.start,
       max_shift=jnp.where(frozen, tr.max_shift, jnp.maximum(tr.max_shift, shift)),
       max_rise=jnp.where(frozen, tr.max_rise,
-                         jnp.maximum(tr.max_rise, kin.obj_pos[2] - tr.start[2])),
+                         jnp.maximum(tr.max_rise, obj_pos[2] - tr.start[2])),
       max_tilt=jnp.where(frozen, tr.max_tilt, jnp.maximum(tr.max_tilt, tilt)),
       pinched=tr.pinched | (~frozen & both),
   )
@@ -426,8 +522,9 @@ def decided(tr: Tracker) -> jax.Array:
 
 
 def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float,
-           upright: bool = True) -> Outcome:
-  """The outcome of a finished rollout; the first matching reason wins."""
+           upright: bool | jax.Array = True) -> Outcome:
+  """The outcome of a finished rollout; the first matching reason wins (``upright``: the
+  target's, ``Target.upright``)."""
   success = tr.success & ~tr.nan
   touched = tr.peak_force > TOUCH_FORCE
   reason = jnp.select(
@@ -442,21 +539,22 @@ def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float,
                  max_shift=tr.max_shift, max_rise=tr.max_rise, max_tilt=tr.max_tilt)
 
 
-def motion(tr: Tracker, upright: bool = True) -> jax.Array:
+def motion(tr: Tracker, upright: bool | jax.Array = True) -> jax.Array:
   """What the object did (int32 index into MOTIONS), the first that holds: lifted, tipped,
   squeezed out of a pinch, moved (rolled for an object with no upright, a sphere; else
   pushed), still."""
   moved = tr.max_shift > MOVED
-  rolled = moved & (not upright)
+  rolled = moved & (not upright if isinstance(upright, bool) else ~upright)
   return jnp.select([tr.max_rise > LIFT_RISE, tr.knocked, moved & tr.pinched, rolled, moved],
                     [LIFTED, TIPPED, SQUEEZED_OUT, ROLLED, PUSHED], STILL).astype(jnp.int32)
 
 
 def log_frame(em: EpisodeModel, kin: sn.Kinematics, cs: ctl.ControllerState,
-              reading: sn.Reading) -> LogFrame:
+              reading: sn.Reading, tg: Target | None = None) -> LogFrame:
   idx = jnp.array(em.sensor.tip_sites)
   pos, force, _ = sn.contact_world(em.sensor, kin)
-  return LogFrame(t=kin.time, phase=cs.phase, tips=kin.site_xpos[idx], obj=kin.obj_pos,
-                  tilt=_tilt(kin.obj_mat), wrist=sn.palm_position(em.sensor, kin.qpos),
+  obj_pos, obj_mat = target_pose(kin, tg or target_of(em))
+  return LogFrame(t=kin.time, phase=cs.phase, tips=kin.site_xpos[idx], obj=obj_pos,
+                  tilt=_tilt(obj_mat), wrist=sn.palm_position(em.sensor, kin.qpos),
                   contact=reading.contact, force=reading.force, d=reading.d,
                   regrasps=cs.regrasps, qpos=kin.qpos, contact_pos=pos, contact_force=force)

@@ -77,10 +77,10 @@ class RolloutProgram:
   def kinematics(self, d) -> sn.Kinematics:
     return sn.kinematics_of(self.scene, d)
 
-  def start_data(self, dx, dy, yaw, poses=None, dz=0.0):
+  def start_data(self, dx, dy, yaw, poses=None, dz=0.0, tg: ep.Target | None = None):
     """The rollout's first MJX state: the start pose with the object displaced by (dx, dy) and
-    turned by yaw (or, in a shelf scene, every object at its pose) and the hand raised by dz,
-    then the start mode's pass."""
+    turned by yaw (or, in a shelf scene, every object at its pose, ``tg``'s target first) and
+    the hand raised by dz, then the start mode's pass."""
     scene, oq = self.scene, self.scene.object_qpos
     qpos = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
     qpos = qpos.at[scene.wrist_qpos[2]].add(dz)
@@ -88,15 +88,20 @@ class RolloutProgram:
     qpos = qpos.at[oq + 3:oq + 7].set(jnp.stack([jnp.cos(yaw / 2), 0.0 * yaw, 0.0 * yaw,
                                                  jnp.sin(yaw / 2)]))
     if poses is not None:  # a shelf scene: every object's pose as given (Batch.poses)
-      for j, adr in enumerate(scene.objects_qpos):
-        qpos = qpos.at[adr:adr + 7].set(poses[j].astype(qpos.dtype))
+      adrs = (tg or ep.target_of(self.em)).qpos
+      if isinstance(adrs, tuple):
+        for j, adr in enumerate(adrs):
+          qpos = qpos.at[adr:adr + 7].set(poses[j].astype(qpos.dtype))
+      else:  # the target is data: its addresses too
+        qpos = qpos.at[adrs[:, None] + jnp.arange(7)].set(poses.astype(qpos.dtype))
     start = self._mjx.kinematics if self.start == "kinematics" else self._mjx.forward
     return start(self.mx, self.d0.replace(qpos=qpos))
 
-  def tick(self, cparams, sparams, record: bool):
+  def tick(self, cparams, sparams, record: bool, tg: ep.Target | None = None):
     """One control tick as a ``lax.scan`` step over (d, cs, ss, tr, key): sensors and the
     controller on the kinematics, its ctrl held for ``control_substeps`` physics steps, the
-    bookkeeping on the new kinematics; it yields the ctrl when ``record``."""
+    bookkeeping on the new kinematics (of ``tg``, the rollout's target); it yields the ctrl
+    when ``record``."""
     mjx, mx, em = self._mjx, self.mx, self.em
     substeps = self.scene.timing.control_substeps
 
@@ -106,26 +111,27 @@ class RolloutProgram:
                                   self.kinematics(d))
       d = d.replace(ctrl=u.astype(d.ctrl.dtype))
       d = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(mx, dd), d)
-      tr = ep.track(em, tr, self.kinematics(d), cs, ss.held)
+      tr = ep.track(em, tr, self.kinematics(d), cs, ss.held, tg)
       return (d, cs, ss, tr, key), (u if record else None)
 
     return tick
 
-  def rollout(self, cparams, sparams, variant, dx, dy, yaw, key, poses, aim,
+  def rollout(self, cparams, sparams, variant, dx, dy, yaw, key, poses, aim, target,
               record: bool = False):
     """One rollout: (its Outcome, its LogFrames, its controls (n_ticks, nu), or None); ``aim``
-    its (dz, width) (``episode.Batch.aims``)."""
-    d = self.start_data(dx, dy, yaw, poses, aim[0])
+    its (``episode.Batch.aims``), ``target`` its target object (None: the scene's first)."""
+    tg = ep.target_of(self.em, target)
+    d = self.start_data(dx, dy, yaw, poses, aim[0], tg)
     cs, ss, tr, key = ep.begin(self.em, self._init, cparams, sparams, variant, key,
-                               self.kinematics(d), aim)
-    tick = self.tick(cparams, sparams, record)
+                               self.kinematics(d), aim, tg)
+    tick = self.tick(cparams, sparams, record, tg)
     carry = (d, cs, ss, tr, key)
     if record or self.log_every:
-      return self.whole_horizon(tick, carry, record)
+      return self.whole_horizon(tick, carry, record, tg)
     return until_decided(tick, carry, self.scene.n_ticks, self.scene.timing.horizon,
-                         self.em.upright)
+                         tg.upright)
 
-  def whole_horizon(self, tick, carry, record: bool):
+  def whole_horizon(self, tick, carry, record: bool, tg: ep.Target):
     """Every tick of the horizon, in frames of ``log_every`` ticks (one frame without a log):
     (the Outcome, the controls when ``record``, else the LogFrames)."""
     em, n_ticks = self.em, self.scene.n_ticks
@@ -134,19 +140,19 @@ class RolloutProgram:
     def frames(carry, _):
       carry, us = jax.lax.scan(tick, carry, None, length=every)
       d, cs, ss, _, _ = carry
-      frame = ep.log_frame(em, self.kinematics(d), cs, ss.held) if self.log_every else None
+      frame = ep.log_frame(em, self.kinematics(d), cs, ss.held, tg) if self.log_every else None
       return carry, (frame, us)
 
     carry, (log, us) = jax.lax.scan(frames, carry, None, length=-(-n_ticks // every))
     _, cs, _, tr, _ = carry
-    out = ep.finish(tr, cs, self.scene.timing.horizon, self.em.upright)
+    out = ep.finish(tr, cs, self.scene.timing.horizon, tg.upright)
     if record:  # (n_frames, every, nu) -> (n_ticks, nu)
       return out, us.reshape(-1, us.shape[-1])[:n_ticks]
     return out, log
 
 
 
-def until_decided(tick, carry, n_ticks: int, horizon: float, upright: bool = True):
+def until_decided(tick, carry, n_ticks: int, horizon: float, upright=True):
   """A rollout's ticks (``RolloutProgram.tick``) from ``carry`` until it is decided or the
   ``n_ticks`` are done: whole chunks of ``episode.DECIDE_TICKS`` ticks in a while loop, the state
   frozen where it was decided; (the Outcome, None).
@@ -181,16 +187,19 @@ def until_decided(tick, carry, n_ticks: int, horizon: float, upright: bool = Tru
   return ep.finish(tr, cs, horizon, upright), None
 
 
-def device_args(batch: ep.Batch, cparams, sparams, idx, device) -> tuple:
-  """The program's arguments for the rollouts ``idx`` of ``batch``, committed to ``device``."""
+def device_args(batch: ep.Batch, cparams, sparams, idx, device, em: ep.EpisodeModel) -> tuple:
+  """The program's arguments for the rollouts ``idx`` of ``batch``, committed to ``device``
+  (``em``: the scene's, for the aims)."""
   put = lambda a: jax.device_put(a, device)
   poses = None if batch.poses is None else put(np.asarray(batch.poses[idx], np.float32))
+  target = None if batch.target is None else put(batch.targets()[idx])
   return (put(cparams), put(sparams), put(batch.variant[idx]), put(batch.dx[idx]),
           put(batch.dy[idx]), put(batch.yaw[idx]), put(batch.key[idx]), poses,
-          put(batch.aims()[idx]))
+          put(batch.aims(em)[idx]), target)
 
 
-def dispatch(fn, batch: ep.Batch, cparams, sparams, devices: list, size: int):
+def dispatch(fn, batch: ep.Batch, cparams, sparams, devices: list, size: int,
+             em: ep.EpisodeModel):
   """Run the one-device program ``fn`` over ``batch`` in chunks of ``size`` rollouts, each cut
   into equal shares, one per device of ``devices`` (the last padded with the batch's last
   rollout); the outputs, numpy, in the batch's order.
@@ -206,7 +215,7 @@ def dispatch(fn, batch: ep.Batch, cparams, sparams, devices: list, size: int):
   for start in range(0, n, size):
     # committed inputs decide the device; the calls return at once and the devices overlap
     pending = [fn(*device_args(batch, cparams, sparams,
-                               np.minimum(np.arange(lo, lo + share), n - 1), dev))
+                               np.minimum(np.arange(lo, lo + share), n - 1), dev, em))
                for lo, dev in ((start + k * share, dev) for k, dev in enumerate(devices))]
     result = jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs], 0), *pending)
     keep = min(size, n - start)  # the padding repeats the last rollout
@@ -243,7 +252,7 @@ class MJXEngine(Engine):
     self.log_every = log_every
     self.chunk = chunk
     self.program = RolloutProgram(scene, self.start, log_every)
-    axes = (None, None, 0, 0, 0, 0, 0, 0, 0)
+    axes = (None, None, 0, 0, 0, 0, 0, 0, 0, 0)
     self._run = jax.jit(jax.vmap(self.program.rollout, in_axes=axes))
     # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self.program.rollout, record=True),
@@ -289,7 +298,7 @@ class MJXEngine(Engine):
       raise ValueError(f"compile({n}) got a batch of {len(batch)}")
     self.check_start(batch)
     args = device_args(batch, cparams or ctl.ControllerParams(), sparams or sn.SensorParams(),
-                       np.arange(n), dev)
+                       np.arange(n), dev, self.program.em)
     t0 = time.perf_counter()
     lowered = self._run.lower(*args)
     t1 = time.perf_counter()
@@ -314,4 +323,5 @@ class MJXEngine(Engine):
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
     self.check_start(batch)
-    return dispatch(fn, batch, cparams, sparams, self.devices, self.chunk or len(batch))
+    return dispatch(fn, batch, cparams, sparams, self.devices, self.chunk or len(batch),
+                    self.program.em)

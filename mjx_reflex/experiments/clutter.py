@@ -14,9 +14,10 @@ shelves at once:
   closest to the camera whose points number at least ``min_points``, that stands upright on
   the board, that has had fewer than ``attempts`` trials, and whose approach starts clear of
   every object. The hand is sent to that target: seen from the hand, every object is displaced
-  by its true position less the target, so one rollout of the target's scene
-  (``scene.build_scene`` with the others as neighbours) is the trial. The trials of a round run
-  as one batch per target object on either engine.
+  by its true position less the target, so one rollout of the shelf's scene (every shelf
+  object in it, ``scene.build_scene`` with the others as neighbours of the first) that names
+  the target (``episode.Batch.target``) is the trial. The trials of a round, whatever their
+  targets, run as one batch of one compiled program on either engine.
 * **Pairs**: every trial runs the lead controller (``Shelf.lead``, the paper's full-reflex
   controller) and every other controller of the sweep from the same start, the same target and
   the same sensor noise. The shelf evolves with the lead's outcome: a success takes the object
@@ -209,21 +210,22 @@ def layout(cc: ClutterConfig, scene: int, tries: int = 20000):
 
 
 class World:
-  """The compiled scenes of one clutter run: one per target object (the others its
-  neighbours), and a view of the whole shelf for the camera and the settling, on the host."""
+  """The compiled scene of one clutter run, every shelf object in it in shelf order (the first
+  the scene's ``obj``, the others its neighbours): every trial runs in it, whichever object is
+  its target (``episode.Batch.target``), so one compiled program serves them all; the same
+  scene is the camera's and the settling's, on the host."""
 
   def __init__(self, cc: ClutterConfig):
     import mujoco
-    from mjx_reflex.sim.scene import PARK_X, build_scene, gripper_geoms
+    from mjx_reflex.sim.scene import PARK_X, build_scene, gripper_geoms, target_order
     cfg = cc.sweep
     n = len(cc.specs)
     self.cc = cc
-    self.order = [[i] + [j for j in range(n) if j != i] for i in range(n)]  # scene -> shelf
-    self.scenes = [build_scene(cc.specs[i], cfg.timing, cfg.task, cfg.hand,
-                               t_fail=cfg.cparams.reflex.t_fail,
-                               neighbours=[cc.specs[j] for j in self.order[i][1:]])
-                   for i in range(n)]
-    self.view = self.scenes[0]  # its object order is the shelf's
+    self.scene = build_scene(cc.specs[0], cfg.timing, cfg.task, cfg.hand,
+                             t_fail=cfg.cparams.reflex.t_fail, neighbours=cc.specs[1:])
+    # a rollout's object order (the target first) -> shelf order
+    self.order = [list(target_order(self.scene, i)) for i in range(n)]
+    self.view = self.scene
     settle = copy.deepcopy(self.view.model)
     gripper = sorted(gripper_geoms(self.view))
     settle.geom_contype[gripper] = 0  # the hand has gone: nothing of it touches the shelf
@@ -271,10 +273,19 @@ class World:
     out[:, :2] -= np.asarray(aim_xy)
     return out
 
-  def clear_start(self, target: int, rposes: np.ndarray) -> bool:
-    """Whether the hand's start pose, aimed as ``rposes`` says, touches no object."""
-    from mjx_reflex.sim.scene import starts_clear
-    return bool(starts_clear(self.scenes[target], rposes[None])[0])
+  def clear_start(self, target: int, rposes: np.ndarray, dz: float = 0.0) -> bool:
+    """Whether the hand's start pose, aimed as ``rposes`` says and ``dz`` m above the target's
+    grasp height, touches no object."""
+    from mjx_reflex.sim.scene import starts_clear, target_raise
+    raise_z = [dz + target_raise(self.scene, target)]
+    return bool(starts_clear(self.scene, rposes[None], [target], raise_z)[0])
+
+  def scene_of(self, target: int):
+    """The scene as a drawing of a trial of ``target`` shows it: that object as the scene's
+    ``obj``, at its own nominal location (``report.plots``, ``report.video``)."""
+    sc, obj = self.scene, self.cc.specs[target]
+    return dataclasses.replace(sc, obj=obj,
+                               object_home=np.array([*sc.object_home[:2], obj.com_height]))
 
 
 def _tilt(quat) -> float:
@@ -366,7 +377,8 @@ def plan(world: World, st: State, s: int):
   ready = sorted((i for i, w in why.items() if not w),
                  key=lambda i: np.linalg.norm(ests[i].target - origin))
   for i in ready:
-    if world.clear_start(i, world.rollout_poses(i, st.poses[s], ests[i].target[:2])):
+    dz = float(aims(world.cc, i, [ests[i]]).get("dz", [0.0])[0])
+    if world.clear_start(i, world.rollout_poses(i, st.poses[s], ests[i].target[:2]), dz):
       return i, ests[i]
     why[i] = "blocked"
   st.done[s] = True
@@ -394,57 +406,60 @@ def _bucket(n: int) -> int:
 
 
 def run_trials(world: World, engines: dict, st: State, trials: list, engine_name: str):
-  """Every trial of a round on every controller: the rows, and the lead's outcome per trial."""
-  import pandas as pd
+  """Every trial of a round on every controller, in one batch (each rollout's target object is
+  data, ``episode.Batch.target``): the rows, and the lead's outcome per trial."""
   from mjx_reflex.control import controllers as ctl
   from mjx_reflex.engines import episode as ep
   from mjx_reflex.engines.base import engine_class
   from mjx_reflex.experiments.sweep import make_engine
   cc = world.cc
   names = list(cc.sweep.controllers)
-  frames, lead = [], {}
-  # an engine that compiles whole rollouts per batch shape (MJX) runs every group in one shape,
-  # the largest a round can have; one that compiles a tick's controller (C MuJoCo) is padded
-  # to few shapes
+  nc = len(names)
+  # an engine that compiles whole rollouts per batch shape (MJX) runs every round in one shape,
+  # the largest a round can have (one trial a scene), so it compiles once; one that compiles
+  # a tick's controller (C MuJoCo) is padded to few shapes
   invariant = not engine_class(engine_name).whole_program
-  for target in sorted({t for _, t, _ in trials}):
-    group = [(s, e) for s, t, e in trials if t == target]
-    n = len(group) * len(names)
-    if target not in engines:
-      kw = {} if invariant else {"chunk": cc.shelf.scenes * len(names)}
-      engines[target] = make_engine(engine_name, world.scenes[target], **kw)
-    rp = np.stack([world.rollout_poses(target, st.poses[s], e.target[:2]) for s, e in group])
-    size = _bucket(n) if invariant else n
-    row = np.minimum(np.arange(size), n - 1)  # padding repeats the last rollout
-    trial, ci = row // len(names), row % len(names)
-    yaw = [2 * math.atan2(q[6], q[3]) for q in rp[:, 0]]
-    batch = ep.Batch(
-        variant=np.array([ctl.controller_index(names[c]) for c in ci], np.int32),
-        dx=rp[trial, 0, 0].astype(np.float32), dy=rp[trial, 0, 1].astype(np.float32),
-        yaw=np.asarray(yaw, np.float32)[trial],
-        key=ep.rollout_keys([group[t][0] * 1000 + st.round for t in trial], cc.shelf.seed),
-        poses=rp[trial].astype(np.float32), **aims(cc, target, [group[t][1] for t in trial]))
-    out, _ = engines[target].run(batch, cc.sweep.cparams, cc.sweep.sensors)
-    out = {k: np.asarray(v)[:n] for k, v in out._asdict().items()}
-    if out["nan"].any():
-      bad = sorted({group[t][0] for t in trial[:n][out["nan"]]})
-      raise RuntimeError(f"the physics went NaN in scene(s) {bad[:5]} of round {st.round} "
-                         f"({cc.specs[target].name} the target); rerun on the C engine or with "
-                         "a smaller [timing] dt")
-    frames.append(_rows(world, st, target, group, names, out, rp))
-    k = names.index(cc.shelf.lead)
-    for t, (s, e) in enumerate(group):
-      lead[s] = (target, e, {f: v[t * len(names) + k] for f, v in out.items()})
-  return pd.concat(frames, ignore_index=True), lead
+  if "shelf" not in engines:
+    kw = {} if invariant else {"chunk": cc.shelf.scenes * nc}
+    engines["shelf"] = make_engine(engine_name, world.scene, **kw)
+  n = len(trials) * nc
+  rp = np.stack([world.rollout_poses(t, st.poses[s], e.target[:2]) for s, t, e in trials])
+  size = _bucket(n) if invariant else n
+  row = np.minimum(np.arange(size), n - 1)  # padding repeats the last rollout
+  trial, ci = row // nc, row % nc
+  yaw = [2 * math.atan2(q[6], q[3]) for q in rp[:, 0]]
+  target = np.array([t for _, t, _ in trials], np.int32)
+  aim = [aims(cc, t, [e]) for _, t, e in trials]
+  aim = {k: np.concatenate([a[k] for a in aim])[trial] for k in aim[0]}
+  batch = ep.Batch(
+      variant=np.array([ctl.controller_index(names[c]) for c in ci], np.int32),
+      dx=rp[trial, 0, 0].astype(np.float32), dy=rp[trial, 0, 1].astype(np.float32),
+      yaw=np.asarray(yaw, np.float32)[trial],
+      key=ep.rollout_keys([trials[t][0] * 1000 + st.round for t in trial], cc.shelf.seed),
+      poses=rp[trial].astype(np.float32), target=target[trial], **aim)
+  out, _ = engines["shelf"].run(batch, cc.sweep.cparams, cc.sweep.sensors)
+  out = {k: np.asarray(v)[:n] for k, v in out._asdict().items()}
+  if out["nan"].any():
+    bad = sorted({trials[t][0] for t in trial[:n][out["nan"]]})
+    objs = sorted({cc.specs[trials[t][1]].name for t in trial[:n][out["nan"]]})
+    raise RuntimeError(f"the physics went NaN in scene(s) {bad[:5]} of round {st.round} "
+                       f"({', '.join(objs)} the target); rerun on the C engine or with a "
+                       "smaller [timing] dt")
+  k = names.index(cc.shelf.lead)
+  lead = {s: (t, e, {f: v[i * nc + k] for f, v in out.items()})
+          for i, (s, t, e) in enumerate(trials)}
+  return _rows(world, st, trials, names, out, rp), lead
 
 
-def _rows(world, st, target, group, names, out, rp):
+def _rows(world, st, trials, names, out, rp):
+  """The round's rows: one per trial (``trials``' (scene, target, estimate)) and controller,
+  from the batch's outcomes ``out`` and start poses ``rp`` (target first)."""
   import pandas as pd
   from mjx_reflex.engines.episode import MOTIONS, REASONS
   cc, nc = world.cc, len(names)
-  order = world.order[target]
   rows = []
-  for t, (s, e) in enumerate(group):
+  for t, (s, target, e) in enumerate(trials):
+    order = world.order[target]
     true = st.poses[s, target]
     others = [j for j in range(1, len(order)) if st.status[s, order[j]] == ON_SHELF]
     gap = _gap(world, st.poses[s], st.status[s], target)
@@ -758,9 +773,10 @@ def show(out, which: str, video: str | None = None) -> dict:
                    dx=np.float32([rp[0, 0]]), dy=np.float32([rp[0, 1]]),
                    yaw=np.float32([2 * math.atan2(rp[0, 6], rp[0, 3])]),
                    key=ep.rollout_keys([s * 1000 + r], cc.shelf.seed),
-                   poses=rp[None].astype(np.float32), **aims(cc, target, [e]))
-  scene = world.scenes[target]
-  res, frames = CEngine(scene, log_every=2).run(batch, cc.sweep.cparams, cc.sweep.sensors)
+                   poses=rp[None].astype(np.float32), target=np.array([target], np.int32),
+                   **aims(cc, target, [e]))
+  res, frames = CEngine(world.scene, log_every=2).run(batch, cc.sweep.cparams, cc.sweep.sensors)
+  scene = world.scene_of(target)  # what the drawings show: the target as the scene's object
   one = ep.LogFrame(*(np.asarray(f)[0] for f in frames))
   reason = ep.REASONS[int(res.reason[0])]
   name = cc.specs[target].name

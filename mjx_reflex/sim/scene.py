@@ -308,7 +308,7 @@ class Scene:
     return np.concatenate([[self.object_geom], self.neighbour_geom]).astype(int)
 
 
-def proxy_half_length(obj: ObjectSpec, task: Task, tip_z: float | None = None) -> float | None:
+def proxy_half_length(obj: ObjectSpec, task: Task, tip_z=None) -> float | None:
   """Half-length of the straight side of the object's capsule proxy, m, or None where none fits.
 
   The capsule has the cylinder's radius and axis, and its straight side is the cylinder's whole
@@ -316,19 +316,20 @@ def proxy_half_length(obj: ObjectSpec, task: Task, tip_z: float | None = None) -
   not touch) and above the rim. It stands in for the cylinder wherever the band of heights in
   which gripper geoms touch the object, ``PROXY_BAND`` either side of the fingertips, lies on
   that side, so that no gripper geom comes near a cap. ``tip_z`` is the fingertips' height
-  above the table, m (default: the task's grasp height on this object; a neighbour on a shelf
-  meets the fingertips at the grasped object's).
+  above the table, m, or a sequence of them, every one of which the side must hold (default:
+  the task's grasp height on this object; an object on a shelf meets the fingertips at the
+  grasp height of whichever object is the target).
   """
   if obj.shape != "cylinder" or not obj.proxy:
     return None
   half_height = obj.size[1] / 2
   tip_z = task.grasp_height * obj.size[1] if tip_z is None else tip_z
-  tips = tip_z - half_height  # fingertip height, object frame
-  return half_height if abs(tips) + PROXY_BAND <= half_height else None
+  tips = np.atleast_1d(np.asarray(tip_z, float)) - half_height  # fingertip heights, object frame
+  return half_height if (np.abs(tips) + PROXY_BAND <= half_height).all() else None
 
 
 def _object_body(spec: mujoco.MjSpec, obj: ObjectSpec, task: Task, hand: HandParams,
-                 home: np.ndarray, name: str = "object", tip_z: float | None = None,
+                 home: np.ndarray, name: str = "object", tip_z=None,
                  bumps: bool = False) -> str:
   """Add an object's body, ``name``, at ``home`` (its centre of mass); returns what the gripper
   collides with: "none" (the object's geom), "capsule" (a cylinder's capsule proxy) or "grip" (a
@@ -461,7 +462,10 @@ def _scene_spec(obj: ObjectSpec, neighbours: tuple, timing: Timing, task: Task,
   palm_origin = np.array([-task.x_grasp, 0.0, grasp_z - finger_z])
   spec.body("wrist").pos = palm_origin.tolist()
   bumps = bool(neighbours)
-  proxy = _object_body(spec, obj, task, hand, object_home, bumps=bumps)
+  # any object of a shelf scene may be the target (episode.Batch.target), so the fingertips
+  # may meet every object at every object's grasp height
+  tip_zs = tuple(task.grasp_height * o.height for o in (obj, *neighbours)) if bumps else None
+  proxy = _object_body(spec, obj, task, hand, object_home, tip_z=tip_zs, bumps=bumps)
   contact_name = "object" if proxy == "none" else "object_proxy"
   for sensor in spec.sensors:  # the fingertip contact sensors watch what the tips touch
     sensor.refname = contact_name
@@ -469,7 +473,7 @@ def _scene_spec(obj: ObjectSpec, neighbours: tuple, timing: Timing, task: Task,
   nb_contact = []
   for k, o in enumerate(neighbours):
     name = f"nb{k}"
-    p = _object_body(spec, o, task, hand, parked[k], name=name, tip_z=grasp_z, bumps=True)
+    p = _object_body(spec, o, task, hand, parked[k], name=name, tip_z=tip_zs, bumps=True)
     nb_contact.append(name if p == "none" else f"{name}_proxy")
     for tip in TIP_GEOMS:  # each fingertip feels the neighbour too
       ref = spec.sensor(f"{tip}_contact")
@@ -577,12 +581,31 @@ def initial_qpos(scene: Scene, dx: float, dy: float, yaw: float = 0.0) -> np.nda
   return q
 
 
-def pose_qpos(scene: Scene, poses) -> np.ndarray:
+def target_order(scene: Scene, target: int = 0) -> np.ndarray:
+  """(1 + K,) the scene's objects (0 the scene's first, ``Scene.objects``) as a rollout whose
+  target is object ``target`` lists them: the target first, then the others in scene order."""
+  n = len(scene.objects)
+  if not 0 <= target < n:
+    raise ValueError(f"target {target} is not an object of a scene of {n}")
+  return np.array([target] + [j for j in range(n) if j != target])
+
+
+def target_raise(scene: Scene, target: int = 0) -> float:
+  """How far above the scene's grasp height (its first object's) the hand grasps object
+  ``target`` of a shelf scene, m: the task's grasp height on that object."""
+  objects = scene.objects
+  return scene.task.grasp_height * (objects[target].height - objects[0].height)
+
+
+def pose_qpos(scene: Scene, poses, target: int = 0, raise_z: float = 0.0) -> np.ndarray:
   """qpos at the start of a rollout with every object's free-joint pose given: ``poses`` (1 + K,
-  7) positions (m) and unit quaternions, the grasped object first, in the rollout's frame
-  (the nominal grasp location at the origin)."""
+  7) positions (m) and unit quaternions, object ``target`` first and the others in scene order
+  (``target_order``), in the rollout's frame (the nominal grasp location at the origin); the
+  hand raised by ``raise_z`` m."""
   q = initial_qpos(scene, 0.0, 0.0)
-  for adr, pose in zip(scene.objects_qpos, np.asarray(poses, float)):
+  q[scene.wrist_qpos[2]] += raise_z
+  adrs = scene.objects_qpos[target_order(scene, target)]
+  for adr, pose in zip(adrs, np.asarray(poses, float)):
     q[adr:adr + 7] = pose
   return q
 
@@ -604,14 +627,20 @@ def touching_gripper(scene: Scene, data: mujoco.MjData) -> bool:
              for a, b in zip(c.geom1[:data.ncon], c.geom2[:data.ncon]))
 
 
-def starts_clear(scene: Scene, poses) -> np.ndarray:
+def starts_clear(scene: Scene, poses, targets=None, raise_z=None) -> np.ndarray:
   """For each rollout of a shelf scene, every object's start pose given (``poses`` (n, 1 + K,
-  7), as ``pose_qpos`` takes them), whether the hand's start pose touches no object (C MuJoCo
-  on the host, one ``mj_forward`` each): (n,) bool."""
+  7), its target's first, as ``pose_qpos`` takes them; ``targets`` (n,) each rollout's target
+  object, default 0; ``raise_z`` (n,) how far its hand starts above the scene's grasp height,
+  m, default 0), whether the hand's start pose touches no object (C MuJoCo on the host, one
+  ``mj_forward`` each): (n,) bool."""
+  poses = np.asarray(poses, float)
+  n = len(poses)
+  targets = np.zeros(n, int) if targets is None else np.asarray(targets, int)
+  raise_z = np.zeros(n) if raise_z is None else np.asarray(raise_z, float)
   data = mujoco.MjData(scene.model)
   clear = []
-  for p in np.asarray(poses, float):
-    data.qpos[:] = pose_qpos(scene, p)
+  for p, t, z in zip(poses, targets, raise_z):
+    data.qpos[:] = pose_qpos(scene, p, int(t), float(z))
     mujoco.mj_forward(scene.model, data)
     clear.append(not touching_gripper(scene, data))
   return np.array(clear, bool)
