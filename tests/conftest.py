@@ -14,6 +14,11 @@ import pathlib
 import jax
 import pytest
 
+# the engines' measured rates (engines.choice) that the tests' sweeps record stay in the run's
+# own cache, out of the user's home
+os.environ.setdefault("MJX_REFLEX_RATES", str(pathlib.Path(__file__).resolve().parents[1]
+                                              / ".pytest_cache" / "engine_rates.json"))
+
 if os.environ.get("MJX_REFLEX_TEST_CACHE", "1") != "0":
   _dir = pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"
   jax.config.update("jax_compilation_cache_dir", str(_dir))

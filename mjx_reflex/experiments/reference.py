@@ -26,7 +26,8 @@ SWEEP_DOC = {
                  "sensor-noise seed; a cell counts when at least half succeed"),
     "seeds": ("[0]", "instead of replicas: the replicas' seeds, as a list (or a count N for "
               "0 .. N-1)"),
-    "engine": ('"auto"', '"mjx", "c" (C MuJoCo) or "auto" (MJX on a GPU, C MuJoCo on a CPU)'),
+    "engine": ('"auto"', '"mjx", "c" (C MuJoCo) or "auto" (C MuJoCo on a CPU; on a GPU host '
+               'the engine measured faster there: README, "Engines")'),
     "batch_size": ("1024", 'rollouts per compiled batch, or "auto" (as many as the device '
                    "memory holds); a run is bound to its batch size"),
 }

@@ -30,7 +30,7 @@ import time
 import numpy as np
 
 from mjx_reflex.control import controllers as ctl
-from mjx_reflex.engines import base
+from mjx_reflex.engines import base, choice
 from mjx_reflex.engines import episode as ep
 from mjx_reflex.experiments.config import ENGINES, ConfigError, SweepConfig
 from mjx_reflex.report import summary as sm
@@ -56,14 +56,13 @@ def table_batch(cfg: SweepConfig, table: dict, sl: slice = slice(None)) -> ep.Ba
 
 
 def pick_engine(requested: str) -> str:
-  """'mjx' or 'c' for a requested engine; 'auto' takes MJX when JAX sees a GPU."""
+  """'mjx' or 'c' for a requested engine; 'auto' takes MJX on a GPU only where it is the
+  faster (``engines.choice``: the engines' measured rates on this host)."""
   if requested not in ENGINES:
     raise ConfigError(f"unknown engine {requested!r}; use one of {ENGINES}")
   if requested != "auto":
     return requested
-  import jax
-  # on a CPU the C MuJoCo engine runs the same scene about 40x faster than MJX
-  return "mjx" if any(d.platform == "gpu" for d in jax.devices()) else "c"
+  return choice.auto()[0]
 
 
 def make_engine(name: str, scene, **kw):
@@ -478,6 +477,10 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     return None
   _gather(batches, n_proc, wait_s, others_alive)
   wall = time.perf_counter() - t0
+  # a whole sweep run on this host, in this process (and the helpers it started): its rate
+  # tells "auto" which engine is the faster here (a sweep shared between hosts does not)
+  if not done and (n_proc == 1 or others_alive is not None):
+    choice.record(engine_name, n, wall)
   df = pd.concat([batches.frames[i] for i in range(batches.n_chunks)], ignore_index=True)
   return _finish(cfg, out, df, batches, engine_name, wall, bool(done), n_proc, quiet, figures,
                  figures_dir)
@@ -589,7 +592,7 @@ def _announce(cfg: SweepConfig, engine: str | None, engine_name: str, n: int, bs
   who = f" [process {rank} of {n_proc}: {n_mine} of the batches]" if n_proc > 1 else ""
   print(f"sweep {cfg.name}: {n} rollouts ({len(cfg.controllers)} controllers x "
         f"{len(cfg.xs_mm)}x{len(cfg.ys_mm)} cells x {cfg.replicas} replicas) on engine "
-        f"'{engine_name}'" + (" (auto: MJX on a GPU, C MuJoCo on a CPU)" if (engine or cfg.engine)
+        f"'{engine_name}'" + (f" (auto: {choice.auto()[1]})" if (engine or cfg.engine)
                               == "auto" else "")
         + f", batches of {bs}" + (f" ({how['rule']})" if how else "") + who
         + (f", resuming: {done}/{n_chunks} batches done" if done else ""),
