@@ -225,13 +225,12 @@ class World:
                              t_fail=cfg.cparams.reflex.t_fail, neighbours=cc.specs[1:])
     # a rollout's object order (the target first) -> shelf order
     self.order = [list(target_order(self.scene, i)) for i in range(n)]
-    self.view = self.scene
-    settle = copy.deepcopy(self.view.model)
-    gripper = sorted(gripper_geoms(self.view))
+    settle = copy.deepcopy(self.scene.model)
+    gripper = sorted(gripper_geoms(self.scene))
     settle.geom_contype[gripper] = 0  # the hand has gone: nothing of it touches the shelf
     settle.geom_conaffinity[gripper] = 0
     self.settle_model = settle
-    self.data = mujoco.MjData(self.view.model)
+    self.data = mujoco.MjData(self.scene.model)
     # each shelf object's own park position (two parked in one place would collide)
     self.parked = np.array([[PARK_X - 1.0 * i, 0.0, o.com_height, 1, 0, 0, 0]
                             for i, o in enumerate(cc.specs)])
@@ -239,8 +238,8 @@ class World:
   def shelf_qpos(self, poses: np.ndarray) -> np.ndarray:
     """The view scene's qpos with the shelf's objects at ``poses`` (N, 7) and the hand away."""
     from mjx_reflex.sim.scene import pose_qpos
-    q = pose_qpos(self.view, poses)
-    q[self.view.wrist_qpos[0]] = HAND_AWAY
+    q = pose_qpos(self.scene, poses)
+    q[self.scene.wrist_qpos[0]] = HAND_AWAY
     return q
 
   def settle(self, poses: np.ndarray) -> np.ndarray:
@@ -251,7 +250,7 @@ class World:
     d.qpos[:] = self.shelf_qpos(poses)
     for _ in range(int(round(self.cc.shelf.settle / m.opt.timestep))):
       mujoco.mj_step(m, d)
-    return np.stack([d.qpos[a:a + 7] for a in self.view.objects_qpos])
+    return np.stack([d.qpos[a:a + 7] for a in self.scene.objects_qpos])
 
   def picture(self, poses: np.ndarray, rng):
     """What the camera makes of the shelf at ``poses``: one ``perception.Estimate`` per object."""
@@ -260,11 +259,11 @@ class World:
     cam = self.cc.camera
     d = self.data
     d.qpos[:] = self.shelf_qpos(poses)
-    mujoco.mj_forward(self.view.model, d)
-    home = np.array([*self.view.object_home[:2], 0.0])  # the camera looks at the board's centre
-    view = perception.look(self.view.model, d, cam, home + np.asarray(cam.offset), home)
+    mujoco.mj_forward(self.scene.model, d)
+    home = np.array([*self.scene.object_home[:2], 0.0])  # the camera looks at the board's centre
+    view = perception.look(self.scene.model, d, cam, home + np.asarray(cam.offset), home)
     return view.origin, [perception.points_on(view, int(g), cam, rng)
-                         for g in self.view.objects_geom]
+                         for g in self.scene.objects_geom]
 
   def rollout_poses(self, target: int, poses: np.ndarray, aim_xy) -> np.ndarray:
     """(N, 7) the shelf's poses as the target's scene orders them, in the frame of a hand
