@@ -255,6 +255,17 @@ def test_the_digest_is_of_what_a_file_means_not_how_it_says_it():
   assert spelled.digest() == plain.digest()  # the defaults, written out
   assert parse_config(BASE.replace("replicas = 2", "replicas = 3")).digest() != plain.digest()
   assert parse_config(BASE + "\n[reflex]\nk_in = 13.0\n").digest() != plain.digest()
+  # a field added later leaves the digest of a file that keeps its default as it was (the runs
+  # made before it resume), and changes it otherwise
+  assert config.ADDED_AT_DEFAULT == (("timing", "cone", "elliptic"), ("timing", "impratio", 10.0))
+  assert parse_config(BASE + '\n[timing]\ncone = "elliptic"\nimpratio = 10.0\n').digest() == (
+      plain.digest())
+  # the paper sweep's digest as the code before those fields stamped its runs
+  import pathlib
+  paper = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "paper_grid.toml"
+  assert config.load_config(paper).digest() == "d30b198665d51415"
+  for extra in ('cone = "pyramidal"', "impratio = 1.0"):
+    assert parse_config(BASE + f"\n[timing]\n{extra}\n").digest() != plain.digest()
   # engine, batch size and name do not change results
   assert parse_config(BASE.replace("[sweep]", '[sweep]\nengine = "mjx"\nbatch_size = 7\n'
                                    'name = "x"')).digest() == plain.digest()

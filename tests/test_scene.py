@@ -182,6 +182,9 @@ def test_largest_enclosable_object_is_accepted():
     (dict(horizon=0.0), "horizon"),
     (dict(horizon=float("inf")), "finite"),
     (dict(solver_iterations=0), "iterations"),
+    (dict(cone="round"), "timing.cone must be one of .'elliptic', 'pyramidal'"),
+    (dict(impratio=0.5), "timing.impratio must be >= 1"),
+    (dict(impratio=float("nan")), "finite"),
 ])
 def test_impossible_timing_is_rejected(kwargs, match):
   with pytest.raises(ValueError, match=match):
@@ -198,6 +201,9 @@ def test_timing_edges_and_application():
   assert m.opt.timestep == 0.002
   assert m.opt.iterations == 5
   assert m.opt.ls_iterations == 4
+  assert m.opt.cone == mujoco.mjtCone.mjCONE_ELLIPTIC and m.opt.impratio == 10.0  # the lab's
+  m = build_scene("box", timing=Timing(cone="pyramidal", impratio=1.0)).model
+  assert m.opt.cone == mujoco.mjtCone.mjCONE_PYRAMIDAL and m.opt.impratio == 1.0
 
 
 @pytest.mark.parametrize("name", ["cup", "apple"])

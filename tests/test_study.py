@@ -125,9 +125,10 @@ def _another(value, ok):
   10 %, up or else down; an integer by one; a choice among strings, the next)."""
   from mjx_reflex.control import controllers as ctl
   from mjx_reflex.control import reflexes as rx
+  from mjx_reflex.sim import scene as scn
   if isinstance(value, str):  # a reading: another of the choices that the field accepts
     choices = (ctl.BASELINE_CLOSES, rx.TRIGGER_RULES, ctl.REGRASP_GOALS, ctl.PULLS,
-               ctl.REGRASP_ENDS)
+               ctl.REGRASP_ENDS, tuple(scn.CONES))
     return next(c for cs in choices for c in cs if c != value and ok(c))
   for f in (1.1, 0.9):
     move = lambda v: v + 1 if isinstance(v, int) else round(v * f, 9) if v else 0.001

@@ -153,6 +153,9 @@ class SweepConfig:
     for name in ("object", "timing", "task", "hand", "sensors", "cparams", "perturb"):
       keep[name] = dataclasses.asdict(getattr(self, name))
     keep["object"].pop("note")
+    for section, field, default in ADDED_AT_DEFAULT:  # runs made before they existed resume
+      if keep[section].get(field) == default:
+        keep[section].pop(field)
     return _hash(keep)
 
   def scene_args(self) -> dict:
@@ -172,6 +175,11 @@ class SweepConfig:
     args = self.scene_args()
     return _hash({k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
                   for k, v in args.items()})
+
+
+# Fields added after runs were made whose default is what those runs did: at the default they
+# leave a sweep's digest as it was, so those runs still resume and compare
+ADDED_AT_DEFAULT = (("timing", "cone", "elliptic"), ("timing", "impratio", 10.0))
 
 
 def _hash(value) -> str:

@@ -48,6 +48,8 @@ HORIZON_MARGIN = 0.3
 # already picked, or a one-object rollout of a shelf scene): this far behind the nominal object
 # position, 1 m apart, out of every sensor's range and behind the camera
 PARK_X = -10.0
+# the friction cones a scene can have (Timing.cone)
+CONES = {"elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC, "pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL}
 
 
 def _finite(owner: str, obj) -> None:
@@ -82,6 +84,10 @@ class Timing:
       the cup and squeezes it out) where MJX's converges; at 50 the engines agree on the checked
       cells (BENCHMARKS.md, "Run-to-run, batch-shape and engine variation"). C MuJoCo stops early
       once converged, so the cap costs little.
+    cone: the friction cone, "elliptic" (the lab's model) or "pyramidal" (about half the
+      scatter operations of an MJX step on a GPU; what it does to the areas: BENCHMARKS.md,
+      "The physics levers (C engine)").
+    impratio: the ratio of frictional to normal constraint impedance (elliptic cones), >= 1.
   """
 
   dt: float = 0.001
@@ -92,9 +98,15 @@ class Timing:
   solver_iterations: int = 8
   ls_iterations: int = 8
   c_solver_iterations: int = 50
+  cone: str = "elliptic"
+  impratio: float = 10.0
 
   def __post_init__(self):
     _finite("timing", self)
+    if self.cone not in CONES:
+      raise ValueError(f"timing.cone must be one of {tuple(CONES)}, got {self.cone!r}")
+    if not self.impratio >= 1:
+      raise ValueError(f"timing.impratio must be >= 1, got {self.impratio}")
     if not (0 < self.dt <= 0.002):
       raise ValueError(f"timing.dt must be in (0, 0.002] s (physics at 500 Hz or faster), got {self.dt}")
     if self.control_substeps < 1:
@@ -453,6 +465,8 @@ def _scene_spec(obj: ObjectSpec, neighbours: tuple, timing: Timing, task: Task,
   spec.option.timestep = timing.dt
   spec.option.iterations = timing.solver_iterations
   spec.option.ls_iterations = timing.ls_iterations
+  spec.option.cone = CONES[timing.cone]
+  spec.option.impratio = timing.impratio
   _apply_hand(spec, hand)
 
   object_home = np.array([0.0, 0.0, obj.com_height])
