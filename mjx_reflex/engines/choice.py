@@ -26,7 +26,7 @@ MIN_ROLLOUTS = 1000
 # Rollouts per second of the calibrated paper scene's sweeps before a host has measured its own:
 # the C engine, per core, from 16 one-core sweeps of 1,836 rollouts in 164 s on a 16-core Intel
 # Xeon host; MJX, 7,344 rollouts in 141 s on one NVIDIA H200 (warm XLA cache, deterministic
-# kernels)
+# kernels, the model before the grid calibration: the only MJX sweep timed on a GPU alone)
 PRIOR_C_PER_CORE = 11.2
 PRIOR_MJX = 52.1
 
