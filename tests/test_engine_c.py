@@ -277,3 +277,26 @@ def test_the_video_fallback_outlines_a_mesh_object():
   world = pos + verts @ mat.T
   assert np.ptp(world[:, 1]) == pytest.approx(sc.obj.size[1], rel=0.01)
   assert world[:, 2].min() == pytest.approx(0.0, abs=1e-6)
+
+
+def test_a_state_c_mujoco_resets_is_a_non_finite_rollout():
+  """C MuJoCo resets a simulation whose velocities or accelerations blow up and steps on, every
+  number finite: the engine must still report that rollout as non-finite (so the sweep refuses
+  it), and leave the others of the batch as they were."""
+  import warnings
+  sc = build_scene("cup")
+  b = ep.make_batch([ctl.FULL, ctl.FULL], [0.0, 0.0], [0.0, 0.0], [0, 0])
+  plain, _ = CEngine(sc).run(b, ticks=60)
+
+  def blow_up(batch, active):
+    qvel = batch.bind("qvel")
+    if batch.bind("time")[1] > 0.09:  # once, a tenth of a second in
+      qvel[1, sc.object_qvel] = 1e12
+
+  with warnings.catch_warnings():
+    warnings.simplefilter("ignore")
+    out, _ = CEngine(sc).run(b, ticks=60, on_tick=blow_up)
+  assert list(out.nan) == [False, True] and not out.success[1]
+  assert out.reason[1] == ep.UNSTABLE
+  for f in ("nan", "reason", "t_end", "peak_force"):
+    np.testing.assert_array_equal(getattr(out, f)[0], getattr(plain, f)[0], err_msg=f)

@@ -152,6 +152,8 @@ class CEngine(Engine):
       n_ticks = min(n_ticks, ticks)
     frames = []
     active = np.ones(n, bool)
+    clock = b.bind("time")
+    reset = np.zeros(n, bool)  # C MuJoCo reset the simulation: its state went non-finite
     for k in range(n_ticks):
       # the decided rollouts stop at the same ticks as on MJX (no early stop with a log)
       if not every and k and k % ep.DECIDE_TICKS == 0:
@@ -161,15 +163,28 @@ class CEngine(Engine):
       on = active  # a host array, as the kinematics
       cs, ss, key, u = self._control(cparams, sparams, cs, ss, key, kin, on)
       ctrl[:] = np.asarray(u, np.float64)
+      before = clock.copy()
       b.step(nstep=substeps, ids=None if active.all() else np.flatnonzero(active))
+      reset |= active & (clock <= before)
       if on_tick is not None:
         on_tick(b, active)
       kin = self._kinematics(b)
       tr = self._track(tr, kin, cs, ss, on, target)
       if every and (k + 1) % every == 0:
         frames.append(self._frame(kin, cs, ss, target))
-    out = jax.tree.map(np.asarray, self._finish(tr, cs, target))
+    out = unstable(jax.tree.map(np.asarray, self._finish(tr, cs, target)), reset)
     if not every:
       return out, None
     log = jax.tree.map(lambda *xs: np.stack([np.asarray(x) for x in xs], 1), *frames)
     return out, log
+
+
+def unstable(out: ep.Outcome, reset: np.ndarray) -> ep.Outcome:
+  """``out`` with the rollouts ``reset`` (n,) marked non-finite. Where a state goes non-finite
+  (or huge), C MuJoCo warns and resets the simulation to its initial state, its clock to 0,
+  and steps on: the rollout's last states are then no physics, though every number is finite,
+  so the sweep's NaN check must hear of it here."""
+  if not reset.any():
+    return out
+  return out._replace(nan=out.nan | reset, success=out.success & ~reset,
+                      reason=np.where(reset, ep.UNSTABLE, out.reason).astype(np.int32))
