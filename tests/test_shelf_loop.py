@@ -21,7 +21,7 @@ from mjx_reflex.engines import episode as ep
 from mjx_reflex.experiments import clutter, sweep
 from fakes import still
 from mjx_reflex.sim.perception import Estimate
-from mjx_reflex.sim.scene import pose_qpos, target_raise
+from mjx_reflex.sim.scene import pose_qpos, starts_clear, target_raise
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # two objects, one scene, a short settle: a World of two scenes, built in milliseconds
@@ -648,3 +648,33 @@ def test_a_shelf_study_varies_shelf_keys_only(tmp_path):
   path.write_text(SMALL.format(root=ROOT) + "[vary]\ntask.approach_speed = [0.2]\n")
   with pytest.raises(ConfigError, match=r"\[shelf\] keys only"):
     shelf_study.run(path, tmp_path / "out", quiet=True)
+
+
+def test_the_start_check_puts_the_hand_at_the_targets_own_grasp_height(world):
+  """The real start-pose check of a trial of the can, whose grasp height is 8.4 mm above the
+  cup's (the scene's first object; the paper sweep's grasp height, 0.7 of an object's): the cup hung over the open hand, lowered half a millimetre
+  at a time, first touches the hand raised to the can's height; the same cup with the hand at
+  the cup's height is still clear; and just above that first touch the trial is clear (which
+  it is not if the can, the taller, stands where the cup hangs)."""
+  sc = world.scene
+  raise_z = target_raise(sc, CAN)
+  assert raise_z == pytest.approx(0.7 * (0.122 - 0.11))
+  poses = world.parked.copy()
+  poses[CAN] = _pose(world, CAN, 0.0, 0.0)
+  tip = np.asarray(_left_tip_xy(world, CAN))  # rollout frame = shelf frame here (aim 0)
+
+  def hung(z):
+    p = poses.copy()
+    p[CUP] = [tip[0], tip[1], z, *UPRIGHT]
+    return world.rollout_poses(CAN, p, (0.0, 0.0))
+
+  def clear(z):  # the scene's own check, told the target and its raise
+    return bool(starts_clear(sc, hung(z)[None], [CAN], [raise_z])[0])
+
+  z = 0.3
+  while clear(z - 0.0005):
+    z -= 0.0005
+    assert z > 0.05, "the cup never met the hand"
+  assert world.clear_start(CAN, hung(z))
+  assert not world.clear_start(CAN, hung(z - 0.0005))
+  assert world.clear_start(CAN, hung(z - 0.0005), dz=-raise_z)  # the hand at the cup's height
