@@ -8,6 +8,7 @@ import pytest
 from mjx_reflex.engines import choice
 from mjx_reflex.experiments import config, sweep
 from fakes import install
+from test_sweep import TOML  # the sweep tests' small sweep
 
 H = "NVIDIA H100 80GB HBM3 | 16 cores"
 
@@ -71,17 +72,6 @@ def test_pick_engine_auto_on_this_cpu_and_explicit_names(monkeypatch):
     sweep.pick_engine("gpu")
 
 
-TOML = """
-[sweep]
-object = "cup"
-controllers = ["baseline", "full"]
-seeds = [0, 1]
-batch_size = 7
-[grid]
-pitch_mm = 12.5
-x_mm = [-50, 50]
-y_mm = [-37.5, 37.5]
-"""
 
 
 def test_a_finished_sweep_records_its_rate_and_a_resumed_one_does_not(tmp_path, monkeypatch):

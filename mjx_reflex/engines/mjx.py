@@ -298,7 +298,7 @@ class MJXEngine(Engine):
       raise ValueError(f"compile({n}) got a batch of {len(batch)}")
     self.check_start(batch)
     args = device_args(batch, cparams or ctl.ControllerParams(), sparams or sn.SensorParams(),
-                       np.arange(n), dev, self.program.em)
+                       np.arange(n), dev, self.em)
     t0 = time.perf_counter()
     lowered = self._run.lower(*args)
     t1 = time.perf_counter()
@@ -324,4 +324,4 @@ class MJXEngine(Engine):
     sparams = sparams or sn.SensorParams()
     self.check_start(batch)
     return dispatch(fn, batch, cparams, sparams, self.devices, self.chunk or len(batch),
-                    self.program.em)
+                    self.em)
