@@ -1198,3 +1198,22 @@ def test_the_place_position_keeps_the_targets_own_grasp_height(st):
     np.testing.assert_allclose(des, [*st.place_offset, st.lift_height + z], atol=1e-6)
     des, _, _ = _wrist(st, s._replace(phase=jnp.int32(ctl.APPROACH)), _tr(ctl.APPROACH), 0.0, 0.0)
     np.testing.assert_allclose(des[2], aim[0], atol=1e-7)
+
+
+@pytest.mark.parametrize("ahead, clearance, spread", [(0.0, 0.0075, 0.0), (0.004, 0.012, 0.02)])
+def test_the_open_poses_leave_their_gaps_to_the_object(st, ahead, clearance, spread):
+  """With the pinch close the baseline's fingertip surfaces open ``clearance`` from the object
+  (its radius at the grasp height) with the tips ``open_ahead`` past its centre; the reflex
+  hand's surfaces sit at the inward field's rest, ``d_des_in`` (plus ``open_spread``) from it,
+  tips on its centre; both mirror-image, neither flexed."""
+  params = dataclasses.replace(P, open_ahead=ahead, clearance=clearance, open_spread=spread)
+  r = st.r_obj + 0.004  # a target 4 mm wider than the scene's object
+  base, wide = (np.asarray(p) for p in ctl.open_poses(st, params, None, jnp.float32(r)))
+  tip = st.k.tip_radius
+  for pose, gap, x in ((base, clearance, st.x_grasp + ahead),
+                       (wide, params.reflex.d_des_in + spread, st.x_grasp)):
+    np.testing.assert_allclose(pose[:, 0], x, atol=1e-7)
+    np.testing.assert_allclose(np.abs(pose[:, 1]) - tip - r, gap, atol=1e-6)
+    np.testing.assert_array_equal(np.sign(pose[:, 1]), np.asarray(st.k.side))
+    np.testing.assert_array_equal(pose[:, 2], 0.0)
+  assert base.dtype == wide.dtype == np.float32
