@@ -60,9 +60,8 @@ class Engine:
       if np.shape(batch.poses)[1] != n_obj:
         raise ValueError(f"Batch.poses holds {np.shape(batch.poses)[1]} objects a rollout, but "
                          f"the scene has {n_obj}")
-      targets = np.zeros(len(batch), int) if batch.target is None else batch.targets()
       raise_z = batch.aims(self.em)[:, 0]
-      touching = np.flatnonzero(~starts_clear(self.scene, batch.poses, targets, raise_z))
+      touching = np.flatnonzero(~starts_clear(self.scene, batch.poses, batch.targets(), raise_z))
       if len(touching):
         raise StartError(f"rollout {touching[0]} of the batch starts with the gripper touching "
                          "an object; a shelf's trial must start clear (clutter picks such "

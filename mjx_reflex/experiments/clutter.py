@@ -236,7 +236,7 @@ class World:
                             for i, o in enumerate(cc.specs)])
 
   def shelf_qpos(self, poses: np.ndarray) -> np.ndarray:
-    """The view scene's qpos with the shelf's objects at ``poses`` (N, 7) and the hand away."""
+    """The scene's qpos with the shelf's objects at ``poses`` (N, 7) and the hand away."""
     from mjx_reflex.sim.scene import pose_qpos
     q = pose_qpos(self.scene, poses)
     q[self.scene.wrist_qpos[0]] = HAND_AWAY
