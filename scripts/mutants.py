@@ -100,6 +100,10 @@ def run(jobs: int, only: list[str], retest: bool = False) -> int:
   tests_for = mm.tests_for_mutant_names  # the clean baseline runs only the chosen mutants' tests
   mm.collect_source_file_mutation_data = scoped
   mm.tests_for_mutant_names = lambda names: tests_for(names or chosen)
+  # the mutated copies and the test files' rewritten asserts are compiled once and kept, not in
+  # every worker again: the copy of controllers.py alone (51,000 lines) took 4 s to compile
+  os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+  sys.dont_write_bytecode = False
   os.chdir(ROOT)
   mm._run((), jobs)
   return 0

@@ -60,3 +60,23 @@ def test_every_function_the_scope_names_exists_and_the_rest_stay_out():
   assert mutants.in_scope("mjx_reflex.experiments.sweep.x_read_chunk__mutmut_1")
   assert not mutants.in_scope("mjx_reflex.experiments.sweep.x_auto_batch__mutmut_1")
   assert not mutants.in_scope("mjx_reflex.experiments.config.x_load__mutmut_1")
+
+
+def test_the_modules_the_workers_fork_from_start_no_jax_backend():
+  """mutmut forks every mutant's worker from a server that has imported ``preload_modules``; a
+  JAX backend started before a fork leaves the worker without its threads, and it hangs. So
+  importing them must start none (the test runs them in a fresh process)."""
+  import subprocess
+  import sys
+  import tomllib
+  cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mutmut"]
+  assert cfg["process_isolation"] == "forkserver" and cfg["forkserver_warmup"] == "import"
+  mods = cfg["preload_modules"]
+  assert {"jax", "mjx_reflex.control.controllers", "mjx_reflex.experiments.sweep"} <= set(mods)
+  code = ("import importlib, sys\n"
+          f"for m in {mods!r}: importlib.import_module(m)\n"
+          "from jax._src import xla_bridge\n"
+          "print(xla_bridge.backends_are_initialized(), 'mujoco.mjx' in sys.modules)\n")
+  out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                       check=True).stdout.split()
+  assert out == ["False", "False"]

@@ -444,10 +444,10 @@ def grasp_trigger(st: Static, rp: rx.ReflexParams, obs: Observation, f: Fingers,
 
 
 def occlusion_regrasp(rp: rx.ReflexParams, obs: Observation, f: Fingers, regrasping,
-                      rule: str = "any"):
+                      rule: str):
   """Whether a re-grasping controller, still approaching, starts a re-grasp of what the palm
   sees because a finger is occluded (``reflexes.occlusion_regrasp``; only under the
-  "occlusion_regrasps" rule)."""
+  "occlusion_regrasps" rule, ``ControllerParams.trigger``, which every caller passes)."""
   d = obs.sensors.d
   near, far, _, occlude = rx.grasp_triggers(d, f.q_tip[0], f.q_tip[1], rp)
   palm_sees = d[rx.D_PALM] < obs.d_range - 1e-4
