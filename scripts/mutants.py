@@ -4,11 +4,18 @@
 resumes where it stopped; ``--only PATTERN`` narrows it further, e.g. to one function).
 ``report`` reads mutmut's results under mutants/ (one .meta file per mutated module), prints the
 mutants of SCOPE per status and module with the kill rate, and writes mutants/report.md with the
-diff of every mutant that was not killed, so that each can be killed by a new test or explained
-as equivalent (docs/testing.md). It exits 1 when a module's kill rate is below --goal.
+diff of every mutant that was neither killed nor a known equivalent, so that each can be killed by
+a new test or found equivalent. It exits 1 when a module's kill rate is below --goal.
+
+An equivalent mutant computes what the code computes, so no test can kill it. ``mark`` records
+one in EQUIVALENT (scripts/mutants_equivalent.toml) with the kind of equivalence
+(docs/testing.md explains each kind) and the hash mutmut gives its function's source: once the
+function changes, the verdict lapses and the mutant counts as a survivor again until it is
+read anew. The kill rate is killed / (tested - equivalent); the report prints the raw rate too.
 
 usage: python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
        python scripts/mutants.py report [--goal 0.9]
+       python scripts/mutants.py mark KIND NAME ...
 """
 
 import argparse
@@ -18,10 +25,12 @@ import os
 import pathlib
 import subprocess
 import sys
+import tomllib
 
 from mutmut.stats import status_by_exit_code
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+EQUIVALENT = ROOT / "scripts" / "mutants_equivalent.toml"
 
 # What the mutation run covers: the controller and the reflexes whole; of the shelf experiment
 # its loop (the target's choice, the rollouts' bookkeeping, the state carried between rounds and
@@ -59,14 +68,60 @@ def in_scope(name: str) -> bool:
   return any(fnmatch.fnmatchcase(fn, pat) for pat in SCOPE.get(module, []))
 
 
-def results(mutants: pathlib.Path) -> dict:
-  """module -> {mutant name: status}."""
-  out = {}
+def results(mutants: pathlib.Path) -> tuple[dict, dict]:
+  """(module -> {mutant name: status}, mutant name -> the hash of its function's source)."""
+  out, hashes = {}, {}
   for meta in sorted(mutants.rglob("*.py.meta")):
     module = meta.relative_to(mutants).as_posix()[:-len(".py.meta")].replace("/", ".")
-    codes = json.loads(meta.read_text())["exit_code_by_key"]
-    out[module] = {k: status_by_exit_code[v] for k, v in codes.items()}
-  return out
+    data = json.loads(meta.read_text())
+    out[module] = {k: status_by_exit_code[v] for k, v in data["exit_code_by_key"].items()}
+    by_fn = data.get("hash_by_function_name", {})
+    for k in data["exit_code_by_key"]:
+      hashes[k] = by_fn.get(k.rpartition("__mutmut_")[0][len(module) + 1:])
+  return out, hashes
+
+
+def equivalents(path: pathlib.Path | None = None) -> tuple[dict, dict]:
+  """(kind -> why, mutant name -> (kind, function hash)) from the equivalents file."""
+  path = path or EQUIVALENT
+  if not path.exists():
+    return {}, {}
+  data = tomllib.loads(path.read_text())
+  kinds, marked = data.get("kinds", {}), {}
+  for name, entry in data.get("mutants", {}).items():
+    if entry.get("kind") not in kinds:
+      raise ValueError(f"{path.name}: {name} has kind {entry.get('kind')!r}, not one of "
+                       f"[kinds]: {', '.join(kinds)}")
+    marked[name] = (entry["kind"], entry.get("hash"))
+  return kinds, marked
+
+
+def is_equivalent(name: str, marked: dict, hashes: dict) -> bool:
+  """Marked equivalent, and its function unchanged since (a lapsed verdict counts for nothing)."""
+  return name in marked and hashes.get(name) is not None and marked[name][1] == hashes[name]
+
+
+def mark(kind: str, names: list[str]) -> int:
+  """Record ``names`` as equivalent mutants of ``kind`` with their functions' current hashes."""
+  kinds, marked = equivalents()
+  if kind not in kinds:
+    print(f"unknown kind {kind!r}: add it to [kinds] in {EQUIVALENT.name} with what makes such "
+          f"mutants equivalent (known: {', '.join(kinds)})", file=sys.stderr)
+    return 2
+  _, hashes = results(ROOT / "mutants")
+  unknown = [n for n in names if hashes.get(n) is None]
+  if unknown:
+    print(f"no such mutant under mutants/ (or no hash for its function): {', '.join(unknown)}",
+          file=sys.stderr)
+    return 2
+  for n in names:
+    marked[n] = (kind, hashes[n])
+  text = EQUIVALENT.read_text()
+  head = text[:text.index("[mutants]")] if "[mutants]" in text else text.rstrip() + "\n\n"
+  rows = [f'"{n}" = {{ kind = "{k}", hash = "{h}" }}' for n, (k, h) in sorted(marked.items())]
+  EQUIVALENT.write_text(head + "[mutants]\n" + "\n".join(rows) + "\n")
+  print(f"{len(names)} marked {kind}; {len(marked)} in {EQUIVALENT.name}")
+  return 0
 
 
 def diff(name: str) -> str:
@@ -110,28 +165,38 @@ def run(jobs: int, only: list[str], retest: bool = False) -> int:
 
 
 def report(goal: float) -> int:
-  """Print the kill rate of SCOPE per module; write every survivor's diff to mutants/report.md."""
-  res = {m: {k: s for k, s in r.items() if in_scope(k)}
-         for m, r in results(ROOT / "mutants").items()}
-  res = {m: r for m, r in res.items() if r}
+  """Print the kill rate of SCOPE per module; write every unexplained survivor's diff to
+  mutants/report.md."""
+  found, hashes = results(ROOT / "mutants")
+  _, marked = equivalents()
+  res = {}
+  for module, r in found.items():
+    r = {k: ("equivalent" if s != "killed" and is_equivalent(k, marked, hashes) else s)
+         for k, s in r.items() if in_scope(k)}
+    if r:
+      res[module] = r
   if not res:
     print("no mutation results under mutants/: run make mutants", file=sys.stderr)
     return 2
   statuses = sorted({s for r in res.values() for s in r.values()})
-  print(f"{'module':<32} " + " ".join(f"{s:>11}" for s in statuses) + "   kill rate")
+  print(f"{'module':<32} " + " ".join(f"{s:>11}" for s in statuses) + "   kill rate   raw")
   short, untested = [], 0
-  lines = ["# Mutants not killed\n"]
+  lines = ["# Mutants not killed and not known to be equivalent\n"]
   for module, r in res.items():
     n = {s: sum(v == s for v in r.values()) for s in statuses}
     untested += n.get("not checked", 0)
     tried = sum(c for s, c in n.items() if s not in ("not checked", "skipped"))
-    rate = n.get("killed", 0) / tried if tried else float("nan")
-    print(f"{module:<32} " + " ".join(f"{n[s]:>11}" for s in statuses) + f"   {rate:9.1%}")
+    killable = tried - n.get("equivalent", 0)
+    rate = n.get("killed", 0) / killable if killable else float("nan")
+    raw = n.get("killed", 0) / tried if tried else float("nan")
+    print(f"{module:<32} " + " ".join(f"{n[s]:>11}" for s in statuses)
+          + f"   {rate:9.1%}   {raw:5.1%}")
     if not rate >= goal:
       short.append(module)
     for name, status in r.items():
-      if status not in ("killed", "not checked", "skipped"):
-        lines += [f"## {name}: {status}\n", "```diff", diff(name), "```\n"]
+      if status not in ("killed", "not checked", "skipped", "equivalent"):
+        lapsed = " (marked equivalent, but its function has changed since)" if name in marked else ""
+        lines += [f"## {name}: {status}{lapsed}\n", "```diff", diff(name), "```\n"]
   (ROOT / "mutants" / "report.md").write_text("\n".join(lines))
   print(f"survivors and their diffs: {ROOT / 'mutants' / 'report.md'}")
   if untested:
@@ -152,8 +217,13 @@ def main(argv=None) -> int:
                  help="test again the mutants in scope that survived (after new tests)")
   p = sub.add_parser("report", help="the kill rate per module and the survivors")
   p.add_argument("--goal", type=float, default=0.9, help="the kill rate each module must reach")
+  m = sub.add_parser("mark", help="record mutants as equivalent (scripts/mutants_equivalent.toml)")
+  m.add_argument("kind", help="the kind of equivalence, one of the file's [kinds]")
+  m.add_argument("names", nargs="+", metavar="NAME", help="mutant names, as the report gives them")
   args = ap.parse_args(argv)
-  return run(args.jobs, args.only, args.retest) if args.cmd == "run" else report(args.goal)
+  if args.cmd == "run":
+    return run(args.jobs, args.only, args.retest)
+  return report(args.goal) if args.cmd == "report" else mark(args.kind, args.names)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ must map to the functions they mutate.
 """
 
 import ast
+import json
 import fnmatch
 import importlib.util
 import pathlib
@@ -80,3 +81,76 @@ def test_the_modules_the_workers_fork_from_start_no_jax_backend():
   out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                        check=True).stdout.split()
   assert out == ["False", "False"]
+
+
+def test_every_marked_equivalent_names_a_kind_a_scoped_mutant_and_a_hash():
+  kinds, marked = mutants.equivalents()
+  assert {"clamped_index", "same_axis", "float32_default"} <= set(kinds)
+  for name, (kind, h) in marked.items():
+    assert kind in kinds and mutants.in_scope(name), name
+    assert isinstance(h, str) and len(h) == 12 and int(h, 16) >= 0, name
+
+
+def test_an_equivalent_of_another_kind_is_refused(tmp_path):
+  f = tmp_path / "eq.toml"
+  f.write_text('[kinds]\nsame_axis = "x"\n[mutants]\n"m.x_f__mutmut_1" = { kind = "typo", '
+               'hash = "0123456789ab" }\n')
+  with pytest.raises(ValueError, match="m.x_f__mutmut_1 has kind 'typo', not one of"):
+    mutants.equivalents(f)
+
+
+def test_a_verdict_holds_only_while_its_function_is_unchanged():
+  marked = {"m.x_f__mutmut_1": ("same_axis", "aaaaaaaaaaaa")}
+  assert mutants.is_equivalent("m.x_f__mutmut_1", marked, {"m.x_f__mutmut_1": "aaaaaaaaaaaa"})
+  assert not mutants.is_equivalent("m.x_f__mutmut_1", marked, {"m.x_f__mutmut_1": "bbbbbbbbbbbb"})
+  assert not mutants.is_equivalent("m.x_f__mutmut_1", marked, {"m.x_f__mutmut_1": None})
+  assert not mutants.is_equivalent("m.x_f__mutmut_2", marked, {"m.x_f__mutmut_2": "aaaaaaaaaaaa"})
+
+
+def _fake_run(root, codes, hashes):
+  """A mutants/ tree of one mutated module, as mutmut leaves it."""
+  meta = root / "mutants" / "mjx_reflex" / "control" / "reflexes.py.meta"
+  meta.parent.mkdir(parents=True)
+  meta.write_text(json.dumps({"exit_code_by_key": codes, "hash_by_function_name": hashes}))
+
+
+def test_the_report_counts_equivalents_apart_and_lists_the_rest(tmp_path, monkeypatch, capsys):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  # 8 killed (exit code 1), 2 survived (0), 1 timed out (36), 1 not tested yet
+  codes = {f"{m}{i}": 1 for i in range(1, 9)} | {f"{m}9": 0, f"{m}10": 0, f"{m}11": 36,
+                                                   f"{m}12": None}
+  _fake_run(tmp_path, codes, {"x_grasp_success": "aaaaaaaaaaaa"})
+  eq = tmp_path / "eq.toml"
+  eq.write_text(f'[kinds]\nsame_axis = "x"\n[mutants]\n"{m}9" = {{ kind = "same_axis", '
+                f'hash = "aaaaaaaaaaaa" }}\n"{m}11" = {{ kind = "same_axis", hash = "bbbbbbbbbbbb" }}\n')
+  monkeypatch.setattr(mutants, "ROOT", tmp_path)
+  monkeypatch.setattr(mutants, "EQUIVALENT", eq)
+  monkeypatch.setattr(mutants, "diff", lambda name: f"diff of {name}")
+  assert mutants.report(0.8) == 1  # one mutant is not tested yet
+  out = capsys.readouterr().out
+  # killed / (tested - equivalent) = 8 / (11 - 1); raw 8 / 11
+  assert "80.0%" in out and "72.7%" in out
+  text = (tmp_path / "mutants" / "report.md").read_text()
+  assert f"{m}10: survived" in text and f"{m}9:" not in text
+  # a verdict whose function changed since lapses: the timed-out mutant is listed, and says so
+  assert f"{m}11: timeout (marked equivalent, but its function has changed since)" in text
+  (tmp_path / "mutants" / "mjx_reflex" / "control" / "reflexes.py.meta").write_text(
+    json.dumps({"exit_code_by_key": codes | {f"{m}12": 1},
+                "hash_by_function_name": {"x_grasp_success": "aaaaaaaaaaaa"}}))
+  assert mutants.report(0.8) == 0  # 9 / 11 >= 0.8 with nothing left untested
+  assert mutants.report(0.9) == 1
+
+
+def test_mark_records_the_functions_hash(tmp_path, monkeypatch):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  _fake_run(tmp_path, {f"{m}1": 0, f"{m}2": 0}, {"x_grasp_success": "cccccccccccc"})
+  eq = tmp_path / "eq.toml"
+  eq.write_text('# header kept\n[kinds]\nsame_axis = "x"\n')
+  monkeypatch.setattr(mutants, "ROOT", tmp_path)
+  monkeypatch.setattr(mutants, "EQUIVALENT", eq)
+  assert mutants.mark("same_axis", [f"{m}2"]) == 0
+  assert mutants.mark("no_such_kind", [f"{m}1"]) == 2
+  assert mutants.mark("same_axis", [f"{m}7"]) == 2  # no such mutant
+  text = eq.read_text()
+  assert text.startswith("# header kept\n[kinds]")
+  assert mutants.equivalents(eq)[1] == {f"{m}2": ("same_axis", "cccccccccccc")}
