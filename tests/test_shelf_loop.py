@@ -411,7 +411,7 @@ def _counted_run(monkeypatch, path, out, stop_at=None):
   return None, list(CountingEngine.calls)
 
 
-def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tmp_path):
+def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tmp_path, capsys):
   # uninterrupted: the full controller picks the can, then the cup; the third round ends
   whole, calls = _counted_run(monkeypatch, small_file, tmp_path / "whole")
   assert calls == ["can", "cup"]
@@ -428,7 +428,19 @@ def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tm
   # a finished run resumes to its end at once
   again, calls = _counted_run(monkeypatch, small_file, out)
   assert calls == [] and again == whole
+  # a new run, a cut one and a finished one found nothing damaged: none said a round runs again
+  assert capsys.readouterr().err == ""
 
+
+
+def test_a_round_that_neither_tries_nor_ends_a_scene_stops_the_run(monkeypatch, small_file,
+                                                                     tmp_path):
+  """plan ends every scene it has nothing to try in; a round that did neither would leave the
+  loops of clutter.run and tune.clear_shelves spinning, so it stops them with what went wrong."""
+  monkeypatch.setattr(clutter, "plan", lambda world, st, s: None)
+  with pytest.raises(RuntimeError, match=r"round 0 ran no trial yet left 1 scene\(s\) open"):
+    _counted_run(monkeypatch, small_file, tmp_path / "run")
+  assert CountingEngine.calls == []
 
 
 def test_the_tuning_objectives_shelves_are_the_runs_trials(monkeypatch, small_file, tmp_path):
@@ -548,6 +560,23 @@ def test_trials_problem_checks_the_rows_and_the_lead_apart(world, whole_run, tmp
   assert said.startswith(head) and said.endswith(")")
   kind, _, words = said[len(head):-1].partition(": ")  # the reader's error: its type, its words
   assert kind.isidentifier() and kind != "NoneType" and words and words != "None"
+
+
+def test_trials_problem_takes_an_idle_round_without_a_file_and_cuts_a_long_error(
+    world, tmp_path, monkeypatch):
+  first = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  first.round = 0
+  idle = _damaged(first, lambda st: None)
+  idle.round = 1
+  (tmp_path / "empty").mkdir()
+  assert clutter.trials_problem(tmp_path / "empty", first, idle, 2) is None
+  rounds, st = _rounds_of(tmp_path, first, pd.DataFrame({"round": [0], "lead": [True]}))
+
+  def unreadable(path):
+    raise OSError("x" * 300)
+  monkeypatch.setattr(pd, "read_parquet", unreadable)
+  assert clutter.trials_problem(rounds, first, st, 2) == (
+    f"trials_000.parquet cannot be read (OSError: {'x' * 120})")
 
 
 def _damaged(first, how):

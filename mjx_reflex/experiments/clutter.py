@@ -509,6 +509,10 @@ def play_round(world: World, engines: dict, st: State, engine_name: str):
   caller moves ``st.round`` on."""
   trials = [(s, *pick) for s in np.flatnonzero(~st.done) if (pick := plan(world, st, s))]
   if not trials:
+    if not st.done.all():  # the callers' loops (until every scene ends) would spin for ever
+      raise RuntimeError(f"clutter: round {st.round} ran no trial yet left "
+                         f"{int((~st.done).sum())} scene(s) open: plan must end a scene it "
+                         "has nothing to try in")
     return None
   rows, lead = run_trials(world, engines, st, trials, engine_name)
   advance(world, st, lead)
