@@ -7,7 +7,9 @@ run of the paper grid, less those whose outcome changes 20 um away (where anothe
 bits decide it) and those on which MJX and the C engine part (scripts/agreement_cases.py makes
 it and says how many). MJX compiles slowly on a CPU (most of a minute per program), so
 the module shares two compiled programs: the sweeps' (no log, stopped when decided) and the
-logged one (the whole horizon), each for a batch of the cases.
+logged one (the whole horizon), each for a batch of the cases. The default run (make test)
+holds the agreement: one MJX batch of the cases and the C engine on the same batch; the logged
+program and the reruns of the batch are in make test-all.
 """
 
 import pathlib
@@ -85,7 +87,6 @@ def test_the_cases_cover_every_controller_and_outcome():
   assert len(CASES) >= 30
 
 
-@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_every_case_has_its_c_engine_outcome_on_mjx(batch_result):
   """The outcome the C engine recorded for each case (success, or why not; a success after a
   re-grasp apart), on MJX."""
@@ -96,7 +97,6 @@ def test_every_case_has_its_c_engine_outcome_on_mjx(batch_result):
   assert not bad, bad
 
 
-@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_the_c_engine_agrees_outcome_for_outcome(scene, batch_result):
   """Both engines, run now on the same batch: success, reason and re-grasp count of every case
   (the whole grids' agreement rates are in BENCHMARKS.md)."""
@@ -106,7 +106,6 @@ def test_the_c_engine_agrees_outcome_for_outcome(scene, batch_result):
     np.testing.assert_array_equal(getattr(c, name), getattr(out, name), err_msg=name)
 
 
-@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_only_the_full_controller_regrasps(batch_result):
   out, _ = batch_result
   full = np.asarray(CASES.controller == "full")
@@ -153,7 +152,6 @@ def test_stopping_when_decided_changes_no_outcome(scene, batch_result, logged):
   assert (early.t_end[ok] >= early.t_success[ok]).all()
 
 
-@pytest.mark.slow  # the MJX batch: a compile and minutes of MJX on a CPU
 def test_one_compile_serves_all_three_controllers(engine, batch_result):
   # CASES mixes baseline, partial and full in one batch: one program
   assert engine._run._cache_size() == 1
