@@ -88,6 +88,7 @@ tune: $(STAMP)
 ## the default tests: the kill rate and every survivor (docs/testing.md); resumes where it stopped
 mutants: $(STAMP)
 	$(PY) scripts/mutants.py run --jobs $$(nproc)
+	$(PY) scripts/mutants.py files --jobs $$(nproc)
 	$(PY) scripts/mutants.py report
 
 clean:

@@ -2,6 +2,8 @@
 
 ``run`` tests, with mutmut, the mutants of SCOPE that have no result yet (so a stopped run
 resumes where it stopped; ``--only PATTERN`` narrows it further, e.g. to one function).
+``files`` runs each survivor again against the whole files of the tests that reach it (mutmut
+credits a fixture shared by a module's tests to the first of them only).
 ``report`` reads mutmut's results under mutants/ (one .meta file per mutated module), prints the
 mutants of SCOPE per status and module with the kill rate, and writes mutants/report.md with the
 diff of every mutant that was neither killed nor a known equivalent, so that each can be killed by
@@ -14,6 +16,7 @@ function changes, the verdict lapses and the mutant counts as a survivor again u
 read anew. The kill rate is killed / (tested - equivalent); the report prints the raw rate too.
 
 usage: python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
+       python scripts/mutants.py files [--jobs N]
        python scripts/mutants.py report [--goal 0.9]
        python scripts/mutants.py mark KIND NAME ...
 """
@@ -164,15 +167,98 @@ def run(jobs: int, only: list[str], retest: bool = False) -> int:
   return 0
 
 
+RETESTS = "file_retests.json"  # under mutants/: the survivors run again against whole files
+PYTEST = [sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:randomly", "-p", "no:cacheprovider",
+          "--tb=line", "-m", "not slow and not rollouts"]
+
+
+def _files_of(name: str, tests_by_fn: dict) -> list[str]:
+  """The test files that hold a test reaching the mutant's function."""
+  tests = tests_by_fn.get(name.rpartition("__mutmut_")[0], [])
+  return sorted({t.partition("::")[0] for t in tests})
+
+
+def _pytest(mutant: str, files: list[str], timeout: float) -> int:
+  """Exit code of the default tests of ``files`` against ``mutant`` (the mutated copy under
+  mutants/ is imported; "" runs the code as it is); -1 if they outlast ``timeout`` s."""
+  env = {**os.environ, "MUTANT_UNDER_TEST": mutant, "PYTHONPATH": str(ROOT / "mutants")}
+  env.pop("PYTHONDONTWRITEBYTECODE", None)
+  try:
+    return subprocess.run(PYTEST + files, cwd=ROOT / "mutants", env=env, timeout=timeout,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
+  except subprocess.TimeoutExpired:
+    return -1
+
+
+def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0,
+                 timeout: float = 600.0) -> int:
+  """Run every survivor in scope again against the whole test files of the tests that reach its
+  function, and record the outcome in mutants/file_retests.json (the report counts a mutant
+  these kill as killed). mutmut runs a mutant only against the tests that reached its function
+  while it counted them, and a fixture shared by a module reaches it in the first test only;
+  a file holds the tests that share its fixtures. Each file must pass on the code as it is
+  first, and a file whose default tests take longer than ``cap`` s is left out (mutmut has run
+  its reaching tests one by one already). Entries carry the function's hash, so an edited
+  function is retested."""
+  import time
+  from concurrent.futures import ThreadPoolExecutor
+  found, hashes = results(ROOT / "mutants")
+  stats = json.loads((ROOT / "mutants" / "mutmut-stats.json").read_text())
+  tests_by_fn = stats["tests_by_mangled_function_name"]
+  path = ROOT / "mutants" / RETESTS
+  done = json.loads(path.read_text()) if path.exists() else {}
+  todo = [k for r in found.values() for k, st in r.items() if in_scope(k)
+          and st not in ("killed", "not checked", "skipped") and not is_equivalent(
+              k, equivalents()[1], hashes)
+          and done.get(k, {}).get("hash") != hashes.get(k) and _files_of(k, tests_by_fn)
+          and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
+  print(f"{len(todo)} survivors to run against their tests' whole files")
+  usable = {}
+  for f in sorted({f for k in todo for f in _files_of(k, tests_by_fn)}):
+    t0 = time.perf_counter()
+    rc = _pytest("", [f], timeout)
+    took = time.perf_counter() - t0
+    usable[f] = rc == 0 and took <= cap
+    print(f"  {f}: {'used' if usable[f] else 'left out'} (exit {rc} in {took:.0f} s without a "
+          "mutant)")
+
+  def one(k):
+    files = [f for f in _files_of(k, tests_by_fn) if usable[f]]
+    return k, files, (_pytest(k, files, timeout) if files else None)
+
+  with ThreadPoolExecutor(jobs) as pool:
+    for i, (k, files, rc) in enumerate(pool.map(one, todo), 1):
+      if rc is not None:
+        done[k] = {"hash": hashes.get(k), "exit": rc, "files": files}
+        path.write_text(json.dumps(done, indent=1))  # a stopped retest keeps what it learned
+      if i % 20 == 0 or i == len(todo):
+        print(f"{i}/{len(todo)}: {sum(v['exit'] not in (0, -1) for v in done.values())} "
+              "killed by whole files so far")
+  return 0
+
+
+def killed_by_files(hashes: dict) -> set:
+  """Mutants whose whole-file retest failed, their function unchanged since."""
+  path = ROOT / "mutants" / RETESTS
+  done = json.loads(path.read_text()) if path.exists() else {}
+  return {k for k, v in done.items() if v["exit"] not in (0, -1) and v["hash"] == hashes.get(k)}
+
+
 def report(goal: float) -> int:
   """Print the kill rate of SCOPE per module; write every unexplained survivor's diff to
   mutants/report.md."""
   found, hashes = results(ROOT / "mutants")
   _, marked = equivalents()
+  by_files = killed_by_files(hashes)
+
+  def status(k, s):
+    if s in ("killed", "not checked", "skipped"):
+      return s
+    return "killed" if k in by_files else "equivalent" if is_equivalent(k, marked, hashes) else s
+
   res = {}
   for module, r in found.items():
-    r = {k: ("equivalent" if s != "killed" and is_equivalent(k, marked, hashes) else s)
-         for k, s in r.items() if in_scope(k)}
+    r = {k: status(k, s) for k, s in r.items() if in_scope(k)}
     if r:
       res[module] = r
   if not res:
@@ -195,7 +281,8 @@ def report(goal: float) -> int:
       short.append(module)
     for name, status in r.items():
       if status not in ("killed", "not checked", "skipped", "equivalent"):
-        lapsed = " (marked equivalent, but its function has changed since)" if name in marked else ""
+        lapsed = (" (marked equivalent, but its function has changed since)"
+                  if name in marked else "")
         lines += [f"## {name}: {status}{lapsed}\n", "```diff", diff(name), "```\n"]
   (ROOT / "mutants" / "report.md").write_text("\n".join(lines))
   print(f"survivors and their diffs: {ROOT / 'mutants' / 'report.md'}")
@@ -215,6 +302,12 @@ def main(argv=None) -> int:
                  help="only mutants whose name holds one of these (e.g. controllers.x_next_phase)")
   r.add_argument("--retest", action="store_true",
                  help="test again the mutants in scope that survived (after new tests)")
+  f = sub.add_parser("files", help="run the survivors against their tests' whole files")
+  f.add_argument("--jobs", type=int, default=os.cpu_count(), help="mutants tested at once")
+  f.add_argument("--only", nargs="+", default=[], metavar="PATTERN",
+                 help="only survivors whose name holds one of these")
+  f.add_argument("--cap", type=float, default=60.0,
+                 help="leave out test files whose default tests take longer, s")
   p = sub.add_parser("report", help="the kill rate per module and the survivors")
   p.add_argument("--goal", type=float, default=0.9, help="the kill rate each module must reach")
   m = sub.add_parser("mark", help="record mutants as equivalent (scripts/mutants_equivalent.toml)")
@@ -223,6 +316,8 @@ def main(argv=None) -> int:
   args = ap.parse_args(argv)
   if args.cmd == "run":
     return run(args.jobs, args.only, args.retest)
+  if args.cmd == "files":
+    return retest_files(args.jobs, args.only, args.cap)
   return report(args.goal) if args.cmd == "report" else mark(args.kind, args.names)
 
 

@@ -121,8 +121,9 @@ def test_the_report_counts_equivalents_apart_and_lists_the_rest(tmp_path, monkey
                                                    f"{m}12": None}
   _fake_run(tmp_path, codes, {"x_grasp_success": "aaaaaaaaaaaa"})
   eq = tmp_path / "eq.toml"
-  eq.write_text(f'[kinds]\nsame_axis = "x"\n[mutants]\n"{m}9" = {{ kind = "same_axis", '
-                f'hash = "aaaaaaaaaaaa" }}\n"{m}11" = {{ kind = "same_axis", hash = "bbbbbbbbbbbb" }}\n')
+  eq.write_text(f'[kinds]\nsame_axis = "x"\n[mutants]\n'
+                f'"{m}9" = {{ kind = "same_axis", hash = "aaaaaaaaaaaa" }}\n'
+                f'"{m}11" = {{ kind = "same_axis", hash = "bbbbbbbbbbbb" }}\n')
   monkeypatch.setattr(mutants, "ROOT", tmp_path)
   monkeypatch.setattr(mutants, "EQUIVALENT", eq)
   monkeypatch.setattr(mutants, "diff", lambda name: f"diff of {name}")
@@ -154,3 +155,34 @@ def test_mark_records_the_functions_hash(tmp_path, monkeypatch):
   text = eq.read_text()
   assert text.startswith("# header kept\n[kinds]")
   assert mutants.equivalents(eq)[1] == {f"{m}2": ("same_axis", "cccccccccccc")}
+
+
+def test_a_survivor_is_retested_against_the_whole_files_of_its_tests():
+  tests = {"mjx_reflex.experiments.clutter.x_plan": [
+      "tests/test_shelf_loop.py::test_a[1]", "tests/test_clutter.py::test_b",
+      "tests/test_shelf_loop.py::test_c"]}
+  assert mutants._files_of("mjx_reflex.experiments.clutter.x_plan__mutmut_7", tests) == [
+      "tests/test_clutter.py", "tests/test_shelf_loop.py"]
+  assert mutants._files_of("mjx_reflex.experiments.clutter.x_run__mutmut_7", tests) == []
+
+
+def test_the_report_counts_a_whole_file_kill_while_its_function_is_unchanged(
+    tmp_path, monkeypatch, capsys):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  codes = {f"{m}{i}": 1 for i in range(1, 7)} | {f"{m}7": 0, f"{m}8": 0, f"{m}9": 0, f"{m}10": 0}
+  _fake_run(tmp_path, codes, {"x_grasp_success": "aaaaaaaaaaaa"})
+  # whole files failed on 7 (killed) and on 8 of an older version of the function; 9 passed
+  # them, 10 outlasted them
+  (tmp_path / "mutants" / mutants.RETESTS).write_text(json.dumps({
+      f"{m}7": {"hash": "aaaaaaaaaaaa", "exit": 1, "files": ["tests/t.py"]},
+      f"{m}8": {"hash": "bbbbbbbbbbbb", "exit": 1, "files": ["tests/t.py"]},
+      f"{m}9": {"hash": "aaaaaaaaaaaa", "exit": 0, "files": ["tests/t.py"]},
+      f"{m}10": {"hash": "aaaaaaaaaaaa", "exit": -1, "files": ["tests/t.py"]}}))
+  monkeypatch.setattr(mutants, "ROOT", tmp_path)
+  monkeypatch.setattr(mutants, "EQUIVALENT", tmp_path / "none.toml")
+  monkeypatch.setattr(mutants, "diff", lambda name: "")
+  assert mutants.killed_by_files({k: "aaaaaaaaaaaa" for k in codes}) == {f"{m}7"}
+  assert mutants.report(0.7) == 0  # 7 of 10
+  assert "70.0%" in capsys.readouterr().out
+  text = (tmp_path / "mutants" / "report.md").read_text()
+  assert all(f"{m}{i}: survived" in text for i in (8, 9, 10)) and f"{m}7:" not in text

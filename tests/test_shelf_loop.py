@@ -707,3 +707,49 @@ def test_the_start_check_puts_the_hand_at_the_targets_own_grasp_height(world):
   assert world.clear_start(CAN, hung(z))
   assert not world.clear_start(CAN, hung(z - 0.0005))
   assert world.clear_start(CAN, hung(z - 0.0005), dz=-raise_z)  # the hand at the cup's height
+
+
+def test_summarize_counts_what_the_trials_and_the_shelves_hold():
+  """clutter.summarize on a constructed run of two scenes: every number worked out by hand."""
+  from mjx_reflex.report.areas import wilson
+  df = pd.DataFrame({
+      "scene": [0, 0, 0, 0, 1, 1],
+      "object": ["can", "can", "cup", "cup", "can", "can"],
+      "controller": ["full", "baseline", "full", "baseline", "full", "baseline"],
+      "lead": [True, False, True, False, True, False],
+      "success": [True, False, False, True, True, True],
+      "reason": ["success", "dropped", "timed_out", "success", "success", "success"],
+      "t_success": [2.0, np.nan, np.nan, 3.0, 4.0, 1.0],
+      "t_end": [5.0, 4.0, 6.0, 4.5, 7.0, 2.0],
+      "err_x": [0.001, 0.001, -0.002, -0.002, 0.003, 0.003],
+      "err_y": [0.0, 0.0, 0.004, 0.004, -0.002, -0.002],
+      "gap": [0.010, 0.12341, np.inf, np.nan, 0.020, np.nan],
+      "neighbours_knocked": [0, 1, 2, 0, 1, 1]})
+  # an apple on scene 0's shelf, never seen well enough to be tried
+  scenes = pd.DataFrame({"scene": [0, 0, 0, 1, 1], "object": ["can", "cup", "apple", "can", "cup"],
+                         "picked": [True, False, False, True, True],
+                         "left": ["", "tries used", "unseen", "", ""]})
+  got = clutter.summarize(df, scenes, "full")
+  assert list(got["objects"]) == ["can", "cup", "apple"]
+  assert got["objects"]["apple"] == {
+    "controllers": {}, "on_shelves": {"scenes": 1, "picked": 0, "left": {"unseen": 1}}}
+  can, cup = got["objects"]["can"], got["objects"]["cup"]
+  # the camera target's error, of the trials (the first controller's rows: every controller
+  # runs the same trials): the can's at +1 and +3 mm in x, 0 and -2 in y
+  sd = round(1000 * float(np.std([0.001, 0.003], ddof=1)), 1)
+  assert can["target_error_mm"] == {"mean_x": 2.0, "mean_y": -1.0, "sd_x": sd, "sd_y": sd}
+  assert can["gap_mm_median"] == 123.4  # the finite gaps' median (a NaN left out), to 0.1 mm
+  assert cup["gap_mm_median"] is None and cup["target_error_mm"]["mean_y"] == 4.0
+  full = can["controllers"]["full"]
+  lo, hi = wilson(2, 2)
+  assert full == {"trials": 2, "successes": 2, "rate": 1.0,
+                  "rate_95": [round(float(lo), 3), round(float(hi), 3)], "pick_s": 3.0,
+                  "place_s": 3.0, "reasons": {"success": 2}, "neighbours_knocked": 1}
+  assert can["controllers"]["baseline"]["neighbours_knocked"] == 2
+  assert can["controllers"]["baseline"]["reasons"] == {"dropped": 1, "success": 1}
+  assert cup["controllers"]["full"]["neighbours_knocked"] == 2
+  assert can["on_shelves"] == {"scenes": 2, "picked": 2, "left": {}}
+  assert cup["on_shelves"] == {"scenes": 2, "picked": 1, "left": {"tries used": 1}}
+  # scene 0 a third cleared, scene 1 whole; the lead ran 2 trials on scene 0 and 1 on scene 1
+  assert got["scenes"] == {"scenes": 2, "lead": "full", "cleared_fraction_mean": 0.667,
+                           "fully_cleared": 1, "trials_per_scene": 1.5}
