@@ -26,6 +26,7 @@ import fnmatch
 import json
 import os
 import pathlib
+import re
 import subprocess
 import sys
 import tomllib
@@ -120,9 +121,10 @@ def mark(kind: str, names: list[str]) -> int:
   for n in names:
     marked[n] = (kind, hashes[n])
   text = EQUIVALENT.read_text()
-  head = text[:text.index("[mutants]")] if "[mutants]" in text else text.rstrip() + "\n\n"
-  rows = [f'"{n}" = {{ kind = "{k}", hash = "{h}" }}' for n, (k, h) in sorted(marked.items())]
-  EQUIVALENT.write_text(head + "[mutants]\n" + "\n".join(rows) + "\n")
+  first = re.search(r"^\[mutants", text, re.M)  # the entries follow the header and the kinds
+  head = (text[:first.start()] if first else text).rstrip() + "\n\n"
+  rows = [f'[mutants."{n}"]\nkind = "{k}"\nhash = "{h}"\n' for n, (k, h) in sorted(marked.items())]
+  EQUIVALENT.write_text(head + "\n".join(rows))
   print(f"{len(names)} marked {kind}; {len(marked)} in {EQUIVALENT.name}")
   return 0
 

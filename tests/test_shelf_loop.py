@@ -264,6 +264,10 @@ def test_a_clutter_runs_digest_holds_every_part_of_its_file(small_file):
             dataclasses.replace(cc, sweep=dataclasses.replace(cc.sweep, seeds=(3,)))]
   digests = {cc.digest(), *(o.digest() for o in others)}
   assert len(digests) == 5 and clutter.load(small_file).digest() == cc.digest()
+  # the shelf experiment's digest as the finished runs of sweeps/clutter.toml were stamped:
+  # another way of making digests (a key renamed) would leave every one of them unresumable
+  shelf = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "clutter.toml"
+  assert clutter.load(shelf).digest() == "627a1975bd9556fe"
 
 
 @pytest.mark.parametrize("target", [CUP, CAN])
