@@ -442,7 +442,8 @@ def test_a_round_that_neither_tries_nor_ends_a_scene_stops_the_run(monkeypatch, 
   """plan ends every scene it has nothing to try in; a round that did neither would leave the
   loops of clutter.run and tune.clear_shelves spinning, so it stops them with what went wrong."""
   monkeypatch.setattr(clutter, "plan", lambda world, st, s: None)
-  with pytest.raises(RuntimeError, match=r"round 0 ran no trial yet left 1 scene\(s\) open"):
+  with pytest.raises(RuntimeError, match=r"^clutter: round 0 ran no trial yet left 1 scene\(s\) "
+                                         r"open: plan must end a scene it has nothing to try in$"):
     _counted_run(monkeypatch, small_file, tmp_path / "run")
   assert CountingEngine.calls == []
 
@@ -757,3 +758,95 @@ def test_summarize_counts_what_the_trials_and_the_shelves_hold():
   # scene 0 a third cleared, scene 1 whole; the lead ran 2 trials on scene 0 and 1 on scene 1
   assert got["scenes"] == {"scenes": 2, "lead": "full", "cleared_fraction_mean": 0.667,
                            "fully_cleared": 1, "trials_per_scene": 1.5}
+
+
+def test_first_state_stands_each_layouts_objects_where_it_says(world):
+  """Every scene's objects on the shelf at their layout's place and yaw (upright, at their
+  centre of mass's height), the rest parked; nothing tried, left or ended."""
+  import dataclasses
+  import types
+  cc = dataclasses.replace(world.cc, shelf=dataclasses.replace(world.cc.shelf, scenes=4))
+  st = clutter.first_state(types.SimpleNamespace(cc=cc, parked=world.parked))
+  n = len(cc.specs)
+  assert st.poses.shape == (4, n, 7) and st.status.shape == st.tries.shape == st.left.shape
+  assert st.status.dtype.kind == "i"  # status codes, compared and saved as integers
+  for s in range(4):
+    on, xy, yaw = clutter.layout(cc, s)
+    for i in range(n):
+      if on[i]:
+        want = [xy[i, 0], xy[i, 1], cc.specs[i].com_height, math.cos(yaw[i] / 2), 0.0, 0.0,
+                math.sin(yaw[i] / 2)]
+        np.testing.assert_allclose(st.poses[s, i], want, rtol=0, atol=1e-12)
+        assert st.status[s, i] == clutter.ON_SHELF
+      else:
+        np.testing.assert_array_equal(st.poses[s, i], world.parked[i])
+        assert st.status[s, i] == clutter.ABSENT
+  assert st.tries.shape == (4, n) and (st.tries == 0).all() and st.tries.dtype.kind == "i"
+  assert st.left.dtype == np.dtype("<U16") and (st.left == "").all()
+  assert st.done.shape == (4,) and st.done.dtype == bool and not st.done.any()
+
+
+def test_gap_is_the_narrowest_footprint_gap_to_another_object_on_the_shelf(world):
+  import types
+  cup, can = world.cc.specs[CUP], world.cc.specs[CAN]
+  fake = types.SimpleNamespace(cc=types.SimpleNamespace(specs=[cup, can, can]))
+  r_cup, r_can = clutter.footprint(cup), clutter.footprint(can)
+  poses = np.zeros((3, 7))
+  poses[:, :2] = [(0.1, 0.05), (0.1, 0.35), (0.3, 0.05)]  # the second can is the nearer
+  on = np.full(3, clutter.ON_SHELF)
+  assert clutter._gap(fake, poses, on, 0) == pytest.approx(0.20 - r_cup - r_can, abs=1e-12)
+  # from the second can: the cup, 0.2 m away, not the first can, 0.36 m away
+  assert clutter._gap(fake, poses, on, 2) == pytest.approx(0.20 - r_cup - r_can, abs=1e-12)
+  assert clutter._gap(fake, poses, on, 1) > clutter._gap(fake, poses, on, 0)
+  # only what stands on the shelf counts, and never the object itself
+  picked = on.copy()
+  picked[2] = clutter.PICKED
+  assert clutter._gap(fake, poses, picked, 0) == pytest.approx(0.30 - r_cup - r_can, abs=1e-12)
+  picked[1] = clutter.ABSENT
+  assert clutter._gap(fake, poses, picked, 0) == math.inf
+
+
+def test_plan_pictures_the_round_with_its_own_seed_and_sees_at_min_points(monkeypatch, world):
+  """The camera's noise of scene s in round r is drawn from [seed, s, r + 1] (so a resumed run
+  sees what the uninterrupted one saw); an object seen by exactly min_points points counts."""
+  sh = world.cc.shelf
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  st.round = 3
+  seen = []
+  _fake_camera(monkeypatch, world, NEAR_CUP)
+  monkeypatch.setattr(world, "picture", lambda poses, rng: (
+      seen.append(rng.random(4)), (CAMERA, [_est(CAMERA + [0.0, 0.0, -0.2], sh.min_points - 1),
+                                            _est(CAMERA + [0.0, 0.0, -0.4], sh.min_points)]))[1])
+  target, _ = clutter.plan(world, st, 0)
+  np.testing.assert_array_equal(seen[0], np.random.default_rng([sh.seed, 0, 4]).random(4))
+  assert target == CAN  # the nearer cup is seen by one point too few
+
+
+def test_plan_checks_the_start_at_the_height_the_reading_sends_the_hand(monkeypatch, world):
+  """Under grasp_z = "target" the start is checked with the hand raised by the target's dz
+  (aims), not at the task's height."""
+  import dataclasses
+  cc = dataclasses.replace(world.cc, shelf=dataclasses.replace(world.cc.shelf, grasp_z="target"))
+  monkeypatch.setattr(world, "cc", cc)
+  ests = [_est(CAMERA + [0.0, 0.0, -0.2]), _est(CAMERA + [0.0, 0.0, -0.4])]
+  _fake_camera(monkeypatch, world, ests)
+  checked = []
+  monkeypatch.setattr(world, "clear_start", lambda i, rposes, dz=0.0: checked.append(dz) or True)
+  st = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]])
+  assert clutter.plan(world, st, 0)[0] == CUP
+  want = float(clutter.aims(cc, CUP, [ests[CUP]])["dz"][0])
+  assert want != 0.0 and checked == [pytest.approx(want)]
+
+
+def test_the_shelf_settles_a_dropped_object_and_keeps_the_hand_away(world):
+  from mjx_reflex.sim.scene import pose_qpos
+  poses = _state(world, [[(0.05, 0.08), (-0.05, -0.08)]]).poses[0]
+  q = world.shelf_qpos(poses)
+  base = pose_qpos(world.scene, poses)
+  away = world.scene.wrist_qpos[0]
+  assert q[away] == clutter.HAND_AWAY
+  np.testing.assert_array_equal(np.delete(q, away), np.delete(base, away))
+  raised = poses.copy()
+  raised[CAN, 2] += 0.005  # 5 mm above the board: gravity must bring it down
+  out = world.settle(raised)
+  assert abs(out[CAN, 2] - world.cc.specs[CAN].com_height) < 1e-3
