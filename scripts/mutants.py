@@ -23,6 +23,7 @@ usage: python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
 
 import argparse
 import fnmatch
+import hashlib
 import json
 import os
 import pathlib
@@ -200,8 +201,8 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0,
   while it counted them, and a fixture shared by a module reaches it in the first test only;
   a file holds the tests that share its fixtures. Each file must pass on the code as it is
   first, and a file whose default tests take longer than ``cap`` s is left out (mutmut has run
-  its reaching tests one by one already). Entries carry the function's hash, so an edited
-  function is retested."""
+  its reaching tests one by one already). Entries carry the hashes of the function and of the
+  files, so a survivor is retested once either has changed."""
   import time
   from concurrent.futures import ThreadPoolExecutor
   found, hashes = results(ROOT / "mutants")
@@ -209,10 +210,17 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0,
   tests_by_fn = stats["tests_by_mangled_function_name"]
   path = ROOT / "mutants" / RETESTS
   done = json.loads(path.read_text()) if path.exists() else {}
+  def tests_hash(k):  # a retest is stale once its function or one of its files has changed
+    h = hashlib.sha256()
+    for f in _files_of(k, tests_by_fn):
+      h.update(f.encode() + (ROOT / "mutants" / f).read_bytes())
+    return h.hexdigest()[:12]
+
   todo = [k for r in found.values() for k, st in r.items() if in_scope(k)
           and st not in ("killed", "not checked", "skipped") and not is_equivalent(
-              k, equivalents()[1], hashes)
-          and done.get(k, {}).get("hash") != hashes.get(k) and _files_of(k, tests_by_fn)
+              k, equivalents()[1], hashes) and _files_of(k, tests_by_fn)
+          and (done.get(k, {}).get("hash"), done.get(k, {}).get("tests")) != (
+              hashes.get(k), tests_hash(k))
           and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
   print(f"{len(todo)} survivors to run against their tests' whole files")
   usable = {}
@@ -231,7 +239,7 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0,
   with ThreadPoolExecutor(jobs) as pool:
     for i, (k, files, rc) in enumerate(pool.map(one, todo), 1):
       if rc is not None:
-        done[k] = {"hash": hashes.get(k), "exit": rc, "files": files}
+        done[k] = {"hash": hashes.get(k), "tests": tests_hash(k), "exit": rc, "files": files}
         path.write_text(json.dumps(done, indent=1))  # a stopped retest keeps what it learned
       if i % 20 == 0 or i == len(todo):
         print(f"{i}/{len(todo)}: {sum(v['exit'] not in (0, -1) for v in done.values())} "

@@ -186,3 +186,38 @@ def test_the_report_counts_a_whole_file_kill_while_its_function_is_unchanged(
   assert "70.0%" in capsys.readouterr().out
   text = (tmp_path / "mutants" / "report.md").read_text()
   assert all(f"{m}{i}: survived" in text for i in (8, 9, 10)) and f"{m}7:" not in text
+
+
+def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
+    tmp_path, monkeypatch):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  _fake_run(tmp_path, {f"{m}1": 0, f"{m}2": 1, f"{m}3": 0}, {"x_grasp_success": "aaaaaaaaaaaa"})
+  tests = tmp_path / "mutants" / "tests"
+  tests.mkdir()
+  (tests / "test_a.py").write_text("# a\n")
+  (tests / "test_b.py").write_text("# b\n")
+  (tmp_path / "mutants" / "mutmut-stats.json").write_text(json.dumps(
+      {"tests_by_mangled_function_name": {"mjx_reflex.control.reflexes.x_grasp_success": [
+          "tests/test_a.py::t1", "tests/test_b.py::t2"]}}))
+  monkeypatch.setattr(mutants, "ROOT", tmp_path)
+  monkeypatch.setattr(mutants, "EQUIVALENT", tmp_path / "none.toml")
+  calls = []
+
+  def fake_pytest(mutant, files, timeout):
+    calls.append((mutant, tuple(files)))
+    # test_b.py fails without a mutant, so it is left out; mutant 1 fails test_a.py
+    return 1 if (not mutant and files == ["tests/test_b.py"]) or mutant == f"{m}1" else 0
+  monkeypatch.setattr(mutants, "_pytest", fake_pytest)
+  assert mutants.retest_files(1) == 0
+  # the survivors 1 and 3 (2 is killed) against the clean file only
+  assert sorted(c for c in calls if c[0]) == [(f"{m}1", ("tests/test_a.py",)),
+                                              (f"{m}3", ("tests/test_a.py",))]
+  done = json.loads((tmp_path / "mutants" / mutants.RETESTS).read_text())
+  assert {k: v["exit"] for k, v in done.items()} == {f"{m}1": 1, f"{m}3": 0}
+  assert mutants.killed_by_files({f"{m}1": "aaaaaaaaaaaa", f"{m}3": "aaaaaaaaaaaa"}) == {f"{m}1"}
+  calls.clear()
+  mutants.retest_files(1)
+  assert not [c for c in calls if c[0]]  # nothing changed: nothing runs again
+  (tests / "test_a.py").write_text("# a, with a new test\n")
+  mutants.retest_files(1)
+  assert sorted(c[0] for c in calls if c[0]) == [f"{m}1", f"{m}3"]

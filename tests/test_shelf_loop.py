@@ -366,6 +366,31 @@ def test_run_trials_starts_in_the_target_scenes_order_and_the_hands_frame(world)
   np.testing.assert_allclose(b.poses[2, :, :2], [[-0.002, -0.002], [-0.132, 0.148]], atol=1e-6)
 
 
+def test_run_trials_hands_on_the_targets_yaw_and_makes_the_engine_it_names(world, monkeypatch):
+  st = _state(world, XY3)
+  yaw = 0.6  # rad about z: the cup of scene 1 stands turned
+  st.poses[1, CUP, 3:] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+  trials = [(1, CUP, _est([*AIMS[1], 0.1]))]
+  made = []
+
+  def make(name, scene, **kw):
+    made.append((name, kw))
+    return RecordingEngine()
+  monkeypatch.setattr(sweep, "make_engine", make)
+  engines = {}
+  clutter.run_trials(world, engines, st, trials, "mjx")
+  b = engines["shelf"].batches[0]
+  np.testing.assert_allclose(b.yaw, yaw, rtol=0, atol=1e-6)
+  assert b.target.dtype == np.int32 and (b.target == CUP).all()
+  # MJX compiles one shape for every round: one trial a scene, every controller
+  assert made == [("mjx", {"chunk": world.cc.shelf.scenes * 2})]
+  clutter.run_trials(world, engines, st, trials, "mjx")
+  assert len(made) == 1  # made once, kept for the run's later rounds
+  made.clear()
+  clutter.run_trials(world, {}, st, trials, "c")
+  assert made == [("c", {})]
+
+
 def test_run_trials_follows_the_lead_controllers_rows(world):
   _, ests, _, rows, lead = _round(world, "c")
   assert sorted(lead) == [0, 1, 2]
@@ -850,3 +875,26 @@ def test_the_shelf_settles_a_dropped_object_and_keeps_the_hand_away(world):
   raised[CAN, 2] += 0.005  # 5 mm above the board: gravity must bring it down
   out = world.settle(raised)
   assert abs(out[CAN, 2] - world.cc.specs[CAN].com_height) < 1e-3
+
+
+def test_resume_deletes_what_runs_again_and_says_why_a_state_cannot_be_read(
+    world, whole_run, tmp_path, monkeypatch):
+  """state_002 cut: the shelves after round 1 are kept; round 1's trials and every later
+  round's files go, since those rounds run again. A state that will not load is named with its
+  reader's error, cut at 120 characters."""
+  whole_dir, _ = whole_run
+  rounds = tmp_path / "rounds"
+  shutil.copytree(whole_dir / "rounds", rounds)
+  _cut(rounds / "state_002.npz")
+  said = []
+  st = clutter.resume(world, rounds, said.append)
+  assert st.round == 1 and len(said) == 1
+  assert sorted(p.name for p in rounds.iterdir()) == ["state_001.npz", "trials_000.parquet"]
+
+  def unloadable(path):
+    raise OSError("x" * 300)
+  monkeypatch.setattr(clutter.State, "load", staticmethod(unloadable))
+  said.clear()
+  assert clutter.resume(world, rounds, said.append).round == 0
+  assert said == [f"clutter: state_001.npz cannot be read (OSError: {'x' * 120}): running round "
+                  "0 and every later round again"]
