@@ -87,6 +87,7 @@ tune: $(STAMP)
 ## mutation testing of the controller, the reflexes, the shelf loop and the sweep runner against
 ## the default tests: the kill rate and every survivor (docs/testing.md); resumes where it stopped
 mutants: $(STAMP)
+	-$(PY) scripts/mutants.py named  # its outcome is in the report, last
 	$(PY) scripts/mutants.py run --jobs $$(nproc)
 	$(PY) scripts/mutants.py files --jobs $$(nproc)
 	$(PY) scripts/mutants.py report

@@ -15,7 +15,11 @@ one in EQUIVALENT (scripts/mutants_equivalent.toml) with the kind of equivalence
 function changes, the verdict lapses and the mutant counts as a survivor again until it is
 read anew. The kill rate is killed / (tested - equivalent); the report prints the raw rate too.
 
-usage: python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
+``named`` runs the hand-written mutants of NAMED (scripts/mutants_named.toml), bugs that once
+passed the whole default suite, each against make test's tests of its files.
+
+usage: python scripts/mutants.py named [--only TEXT ...]
+       python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
        python scripts/mutants.py files [--jobs N]
        python scripts/mutants.py report [--goal 0.9]
        python scripts/mutants.py mark KIND NAME ...
@@ -296,11 +300,88 @@ def report(goal: float) -> int:
         lines += [f"## {name}: {status}{lapsed}\n", "```diff", diff(name), "```\n"]
   (ROOT / "mutants" / "report.md").write_text("\n".join(lines))
   print(f"survivors and their diffs: {ROOT / 'mutants' / 'report.md'}")
+  named = _named_results()
   if untested:
     print(f"{untested} mutants in scope not tested yet: make mutants resumes", file=sys.stderr)
   if short:
     print(f"below the goal of {goal:.0%}: {', '.join(short)}", file=sys.stderr)
-  return 1 if short or untested else 0
+  return 1 if short or untested or named else 0
+
+
+NAMED = ROOT / "scripts" / "mutants_named.toml"
+NAMED_RESULTS = "named.json"  # under mutants/: each hand-written mutant's outcome
+COPIED = ["mjx_reflex", "tests", "sweeps", "docs", "scripts", "pyproject.toml", "README.md",
+          "BENCHMARKS.md", "Makefile"]
+
+
+def named_mutants(path: pathlib.Path = NAMED, check: bool = True) -> list[dict]:
+  """The hand-written mutants of ``path``; with ``check``, each checked to apply: its ``old``
+  text occurs exactly once in its file."""
+  found = tomllib.loads(path.read_text())["mutant"]
+  for m in found if check else ():
+    n = (ROOT / m["file"]).read_text().count(m["old"])
+    if n != 1:
+      raise SystemExit(f"{path.name}: the mutant '{m['what']}' expects its old text once in "
+                       f"{m['file']}, found it {n} times: bring the entry up to the code")
+  return found
+
+
+def apply_named(m: dict, where: pathlib.Path) -> None:
+  """Write the project's files into ``where`` with the mutant ``m`` applied."""
+  import shutil
+  for name in COPIED:
+    src = ROOT / name
+    (shutil.copytree(src, where / name, ignore=shutil.ignore_patterns("__pycache__"))
+     if src.is_dir() else shutil.copy2(src, where / name))
+  f = where / m["file"]
+  f.write_text(f.read_text().replace(m["old"], m["new"], 1))
+
+
+def run_named(only: list[str] = ()) -> int:
+  """Run make test's tests of each hand-written mutant's files against it; 1 if any passes."""
+  import tempfile
+  import time
+  survived = []
+  path = ROOT / "mutants" / NAMED_RESULTS
+  path.parent.mkdir(exist_ok=True)
+  done = {}
+  for m in named_mutants():
+    if only and not any(pat in m["what"] for pat in only):
+      continue
+    with tempfile.TemporaryDirectory(prefix="mutant_") as tmp:
+      where = pathlib.Path(tmp)
+      apply_named(m, where)
+      # the copy comes first on the path, before the editable install of the project itself
+      env = {**os.environ, "PYTHONPATH": str(where)}
+      t0 = time.perf_counter()
+      rc = subprocess.run([sys.executable, "-m", "pytest", "-x", "-q", "-p", "no:cacheprovider",
+                           "--tb=no", *m["tests"]], cwd=where, env=env,
+                          stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL).returncode
+    said = "killed" if rc == 1 else "SURVIVED" if rc == 0 else f"error (pytest exit {rc})"
+    print(f"{said:>8} in {time.perf_counter() - t0:4.0f} s: {m['what']}")
+    if rc != 1:
+      survived.append(m["what"])
+    done[m["what"]] = said
+    path.write_text(json.dumps(done, indent=1))
+  if survived:
+    print(f"{len(survived)} hand-written mutant(s) not killed: add a test that fails on each",
+          file=sys.stderr)
+  return 1 if survived else 0
+
+
+def _named_results() -> list[str]:
+  """Print how many hand-written mutants the last ``named`` run killed; return those it did
+  not (or did not run)."""
+  path = ROOT / "mutants" / NAMED_RESULTS
+  done = json.loads(path.read_text()) if path.exists() else {}
+  found = [m["what"] for m in named_mutants(check=False)]
+  left = [w for w in found if done.get(w) != "killed"]
+  print(f"hand-written mutants (scripts/mutants_named.toml): {len(found) - len(left)} of "
+        f"{len(found)} killed")
+  for w in left:
+    print(f"  not killed: {w} ({done.get(w, 'not run: python scripts/mutants.py named')})",
+          file=sys.stderr)
+  return left
 
 
 def main(argv=None) -> int:
@@ -323,7 +404,12 @@ def main(argv=None) -> int:
   m = sub.add_parser("mark", help="record mutants as equivalent (scripts/mutants_equivalent.toml)")
   m.add_argument("kind", help="the kind of equivalence, one of the file's [kinds]")
   m.add_argument("names", nargs="+", metavar="NAME", help="mutant names, as the report gives them")
+  n = sub.add_parser("named", help="the hand-written mutants of scripts/mutants_named.toml")
+  n.add_argument("--only", nargs="+", default=[], metavar="TEXT",
+                 help="only the mutants whose description holds one of these")
   args = ap.parse_args(argv)
+  if args.cmd == "named":
+    return run_named(args.only)
   if args.cmd == "run":
     return run(args.jobs, args.only, args.retest)
   if args.cmd == "files":

@@ -138,7 +138,17 @@ def test_the_report_counts_equivalents_apart_and_lists_the_rest(tmp_path, monkey
   (tmp_path / "mutants" / "mjx_reflex" / "control" / "reflexes.py.meta").write_text(
     json.dumps({"exit_code_by_key": codes | {f"{m}12": 1},
                 "hash_by_function_name": {"x_grasp_success": "aaaaaaaaaaaa"}}))
+  named = [m["what"] for m in mutants.named_mutants(check=False)]
+  results = tmp_path / "mutants" / mutants.NAMED_RESULTS
+  results.write_text(json.dumps({w: "killed" for w in named[1:]}))
+  assert mutants.report(0.8) == 1  # a hand-written mutant has not run
+  assert f"not killed: {named[0]} (not run" in capsys.readouterr().err
+  results.write_text(json.dumps({w: "killed" for w in named[1:]} | {named[0]: "SURVIVED"}))
+  assert mutants.report(0.8) == 1
+  assert f"not killed: {named[0]} (SURVIVED)" in capsys.readouterr().err
+  results.write_text(json.dumps({w: "killed" for w in named}))
   assert mutants.report(0.8) == 0  # 9 / 11 >= 0.8 with nothing left untested
+  assert f"{len(named)} of {len(named)} killed" in capsys.readouterr().out
   assert mutants.report(0.9) == 1
 
 
@@ -181,6 +191,8 @@ def test_the_report_counts_a_whole_file_kill_while_its_function_is_unchanged(
   monkeypatch.setattr(mutants, "ROOT", tmp_path)
   monkeypatch.setattr(mutants, "EQUIVALENT", tmp_path / "none.toml")
   monkeypatch.setattr(mutants, "diff", lambda name: "")
+  (tmp_path / "mutants" / mutants.NAMED_RESULTS).write_text(json.dumps(
+      {n["what"]: "killed" for n in mutants.named_mutants(check=False)}))
   assert mutants.killed_by_files({k: "aaaaaaaaaaaa" for k in codes}) == {f"{m}7"}
   assert mutants.report(0.7) == 0  # 7 of 10
   assert "70.0%" in capsys.readouterr().out
@@ -221,3 +233,31 @@ def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
   (tests / "test_a.py").write_text("# a, with a new test\n")
   mutants.retest_files(1)
   assert sorted(c[0] for c in calls if c[0]) == [f"{m}1", f"{m}3"]
+
+
+def test_every_hand_written_mutant_applies_once_to_the_code_and_names_its_tests():
+  """Each bug of scripts/mutants_named.toml must still be a change of today's code (its old text
+  found once in its file), tested by files of make test, and described apart from the rest."""
+  found = mutants.named_mutants()
+  assert len(found) >= 12 and len({m["what"] for m in found}) == len(found)
+  for m in found:
+    assert m["old"] != m["new"], m["what"]
+    assert m["tests"] and all((ROOT / t).is_file() for t in m["tests"]), m["what"]
+
+
+def test_a_named_mutant_out_of_step_with_the_code_is_refused(tmp_path):
+  f = tmp_path / "named.toml"
+  f.write_text('[[mutant]]\nwhat = "gone"\nfile = "mjx_reflex/control/controllers.py"\n'
+               'old = "no such text"\nnew = "x"\ntests = ["tests/test_phases.py"]\n')
+  with pytest.raises(SystemExit, match="the mutant 'gone' expects its old text once in "
+                                       "mjx_reflex/control/controllers.py, found it 0 times"):
+    mutants.named_mutants(f)
+
+
+def test_a_named_mutant_changes_its_copy_of_the_project_only(tmp_path):
+  m = mutants.named_mutants()[0]
+  mutants.apply_named(m, tmp_path)
+  changed = (tmp_path / m["file"]).read_text()
+  assert changed == (ROOT / m["file"]).read_text().replace(m["old"], m["new"])
+  assert (tmp_path / "tests" / "conftest.py").read_text() == (
+      ROOT / "tests" / "conftest.py").read_text()

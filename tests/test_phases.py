@@ -585,10 +585,12 @@ def test_regrasp_advances_one_stage_per_stage_time(st, stage):
 
 
 def test_each_stage_runs_on_its_own_duration(st):
-  # 0.2 s ends stage 0 (0.15 s) but neither stage 1 (0.3 s) nor stage 2 (0.25 s)
+  # 0.2 s ends stage 0 (0.15 s) but neither stage 1 (0.3 s), stage 2 (0.25 s) nor the last
+  # squeeze (0.3 s): the re-grasp goes on
   for stage, advances in [(0, True), (1, False), (2, False), (3, False)]:
     s = _state(ctl.REGRASP, ctl.FULL, t_phase=1.0, t_trigger=0.6, stage=stage)
-    assert int(_next(st, s, 1.2).stage) == stage + advances, stage
+    tr = _next(st, s, 1.2)
+    assert (int(tr.stage), int(tr.phase)) == (stage + advances, ctl.REGRASP), stage
 
 
 def test_a_stage_lasts_strictly_longer_than_its_stage_time(st):

@@ -7,8 +7,10 @@ Shelf objects here are the cup (0) and the can (1): the can's scene orders them 
 shelf order and scene order differ for it.
 """
 
+import json
 import math
 import pathlib
+import re
 import shutil
 
 import mujoco
@@ -471,6 +473,62 @@ def test_a_round_that_neither_tries_nor_ends_a_scene_stops_the_run(monkeypatch, 
                                          r"open: plan must end a scene it has nothing to try in$"):
     _counted_run(monkeypatch, small_file, tmp_path / "run")
   assert CountingEngine.calls == []
+
+
+def test_a_run_says_each_round_and_writes_its_tables(monkeypatch, small_file, tmp_path, capsys):
+  """What a run leaves: a line per round on stderr, the table on stdout, the stamp naming its
+  file and engine, every trial and every shelved object as tables, and their summary."""
+  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: CountingEngine(scene))
+  CountingEngine.calls, CountingEngine.stop_at = [], None
+  out = tmp_path / "run"
+  path = tmp_path / "mjx.toml"  # the engine asked for wins over the file's
+  path.write_text(small_file.read_text().replace('name = "small"',
+                                                 'name = "small"\nengine = "mjx"'))
+  summary = clutter.run(path, out, engine="c")
+  said = capsys.readouterr()
+  lines = said.err.splitlines()
+  assert len(lines) == 3
+  for line, (r, n, ended) in zip(lines, [(0, 1, 0), (1, 1, 0), (2, 0, 1)]):
+    assert re.fullmatch(rf"clutter: round {r}, {n} trials, {ended} of 1 scenes ended, \d+ s",
+                        line), line
+  assert said.out == clutter.format_table(summary) + "\n"
+  cc = clutter.load(path)
+  assert cc.sweep.engine == "mjx"
+  assert (out / clutter.STAMP).read_text() == json.dumps(
+      {"digest": cc.digest(), "engine": "c", "config": str(path)}, indent=1)
+  rounds = out / "rounds"
+  assert not [p.name for p in rounds.iterdir() if p.name.startswith(".")]  # no temporary left
+  df = pd.read_parquet(out / clutter.RESULTS)
+  pd.testing.assert_frame_equal(df, pd.concat(
+      [pd.read_parquet(clutter.trials_path(rounds, r)) for r in (0, 1)], ignore_index=True))
+  st = clutter.State.load(clutter.state_path(rounds, 3))
+  scenes = pd.read_parquet(out / clutter.SCENES)
+  pd.testing.assert_frame_equal(scenes, clutter.scene_table(clutter.World(cc), st))
+  run_s = summary.pop("run_s")
+  assert isinstance(run_s, float) and run_s >= 0 and run_s == round(run_s, 1)
+  assert summary == clutter.summarize(df, scenes, "full")
+  assert json.loads((out / clutter.SUMMARY).read_text()) == {**summary, "run_s": run_s}
+  # the same directory refuses another file's run, and the engine it did not run on
+  other = tmp_path / "other.toml"
+  other.write_text(small_file.read_text().replace("settle = 0.1", "settle = 0.2"))
+  for other, engine in [(other, "c"), (path, "mjx")]:
+    with pytest.raises(clutter.ConfigError, match=rf"^{re.escape(str(out))} holds a clutter run "
+                       "of another file or engine; use another --out directory, or delete it to "
+                       "start over$"):
+      clutter.run(other, out, engine=engine, quiet=True)
+
+
+def test_a_run_with_no_trial_at_all_says_what_to_check(monkeypatch, small_file, tmp_path):
+  def nothing_seen(world, st, s):  # plan's answer when the camera finds no object to try
+    st.done[s] = True
+
+  monkeypatch.setattr(clutter, "plan", nothing_seen)
+  with pytest.raises(RuntimeError, match=r"^no trial ran: the camera found no graspable object "
+                                         r"on any shelf; check \[camera\] and \[shelf\] "
+                                         r"min_points$"):
+    _counted_run(monkeypatch, small_file, tmp_path / "run")
+  assert CountingEngine.calls == []
+  assert not (tmp_path / "run" / clutter.RESULTS).exists()
 
 
 def test_the_tuning_objectives_shelves_are_the_runs_trials(monkeypatch, small_file, tmp_path):
