@@ -197,16 +197,16 @@ def _pytest(mutant: str, files: list[str], timeout: float) -> int:
     return -1
 
 
-def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0,
-                 timeout: float = 600.0) -> int:
+def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0) -> int:
   """Run every survivor in scope again against the whole test files of the tests that reach its
   function, and record the outcome in mutants/file_retests.json (the report counts a mutant
   these kill as killed). mutmut runs a mutant only against the tests that reached its function
   while it counted them, and a fixture shared by a module reaches it in the first test only;
   a file holds the tests that share its fixtures. Each file must pass on the code as it is
   first, and a file whose default tests take longer than ``cap`` s is left out (mutmut has run
-  its reaching tests one by one already). Entries carry the hashes of the function and of the
-  files, so a survivor is retested once either has changed."""
+  its reaching tests one by one already). A mutant that makes a loop spin is stopped after ten
+  times its files' own time (at least a minute) and counts as surviving. Entries carry the
+  hashes of the function and of the files, so a survivor is retested once either has changed."""
   import time
   from concurrent.futures import ThreadPoolExecutor
   found, hashes = results(ROOT / "mutants")
@@ -227,18 +227,19 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0,
               hashes.get(k), tests_hash(k))
           and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
   print(f"{len(todo)} survivors to run against their tests' whole files")
-  usable = {}
+  usable, took = {}, {}
   for f in sorted({f for k in todo for f in _files_of(k, tests_by_fn)}):
     t0 = time.perf_counter()
-    rc = _pytest("", [f], timeout)
-    took = time.perf_counter() - t0
-    usable[f] = rc == 0 and took <= cap
-    print(f"  {f}: {'used' if usable[f] else 'left out'} (exit {rc} in {took:.0f} s without a "
-          "mutant)")
+    rc = _pytest("", [f], 10 * cap)
+    took[f] = time.perf_counter() - t0
+    usable[f] = rc == 0 and took[f] <= cap
+    print(f"  {f}: {'used' if usable[f] else 'left out'} (exit {rc} in {took[f]:.0f} s without "
+          "a mutant)")
 
   def one(k):
     files = [f for f in _files_of(k, tests_by_fn) if usable[f]]
-    return k, files, (_pytest(k, files, timeout) if files else None)
+    limit = max(60.0, 10 * sum(took[f] for f in files))
+    return k, files, (_pytest(k, files, limit) if files else None)
 
   with ThreadPoolExecutor(jobs) as pool:
     for i, (k, files, rc) in enumerate(pool.map(one, todo), 1):

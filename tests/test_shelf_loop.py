@@ -293,18 +293,21 @@ class RecordingEngine:
   """Records each batch; every row reports its index as t_end and the start poses as its end,
   the full controller succeeds and the others fail."""
 
-  def __init__(self):
-    self.batches = []
+  def __init__(self, nan_rows=()):
+    self.batches, self.params, self.nan_rows = [], [], list(nan_rows)
 
   def run(self, batch, cparams=None, sparams=None):
     self.batches.append(batch)
+    self.params.append((cparams, sparams))
     n = len(batch)
     success = batch.variant == ctl.controller_index("full")
+    nan = np.zeros(n, bool)
+    nan[self.nan_rows] = True
     out = ep.Outcome(success=success, reason=np.where(success, 0, 1).astype(np.int32),
                      t_trigger=np.full(n, 0.5), t_success=np.where(success, 0.8, np.inf),
                      t_end=np.arange(n, dtype=float), regrasps=np.zeros(n, np.int32),
                      peak_force=np.ones(n), final_phase=np.full(n, 6, np.int32),
-                     nan=np.zeros(n, bool), poses=np.array(batch.poses), **still(n))
+                     nan=nan, poses=np.array(batch.poses), **still(n))
     return out, None
 
 
@@ -338,6 +341,66 @@ def test_run_trials_batches_every_target_at_once_with_every_controller(world):
   assert len(rows) == 3 * 2
   assert sorted(rows.groupby(["scene", "controller"]).size().items()) == [
       ((s, c), 1) for s in range(3) for c in ("baseline", "full")]
+
+
+def test_run_trials_hands_the_engine_the_files_parameters_in_its_own_precision(world):
+  """The controllers' and sensors' parameters are the file's; the batch holds int32 indices and
+  float32 starts, the precision MJX computes in, so both engines start from the same numbers."""
+  _, _, engines, _, _ = _round(world, "c")
+  b = engines["shelf"].batches[0]
+  (cparams, sparams), = engines["shelf"].params
+  assert cparams is world.cc.sweep.cparams and sparams is world.cc.sweep.sensors
+  assert b.variant.dtype == b.target.dtype == np.int32
+  assert b.dx.dtype == b.dy.dtype == b.yaw.dtype == b.poses.dtype == np.float32
+
+
+def test_run_trials_draws_each_trials_noise_from_the_shelf_seed_scene_and_round(monkeypatch,
+                                                                               world):
+  """A trial's key is the one clutter.show replays it with: of (scene * 1000 + round) under
+  the shelf's seed, whatever the target."""
+  import dataclasses
+  cc = dataclasses.replace(world.cc, shelf=dataclasses.replace(world.cc.shelf, seed=77))
+  monkeypatch.setattr(world, "cc", cc)
+  _, _, engines, _, _ = _round(world, "c")
+  b = engines["shelf"].batches[0]
+  for row, scene in enumerate([0, 0, 1, 1, 2, 2]):  # the round is 4
+    np.testing.assert_array_equal(b.key[row], ep.rollout_keys([scene * 1000 + 4], 77)[0])
+
+
+def test_run_trials_sends_each_trial_to_its_own_aim(monkeypatch, world):
+  """Under grasp_z = "target" and baseline_width = "camera" each trial's rollouts (both
+  controllers') carry the dz and width of their own estimate."""
+  import dataclasses
+  cc = dataclasses.replace(world.cc, shelf=dataclasses.replace(
+      world.cc.shelf, grasp_z="target", baseline_width="camera"))
+  monkeypatch.setattr(world, "cc", cc)
+  st = _state(world, XY3)
+  st.round = 4
+  ests = {s: Estimate(target=np.array([*AIMS[s], 0.08 + 0.01 * s]), n_points=2,
+                      points=np.array([[0.0, -0.02 - 0.005 * s, 0.05], [0.0, 0.03, 0.05]]))
+          for s in AIMS}
+  trials = [(0, CAN, ests[0]), (1, CUP, ests[1]), (2, CAN, ests[2])]
+  engines = {"shelf": RecordingEngine()}
+  clutter.run_trials(world, engines, st, trials, "c")
+  b = engines["shelf"].batches[0]
+  want = [clutter.aims(cc, t, [e]) for _, t, e in trials]
+  for k in ("dz", "width"):
+    np.testing.assert_array_equal(getattr(b, k)[:6], np.repeat([w[k][0] for w in want], 2))
+    assert len({float(w[k][0]) for w in want}) == 3  # three different aims
+
+
+def test_run_trials_names_the_scenes_and_targets_whose_physics_went_nan(world):
+  st = _state(world, XY3 * 2)  # six scenes
+  st.round = 4
+  trials = [(s, CUP if s == 1 else CAN, _est([*AIMS[s % 3], 0.1])) for s in range(6)]
+  engines = {"shelf": RecordingEngine(nan_rows=[3])}  # scene 1's full controller
+  with pytest.raises(RuntimeError, match=r"^the physics went NaN in scene\(s\) \[1\] of round 4 "
+                     r"\(cup the target\); rerun on the C engine or with a smaller \[timing\] dt$"):
+    clutter.run_trials(world, engines, st, trials, "c")
+  engines = {"shelf": RecordingEngine(nan_rows=list(range(12)))}  # every scene: five named
+  with pytest.raises(RuntimeError, match=r"^the physics went NaN in scene\(s\) \[0, 1, 2, 3, 4\] "
+                     r"of round 4 \(can, cup the target\);"):
+    clutter.run_trials(world, engines, st, trials, "c")
 
 
 def test_run_trials_pads_by_repeating_the_last_rollout(world):
@@ -720,6 +783,9 @@ def test_the_shelf_readings_send_the_hand_to_the_targets_height_and_width(world)
   grasp = cc.sweep.task.grasp_height * cc.specs[CAN].height
   np.testing.assert_allclose(got["dz"], [0.09 - grasp, 0.03 - grasp], atol=1e-6)
   np.testing.assert_allclose(got["width"], [0.06, 0.06], atol=1e-6)
+  # in the engines' own precision (episode.Batch.aims), so that the planner's start check sees
+  # the very start the engine's check will
+  assert got["dz"].dtype == got["width"].dtype == np.float32
   with pytest.raises(ValueError, match="grasp_z"):
     dataclasses.replace(cc.shelf, grasp_z="camera")
 
@@ -956,3 +1022,78 @@ def test_resume_deletes_what_runs_again_and_says_why_a_state_cannot_be_read(
   assert clutter.resume(world, rounds, said.append).round == 0
   assert said == [f"clutter: state_001.npz cannot be read (OSError: {'x' * 120}): running round "
                   "0 and every later round again"]
+
+
+def test_the_worlds_scene_is_built_from_the_files_timing_task_hand_and_time_limit(tmp_path):
+  """The shelf's one compiled scene is made from the clutter file's [timing], [task] and [hand]
+  and the reflexes' t_fail, as a sweep's own scene is (its horizon makes room for t_fail)."""
+  path = tmp_path / "own.toml"
+  path.write_text(SMALL.format(root=ROOT) + "[timing]\ndt = 0.0005\n[hand]\ntip_friction = 0.9\n"
+                  "[reflex]\nt_fail = 4.5\n")
+  cfg = clutter.load(path).sweep
+  scene = clutter.World(clutter.load(path)).scene
+  assert cfg.task != type(cfg.task)() and cfg.hand != type(cfg.hand)()  # not the defaults
+  assert scene.task == cfg.task and scene.hand == cfg.hand
+  assert scene.model.opt.timestep == 0.0005 and scene.timing.dt == cfg.timing.dt
+  assert scene.timing.horizon == pytest.approx(cfg.scene().timing.horizon)
+
+
+def test_a_footprint_is_the_circle_about_the_axis_that_holds_its_base():
+  from types import SimpleNamespace as O
+  # a box's base is its width by its depth: the circle through its corners
+  assert clutter.footprint(O(shape="box", size=(0.06, 0.08, 0.16))) == pytest.approx(0.05)
+  # a frustum's (a bowl's) is its wider end, whichever it is: size (bottom and top diameter,
+  # height)
+  assert clutter.footprint(O(shape="frustum", size=(0.05, 0.07, 0.09))) == pytest.approx(0.035)
+  assert clutter.footprint(O(shape="frustum", size=(0.07, 0.05, 0.09))) == pytest.approx(0.035)
+  # a cylinder's and a sphere's: their diameter's half
+  assert clutter.footprint(O(shape="cylinder", size=(0.066, 0.12))) == pytest.approx(0.033)
+  assert clutter.footprint(O(shape="sphere", size=(0.08,))) == pytest.approx(0.04)
+
+
+@pytest.mark.parametrize("quat, tilt", [
+    ((1.0, 0.0, 0.0, 0.0), 0.0),
+    ((math.cos(0.3), 0.0, 0.0, math.sin(0.3)), 0.0),  # a turn about the vertical tilts nothing
+    ((math.cos(0.3), math.sin(0.3), 0.0, 0.0), 0.6),  # 0.6 rad about x
+    ((math.cos(0.3), 0.0, math.sin(0.3), 0.0), 0.6),  # and about y
+    ((math.cos(0.3), math.sin(0.3) / math.sqrt(2), math.sin(0.3) / math.sqrt(2), 0.0), 0.6),
+    ((0.0, 1.0, 0.0, 0.0), math.pi),  # upside down
+    ((0.0, 1.0 + 1e-7, 0.0, 0.0), math.pi),  # a float32 pose a hair past unit length
+])
+def test_tilt_is_the_angle_between_the_objects_axis_and_the_vertical(quat, tilt):
+  assert clutter._tilt(quat) == pytest.approx(tilt, abs=1e-6)
+
+
+def test_upright_on_board_needs_the_placed_height_and_less_than_the_knock_tilt(monkeypatch):
+  from types import SimpleNamespace as O
+  can, apple = O(shape="cylinder", com_height=0.06), O(shape="sphere", com_height=0.04)
+  on_its_side = (math.cos(math.pi / 4), math.sin(math.pi / 4), 0.0, 0.0)
+  assert clutter.upright_on_board(can, (0.1, 0.0, 0.06, 1.0, 0.0, 0.0, 0.0))
+  assert not clutter.upright_on_board(can, (0.1, 0.0, 0.06, *on_its_side))
+  assert clutter.upright_on_board(apple, (0.1, 0.0, 0.04, *on_its_side))  # a sphere rolls
+  assert not clutter.upright_on_board(apple, (0.1, 0.0, 0.09, 1.0, 0.0, 0.0, 0.0))  # lifted
+  # both bounds are strict: 10 mm off the placed height (exact in binary here), and the tilt at
+  # the knock tilt itself
+  low = O(shape="cylinder", com_height=0.01)
+  assert not clutter.upright_on_board(low, (0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
+  tilted = (math.cos(0.2), math.sin(0.2), 0.0, 0.0)
+  monkeypatch.setattr(ep, "KNOCK_TILT", clutter._tilt(tilted))
+  assert not clutter.upright_on_board(can, (0.1, 0.0, 0.06, *tilted))
+  monkeypatch.setattr(ep, "KNOCK_TILT", clutter._tilt(tilted) + 1e-9)
+  assert clutter.upright_on_board(can, (0.1, 0.0, 0.06, *tilted))
+
+
+def test_summarize_counts_the_shelves_cleared_whole_and_rounds_the_trials_a_shelf():
+  """Three scenes: one cleared whole, one not at all, one half; the lead tried 1, 1 and 2 times."""
+  df = pd.DataFrame({
+      "scene": [0, 1, 2, 2], "object": ["can"] * 4, "controller": ["full"] * 4,
+      "lead": [True] * 4, "success": [True, False, False, True],
+      "reason": ["success", "dropped", "dropped", "success"],
+      "t_success": [2.0, np.nan, np.nan, 3.0], "t_end": [5.0, 4.0, 4.0, 6.0],
+      "err_x": [0.0] * 4, "err_y": [0.0] * 4, "gap": [0.02] * 4, "neighbours_knocked": [0] * 4})
+  scenes = pd.DataFrame({"scene": [0, 1, 2, 2], "object": ["can", "can", "can", "cup"],
+                         "picked": [True, False, True, False],
+                         "left": ["", "tries used", "", "unseen"]})
+  got = clutter.summarize(df, scenes, "full")["scenes"]
+  assert got == {"scenes": 3, "lead": "full", "cleared_fraction_mean": 0.5, "fully_cleared": 1,
+                 "trials_per_scene": 1.33}
