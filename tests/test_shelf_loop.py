@@ -594,6 +594,23 @@ def test_a_run_with_no_trial_at_all_says_what_to_check(monkeypatch, small_file, 
   assert not (tmp_path / "run" / clutter.RESULTS).exists()
 
 
+@pytest.mark.parametrize("loop", ["run", "tune"])
+def test_a_run_past_the_rounds_any_shelf_needs_stops(monkeypatch, small_file, tmp_path, loop):
+  """Two objects at one try each clear a shelf within three rounds; a round that tries
+  something yet never ends a scene (a bug) stops the run at round 3 instead of spinning."""
+  from mjx_reflex.experiments import tune
+  played = []
+  monkeypatch.setattr(clutter, "play_round", lambda world, engines, st, name: played.append(
+      st.round))
+  with pytest.raises(RuntimeError, match=r"^clutter: round 3 finds 1 scene\(s\) open, though 3 "
+                                         r"rounds clear any shelf of 2 objects at 1 tries each$"):
+    if loop == "run":
+      clutter.run(small_file, tmp_path / "run", engine="c", quiet=True)
+    else:
+      tune.clear_shelves(clutter.load(small_file), {}, "c")
+  assert played == [0, 1, 2]
+
+
 def test_the_tuning_objectives_shelves_are_the_runs_trials(monkeypatch, small_file, tmp_path):
   """mjx-reflex tune clears its training shelves in memory (tune.clear_shelves): the same
   trials, round by round, as clutter.run writes."""

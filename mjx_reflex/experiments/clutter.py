@@ -519,6 +519,21 @@ def play_round(world: World, engines: dict, st: State, engine_name: str):
   return rows
 
 
+def scenes_open(world: World, st: State) -> bool:
+  """Whether a scene is still open, the loop condition of every clearing run. A round tries one
+  object of each open scene or ends it, and an object takes at most ``Shelf.attempts`` tries,
+  so a shelf of N objects is cleared within N * attempts + 1 rounds: a run past that is a bug,
+  refused rather than left spinning."""
+  if st.done.all():
+    return False
+  n, tries = len(world.cc.specs), world.cc.shelf.attempts
+  if st.round > n * tries:
+    raise RuntimeError(f"clutter: round {st.round} finds {int((~st.done).sum())} scene(s) open, "
+                       f"though {n * tries + 1} rounds clear any shelf of {n} objects at "
+                       f"{tries} tries each")
+  return True
+
+
 def _stamp(cc: ClutterConfig, engine_name: str) -> dict:
   return {"digest": cc.digest(), "engine": engine_name}
 
@@ -648,7 +663,7 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
   st = resume(world, rounds, lambda msg: print(msg, file=sys.stderr))
   engines: dict = {}
   t0 = time.perf_counter()
-  while not st.done.all():
+  while scenes_open(world, st):
     rows = play_round(world, engines, st, engine_name)
     if rows is not None:
       tmp = rounds / f".trials_{st.round:03d}.tmp.parquet"

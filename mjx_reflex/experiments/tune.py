@@ -402,7 +402,7 @@ def clear_shelves(cc, engines: dict, engine_name: str):
   from mjx_reflex.experiments import clutter
   world = clutter.World(cc)
   st, frames = clutter.first_state(world), []
-  while not st.done.all():
+  while clutter.scenes_open(world, st):
     rows = clutter.play_round(world, engines, st, engine_name)
     if rows is not None:
       frames.append(rows)
