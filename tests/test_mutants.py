@@ -234,7 +234,13 @@ def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
   mutants.retest_files(1)
   assert sorted(c[0] for c in calls if c[0]) == [f"{m}1", f"{m}3"]
 
+# mutmut's own tree (mutants/) holds every function once per mutant: the hand-written mutants'
+# texts can only be held to the project's source itself
+MUTATED = "__mutmut_" in (ROOT / "mjx_reflex" / "control" / "controllers.py").read_text()
+in_source = pytest.mark.skipif(MUTATED, reason="the mutation run's copy of the code")
 
+
+@in_source
 def test_every_hand_written_mutant_applies_once_to_the_code_and_names_its_tests():
   """Each bug of scripts/mutants_named.toml must still be a change of today's code (its old text
   found once in its file), tested by files of make test, and described apart from the rest."""
@@ -254,6 +260,7 @@ def test_a_named_mutant_out_of_step_with_the_code_is_refused(tmp_path):
     mutants.named_mutants(f)
 
 
+@in_source
 def test_a_named_mutant_changes_its_copy_of_the_project_only(tmp_path):
   m = mutants.named_mutants()[0]
   mutants.apply_named(m, tmp_path)
