@@ -345,7 +345,8 @@ def run_named(only: list[str] = ()) -> int:
   survived = []
   path = ROOT / "mutants" / NAMED_RESULTS
   path.parent.mkdir(exist_ok=True)
-  done = {}
+  # a narrowed run adds to the last whole run's outcomes; a whole run starts afresh
+  done = json.loads(path.read_text()) if only and path.exists() else {}
   for m in named_mutants():
     if only and not any(pat in m["what"] for pat in only):
       continue

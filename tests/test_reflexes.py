@@ -84,6 +84,21 @@ def test_validate_accepts_edge_values_and_batched_fields():
     dataclasses.replace(P, k_in=np.array([1.0, -2.0])).validate()
 
 
+
+@pytest.mark.parametrize("value", ["0.05", None, [0.05, "x"]])
+def test_validate_names_a_value_that_is_not_a_number(value):
+  with pytest.raises(ValueError, match=r"^ReflexParams\.d_near must be a number or an array of "
+                                       r"numbers, got "):
+    dataclasses.replace(P, d_near=value).validate()
+
+
+def test_validate_takes_integers_and_jax_arrays_as_numbers():
+  dataclasses.replace(P, k_in=12, t_fail=np.int32(3)).validate()
+  dataclasses.replace(P, k_in=jnp.array([1.0, 2.0], jnp.float32)).validate()
+  with pytest.raises(ValueError, match=r"ReflexParams\.d_des_in must be < d_thresh_in"):
+    dataclasses.replace(P, d_des_in=1, d_thresh_in=1).validate()  # compared as numbers
+
+
 # ----------------------------------------------------------- potential field
 
 

@@ -533,6 +533,38 @@ def test_a_resume_runs_a_damaged_chunk_again(tmp_path, fake, capsys, damage, why
   assert fake.rollouts - before == 40 and "again" not in capsys.readouterr().err
 
 
+def test_a_chunks_stamp_problem_names_what_differs():
+  want = {"digest": "aaaa", "batch": 1, "engine": "c", "batch_size": 40, "rows": 40}
+  assert sweep._stamp_problem(None, want, stamped=True) == "has no stamp beside it"
+  assert sweep._stamp_problem(None, want, stamped=False) is None  # a run begun before stamps
+  assert sweep._stamp_problem(dict(want), want, stamped=True) is None
+  assert sweep._stamp_problem({**want, "digest": "bbbb"}, want, stamped=True) == (
+      "was written by another sweep (config digest bbbb, not aaaa)")
+  assert sweep._stamp_problem({**want, "batch": 2}, want, True) == "was written as batch 2"
+  for key, value in (("engine", "mjx"), ("batch_size", 48), ("rows", 39)):
+    assert sweep._stamp_problem({**want, key: value}, want, True) == (
+        f"was written with {key} = {value!r}, not {want[key]!r}")
+
+
+def test_a_chunks_rows_problem_names_a_lost_or_a_foreign_column():
+  keys = [("baseline", -12.5, 25.0, 3), ("full", -12.5, 25.0, 3)]
+  df = pd.DataFrame({c: [0, 0] for c in sweep.CHUNK_COLUMNS}).assign(
+      controller=["baseline", "full"], dx_mm=-12.5, dy_mm=25.0, seed=3)
+  assert sweep._rows_problem(df, keys) is None
+  last = sweep.CHUNK_COLUMNS[-1]
+  assert sweep._rows_problem(df.drop(columns=[last]), keys) == (
+      f"lacks the column(s) ['{last}']")
+  extra = df.assign(note="x")
+  assert sweep._rows_problem(extra, keys) == (
+      f"has the columns {list(extra.columns)}, not {list(sweep.CHUNK_COLUMNS)}")
+  turned = df[list(reversed(sweep.CHUNK_COLUMNS))]
+  assert sweep._rows_problem(turned, keys).startswith(
+      f"has the columns {list(turned.columns)}, not")
+  assert sweep._rows_problem(df.assign(seed=4), keys) == (
+      "holds other rollouts than its batch's: its row 0 is (controller, dx_mm, dy_mm, seed) = "
+      "('baseline', -12.5, 25.0, 4), not ('baseline', -12.5, 25.0, 3)")
+
+
 def test_chunks_of_a_run_begun_before_stamps_are_checked_by_their_rows(tmp_path, fake, capsys):
   cfg = config.parse_config(SEVEN)
   clean = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)

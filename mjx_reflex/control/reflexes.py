@@ -231,10 +231,13 @@ class ReflexParams:
     forces, times or gamma_a; gamma_a above pi; theta_close outside
     [-pi, pi]; d_des_in >= d_thresh_in; d_near > d_far.
     """
-    vals = {
-        f.name: np.asarray(getattr(self, f.name), dtype=np.float64)
-        for f in dataclasses.fields(self)
-    }
+    vals = {}
+    for f in dataclasses.fields(self):
+      v = np.asarray(getattr(self, f.name))
+      if v.dtype.kind not in "biuf":  # numpy would read "0.05" as a number, or fail obscurely
+        raise ValueError(f"ReflexParams.{f.name} must be a number or an array of numbers, got "
+                         f"{getattr(self, f.name)!r}")
+      vals[f.name] = v.astype(np.float64)
     for name, v in vals.items():
       if np.any(np.isnan(v)):
         raise ValueError(f"ReflexParams.{name} is NaN")
