@@ -13,7 +13,8 @@ An equivalent mutant computes what the code computes, so no test can kill it. ``
 one in EQUIVALENT (scripts/mutants_equivalent.toml) with the kind of equivalence
 (docs/testing.md explains each kind) and the hash mutmut gives its function's source: once the
 function changes, the verdict lapses and the mutant counts as a survivor again until it is
-read anew. The kill rate is killed / (tested - equivalent); the report prints the raw rate too.
+read anew. The kill rate is (killed + timed out) / (tested - equivalent): a mutant that outlasts
+its timeout would hang make test, which CI stops and fails. The report prints the raw rate too.
 
 ``named`` runs the hand-written mutants of NAMED (scripts/mutants_named.toml), bugs that once
 passed the whole default suite, each against make test's tests of its files.
@@ -280,7 +281,8 @@ def report(goal: float) -> int:
     print("no mutation results under mutants/: run make mutants", file=sys.stderr)
     return 2
   statuses = sorted({s for r in res.values() for s in r.values()})
-  print(f"{'module':<32} " + " ".join(f"{s:>11}" for s in statuses) + "   kill rate   raw")
+  print(f"{'module':<32} " + " ".join(f"{s:>11}" for s in statuses)
+        + "   kill rate   raw")
   short, untested = [], 0
   lines = ["# Mutants not killed and not known to be equivalent\n"]
   for module, r in res.items():
@@ -288,8 +290,10 @@ def report(goal: float) -> int:
     untested += n.get("not checked", 0)
     tried = sum(c for s, c in n.items() if s not in ("not checked", "skipped"))
     killable = tried - n.get("equivalent", 0)
-    rate = n.get("killed", 0) / killable if killable else float("nan")
-    raw = n.get("killed", 0) / tried if tried else float("nan")
+    # a mutant that outlasts its timeout hangs make test, which CI stops and fails: detected
+    found = n.get("killed", 0) + n.get("timeout", 0)
+    rate = found / killable if killable else float("nan")
+    raw = found / tried if tried else float("nan")
     print(f"{module:<32} " + " ".join(f"{n[s]:>11}" for s in statuses)
           + f"   {rate:9.1%}   {raw:5.1%}")
     if not rate >= goal:

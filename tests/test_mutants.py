@@ -129,8 +129,8 @@ def test_the_report_counts_equivalents_apart_and_lists_the_rest(tmp_path, monkey
   monkeypatch.setattr(mutants, "diff", lambda name: f"diff of {name}")
   assert mutants.report(0.8) == 1  # one mutant is not tested yet
   out = capsys.readouterr().out
-  # killed / (tested - equivalent) = 8 / (11 - 1); raw 8 / 11
-  assert "80.0%" in out and "72.7%" in out
+  # (killed + timed out) / (tested - equivalent) = (8 + 1) / (11 - 1); raw 9 / 11
+  assert "90.0%" in out and "81.8%" in out
   text = (tmp_path / "mutants" / "report.md").read_text()
   assert f"{m}10: survived" in text and f"{m}9:" not in text
   # a verdict whose function changed since lapses: the timed-out mutant is listed, and says so
@@ -147,9 +147,9 @@ def test_the_report_counts_equivalents_apart_and_lists_the_rest(tmp_path, monkey
   assert mutants.report(0.8) == 1
   assert f"not killed: {named[0]} (SURVIVED)" in capsys.readouterr().err
   results.write_text(json.dumps({w: "killed" for w in named}))
-  assert mutants.report(0.8) == 0  # 9 / 11 >= 0.8 with nothing left untested
+  assert mutants.report(0.8) == 0  # 10 / 11 >= 0.8 with nothing left untested
   assert f"{len(named)} of {len(named)} killed" in capsys.readouterr().out
-  assert mutants.report(0.9) == 1
+  assert mutants.report(0.95) == 1  # 10 / 11
 
 
 def test_mark_records_the_functions_hash(tmp_path, monkeypatch):

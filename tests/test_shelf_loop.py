@@ -11,11 +11,13 @@ import json
 import math
 import pathlib
 import re
+import time
 import shutil
 
 import mujoco
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 
 from mjx_reflex.control import controllers as ctl
@@ -547,13 +549,15 @@ def test_a_run_says_each_round_and_writes_its_tables(monkeypatch, small_file, tm
   path = tmp_path / "mjx.toml"  # the engine asked for wins over the file's
   path.write_text(small_file.read_text().replace('name = "small"',
                                                  'name = "small"\nengine = "mjx"'))
+  t0 = time.perf_counter()
   summary = clutter.run(path, out, engine="c")
+  took = time.perf_counter() - t0
   said = capsys.readouterr()
   lines = said.err.splitlines()
   assert len(lines) == 3
   for line, (r, n, ended) in zip(lines, [(0, 1, 0), (1, 1, 0), (2, 0, 1)]):
-    assert re.fullmatch(rf"clutter: round {r}, {n} trials, {ended} of 1 scenes ended, \d+ s",
-                        line), line
+    m = re.fullmatch(rf"clutter: round {r}, {n} trials, {ended} of 1 scenes ended, (\d+) s", line)
+    assert m and int(m[1]) <= took + 1, line  # the seconds since the run began
   assert said.out == clutter.format_table(summary) + "\n"
   cc = clutter.load(path)
   assert cc.sweep.engine == "mjx"
@@ -561,16 +565,19 @@ def test_a_run_says_each_round_and_writes_its_tables(monkeypatch, small_file, tm
       {"digest": cc.digest(), "engine": "c", "config": str(path)}, indent=1)
   rounds = out / "rounds"
   assert not [p.name for p in rounds.iterdir() if p.name.startswith(".")]  # no temporary left
+  # every table holds its columns only: no index column for other readers of parquet
+  for f in (clutter.RESULTS, clutter.SCENES, "rounds/trials_000.parquet"):
+    assert "__index_level_0__" not in pq.read_schema(out / f).names, f
   df = pd.read_parquet(out / clutter.RESULTS)
   pd.testing.assert_frame_equal(df, pd.concat(
       [pd.read_parquet(clutter.trials_path(rounds, r)) for r in (0, 1)], ignore_index=True))
   st = clutter.State.load(clutter.state_path(rounds, 3))
   scenes = pd.read_parquet(out / clutter.SCENES)
   pd.testing.assert_frame_equal(scenes, clutter.scene_table(clutter.World(cc), st))
+  assert (out / clutter.SUMMARY).read_text() == json.dumps(summary, indent=2)
   run_s = summary.pop("run_s")
-  assert isinstance(run_s, float) and run_s >= 0 and run_s == round(run_s, 1)
+  assert isinstance(run_s, float) and 0 <= run_s <= took and run_s == round(run_s, 1)
   assert summary == clutter.summarize(df, scenes, "full")
-  assert json.loads((out / clutter.SUMMARY).read_text()) == {**summary, "run_s": run_s}
   # the same directory refuses another file's run, and the engine it did not run on
   other = tmp_path / "other.toml"
   other.write_text(small_file.read_text().replace("settle = 0.1", "settle = 0.2"))
@@ -594,21 +601,27 @@ def test_a_run_with_no_trial_at_all_says_what_to_check(monkeypatch, small_file, 
   assert not (tmp_path / "run" / clutter.RESULTS).exists()
 
 
-@pytest.mark.parametrize("loop", ["run", "tune"])
-def test_a_run_past_the_rounds_any_shelf_needs_stops(monkeypatch, small_file, tmp_path, loop):
-  """Two objects at one try each clear a shelf within three rounds; a round that tries
-  something yet never ends a scene (a bug) stops the run at round 3 instead of spinning."""
+@pytest.mark.parametrize("loop, attempts", [("run", 1), ("tune", 1), ("run", 2)])
+def test_a_run_past_the_rounds_any_shelf_needs_stops(monkeypatch, small_file, tmp_path, loop,
+                                                     attempts):
+  """Two objects at one try each clear a shelf within three rounds (five at two tries); a
+  round that tries something yet never ends a scene (a bug) stops the run there instead of
+  spinning."""
   from mjx_reflex.experiments import tune
+  path = tmp_path / "small.toml"
+  path.write_text(small_file.read_text().replace("attempts = 1", f"attempts = {attempts}"))
+  most = 2 * attempts + 1
   played = []
   monkeypatch.setattr(clutter, "play_round", lambda world, engines, st, name: played.append(
       st.round))
-  with pytest.raises(RuntimeError, match=r"^clutter: round 3 finds 1 scene\(s\) open, though 3 "
-                                         r"rounds clear any shelf of 2 objects at 1 tries each$"):
+  with pytest.raises(RuntimeError, match=rf"^clutter: round {most} finds 1 scene\(s\) open, "
+                     rf"though {most} rounds clear any shelf of 2 objects at {attempts} tries "
+                     r"each$"):
     if loop == "run":
-      clutter.run(small_file, tmp_path / "run", engine="c", quiet=True)
+      clutter.run(path, tmp_path / "run", engine="c", quiet=True)
     else:
-      tune.clear_shelves(clutter.load(small_file), {}, "c")
-  assert played == [0, 1, 2]
+      tune.clear_shelves(clutter.load(path), {}, "c")
+  assert played == list(range(most))
 
 
 def test_the_tuning_objectives_shelves_are_the_runs_trials(monkeypatch, small_file, tmp_path):
