@@ -563,6 +563,10 @@ def test_a_chunks_rows_problem_names_a_lost_or_a_foreign_column():
   assert sweep._rows_problem(df.assign(seed=4), keys) == (
       "holds other rollouts than its batch's: its row 0 is (controller, dx_mm, dy_mm, seed) = "
       "('baseline', -12.5, 25.0, 4), not ('baseline', -12.5, 25.0, 3)")
+  # the first row that differs is named
+  assert sweep._rows_problem(df.assign(dy_mm=[25.0, 37.5]), keys) == (
+      "holds other rollouts than its batch's: its row 1 is (controller, dx_mm, dy_mm, seed) = "
+      "('full', -12.5, 37.5, 3), not ('full', -12.5, 25.0, 3)")
 
 
 def test_chunks_of_a_run_begun_before_stamps_are_checked_by_their_rows(tmp_path, fake, capsys):
