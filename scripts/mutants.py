@@ -51,7 +51,8 @@ SCOPE = {
   "mjx_reflex.control.controllers": ["*"],
   "mjx_reflex.control.reflexes": ["*"],
   "mjx_reflex.experiments.clutter": [
-    "run", "play_round", "scenes_open", "run_trials", "resume", "plan", "advance", "first_state", "aims",
+    "run", "play_round", "scenes_open", "run_trials", "resume", "plan", "advance", "first_state",
+    "aims",
     "footprint", "_gap",
     "_tilt", "upright_on_board", "state_problem", "step_problem", "trials_problem",
     "state_path", "trials_path", "summarize", "ClutterConfig.digest", "State.save", "State.load",

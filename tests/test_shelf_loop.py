@@ -1,4 +1,4 @@
-"""The shelf loop of mjx_reflex/experiments/clutter.py: how ``plan`` picks a scene's next target, how
+"""The shelf loop of experiments/clutter.py: how ``plan`` picks a scene's next target, how
 ``run_trials`` batches a round's trials, how ``advance`` carries the lead's outcome back onto the
 shelf, and how ``run`` resumes. The physics of a grasp is a recording fake engine throughout;
 only the settling, the camera and the hand's start-pose check are real where a test needs them.
@@ -576,7 +576,7 @@ def test_a_run_says_each_round_and_writes_its_tables(monkeypatch, small_file, tm
   pd.testing.assert_frame_equal(scenes, clutter.scene_table(clutter.World(cc), st))
   assert (out / clutter.SUMMARY).read_text() == json.dumps(summary, indent=2)
   run_s = summary.pop("run_s")
-  assert isinstance(run_s, float) and 0 <= run_s <= took and run_s == round(run_s, 1)
+  assert isinstance(run_s, float) and 0 <= run_s <= took + 0.05 and run_s == round(run_s, 1)
   assert summary == clutter.summarize(df, scenes, "full")
   # the same directory refuses another file's run, and the engine it did not run on
   other = tmp_path / "other.toml"
@@ -865,10 +865,11 @@ def test_a_shelf_study_varies_shelf_keys_only(tmp_path):
 
 def test_the_start_check_puts_the_hand_at_the_targets_own_grasp_height(world):
   """The real start-pose check of a trial of the can, whose grasp height is 8.4 mm above the
-  cup's (the scene's first object; the paper sweep's grasp height, 0.7 of an object's): the cup hung over the open hand, lowered half a millimetre
-  at a time, first touches the hand raised to the can's height; the same cup with the hand at
-  the cup's height is still clear; and just above that first touch the trial is clear (which
-  it is not if the can, the taller, stands where the cup hangs)."""
+  cup's (the scene's first object; the paper sweep's grasp height, 0.7 of an object's): the
+  cup hung over the open hand, lowered half a millimetre at a time, first touches the hand
+  raised to the can's height; the same cup with the hand at the cup's height is still clear;
+  and just above that first touch the trial is clear (which it is not if the can, the taller,
+  stands where the cup hangs)."""
   sc = world.scene
   raise_z = target_raise(sc, CAN)
   assert raise_z == pytest.approx(0.7 * (0.122 - 0.11))
