@@ -85,6 +85,15 @@ def test_validate_accepts_edge_values_and_batched_fields():
 
 
 
+def test_validate_bounds_the_angles_at_pi_inclusive():
+  dataclasses.replace(P, gamma_a=math.pi, theta_close=-math.pi).validate()
+  dataclasses.replace(P, theta_close=math.pi).validate()
+  for theta in (3.2, -3.2):
+    with pytest.raises(ValueError, match=rf"^ReflexParams\.theta_close must lie in \[-pi, pi\] "
+                                         rf"rad, got {theta}$"):
+      dataclasses.replace(P, theta_close=theta).validate()
+
+
 @pytest.mark.parametrize("value", ["0.05", None, [0.05, "x"]])
 def test_validate_names_a_value_that_is_not_a_number(value):
   with pytest.raises(ValueError, match=r"^ReflexParams\.d_near must be a number or an array of "
