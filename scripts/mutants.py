@@ -282,8 +282,7 @@ def report(goal: float) -> int:
     print("no mutation results under mutants/: run make mutants", file=sys.stderr)
     return 2
   statuses = sorted({s for r in res.values() for s in r.values()})
-  print(f"{'module':<32} " + " ".join(f"{s:>11}" for s in statuses)
-        + "   kill rate   raw")
+  print(f"{'module':<32} " + " ".join(f"{s:>11}" for s in statuses) + "   kill rate   raw")
   short, untested = [], 0
   lines = ["# Mutants not killed and not known to be equivalent\n"]
   for module, r in res.items():

@@ -233,10 +233,11 @@ class ReflexParams:
     """
     vals = {}
     for f in dataclasses.fields(self):
-      v = np.asarray(getattr(self, f.name))
+      given = getattr(self, f.name)
+      v = np.asarray(given)
       if v.dtype.kind not in "biuf":  # numpy would read "0.05" as a number, or fail obscurely
         raise ValueError(f"ReflexParams.{f.name} must be a number or an array of numbers, got "
-                         f"{getattr(self, f.name)!r}")
+                         f"{given!r}")
       vals[f.name] = v.astype(np.float64)
     for name, v in vals.items():
       if np.any(np.isnan(v)):
