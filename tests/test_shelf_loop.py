@@ -495,9 +495,14 @@ class CountingEngine(RecordingEngine):
     return super().run(batch, cparams, sparams)
 
 
-def _counted_run(monkeypatch, path, out, stop_at=None):
+def _count_rollouts(monkeypatch, stop_at=None):
+  """Every engine the shelf loop makes is a CountingEngine, its record emptied."""
   monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: CountingEngine(scene))
   CountingEngine.calls, CountingEngine.stop_at = [], stop_at
+
+
+def _counted_run(monkeypatch, path, out, stop_at=None):
+  _count_rollouts(monkeypatch, stop_at)
   if stop_at is None:
     summary = clutter.run(path, out, engine="c", quiet=True)
     summary.pop("run_s")
@@ -543,8 +548,7 @@ def test_a_round_that_neither_tries_nor_ends_a_scene_stops_the_run(monkeypatch, 
 def test_a_run_says_each_round_and_writes_its_tables(monkeypatch, small_file, tmp_path, capsys):
   """What a run leaves: a line per round on stderr, the table on stdout, the stamp naming its
   file and engine, every trial and every shelved object as tables, and their summary."""
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: CountingEngine(scene))
-  CountingEngine.calls, CountingEngine.stop_at = [], None
+  _count_rollouts(monkeypatch)
   out = tmp_path / "run"
   path = tmp_path / "mjx.toml"  # the engine asked for wins over the file's
   path.write_text(small_file.read_text().replace('name = "small"',
@@ -832,8 +836,7 @@ def test_a_shelf_study_runs_each_variant_as_its_own_clutter_run(monkeypatch, tmp
   text = SMALL.format(root=ROOT) + '[vary]\ndesign = "grid"\nshelf.gap = [0.015, 0.03]\n'
   path = tmp_path / "study.toml"
   path.write_text(text)
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: CountingEngine(scene))
-  CountingEngine.calls, CountingEngine.stop_at = [], None
+  _count_rollouts(monkeypatch)
   table = shelf_study.run(path, tmp_path / "out", engine="c", quiet=True)
   assert len(CountingEngine.calls) == 4  # two rounds a variant (the can, then the cup)
   for vid, gap in (("v000", 0.015), ("v001", 0.03)):
