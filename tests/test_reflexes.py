@@ -376,6 +376,22 @@ def test_estimate_object_degenerate_is_finite(n_l, n_r):
   assert float(radius) == pytest.approx(0.0, abs=1e-6)
 
 
+def test_estimate_object_treats_a_horizontal_part_at_the_threshold_as_none():
+  # A horizontal part exactly 1e-6 long (its float32 square is float32(1e-12)) carries no
+  # direction; ten times that is a direction, renormalised to unit length.
+  p_l, p_r = np.array([0.1, 0.03, 0.0]), np.array([0.1, -0.03, 0.0])
+  n_r = np.array([0.0, 1.0, 0.0])
+  at = rx.estimate_object(p_l, [0.0, -1e-6, 1.0], p_r, n_r)
+  vertical = rx.estimate_object(p_l, [0.0, 0.0, 1.0], p_r, n_r)
+  above = rx.estimate_object(p_l, [0.0, -1e-5, 1.0], p_r, n_r)
+  horizontal = rx.estimate_object(p_l, [0.0, -1.0, 0.0], p_r, n_r)
+  for got, want in ((at, vertical), (above, horizontal)):
+    np.testing.assert_array_equal(got[0], want[0])
+    assert float(got[1]) == float(want[1])
+  assert float(horizontal[1]) == pytest.approx(0.03, rel=1e-5)
+  assert abs(float(vertical[1]) - 0.03) > 0.01  # the two readings differ, so the test can fail
+
+
 def test_estimate_object_diverging_normals_clip_radius_to_zero():
   # Normals pointing away from each other: fitted r < 0, clipped.
   p_l, n_l, p_r, n_r = _circle_contacts((0.1, 0.0), 0.03, math.pi / 2, -math.pi / 2)
@@ -432,6 +448,50 @@ def test_is_antipodal_ignores_z_and_scale_and_rejects_vertical():
   assert bool(rx.is_antipodal([0.0, -1.0, 0.0], n_r, q))
 
 
+def _turned(n, yaw):
+  """n ``(..., 3)`` turned by yaw [rad] about z."""
+  c, s = np.cos(yaw), np.sin(yaw)
+  return np.stack([c * n[..., 0] - s * n[..., 1], s * n[..., 0] + c * n[..., 1], n[..., 2]], -1)
+
+
+def test_is_antipodal_is_the_same_in_every_frame_at_every_length():
+  # One batched call over yaws of the whole pair, the angle between n_l and -n_r and the two
+  # normals' lengths: the verdict is |angle| < gamma_a (20 deg) whatever the frame or lengths.
+  yaw, deg, s_l, s_r = (g.ravel() for g in np.meshgrid(
+      np.radians([0.0, 37.0, 90.0, 143.0, 211.0, 300.0]),
+      [0.0, 10.0, -10.0, 19.5, -19.5, 20.5, -20.5, 45.0, 120.0, 179.0],
+      [1.0, 1e-4, 3.0], [1.0, 2.5e-4, 40.0], indexing="ij"))
+  t = np.radians(deg)
+  n_l = np.stack([np.zeros_like(t), -np.ones_like(t), 0.3 * np.ones_like(t)], -1)
+  minus_n_r = np.stack([np.sin(t), -np.cos(t), -0.2 * np.ones_like(t)], -1)
+  got = rx.is_antipodal(_turned(n_l, yaw) * s_l[:, None], -_turned(minus_n_r, yaw) * s_r[:, None],
+                        P)
+  assert got.shape == yaw.shape and got.dtype == jnp.bool_
+  np.testing.assert_array_equal(np.asarray(got), np.abs(deg) < 20.0)
+
+
+def test_is_antipodal_needs_a_horizontal_direction_on_both_sides():
+  # Opposed pairs, one side of each row shortened to a horizontal part of the given length
+  # (0 is vertical); 1e-6 is the threshold itself (its float32 square is float32(1e-12)) and
+  # counts as no direction. One batch, so a guard summed over the batch would show.
+  short = np.array([1.0, 0.0, 1e-6, 1e-7, 1e-5])
+  tip = np.stack([short, np.zeros(5), np.ones(5)], -1)
+  unit = np.tile([1.0, 0.0, 0.0], (5, 1))
+  n_l = np.concatenate([tip, unit])
+  n_r = -np.concatenate([unit, tip])
+  got = np.asarray(rx.is_antipodal(n_l, n_r, P))
+  np.testing.assert_array_equal(got, [True, False, False, False, True] * 2)
+  for i in range(len(n_l)):  # row by row, the same
+    assert bool(rx.is_antipodal(n_l[i], n_r[i], P)) == got[i]
+
+
+def test_is_antipodal_is_strictly_below_gamma_a():
+  # Perpendicular horizontal parts are exactly pi/2 apart in float32 (atan2(1, 0)).
+  q = dataclasses.replace(P, gamma_a=math.pi / 2)
+  assert not bool(rx.is_antipodal([1.0, 0.0, 0.0], [0.0, -1.0, 0.0], q))
+  assert bool(rx.is_antipodal([1.0, 0.0, 0.0], [-0.001, -1.0, 0.0], q))
+
+
 # ---------------------------------------------------------------- re-grasp
 
 
@@ -450,6 +510,8 @@ def test_regrasp_constants():
         (0.11, 0.01, 0.10, 0.12, rx.REGRASP_POWER_WRAP),  # between the tips
         (0.10, 0.01, 0.10, 0.12, rx.REGRASP_POWER_WRAP),  # tie with a tip
         (0.12, 0.05, 0.10, 0.12, rx.REGRASP_POWER_WRAP),  # tie with a tip
+        (0.12, 0.05, 0.12, 0.10, rx.REGRASP_POWER_WRAP),  # tie with the farther tip, tips swapped
+        (0.10, 0.01, 0.12, 0.10, rx.REGRASP_POWER_WRAP),  # tie with the nearer tip, tips swapped
         (float("nan"), 0.01, 0.10, 0.12, rx.REGRASP_POWER_WRAP),
     ],
 )
