@@ -104,7 +104,9 @@ def test_validate_names_a_value_that_is_not_a_number(value):
 def test_validate_takes_integers_and_jax_arrays_as_numbers():
   dataclasses.replace(P, k_in=12, t_fail=np.int32(3)).validate()
   dataclasses.replace(P, k_in=jnp.array([1.0, 2.0], jnp.float32)).validate()
-  with pytest.raises(ValueError, match=r"ReflexParams\.d_des_in must be < d_thresh_in"):
+  with pytest.raises(ValueError, match=r"^ReflexParams\.d_des_in must be < d_thresh_in \(the "
+                     r"inward field rests inside its activation range\), got d_des_in=1\.0, "
+                     r"d_thresh_in=1\.0$"):
     dataclasses.replace(P, d_des_in=1, d_thresh_in=1).validate()  # compared as numbers
 
 
@@ -420,6 +422,22 @@ def test_estimate_object_matches_regularised_least_squares(v):
   center, radius = rx.estimate_object(p_l, n_l, p_r, n_r)
   np.testing.assert_allclose(center[:2], mid + sol[:2], atol=2e-6)
   assert float(radius) == pytest.approx(max(sol[2], 0.0), abs=2e-6)
+
+
+def test_estimate_object_nearly_parallel_normals_follow_the_regularised_fit():
+  # Normals 1 mrad apart: |dn|^2 = 1e-6 is of the size of the Tikhonov terms (2 lam, and
+  # lam |s|^2 / (2 + lam) with |s|^2 close to 4), so the fit's radius is theirs to set.
+  lam, t = 1e-6, 1e-3
+  u_l, u_r = np.array([0.0, 1.0]), np.array([math.sin(t), math.cos(t)])
+  p_l, p_r = np.array([0.1005, 0.03, 0.0]), np.array([0.0995, -0.03, 0.0])
+  mid = 0.5 * (p_l + p_r)[:2]
+  a = np.array([[1, 0, -u_l[0]], [0, 1, -u_l[1]], [1, 0, -u_r[0]], [0, 1, -u_r[1]]])
+  b = np.concatenate([p_l[:2] - mid, p_r[:2] - mid])
+  sol = np.linalg.solve(a.T @ a + lam * np.eye(3), a.T @ b)
+  center, radius = rx.estimate_object(p_l, [*u_l, 0.0], p_r, [*u_r, 0.0])
+  assert 0.1 < sol[2] < 0.3  # the Tikhonov terms shrink the 0.97 m of the bare fit
+  assert float(radius) == pytest.approx(sol[2], rel=1e-2)
+  np.testing.assert_allclose(center[:2], mid + sol[:2], rtol=1e-2)
 
 
 # --------------------------------------------------------------- antipodal
