@@ -21,7 +21,7 @@ passed the whole default suite, each against make test's tests of its files.
 
 usage: python scripts/mutants.py named [--only TEXT ...]
        python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
-       python scripts/mutants.py files [--jobs N]
+       python scripts/mutants.py files [--jobs N] [--only PATTERN ...] [--in FILE ...]
        python scripts/mutants.py report [--goal 0.9]
        python scripts/mutants.py mark KIND NAME ...
 """
@@ -199,7 +199,7 @@ def _pytest(mutant: str, files: list[str], timeout: float) -> int:
     return -1
 
 
-def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0) -> int:
+def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: list[str] = ()) -> int:
   """Run every survivor in scope again against the whole test files of the tests that reach its
   function, and record the outcome in mutants/file_retests.json (the report counts a mutant
   these kill as killed). mutmut runs a mutant only against the tests that reached its function
@@ -208,7 +208,9 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0) -> int:
   first, and a file whose default tests take longer than ``cap`` s is left out (mutmut has run
   its reaching tests one by one already). A mutant that makes a loop spin is stopped after ten
   times its files' own time (at least a minute) and counts as surviving. Entries carry the
-  hashes of the function and of the files, so a survivor is retested once either has changed."""
+  hashes of the function and of the files, so a survivor is retested once either has changed.
+  ``within`` narrows each survivor's files to those named (a mutant killed by some of make test's
+  files is killed by make test; one that survives them may still be killed by the others)."""
   import time
   from concurrent.futures import ThreadPoolExecutor
   found, hashes = results(ROOT / "mutants")
@@ -231,6 +233,9 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0) -> int:
   print(f"{len(todo)} survivors to run against their tests' whole files")
   usable, took = {}, {}
   for f in sorted({f for k in todo for f in _files_of(k, tests_by_fn)}):
+    if within and f not in within:
+      usable[f], took[f] = False, 0.0
+      continue
     t0 = time.perf_counter()
     rc = _pytest("", [f], 10 * cap)
     took[f] = time.perf_counter() - t0
@@ -245,7 +250,7 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0) -> int:
 
   with ThreadPoolExecutor(jobs) as pool:
     for i, (k, files, rc) in enumerate(pool.map(one, todo), 1):
-      if rc is not None:
+      if rc is not None and not (within and rc in (0, -1)):  # a survivor of some files only
         done[k] = {"hash": hashes.get(k), "tests": tests_hash(k), "exit": rc, "files": files}
         path.write_text(json.dumps(done, indent=1))  # a stopped retest keeps what it learned
       if i % 20 == 0 or i == len(todo):
@@ -405,6 +410,8 @@ def main(argv=None) -> int:
                  help="only survivors whose name holds one of these")
   f.add_argument("--cap", type=float, default=60.0,
                  help="leave out test files whose default tests take longer, s")
+  f.add_argument("--in", dest="within", nargs="+", default=[], metavar="FILE",
+                 help="only these test files (e.g. tests/test_phases.py)")
   p = sub.add_parser("report", help="the kill rate per module and the survivors")
   p.add_argument("--goal", type=float, default=0.9, help="the kill rate each module must reach")
   m = sub.add_parser("mark", help="record mutants as equivalent (scripts/mutants_equivalent.toml)")
@@ -419,7 +426,7 @@ def main(argv=None) -> int:
   if args.cmd == "run":
     return run(args.jobs, args.only, args.retest)
   if args.cmd == "files":
-    return retest_files(args.jobs, args.only, args.cap)
+    return retest_files(args.jobs, args.only, args.cap, args.within)
   return report(args.goal) if args.cmd == "report" else mark(args.kind, args.names)
 
 

@@ -234,6 +234,34 @@ def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
   mutants.retest_files(1)
   assert sorted(c[0] for c in calls if c[0]) == [f"{m}1", f"{m}3"]
 
+
+def test_a_retest_within_some_files_records_its_kills_only(tmp_path, monkeypatch):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  _fake_run(tmp_path, {f"{m}1": 0, f"{m}3": 0}, {"x_grasp_success": "aaaaaaaaaaaa"})
+  tests = tmp_path / "mutants" / "tests"
+  tests.mkdir()
+  for name in ("test_a.py", "test_b.py"):
+    (tests / name).write_text(f"# {name}\n")
+  (tmp_path / "mutants" / "mutmut-stats.json").write_text(json.dumps(
+      {"tests_by_mangled_function_name": {"mjx_reflex.control.reflexes.x_grasp_success": [
+          "tests/test_a.py::t1", "tests/test_b.py::t2"]}}))
+  monkeypatch.setattr(mutants, "ROOT", tmp_path)
+  monkeypatch.setattr(mutants, "EQUIVALENT", tmp_path / "none.toml")
+  calls = []
+
+  def fake_pytest(mutant, files, timeout):
+    calls.append((mutant, tuple(files)))
+    return 1 if mutant == f"{m}1" else 0
+  monkeypatch.setattr(mutants, "_pytest", fake_pytest)
+  mutants.retest_files(1, within=["tests/test_b.py"])
+  assert sorted(c for c in calls if c[0]) == [(f"{m}1", ("tests/test_b.py",)),
+                                              (f"{m}3", ("tests/test_b.py",))]
+  done = json.loads((tmp_path / "mutants" / mutants.RETESTS).read_text())
+  assert {k: v["exit"] for k, v in done.items()} == {f"{m}1": 1}  # 3 survived test_b.py only
+  calls.clear()
+  mutants.retest_files(1)  # so the whole files still try it
+  assert [c for c in calls if c[0]] == [(f"{m}3", ("tests/test_a.py", "tests/test_b.py"))]
+
 # mutmut's own tree (mutants/) holds every function once per mutant: the hand-written mutants'
 # texts can only be held to the project's source itself
 MUTATED = "__mutmut_" in (ROOT / "mjx_reflex" / "control" / "controllers.py").read_text()

@@ -10,6 +10,7 @@ instead of passing unnoticed through a whole rollout. SI units throughout.
 
 import dataclasses
 import math
+import re
 
 import jax
 import jax.numpy as jnp
@@ -172,6 +173,58 @@ def _fingers(st, q, qd=None):
   return ctl.fingers_of(st.k, _obs(q=q, qd=qd))
 
 
+# ----------------------------------------------------------------------------- parameters
+
+
+POSITIVE = ("f_grip", "close_speed", "flex_speed", "close_time", "settle_time", "eval_window",
+            "regrasp_pull")
+NONNEGATIVE = ("clearance", "overshoot", "regrasp_release", "pull_margin", "wrap_reach")
+
+
+def test_the_default_parameters_pass_their_check():
+  P.check()
+  dataclasses.replace(P, **{n: 0.0 for n in NONNEGATIVE}).check()  # zero is allowed there
+
+
+@pytest.mark.parametrize("name", [f.name for f in dataclasses.fields(ctl.ControllerParams)
+                                  if f.name != "reflex" and not f.metadata.get("static")])
+@pytest.mark.parametrize("bad", [math.nan, math.inf])
+def test_check_refuses_a_non_finite_value_of_every_numeric_field(name, bad):
+  value = getattr(P, name)
+  given = (value[0], bad, *value[2:]) if isinstance(value, tuple) else bad
+  q = dataclasses.replace(P, **{name: given})
+  with pytest.raises(ValueError, match=f"^{name} must be finite, got {re.escape(repr(given))}$"):
+    q.check()
+
+
+@pytest.mark.parametrize("name", POSITIVE)
+@pytest.mark.parametrize("bad", [0.0, -0.5])
+def test_check_refuses_a_duration_speed_or_force_that_is_not_positive(name, bad):
+  with pytest.raises(ValueError, match=f"^{name} must be positive, got {bad}$"):
+    dataclasses.replace(P, **{name: bad}).check()
+
+
+@pytest.mark.parametrize("name", NONNEGATIVE)
+def test_check_refuses_a_negative_distance(name):
+  with pytest.raises(ValueError, match=f"^{name} must be >= 0, got -0.001$"):
+    dataclasses.replace(P, **{name: -0.001}).check()
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("stage_time", (0.15, 0.0, 0.25, 0.3),
+     r"^stage_time durations must be positive, got \(0\.15, 0\.0, 0\.25, 0\.3\)$"),
+    ("closed_joint", (-0.2, 1.6, 0.8), r"^closed_joint angles must lie in the joint range "
+     r"\[-pi/2, pi/2\], got \(-0\.2, 1\.6, 0\.8\)$"),
+    ("x_min", 0.235, r"^x_min must be below x_max, got 0\.235, 0\.235$"),
+])
+def test_check_refuses_stages_joints_and_a_window_that_cannot_run(field, value, message):
+  with pytest.raises(ValueError, match=message):
+    dataclasses.replace(P, **{field: value}).check()
+  edge = {"stage_time": (0.15, 1e-3, 0.25, 0.3), "closed_joint": (-0.2, math.pi / 2, 0.8),
+          "x_min": 0.2349}[field]
+  dataclasses.replace(P, **{field: edge}).check()  # just inside the bound
+
+
 # ----------------------------------------------------------------------------- geometry
 
 
@@ -207,6 +260,9 @@ TRIGGERS = {
     "at_target": (_d(), (UNWRAPPED, UNWRAPPED), (0.0, 0.0, 0.0), True, True),
     "within_a_mm_of_target": (_d(), (UNWRAPPED, UNWRAPPED), (-0.0009, 0.0, 0.0), True, True),
     "2_mm_short_of_target": (_d(), (UNWRAPPED, UNWRAPPED), (-0.002, 0.0, 0.0), False, False),
+    "exactly_a_mm_short_of_target": (_d(), (UNWRAPPED, UNWRAPPED), (-0.001, 0.0, 0.0), True, True),
+    "far_with_only_the_right_tip_wrapped": (_d(D_PALM=0.07), (UNWRAPPED, WRAPPED), SHORT, False,
+                                            False),
     "nothing": (_d(), (UNWRAPPED, UNWRAPPED), SHORT, False, False),
 }
 
@@ -387,6 +443,21 @@ def test_without_two_contacts_the_object_is_assumed_behind_the_palm_reading(st, 
   assert float(ev.window) == pytest.approx(P.eval_window)
 
 
+@pytest.mark.parametrize("left, right", [(UNWRAPPED, WRAPPED), (WRAPPED, UNWRAPPED)])
+def test_the_plan_compares_the_estimate_with_each_tip_on_its_own(st, left, right):
+  # one finger wrapped, the other not: their tips are 2 cm apart in x, and a fallback estimate
+  # between them (set by the palm reading) is a power wrap, one beyond both a pinch-and-pull
+  q = _q(left, right)
+  tip_x = np.asarray(ctl.fingers_of(st.k, _obs(q=q)).tip[:, 0])
+  assert abs(tip_x[0] - tip_x[1]) > 0.01
+  r = P.reflex.r_power
+  for x_est, plan in ((tip_x.mean(), PW), (tip_x.max() + 0.005, PP)):
+    obs = _obs(t=1.0, q=q, reading=_reading(d=_d(D_PALM=x_est - st.palm_tof_x - r)))
+    ev = _eval(st, P, obs)
+    assert float(ev.est[0]) == pytest.approx(x_est, abs=1e-6)
+    assert int(ev.plan) == plan
+
+
 @pytest.mark.parametrize("t, timed_out", [(3.497, False), (3.5, False), (3.503, True),
                                           (10.0, True)])
 def test_timed_out_exactly_when_t_fail_has_passed_since_the_trigger(st, t, timed_out):
@@ -544,6 +615,14 @@ def test_full_regrasps_after_the_evaluation_window(st):
   after = _next(st, s, 1.0 + P.eval_window + 0.01)
   assert int(after.phase) == ctl.REGRASP and bool(after.start_regrasp)
   assert int(after.stage) == 0  # a re-grasp starts at its first stage
+
+
+def test_the_regrasp_waits_until_the_window_has_passed_not_until_it_is_reached(st):
+  # elapsed == window exactly in float32 (t_phase = 0, t = eval_window)
+  s = _state(ctl.EVALUATE, ctl.FULL, t_phase=0.0, t_trigger=0.0)
+  at = _next(st, s, P.eval_window)
+  assert int(at.phase) == ctl.EVALUATE and not bool(at.start_regrasp)
+  assert bool(_next(st, s, np.nextafter(np.float32(P.eval_window), np.float32(1))).start_regrasp)
 
 
 def test_a_doubled_window_delays_the_regrasp(st):
@@ -967,6 +1046,18 @@ def test_transport_goes_from_the_lifted_pose_to_the_place_position(st):
     np.testing.assert_allclose(des, lifted + min(frac, 1.0) * (place - lifted), atol=1e-6)
   des, _, _ = _wrist(st, _state(ctl.DONE, wrist_goal=start), _tr(ctl.DONE), 9.0, 4.0)
   np.testing.assert_allclose(des, place, atol=1e-7)
+
+
+@pytest.mark.parametrize("before, after", [(ctl.LIFT, ctl.TRANSPORT), (ctl.TRANSPORT, ctl.DONE),
+                                           (ctl.GRASP, ctl.EVALUATE), (ctl.EVALUATE, ctl.REGRASP),
+                                           (ctl.REGRASP, ctl.EVALUATE), (ctl.EVALUATE, ctl.FAILED)])
+def test_no_anchor_is_taken_where_the_wrist_does_not_stop_or_lift(st, before, after):
+  # Only the approach's end and the lift's start take the wrist's pose as the anchor: the
+  # transport starts from the lift's anchor raised by lift_height, wherever the wrist lags.
+  start = (-0.05, 0.002, 0.001)
+  _, _, anchor = _wrist(st, _state(before, wrist_goal=start), _tr(after), 3.0, 3.0,
+                        wrist=(-0.045, 0.004, 0.07))
+  np.testing.assert_allclose(anchor, start, atol=1e-7)
 
 
 # ----------------------------------------------------------------------------- the whole step
