@@ -1243,6 +1243,32 @@ def test_a_planners_aim_reaches_the_state_and_the_baselines_opening(program, st)
       np.testing.assert_array_equal(np.asarray(s.goal), np.asarray(plain.goal))
 
 
+def test_a_target_of_its_own_radius_sets_both_open_poses_at_init_and_on_each_step(program, st):
+  """An aim that gives the target's radius (2 cm here, the scene's cup is wider) and a measured
+  width 1 cm wider still: the baseline opens for the width, the reflex hand for the radius, in
+  the first state and on every approach tick after it; the first state's other fields are
+  those of an attempt not yet begun."""
+  init, step = program
+  radius = 0.02
+  aim = jnp.asarray([0.0, 2 * radius + 0.01, radius, 0.0], jnp.float32)
+  assert abs(radius - st.r_obj) > 0.005
+  base, wide = ctl.open_poses(st, P, ctl.planned_radius(st, aim), ctl.true_radius(st, aim))
+  assert np.abs(np.asarray(base)[:, 1] - np.asarray(wide)[:, 1]).min() > 1e-3
+  for variant in (ctl.BASELINE, ctl.PARTIAL, ctl.FULL):
+    pose = np.asarray(base if variant == ctl.BASELINE else wide)
+    s = init(variant, P, jax.random.PRNGKey(1), aim)
+    np.testing.assert_allclose(np.asarray(s.goal), pose, atol=1e-7)
+    assert (int(s.phase), int(s.plan), int(s.stage), int(s.regrasps)) == (ctl.APPROACH, 0, 0, 0)
+    assert (float(s.t_phase), float(s.t_trigger), float(s.t_success)) == (0.0, INF, INF)
+    np.testing.assert_array_equal(np.asarray(s.obj), np.zeros(3))
+    np.testing.assert_array_equal(np.asarray(s.wrist_goal), np.zeros(3))
+    assert s.variant.dtype == jnp.int32 and s.phase.dtype == jnp.int32
+    for t in (0.1, 0.2):
+      s, _ = step(P, s, _obs(t=t, wrist=(-0.2 + 0.4 * t, 0.0, 0.0)))
+      assert int(s.phase) == ctl.APPROACH
+      np.testing.assert_allclose(np.asarray(s.target), pose, atol=1e-6)
+
+
 def test_a_command_becomes_the_joint_law_wrist_first():
   """MuJoCo's ctrl (11,) is u = Kp q_des + Kd qd_des + tau_ff, the wrist's three axes first
   and no feed-forward on them."""
