@@ -877,6 +877,45 @@ def test_joint_targets_put_the_tips_on_their_targets(st):
     assert float(jnp.sum(q3)) == pytest.approx(TARGET[i][2], abs=1e-6)  # the distal flexion
 
 
+@pytest.mark.parametrize("i", [0, 1])
+def test_an_unreachable_target_gives_the_nearest_pose_within_the_joint_range(st, i):
+  # a tip target 10 cm beyond the stretched finger, one on the MCP itself, one whose distal
+  # link would start at the MCP (nearer than l1 - l2 = 1 cm: a cosine below -1) and distal
+  # flexions of +-3 rad: every angle finite and within +-pi/2 (no arccos of a cosine past 1)
+  mcp = np.asarray(st.k.mcp[i])
+  for x, y, flex in ((mcp[0] + float(np.sum(st.k.links)) + 0.1, mcp[1], 0.0),
+                     (mcp[0], mcp[1], 0.0), (mcp[0] + float(st.k.links[2]), mcp[1], 0.0),
+                     (mcp[0] + 0.06, mcp[1], 3.0),
+                     (mcp[0] + 0.06, mcp[1], -3.0)):
+    q3 = np.asarray(ctl.finger_ik(st.k, jnp.array([x, y, flex], jnp.float32), i))
+    assert np.isfinite(q3).all() and np.abs(q3).max() <= math.pi / 2 + 1e-7
+  stretched = np.asarray(ctl.finger_ik(st.k, jnp.array(
+      [mcp[0] + float(np.sum(st.k.links)) + 0.1, mcp[1], 0.0], jnp.float32), i))
+  np.testing.assert_allclose(stretched, 0.0, atol=1e-6)  # straight toward it
+  bent = np.asarray(ctl.finger_ik(st.k, jnp.array([mcp[0] + 0.06, mcp[1], 3.0], jnp.float32), i))
+  assert bent.max() == pytest.approx(math.pi / 2)  # the distal joint at its limit
+  back = np.asarray(ctl.finger_ik(st.k, jnp.array([mcp[0] + 0.06, mcp[1], -3.0], jnp.float32), i))
+  assert back.min() == pytest.approx(-math.pi / 2)  # and at the other
+
+
+def test_the_joint_close_opens_to_the_same_width_with_its_own_open_shape(st):
+  """The joint close's open pose: the proximal link turned until the tip is as far from the axis
+  as the pinch close's, the middle and distal links pointing forward (the lab's open shape)."""
+  joint = dataclasses.replace(P, baseline_close="joint")
+  base_j, wide_j = (np.asarray(x) for x in ctl.open_poses(st, joint))
+  base_p, wide_p = (np.asarray(x) for x in ctl.open_poses(st, P))
+  np.testing.assert_array_equal(wide_j, wide_p)  # the reflex hand opens the same either way
+  np.testing.assert_allclose(base_j[:, 1], base_p[:, 1], atol=1e-7)
+  np.testing.assert_array_equal(base_j[:, 2], [0.0, 0.0])
+  assert base_j[0, 0] - base_p[0, 0] > 0.01  # the straight links reach past the pinch's tips
+  l1 = float(st.k.links[0])
+  for i in range(2):
+    heading = math.asin((float(base_j[i, 1]) - float(st.k.mcp[i][1])) / l1)  # the proximal link's
+    q1 = -float(st.k.side[i]) * heading  # flexion turns the left finger toward -y
+    q3 = jnp.array([q1, -q1, 0.0], jnp.float32)  # then straight ahead
+    np.testing.assert_allclose(ctl.finger_fk(st.k, q3, i), base_j[i, :2], atol=1e-6)
+
+
 def test_the_joint_close_targets_the_closed_pose(st):
   q = ctl.joint_targets(st, P, jnp.asarray(TARGET, jnp.float32), jnp.asarray(True))
   np.testing.assert_allclose(q, [0.0, *P.closed_joint, 0.0, *P.closed_joint], atol=1e-7)
