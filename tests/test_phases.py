@@ -1306,6 +1306,8 @@ def test_a_target_of_its_own_radius_sets_both_open_poses_at_init_and_on_each_ste
       s, _ = step(P, s, _obs(t=t, wrist=(-0.2 + 0.4 * t, 0.0, 0.0)))
       assert int(s.phase) == ctl.APPROACH
       np.testing.assert_allclose(np.asarray(s.target), pose, atol=1e-6)
+      # a rollout's scan carries the state: its integer fields stay int32 from tick to tick
+      assert all(x.dtype == jnp.int32 for x in (s.variant, s.phase, s.plan, s.stage, s.regrasps))
 
 
 def test_a_command_becomes_the_joint_law_wrist_first():
