@@ -200,10 +200,10 @@ def test_the_report_counts_a_whole_file_kill_while_its_function_is_unchanged(
   assert all(f"{m}{i}: survived" in text for i in (8, 9, 10)) and f"{m}7:" not in text
 
 
-def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
-    tmp_path, monkeypatch):
-  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
-  _fake_run(tmp_path, {f"{m}1": 0, f"{m}2": 1, f"{m}3": 0}, {"x_grasp_success": "aaaaaaaaaaaa"})
+def _two_test_files(tmp_path, monkeypatch, codes):
+  """A fake run of grasp_success's mutants (name -> exit code) whose function two test files
+  (test_a.py, test_b.py) reach; returns their folder."""
+  _fake_run(tmp_path, codes, {"x_grasp_success": "aaaaaaaaaaaa"})
   tests = tmp_path / "mutants" / "tests"
   tests.mkdir()
   (tests / "test_a.py").write_text("# a\n")
@@ -213,6 +213,13 @@ def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
           "tests/test_a.py::t1", "tests/test_b.py::t2"]}}))
   monkeypatch.setattr(mutants, "ROOT", tmp_path)
   monkeypatch.setattr(mutants, "EQUIVALENT", tmp_path / "none.toml")
+  return tests
+
+
+def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
+    tmp_path, monkeypatch):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  tests = _two_test_files(tmp_path, monkeypatch, {f"{m}1": 0, f"{m}2": 1, f"{m}3": 0})
   calls = []
 
   def fake_pytest(mutant, files, timeout):
@@ -237,16 +244,7 @@ def test_the_whole_file_retest_runs_each_survivor_once_until_its_file_changes(
 
 def test_a_retest_within_some_files_records_its_kills_only(tmp_path, monkeypatch):
   m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
-  _fake_run(tmp_path, {f"{m}1": 0, f"{m}3": 0}, {"x_grasp_success": "aaaaaaaaaaaa"})
-  tests = tmp_path / "mutants" / "tests"
-  tests.mkdir()
-  for name in ("test_a.py", "test_b.py"):
-    (tests / name).write_text(f"# {name}\n")
-  (tmp_path / "mutants" / "mutmut-stats.json").write_text(json.dumps(
-      {"tests_by_mangled_function_name": {"mjx_reflex.control.reflexes.x_grasp_success": [
-          "tests/test_a.py::t1", "tests/test_b.py::t2"]}}))
-  monkeypatch.setattr(mutants, "ROOT", tmp_path)
-  monkeypatch.setattr(mutants, "EQUIVALENT", tmp_path / "none.toml")
+  _two_test_files(tmp_path, monkeypatch, {f"{m}1": 0, f"{m}3": 0})
   calls = []
 
   def fake_pytest(mutant, files, timeout):
