@@ -1310,6 +1310,26 @@ def test_a_target_of_its_own_radius_sets_both_open_poses_at_init_and_on_each_ste
       assert all(x.dtype == jnp.int32 for x in (s.variant, s.phase, s.plan, s.stage, s.regrasps))
 
 
+@pytest.mark.parametrize("variant", [ctl.BASELINE, ctl.PARTIAL, ctl.FULL])
+def test_the_joint_close_commands_the_closed_pose_for_the_baseline_once_it_grasps(program,
+                                                                                 variant):
+  init, step = program
+  joint = dataclasses.replace(P, baseline_close="joint")
+  closed = np.array([0.0, *P.closed_joint, 0.0, *P.closed_joint])
+  for params in (joint, P):
+    s = init(variant, params, jax.random.PRNGKey(0))
+    _, cmd = step(params, s, _trigger_obs("nothing", t=0.1))  # still approaching
+    assert not np.allclose(np.asarray(cmd.q_des), closed, atol=1e-3)
+    grasping = _state(ctl.GRASP, variant, t_phase=0.4, t_trigger=0.4, target=TARGET)
+    _, cmd = step(params, grasping, _obs(t=0.5))
+    q_des = np.asarray(cmd.q_des)
+    assert q_des.shape == (8,)
+    shut = variant == ctl.BASELINE and params.baseline_close == "joint"
+    assert np.allclose(q_des, closed, atol=1e-7) == shut
+    np.testing.assert_array_equal(np.asarray(cmd.qd_des), np.zeros(8))
+    np.testing.assert_array_equal(np.asarray(cmd.wrist_vel_des), np.zeros(3))
+
+
 def test_a_command_becomes_the_joint_law_wrist_first():
   """MuJoCo's ctrl (11,) is u = Kp q_des + Kd qd_des + tau_ff, the wrist's three axes first
   and no feed-forward on them."""
