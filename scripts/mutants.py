@@ -231,11 +231,9 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: lis
               hashes.get(k), tests_hash(k))
           and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
   print(f"{len(todo)} survivors to run against their tests' whole files")
+  files_of = lambda k: [f for f in _files_of(k, tests_by_fn) if not within or f in within]
   usable, took = {}, {}
-  for f in sorted({f for k in todo for f in _files_of(k, tests_by_fn)}):
-    if within and f not in within:
-      usable[f], took[f] = False, 0.0
-      continue
+  for f in sorted({f for k in todo for f in files_of(k)}):
     t0 = time.perf_counter()
     rc = _pytest("", [f], 10 * cap)
     took[f] = time.perf_counter() - t0
@@ -244,7 +242,7 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: lis
           "a mutant)")
 
   def one(k):
-    files = [f for f in _files_of(k, tests_by_fn) if usable[f]]
+    files = [f for f in files_of(k) if usable[f]]
     limit = max(60.0, 10 * sum(took[f] for f in files))
     return k, files, (_pytest(k, files, limit) if files else None)
 

@@ -883,18 +883,15 @@ def test_an_unreachable_target_gives_the_nearest_pose_within_the_joint_range(st,
   # link would start at the MCP (nearer than l1 - l2 = 1 cm: a cosine below -1) and distal
   # flexions of +-3 rad: every angle finite and within +-pi/2 (no arccos of a cosine past 1)
   mcp = np.asarray(st.k.mcp[i])
-  for x, y, flex in ((mcp[0] + float(np.sum(st.k.links)) + 0.1, mcp[1], 0.0),
-                     (mcp[0], mcp[1], 0.0), (mcp[0] + float(st.k.links[2]), mcp[1], 0.0),
-                     (mcp[0] + 0.06, mcp[1], 3.0),
-                     (mcp[0] + 0.06, mcp[1], -3.0)):
-    q3 = np.asarray(ctl.finger_ik(st.k, jnp.array([x, y, flex], jnp.float32), i))
+  targets = ((mcp[0] + float(np.sum(st.k.links)) + 0.1, mcp[1], 0.0), (mcp[0], mcp[1], 0.0),
+             (mcp[0] + float(st.k.links[2]), mcp[1], 0.0), (mcp[0] + 0.06, mcp[1], 3.0),
+             (mcp[0] + 0.06, mcp[1], -3.0))
+  qs = [np.asarray(ctl.finger_ik(st.k, jnp.array(t, jnp.float32), i)) for t in targets]
+  for q3 in qs:
     assert np.isfinite(q3).all() and np.abs(q3).max() <= math.pi / 2 + 1e-7
-  stretched = np.asarray(ctl.finger_ik(st.k, jnp.array(
-      [mcp[0] + float(np.sum(st.k.links)) + 0.1, mcp[1], 0.0], jnp.float32), i))
+  stretched, _, _, bent, back = qs
   np.testing.assert_allclose(stretched, 0.0, atol=1e-6)  # straight toward it
-  bent = np.asarray(ctl.finger_ik(st.k, jnp.array([mcp[0] + 0.06, mcp[1], 3.0], jnp.float32), i))
   assert bent.max() == pytest.approx(math.pi / 2)  # the distal joint at its limit
-  back = np.asarray(ctl.finger_ik(st.k, jnp.array([mcp[0] + 0.06, mcp[1], -3.0], jnp.float32), i))
   assert back.min() == pytest.approx(-math.pi / 2)  # and at the other
 
 
