@@ -215,6 +215,28 @@ def test_a_killed_worker_loses_no_trial_the_rerun_runs_it_again(tmp_path):
   assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(again) == 2
 
 
+def test_a_waiting_retry_is_run_not_waited_for_as_if_under_way(tmp_path):
+  # a rerun that starts before the killed worker's trial goes stale runs new trials, then
+  # meets its retry queued: waiting, not running, so it must be this worker's to take
+  import threading
+  study = _study(f"sqlite:///{tmp_path / 'study.db'}")
+  dist = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+  for x in (0.1, 0.2, 0.3, 0.4):
+    study.add_trial(optuna.trial.create_trial(params={"x": x}, distributions=dist, value=x))
+  study.enqueue_trial({"x": 0.75})
+  ran = []
+
+  def objective(trial):
+    ran.append(trial.suggest_float("x", 0.0, 1.0))
+    return ran[-1]
+
+  worker = threading.Thread(target=tune.work, args=(study, 5, objective, 0.05), daemon=True)
+  worker.start()
+  worker.join(timeout=60)
+  assert not worker.is_alive() and ran == [0.75]
+  assert len(study.get_trials(states=(optuna.trial.TrialState.COMPLETE,))) == 5
+
+
 def test_a_late_starter_stands_down_so_the_study_does_not_overshoot():
   study = optuna.create_study(direction="maximize")
   first = study.ask()

@@ -503,10 +503,12 @@ def open_study(tc: TuneConfig, url: str, worker: int = 0, create: bool = False):
 
 
 def _counts(study) -> tuple[int, int]:
+  """(complete, running) trials. A waiting trial is not under way: it is the next one any
+  worker's ``optimize`` takes (a dead worker's retried trial, the queued base)."""
   from optuna.trial import TrialState
   trials = study.get_trials(deepcopy=False)
   done = sum(t.state == TrialState.COMPLETE for t in trials)
-  return done, sum(t.state in (TrialState.RUNNING, TrialState.WAITING) for t in trials)
+  return done, sum(t.state == TrialState.RUNNING for t in trials)
 
 
 def _surplus(study, trial, n: int) -> bool:
