@@ -415,6 +415,21 @@ def test_finger_geometry_is_the_platform(cup):
   np.testing.assert_allclose(f.mcp[:, 1], f.base[:, 1])
 
 
+@pytest.mark.parametrize("body, axis, by", [("r_prox", 0, 0.002), ("r_base", 1, 0.001),
+                                             ("l_mid", 0, 0.003)])
+def test_fingers_that_are_not_mirror_images_are_refused(cup, body, axis, by):
+  """The controllers compute the baseline's open pose from the left MCP and one set of links
+  for both fingers: a right MCP off the left's mirror image, or a link of its own, is refused."""
+  m = cup.model.__copy__()
+  bid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, name)
+  sid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SITE, name)
+  gid = lambda name: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+  S._finger_geometry(m, bid, sid, gid)  # the hand as built
+  m.body_pos[bid(body), axis] += by
+  with pytest.raises(RuntimeError, match="mirror-image fingers.*(MCP|link lengths)"):
+    S._finger_geometry(m, bid, sid, gid)
+
+
 def test_straight_finger_tips_where_the_links_put_them(cup):
   """With straight fingers, each tip centre is its MCP plus the summed links along +x."""
   m = cup.model

@@ -294,8 +294,6 @@ class Kinematics2D(NamedTuple):
   links: np.ndarray  # (3,)
   side: np.ndarray  # (2,) +1 left, -1 right
   tip_radius: float
-  kp: np.ndarray  # (11,) actuator Kp, order of scene.ACTUATORS
-  kd: np.ndarray
 
 
 def finger_fk(k: Kinematics2D, q3: jax.Array, i: int) -> jax.Array:
@@ -364,8 +362,7 @@ class Static(NamedTuple):
 
 def static_of(scene: Scene) -> Static:
   k = Kinematics2D(mcp=scene.fingers.mcp[:, :2].copy(), links=scene.fingers.links.copy(),
-                   side=scene.fingers.side.copy(), tip_radius=scene.fingers.tip_radius,
-                   kp=scene.kp.copy(), kd=scene.kd.copy())
+                   side=scene.fingers.side.copy(), tip_radius=scene.fingers.tip_radius)
   t = scene.task
   return Static(k=k, dt=scene.timing.control_dt, x_grasp=t.x_grasp,
                 r_obj=scene.obj.radius_at(t.grasp_height),  # the width a planner would measure
@@ -719,7 +716,6 @@ def make_program(scene: Scene):
         t_trigger=jnp.where((ph == APPROACH) & (tr.phase != APPROACH), obs.t, s.t_trigger),
         t_success=jnp.where((ph == EVALUATE) & (tr.phase == LIFT), obs.t, s.t_success),
         target=target, goal=goal, wrist_goal=anchor, stage=tr.stage.astype(jnp.int32),
-        plan=s_plan.plan.astype(jnp.int32),
         regrasps=s.regrasps + tr.start_regrasp.astype(jnp.int32))
     cmd = Command(q_des=q_des, qd_des=jnp.zeros(8), tau_ff=tau_ff, wrist_des=wrist_des,
                   wrist_vel_des=wrist_vel_des)

@@ -510,6 +510,10 @@ def _finger_geometry(model: mujoco.MjModel, bid, sid, gid) -> FingerGeometry:
   if not np.allclose(links, links_of("r")):
     raise RuntimeError("gripper.xml: the controllers assume mirror-image fingers, but the link "
                        f"lengths differ: left {links_of('l')}, right {links_of('r')}")
+  # the baseline's open pose is computed from the left MCP for both fingers
+  if not np.allclose(mcp[1], mcp[0] * np.array([1.0, -1.0, 1.0]), atol=1e-9):
+    raise RuntimeError("gripper.xml: the controllers assume mirror-image fingers, but the MCP "
+                       f"joints are not mirrored in y: left {mcp[0]}, right {mcp[1]}")
   tip_radius = float(model.geom_size[gid("l_tip")][0])
   return FingerGeometry(base=base, mcp=mcp, links=links, tip_radius=tip_radius,
                         side=np.array([1.0, -1.0]))
