@@ -20,7 +20,7 @@ its timeout would hang make test, which CI stops and fails. The report prints th
 passed the whole default suite, each against make test's tests of its files.
 
 usage: python scripts/mutants.py named [--only TEXT ...]
-       python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest]
+       python scripts/mutants.py run [--jobs N] [--only PATTERN ...] [--retest] [--keep-kills]
        python scripts/mutants.py files [--jobs N] [--only PATTERN ...] [--in FILE ...]
        python scripts/mutants.py report [--goal 0.9]
        python scripts/mutants.py mark KIND NAME ...
@@ -142,19 +142,36 @@ def diff(name: str) -> str:
   return proc.stdout.strip() or proc.stderr.strip()
 
 
-def run(jobs: int, only: list[str], retest: bool = False) -> int:
+def _pending(name: str, result, only: list[str], retest: bool, settled: set) -> bool:
+  """Whether ``run`` tests the mutant: in scope and matching ``only``; without a result (or,
+  with ``retest``, not killed); and not ``settled`` (killed by its tests' whole files or marked
+  equivalent, its function unchanged: no run of mutmut's can change either)."""
+  again = result is None or (retest and status_by_exit_code[result] != "killed")
+  return (again and in_scope(name) and name not in settled
+          and (not only or any(fnmatch.fnmatchcase(name, f"*{pat}*") for pat in only)))
+
+
+def _keeping_kills(reset):
+  """mutmut's reset after test changes, told no test was edited: a test file that only gained
+  tests since the last run sends back its functions' survivors and untested mutants, not their
+  kills, which the tests that made them still make."""
+  return lambda edited_functions, recollected_tests: reset(set(), recollected_tests)
+
+
+def run(jobs: int, only: list[str], retest: bool = False, keep_kills: bool = False) -> int:
   """Test the mutants of SCOPE (and of ``only``, if given) that have no result yet; with
-  ``retest``, also those that have one but were not killed (after a new test)."""
+  ``retest``, also those that have one but were not killed (after a new test). ``keep_kills``:
+  the test files changed since the last run only gained tests (mutmut otherwise tests again
+  every mutant of a function that a changed file's tests reach, kills too)."""
   import mutmut.__main__ as mm
   collect, chosen = mm.collect_source_file_mutation_data, []
-
-  def again(r) -> bool:
-    return r is None or (retest and status_by_exit_code[r] != "killed")
+  _, hashes = results(ROOT / "mutants")
+  marked = equivalents()[1]
+  settled = killed_by_files(hashes) | {k for k in marked if is_equivalent(k, marked, hashes)}
 
   def scoped(*, mutant_names):  # mutmut generates every mutant; this picks which it tests
     mutants, by_path = collect(mutant_names=())
-    keep = [(m, k, None) for m, k, r in mutants if again(r) and in_scope(k)
-            and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
+    keep = [(m, k, None) for m, k, r in mutants if _pending(k, r, only, retest, settled)]
     for m, k, _ in keep:  # mutmut tests only the mutants without a result
       m.exit_code_by_key[k] = None
     if not keep:
@@ -167,6 +184,8 @@ def run(jobs: int, only: list[str], retest: bool = False) -> int:
   tests_for = mm.tests_for_mutant_names  # the clean baseline runs only the chosen mutants' tests
   mm.collect_source_file_mutation_data = scoped
   mm.tests_for_mutant_names = lambda names: tests_for(names or chosen)
+  if keep_kills:
+    mm._reset_results_for_test_changes = _keeping_kills(mm._reset_results_for_test_changes)
   # the mutated copies and the test files' rewritten asserts are compiled once and kept, not in
   # every worker again: the copy of controllers.py alone (51,000 lines) took 4 s to compile
   os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
@@ -271,8 +290,8 @@ def report(goal: float) -> int:
   _, marked = equivalents()
   by_files = killed_by_files(hashes)
 
-  def status(k, s):
-    if s in ("killed", "not checked", "skipped"):
+  def status(k, s):  # a whole-file kill or an equivalence needs no result of mutmut's
+    if s in ("killed", "skipped"):
       return s
     return "killed" if k in by_files else "equivalent" if is_equivalent(k, marked, hashes) else s
 
@@ -402,6 +421,8 @@ def main(argv=None) -> int:
                  help="only mutants whose name holds one of these (e.g. controllers.x_next_phase)")
   r.add_argument("--retest", action="store_true",
                  help="test again the mutants in scope that survived (after new tests)")
+  r.add_argument("--keep-kills", action="store_true",
+                 help="the test files changed since the last run only gained tests: keep kills")
   f = sub.add_parser("files", help="run the survivors against their tests' whole files")
   f.add_argument("--jobs", type=int, default=os.cpu_count(), help="mutants tested at once")
   f.add_argument("--only", nargs="+", default=[], metavar="PATTERN",
@@ -422,7 +443,7 @@ def main(argv=None) -> int:
   if args.cmd == "named":
     return run_named(args.only)
   if args.cmd == "run":
-    return run(args.jobs, args.only, args.retest)
+    return run(args.jobs, args.only, args.retest, args.keep_kills)
   if args.cmd == "files":
     return retest_files(args.jobs, args.only, args.cap, args.within)
   return report(args.goal) if args.cmd == "report" else mark(args.kind, args.names)

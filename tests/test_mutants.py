@@ -152,6 +152,45 @@ def test_the_report_counts_equivalents_apart_and_lists_the_rest(tmp_path, monkey
   assert mutants.report(0.95) == 1  # 10 / 11
 
 
+def test_a_run_tests_what_has_no_result_and_is_not_settled_already():
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  pend = lambda k, r, only=(), retest=False, settled=(): mutants._pending(k, r, only, retest,
+                                                                          set(settled))
+  assert pend(f"{m}1", None) and not pend(f"{m}1", 1) and not pend(f"{m}1", 0)
+  assert pend(f"{m}1", 0, retest=True) and not pend(f"{m}1", 1, retest=True)
+  assert not pend(f"{m}1", None, settled=[f"{m}1"])  # killed by whole files, or equivalent
+  assert not pend(f"{m}1", 0, retest=True, settled=[f"{m}1"])
+  assert pend(f"{m}1", None, only=["x_grasp_success"]) and not pend(f"{m}1", None, only=["x_fit"])
+  assert not pend("mjx_reflex.experiments.clutter.x_show__mutmut_1", None)  # out of scope
+
+
+def test_keeping_kills_resets_as_if_no_test_were_edited():
+  calls = []
+  reset = mutants._keeping_kills(lambda edited, recollected: calls.append((edited, recollected)))
+  reset({"m.x_f", "m.x_g"}, {"tests/t.py::t_new"})
+  # mutmut resets every verdict of an edited test's functions, only survivors of the others
+  assert calls == [(set(), {"tests/t.py::t_new"})]
+
+
+def test_a_settled_mutant_without_a_result_counts_as_settled(tmp_path, monkeypatch, capsys):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  # 1 killed by mutmut, 2 by whole files, 3 equivalent, 4 untested: 2 and 3 sent back untested
+  codes = {f"{m}1": 1, f"{m}2": None, f"{m}3": None, f"{m}4": None}
+  _fake_run(tmp_path, codes, {"x_grasp_success": "aaaaaaaaaaaa"})
+  (tmp_path / "mutants" / mutants.RETESTS).write_text(json.dumps(
+      {f"{m}2": {"hash": "aaaaaaaaaaaa", "exit": 1, "files": ["tests/t.py"]}}))
+  eq = tmp_path / "eq.toml"
+  eq.write_text(f'[kinds]\nsame_axis = "x"\n[mutants]\n'
+                f'"{m}3" = {{ kind = "same_axis", hash = "aaaaaaaaaaaa" }}\n')
+  monkeypatch.setattr(mutants, "ROOT", tmp_path)
+  monkeypatch.setattr(mutants, "EQUIVALENT", eq)
+  monkeypatch.setattr(mutants, "diff", lambda name: "")
+  assert mutants.report(0.9) == 1
+  out, err = capsys.readouterr()
+  assert "1 mutants in scope not tested yet" in err  # 4 only
+  assert "100.0%" in out  # (1 + 1) / (3 - 1)
+
+
 def test_mark_records_the_functions_hash(tmp_path, monkeypatch):
   m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
   _fake_run(tmp_path, {f"{m}1": 0, f"{m}2": 0}, {"x_grasp_success": "cccccccccccc"})
