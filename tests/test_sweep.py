@@ -488,6 +488,10 @@ def _emptied(chunks, tmp_path):
   (chunks / "chunk_00001.csv").write_text("".join(lines))
 
 
+def _blanked(chunks, tmp_path):
+  (chunks / "chunk_00001.csv").write_bytes(b"")
+
+
 def _unstamped(chunks, tmp_path):
   (chunks / "chunk_00001.json").unlink()
 
@@ -503,12 +507,13 @@ def _garbled_stamp(chunks, tmp_path):
     (_batch_0s(["csv"]), "holds other rollouts than its batch's: its row 0 is (controller, "
                          "dx_mm, dy_mm, seed) = ('baseline', -37.5, -37.5, 0), not "
                          "('baseline', 25.0, 25.0, 0)"),
-    (_edited, "is not the file its stamp was written for"),
+    (_edited, "is not the file its stamp was written for (its SHA-256 differs)"),
     (_emptied, f"has empty values in the column(s) ['{sweep.CHUNK_COLUMNS[-1]}']"),
+    (_blanked, "cannot be parsed as CSV (EmptyDataError: No columns to parse from file)"),
     (_unstamped, "has no stamp beside it"),
     (_garbled_stamp, "has a stamp that cannot be read"),
 ], ids=["cut", "another sweep's", "another batch's, stamp and all", "another batch's rows",
-        "edited", "a value lost", "stamp lost", "stamp garbled"])
+        "edited", "a value lost", "emptied", "stamp lost", "stamp garbled"])
 def test_a_resume_runs_a_damaged_chunk_again(tmp_path, fake, capsys, damage, why):
   cfg = config.parse_config(SEVEN)
   clean = sweep.run_sweep(cfg, tmp_path / "clean", engine="mjx", quiet=True, figures=False)
@@ -531,6 +536,16 @@ def test_a_resume_runs_a_damaged_chunk_again(tmp_path, fake, capsys, damage, why
   capsys.readouterr()
   sweep.run_sweep(cfg, out, engine="mjx", quiet=True, figures=False)
   assert fake.rollouts - before == 40 and "again" not in capsys.readouterr().err
+
+
+def test_a_parse_error_is_quoted_up_to_120_characters(monkeypatch):
+  import pandas
+  def fail(*args, **kwargs):
+    raise ValueError("  " + "x" * 119 + "yz  ")
+  monkeypatch.setattr(pandas, "read_csv", fail)
+  want = {"digest": "aaaa", "batch": 1, "engine": "c", "batch_size": 40, "rows": 40}
+  assert sweep.check_chunk(b"a,b\n", None, want, [], stamped=False) == (
+      None, "cannot be parsed as CSV (ValueError: " + "x" * 119 + "y)")
 
 
 def test_a_chunks_stamp_problem_names_what_differs():
