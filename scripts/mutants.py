@@ -151,6 +151,14 @@ def _pending(name: str, result, only: list[str], retest: bool, settled: set) -> 
           and (not only or any(fnmatch.fnmatchcase(name, f"*{pat}*") for pat in only)))
 
 
+def _settled(mutants: pathlib.Path) -> set:
+  """Mutants killed by their tests' whole files or marked equivalent, each while its function
+  is as the metas under ``mutants`` record it (mutmut writes them as it generates)."""
+  _, hashes = results(mutants)
+  marked = equivalents()[1]
+  return killed_by_files(hashes) | {k for k in marked if is_equivalent(k, marked, hashes)}
+
+
 def _keeping_kills(reset):
   """mutmut's reset after test changes, told no test was edited: a test file that only gained
   tests since the last run sends back its functions' survivors and untested mutants, not their
@@ -165,12 +173,10 @@ def run(jobs: int, only: list[str], retest: bool = False, keep_kills: bool = Fal
   every mutant of a function that a changed file's tests reach, kills too)."""
   import mutmut.__main__ as mm
   collect, chosen = mm.collect_source_file_mutation_data, []
-  _, hashes = results(ROOT / "mutants")
-  marked = equivalents()[1]
-  settled = killed_by_files(hashes) | {k for k in marked if is_equivalent(k, marked, hashes)}
 
   def scoped(*, mutant_names):  # mutmut generates every mutant; this picks which it tests
     mutants, by_path = collect(mutant_names=())
+    settled = _settled(ROOT / "mutants")  # of the functions as generated now, not as before
     keep = [(m, k, None) for m, k, r in mutants if _pending(k, r, only, retest, settled)]
     for m, k, _ in keep:  # mutmut tests only the mutants without a result
       m.exit_code_by_key[k] = None

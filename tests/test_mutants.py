@@ -164,6 +164,25 @@ def test_a_run_tests_what_has_no_result_and_is_not_settled_already():
   assert not pend("mjx_reflex.experiments.clutter.x_show__mutmut_1", None)  # out of scope
 
 
+def test_a_mutant_is_settled_only_while_its_function_is_as_generated(tmp_path, monkeypatch):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  _fake_run(tmp_path, {f"{m}1": None, f"{m}2": None, f"{m}3": None},
+            {"x_grasp_success": "aaaaaaaaaaaa"})
+  (tmp_path / "mutants" / mutants.RETESTS).write_text(json.dumps(
+      {f"{m}1": {"hash": "aaaaaaaaaaaa", "exit": 1, "files": ["tests/t.py"]}}))
+  eq = tmp_path / "eq.toml"
+  eq.write_text(f'[kinds]\nsame_axis = "x"\n[mutants]\n'
+                f'"{m}2" = {{ kind = "same_axis", hash = "aaaaaaaaaaaa" }}\n')
+  monkeypatch.setattr(mutants, "ROOT", tmp_path)
+  monkeypatch.setattr(mutants, "EQUIVALENT", eq)
+  assert mutants._settled(tmp_path / "mutants") == {f"{m}1", f"{m}2"}
+  # mutmut generated the mutants of a changed function: neither verdict holds
+  _meta = tmp_path / "mutants" / "mjx_reflex" / "control" / "reflexes.py.meta"
+  _meta.write_text(json.dumps({"exit_code_by_key": {f"{m}1": None, f"{m}2": None},
+                               "hash_by_function_name": {"x_grasp_success": "bbbbbbbbbbbb"}}))
+  assert mutants._settled(tmp_path / "mutants") == set()
+
+
 def test_keeping_kills_resets_as_if_no_test_were_edited():
   calls = []
   reset = mutants._keeping_kills(lambda edited, recollected: calls.append((edited, recollected)))
