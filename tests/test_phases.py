@@ -225,6 +225,28 @@ def test_check_refuses_stages_joints_and_a_window_that_cannot_run(field, value, 
   dataclasses.replace(P, **{field: edge}).check()  # just inside the bound
 
 
+@pytest.mark.parametrize("field, value, message", [
+    ("stage_time", (0.15, 0.3, 0.25), r"^stage_time needs one duration \(s\) for each of the 4 "
+     r"re-grasp stages, got \(0\.15, 0\.3, 0\.25\)$"),
+    ("stage_time", [0.15, 0.3, 0.25, 0.3], r"^stage_time needs .* got \[0\.15, 0\.3, 0\.25, "
+     r"0\.3\]$"),
+    ("closed_joint", (0.0, 1.2), r"^closed_joint needs the \(MCP, PIP, DIP\) flexion in rad, "
+     r"got \(0\.0, 1\.2\)$"),
+    ("closed_joint", [0.0, 1.2, 0.4], r"^closed_joint needs .* got \[0\.0, 1\.2, 0\.4\]$"),
+    *[(name, "none", f"^{name} must be one of {re.escape(repr(choices))}, got 'none'$")
+      for name, choices in (("baseline_close", ctl.BASELINE_CLOSES),
+                            ("trigger", rx.TRIGGER_RULES),
+                            ("regrasp_goal", ctl.REGRASP_GOALS), ("pull", ctl.PULLS),
+                            ("regrasp_end", ctl.REGRASP_ENDS))],
+])
+def test_a_set_of_the_wrong_shape_or_an_unknown_reading_is_refused_as_it_is_made(
+    field, value, message):
+  # a list would not be a static pytree leaf, and the stage and joint tuples are indexed by
+  # position, so the shape is checked when the set is made, before any value check
+  with pytest.raises(ValueError, match=message):
+    dataclasses.replace(P, **{field: value})
+
+
 # ----------------------------------------------------------------------------- geometry
 
 
@@ -378,6 +400,13 @@ def test_no_success_when_one_condition_fails(st, change):
     speed = np.linalg.norm(_num_jac(st, WRAPPED, i)[:, 0] * 4.0)
     assert speed > 1.5 * P.reflex.gamma_v
   assert not bool(_eval(st, P, _success_obs(force, force_z, d_palm, qd)).success)
+
+
+def test_each_tips_speed_is_its_own(st):
+  # the left MCP turning alone moves the left tip only
+  f = _fingers(st, _q(WRAPPED, WRAPPED), jnp.zeros(8).at[1].set(4.0))
+  v = np.linalg.norm(_num_jac(st, WRAPPED, 0)[:, 0] * 4.0)
+  np.testing.assert_allclose(f.speed, [v, 0.0], rtol=1e-3, atol=1e-6)
 
 
 def test_a_slow_tip_still_counts_as_still(st):

@@ -411,11 +411,10 @@ def open_poses(st: Static, params: ControllerParams, r_plan=None,
 
 
 class Fingers(NamedTuple):
-  """Fingertip kinematics from the joint readings, gripper frame: positions (2, 2), velocities
-  (2, 2), speeds (2,), Jacobians (2, 2, 3), forward and inward unit axes (2, 2), angles q_tip (2,)."""
+  """Fingertip kinematics from the joint readings, gripper frame: positions (2, 2), speeds (2,),
+  Jacobians (2, 2, 3), forward and inward unit axes (2, 2), angles q_tip (2,)."""
 
   tip: jax.Array
-  vel: jax.Array
   speed: jax.Array
   jac: jax.Array
   fwd: jax.Array
@@ -425,8 +424,8 @@ class Fingers(NamedTuple):
 
 def fingers_of(k: Kinematics2D, obs: Observation) -> Fingers:
   tip, vel, jac, fwd, inward = _finger_geom(k, obs.q, obs.qd)
-  return Fingers(tip=tip, vel=vel, speed=jnp.linalg.norm(vel, axis=-1), jac=jac, fwd=fwd,
-                 inward=inward, q_tip=rx.tip_angle(fwd, jnp.asarray(k.side)))
+  return Fingers(tip=tip, speed=jnp.linalg.norm(vel, axis=-1), jac=jac, fwd=fwd, inward=inward,
+                 q_tip=rx.tip_angle(fwd, jnp.asarray(k.side)))
 
 
 def grasp_trigger(st: Static, rp: rx.ReflexParams, obs: Observation, f: Fingers, reflexive,
