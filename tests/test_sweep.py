@@ -671,3 +671,47 @@ def test_wait_for_polls_until_ready_and_gives_up_only_past_its_timeout(monkeypat
     sweep._wait_for("the chunks", lambda: None, timeout_s=3.0, poll_s=1.5)
   # polls at 0, 1.5 and 3.0 s (the timeout itself: once more), gives up at 4.5 s
   assert clock.sleeps == [1.5, 1.5, 1.5]
+
+
+class _Written:
+  """Stands for a sweep's batches in process 0's gather: chunk files that exist or not, and
+  what process 0 runs and checks."""
+
+  def __init__(self, chunks: pathlib.Path, n: int, present):
+    self.chunks, self.n_chunks, self.frames, self.ran, self.checked = chunks, n, {}, [], []
+    self.cfg = config.parse_config(SEVEN)
+    for i in present:
+      self.path(i).write_text("written")
+
+  def path(self, i):
+    return self.chunks / f"chunk_{i:05d}.csv"
+
+  def run(self, i):
+    self.ran.append(i)
+    self.frames[i] = "run here"
+
+  def reuse(self, i, who, then):
+    self.checked.append((i, who, then))
+    return True
+
+
+def test_process_0_runs_what_an_ended_process_left_and_checks_the_rest(tmp_path, capsys):
+  b = _Written(tmp_path, 4, present=[0, 2, 3])
+  sweep._gather(b, 3, wait_s=600.0, others_alive=lambda: False)  # no wait: none is alive
+  assert b.ran == [1]
+  assert capsys.readouterr().err == (f"sweep {b.cfg.name}: batch 1 of process 1 was not "
+                                     "written: process 0 runs it\n")
+  assert b.checked == [(0, ", written by process 0,", "process 0 runs it again"),
+                       (2, ", written by process 2,", "process 0 runs it again"),
+                       (3, ", written by process 0,", "process 0 runs it again")]
+
+
+def test_process_0_gives_up_on_batches_still_missing_and_names_them(tmp_path, monkeypatch):
+  monkeypatch.setattr(sweep, "time", _Clock())
+  b = _Written(tmp_path, 8, present=[7])
+  with pytest.raises(TimeoutError) as e:
+    sweep._gather(b, 2, wait_s=3.0, others_alive=lambda: True)
+  assert str(e.value) == (f"gave up after 3 s waiting for the other processes' batches in "
+                          f"{tmp_path}: 7 batches missing (e.g. [0, 1, 2, 3, 4]); rerun the sweep "
+                          "to run them")
+  assert b.ran == [] and b.checked == []
