@@ -54,6 +54,8 @@ def test_sweep_writes_results_and_summary(tmp_path, fake):
   for key in ("package", "git_commit", "jax", "mujoco", "device", "wall_s", "engine"):
     assert key in on_disk["provenance"]
   assert on_disk["provenance"]["mjx_start"] == "forward"  # what "auto" means on this CPU
+  # the engine that ran it, which a golden's exact check compares
+  assert on_disk["provenance"]["engine"] == on_disk["provenance"]["fingerprint"]["engine"] == "mjx"
   assert summary["controllers"]["full"]["cells"] > summary["controllers"]["baseline"]["cells"]
 
 
