@@ -59,6 +59,20 @@ def test_sweep_writes_results_and_summary(tmp_path, fake):
   assert summary["controllers"]["full"]["cells"] > summary["controllers"]["baseline"]["cells"]
 
 
+def test_the_summary_records_how_the_run_ran(tmp_path, fake, monkeypatch):
+  # the engine that ran the batches started its rollouts in kinematics mode, not what "auto"
+  # would mean here: the provenance is the engine's, and so is the fingerprint
+  monkeypatch.setattr(fake, "start", "kinematics", raising=False)
+  sweep.run_sweep(config.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=False)
+  prov = json.loads((tmp_path / "summary.json").read_text())["provenance"]
+  times = [float(t.read_text()) for t in sorted((tmp_path / "chunks").glob("chunk_*.s"))]
+  assert prov["processes"] == 1 and prov["batch_size"] == 7 and prov["batches_timed"] == 36
+  assert prov["batches_s"] == round(sum(times), 2)
+  assert prov["mjx_start"] == "kinematics"
+  assert {k: prov["fingerprint"][k] for k in ("engine", "batch_size", "mjx_start")} == {
+      "engine": "mjx", "batch_size": 7, "mjx_start": "kinematics"}
+
+
 def test_stopped_sweep_resumes_without_rerunning(tmp_path, fake):
   cfg = config.parse_config(TOML)
   fake.fail_after = 5
