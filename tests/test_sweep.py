@@ -73,6 +73,27 @@ def test_the_summary_records_how_the_run_ran(tmp_path, fake, monkeypatch):
       "engine": "mjx", "batch_size": 7, "mjx_start": "kinematics"}
 
 
+def test_the_c_engines_summary_prints_its_table_and_keeps_a_stable_file(tmp_path, fake, capsys):
+  cfg = config.parse_config(TOML)
+  summary = sweep.run_sweep(cfg, tmp_path, engine="c", quiet=False, figures=False)
+  assert sm.format_table(summary) in capsys.readouterr().out
+  text = (tmp_path / "summary.json").read_text()
+  # a file that diffs line by line from run to run: two-space indent, keys in order
+  assert text == json.dumps(json.loads(text), indent=2, sort_keys=True)
+  fp = json.loads(text)["provenance"]["fingerprint"]
+  assert fp["engine"] == "c" and fp["batch_size"] == 7  # the C engine adds no bits of its own
+
+
+def test_a_sweep_with_figures_draws_them_into_its_folder_and_the_copy(tmp_path, fake):
+  cfg = config.parse_config(TOML)
+  sweep.run_sweep(cfg, tmp_path / "run", engine="mjx", quiet=True, figures=True,
+                  figures_dir=tmp_path / "figures")
+  for where in (tmp_path / "run", tmp_path / "figures"):  # the run's folder and the copy
+    assert sorted(f.name for f in where.glob("*.p[dn][fg]")) == [
+        "area_bars.pdf", "area_bars.png", "success_grid.pdf", "success_grid.png"]
+    assert all(f.stat().st_size > 1000 for f in where.glob("*.p[dn][fg]"))
+
+
 def test_stopped_sweep_resumes_without_rerunning(tmp_path, fake):
   cfg = config.parse_config(TOML)
   fake.fail_after = 5
