@@ -164,17 +164,23 @@ def test_a_run_tests_what_has_no_result_and_is_not_settled_already():
   assert not pend("mjx_reflex.experiments.clutter.x_show__mutmut_1", None)  # out of scope
 
 
-def test_a_mutant_is_settled_only_while_its_function_is_as_generated(tmp_path, monkeypatch):
-  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
-  _fake_run(tmp_path, {f"{m}1": None, f"{m}2": None, f"{m}3": None},
-            {"x_grasp_success": "aaaaaaaaaaaa"})
+def _one_killed_by_files_one_equivalent(tmp_path, monkeypatch, codes, killed, equivalent):
+  """A fake run of grasp_success's mutants (name -> exit code) where ``killed`` failed its
+  whole files and ``equivalent`` is marked so, both of the function as it is."""
+  _fake_run(tmp_path, codes, {"x_grasp_success": "aaaaaaaaaaaa"})
   (tmp_path / "mutants" / mutants.RETESTS).write_text(json.dumps(
-      {f"{m}1": {"hash": "aaaaaaaaaaaa", "exit": 1, "files": ["tests/t.py"]}}))
+      {killed: {"hash": "aaaaaaaaaaaa", "exit": 1, "files": ["tests/t.py"]}}))
   eq = tmp_path / "eq.toml"
   eq.write_text(f'[kinds]\nsame_axis = "x"\n[mutants]\n'
-                f'"{m}2" = {{ kind = "same_axis", hash = "aaaaaaaaaaaa" }}\n')
+                f'"{equivalent}" = {{ kind = "same_axis", hash = "aaaaaaaaaaaa" }}\n')
   monkeypatch.setattr(mutants, "ROOT", tmp_path)
   monkeypatch.setattr(mutants, "EQUIVALENT", eq)
+
+
+def test_a_mutant_is_settled_only_while_its_function_is_as_generated(tmp_path, monkeypatch):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  _one_killed_by_files_one_equivalent(tmp_path, monkeypatch, {f"{m}1": None, f"{m}2": None,
+                                                              f"{m}3": None}, f"{m}1", f"{m}2")
   assert mutants._settled(tmp_path / "mutants") == {f"{m}1", f"{m}2"}
   # mutmut generated the mutants of a changed function: neither verdict holds
   _meta = tmp_path / "mutants" / "mjx_reflex" / "control" / "reflexes.py.meta"
@@ -195,14 +201,7 @@ def test_a_settled_mutant_without_a_result_counts_as_settled(tmp_path, monkeypat
   m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
   # 1 killed by mutmut, 2 by whole files, 3 equivalent, 4 untested: 2 and 3 sent back untested
   codes = {f"{m}1": 1, f"{m}2": None, f"{m}3": None, f"{m}4": None}
-  _fake_run(tmp_path, codes, {"x_grasp_success": "aaaaaaaaaaaa"})
-  (tmp_path / "mutants" / mutants.RETESTS).write_text(json.dumps(
-      {f"{m}2": {"hash": "aaaaaaaaaaaa", "exit": 1, "files": ["tests/t.py"]}}))
-  eq = tmp_path / "eq.toml"
-  eq.write_text(f'[kinds]\nsame_axis = "x"\n[mutants]\n'
-                f'"{m}3" = {{ kind = "same_axis", hash = "aaaaaaaaaaaa" }}\n')
-  monkeypatch.setattr(mutants, "ROOT", tmp_path)
-  monkeypatch.setattr(mutants, "EQUIVALENT", eq)
+  _one_killed_by_files_one_equivalent(tmp_path, monkeypatch, codes, f"{m}2", f"{m}3")
   monkeypatch.setattr(mutants, "diff", lambda name: "")
   assert mutants.report(0.9) == 1
   out, err = capsys.readouterr()
