@@ -142,13 +142,17 @@ def diff(name: str) -> str:
   return proc.stdout.strip() or proc.stderr.strip()
 
 
+def _named(name: str, only: list[str]) -> bool:
+  """Whether the mutant's name holds one of ``only`` (every name does when ``only`` is empty)."""
+  return not only or any(fnmatch.fnmatchcase(name, f"*{pat}*") for pat in only)
+
+
 def _pending(name: str, result, only: list[str], retest: bool, settled: set) -> bool:
   """Whether ``run`` tests the mutant: in scope and matching ``only``; without a result (or,
   with ``retest``, not killed); and not ``settled`` (killed by its tests' whole files or marked
   equivalent, its function unchanged: no run of mutmut's can change either)."""
   again = result is None or (retest and status_by_exit_code[result] != "killed")
-  return (again and in_scope(name) and name not in settled
-          and (not only or any(fnmatch.fnmatchcase(name, f"*{pat}*") for pat in only)))
+  return again and in_scope(name) and name not in settled and _named(name, only)
 
 
 def _settled(mutants: pathlib.Path) -> set:
@@ -249,12 +253,12 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: lis
       h.update(f.encode() + (ROOT / "mutants" / f).read_bytes())
     return h.hexdigest()[:12]
 
+  marked = equivalents()[1]  # read once, not once a mutant
   todo = [k for r in found.values() for k, st in r.items() if in_scope(k)
           and st not in ("killed", "not checked", "skipped") and not is_equivalent(
-              k, equivalents()[1], hashes) and _files_of(k, tests_by_fn)
+              k, marked, hashes) and _files_of(k, tests_by_fn)
           and (done.get(k, {}).get("hash"), done.get(k, {}).get("tests")) != (
-              hashes.get(k), tests_hash(k))
-          and (not only or any(fnmatch.fnmatchcase(k, f"*{pat}*") for pat in only))]
+              hashes.get(k), tests_hash(k)) and _named(k, only)]
   print(f"{len(todo)} survivors to run against their tests' whole files")
   files_of = lambda k: [f for f in _files_of(k, tests_by_fn) if not within or f in within]
   usable, took = {}, {}
