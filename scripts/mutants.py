@@ -170,6 +170,16 @@ def _keeping_kills(reset):
   return lambda edited_functions, recollected_tests: reset(set(), recollected_tests)
 
 
+def _fastest_first(tests_by_fn: dict, duration_by_test: dict) -> None:
+  """Each function's tests in place, ordered by their measured time, fastest first (a test with
+  no time last): mutmut hands a mutant's tests to pytest in the order it holds them, and pytest
+  stops at the first failure, so a kill comes after the cheap tests, not after whichever slow
+  ones a set happened to put first. A survivor runs them all either way."""
+  slow = float("inf")
+  for fn, tests in tests_by_fn.items():
+    tests_by_fn[fn] = sorted(tests, key=lambda t: (duration_by_test.get(t, slow), t))
+
+
 def run(jobs: int, only: list[str], retest: bool = False, keep_kills: bool = False) -> int:
   """Test the mutants of SCOPE (and of ``only``, if given) that have no result yet; with
   ``retest``, also those that have one but were not killed (after a new test). ``keep_kills``:
@@ -180,6 +190,8 @@ def run(jobs: int, only: list[str], retest: bool = False, keep_kills: bool = Fal
 
   def scoped(*, mutant_names):  # mutmut generates every mutant; this picks which it tests
     mutants, by_path = collect(mutant_names=())
+    stats = mm.state()  # loaded by now: mutmut collects its stats before its mutants
+    _fastest_first(stats.tests_by_mangled_function_name, stats.duration_by_test)
     settled = _settled(ROOT / "mutants")  # of the functions as generated now, not as before
     keep = [(m, k, None) for m, k, r in mutants if _pending(k, r, only, retest, settled)]
     for m, k, _ in keep:  # mutmut tests only the mutants without a result

@@ -197,6 +197,13 @@ def test_keeping_kills_resets_as_if_no_test_were_edited():
   assert calls == [(set(), {"tests/t.py::t_new"})]
 
 
+def test_a_mutants_tests_run_fastest_first_and_untimed_ones_last():
+  tests = {"m.x_f": {"t.py::slow", "t.py::fast", "t.py::untimed", "t.py::mid"}, "m.x_g": []}
+  mutants._fastest_first(tests, {"t.py::slow": 12.0, "t.py::fast": 0.1, "t.py::mid": 2.5})
+  assert tests == {"m.x_f": ["t.py::fast", "t.py::mid", "t.py::slow", "t.py::untimed"],
+                   "m.x_g": []}
+
+
 def test_a_settled_mutant_without_a_result_counts_as_settled(tmp_path, monkeypatch, capsys):
   m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
   # 1 killed by mutmut, 2 by whole files, 3 equivalent, 4 untested: 2 and 3 sent back untested

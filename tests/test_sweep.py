@@ -94,6 +94,54 @@ def test_a_sweep_with_figures_draws_them_into_its_folder_and_the_copy(tmp_path, 
     assert all(f.stat().st_size > 1000 for f in where.glob("*.p[dn][fg]"))
 
 
+def test_a_sweep_builds_its_scene_once_figures_included(tmp_path, fake, monkeypatch):
+  # the figures draw the finger bases of the scene the batches ran on, not a second build
+  built = []
+  scene = config.SweepConfig.scene
+  monkeypatch.setattr(config.SweepConfig, "scene", lambda self: built.append(1) or scene(self))
+  sweep.run_sweep(config.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=True)
+  assert len(built) == 1
+
+
+def test_each_results_column_carries_its_own_outcome_in_the_units_it_names():
+  cfg = config.parse_config(TOML + "[perturb]\nposition = 0.001\nyaw = 0.5\n")
+  table = sweep.rollout_table(cfg)
+  sl = slice(130, 135)  # five rollouts of the second controller, full
+  batch = sweep.table_batch(cfg, table, sl)
+  m = lambda *v: np.array(v, float)
+  res = dict(success=np.array([1, 0, 1, 0, 0]), reason=np.array([0, 1, 2, 3, 4]),
+             t_trigger=m(0.1, 0.2, 0.3, 0.4, 0.5), t_success=m(1.1, np.inf, 1.3, np.inf, np.inf),
+             t_end=m(2.1, 2.2, 2.3, 2.4, 2.5), regrasps=np.array([0, 1, 2, 3, 4]),
+             peak_force=m(5.5, 6.5, 7.5, 8.5, 9.5), final_phase=np.array([6, 7, 6, 7, 7]),
+             motion=np.array([4, 0, 1, 2, 3]), max_shift=m(0.0123456, 0, 0, 0, 0.1),
+             max_rise=m(0.0800049, 0, 0, 0, 0), max_tilt=m(0.5, 0, 0, 0, np.pi / 2),
+             nan=np.zeros(5, bool))
+  df = sweep._frame(cfg, table, sl, batch, res)
+  assert list(df.columns) == list(sweep.CHUNK_COLUMNS)
+  assert list(df.controller) == ["full"] * 5
+  assert df.dx_mm.tolist() == list(table["dx_mm"][sl]) and df.seed.tolist() == [0, 1, 0, 1, 0]
+  # the start as it ran, in mm to 0.1 um: the cell plus this replica's jitter (within 1 mm)
+  for start, cell, ran in (("x0_mm", "dx_mm", batch.dx), ("y0_mm", "dy_mm", batch.dy)):
+    np.testing.assert_allclose(df[start], 1000 * ran.astype(float), rtol=0, atol=5.1e-5)
+    np.testing.assert_allclose(df[start] * 1e4, np.round(df[start] * 1e4), rtol=0, atol=1e-6)
+    jitter = df[start] - df[cell]
+    assert 0.01 < np.abs(jitter).max() <= 1.0
+  assert df.yaw_rad.tolist() == batch.yaw.tolist() and 0.01 < np.abs(batch.yaw).max() <= 0.5
+  assert df.success.tolist() == [True, False, True, False, False]
+  assert df.reason.tolist() == ["success", "missed", "knocked_over", "dropped", "timed_out"]
+  assert df.t_grasp_s.tolist() == [0.1, 0.2, 0.3, 0.4, 0.5]
+  assert df.t_success_s.tolist() == [1.1, np.inf, 1.3, np.inf, np.inf]
+  assert df.t_end_s.tolist() == [2.1, 2.2, 2.3, 2.4, 2.5]
+  assert df.regrasps.tolist() == [0, 1, 2, 3, 4]
+  assert df.peak_force_n.tolist() == [5.5, 6.5, 7.5, 8.5, 9.5]
+  assert df.final_phase.tolist() == ["done", "failed", "done", "failed", "failed"]
+  assert df.motion.tolist() == ["lifted", "still", "pushed", "rolled", "tipped"]
+  # lengths in mm and the tilt in degrees, to 0.01
+  assert df.max_shift_mm.tolist() == [12.35, 0, 0, 0, 100]
+  assert df.max_rise_mm.tolist() == [80.0, 0, 0, 0, 0]
+  assert df.max_tilt_deg.tolist() == [28.65, 0, 0, 0, 90]
+
+
 def test_stopped_sweep_resumes_without_rerunning(tmp_path, fake):
   cfg = config.parse_config(TOML)
   fake.fail_after = 5
