@@ -295,6 +295,50 @@ def test_a_nan_twice_or_under_deterministic_kernels_is_an_error(tmp_path, fake, 
   assert 1 not in sizes  # deterministic kernels would repeat it: no rerun
 
 
+def test_a_nan_rerun_runs_those_rollouts_with_the_sweeps_parameters_and_keeps_the_rest(
+    monkeypatch, capsys):
+  monkeypatch.setattr(sm, "gpu_determinism", lambda: False)  # fast kernels
+  cfg = config.parse_config(TOML)
+  table = sweep.rollout_table(cfg)
+  batch = sweep.table_batch(cfg, table, slice(0, 7))
+  calls = []
+
+  class Engine:
+    def run(self, b, cparams, sparams):
+      calls.append((b, cparams, sparams))
+      out = FakeEngine(None).run(b)[0]
+      return out._replace(nan=np.array([False, True]), peak_force=np.array([7.0, 8.0])), None
+
+  res = {k: np.asarray(v) for k, v in FakeEngine(None).run(batch)[0]._asdict().items()}
+  res["nan"] = np.isin(np.arange(7), [2, 5])
+  first = {k: v.copy() for k, v in res.items()}
+  again, n = sweep.rerun_nan(Engine(), batch, cfg, res)
+  (b, cparams, sparams), = calls
+  assert n == 2 and b.key.tolist() == batch.key[[2, 5]].tolist()
+  assert cparams is cfg.cparams and sparams is cfg.sensors
+  assert again["peak_force"].tolist() == [1, 1, 7, 1, 1, 8, 1]  # the rerun's outcomes in place
+  assert again["nan"].tolist() == [False] * 5 + [True, False]
+  assert all(np.array_equal(first[k], v) for k, v in res.items())  # the first ones untouched
+  assert capsys.readouterr().err == (
+      f"sweep {cfg.name}: 2 rollout(s) gave NaN/inf under fast GPU kernels and were run again: "
+      "1 of them still do\n")
+
+
+def test_a_physics_error_names_the_first_bad_rollouts_of_the_whole_sweep():
+  cfg = config.parse_config(TOML)
+  table = sweep.rollout_table(cfg)
+  sl = slice(14, 21)  # batch 2 of 7
+  res = {"nan": np.isin(np.arange(7), [2, 3])}
+  with pytest.raises(sweep.PhysicsError) as e:
+    sweep._check_finite(cfg, table, sl, 2, res)
+  # rollouts 16 and 17 of the sweep: x = -37.5 mm, y = -25 mm, seeds 0 and 1
+  assert str(e.value).startswith(
+      "the physics produced NaN/inf in 2 rollout(s) of batch 2, e.g. (controller, dx_mm, dy_mm, "
+      "seed) = [('baseline', np.float64(-37.5), np.float64(-25.0), 0), ('baseline', "
+      "np.float64(-37.5), np.float64(-25.0), 1)]. Reduce [timing] dt")
+  sweep._check_finite(cfg, table, sl, 2, {"nan": np.zeros(7, bool)})  # all finite: no error
+
+
 @pytest.mark.parametrize("edit, message", [
     (("object = \"cup\"", "object = \"mug\""), "unknown object 'mug'"),
     (("\"baseline\", \"full\"", "\"baseline\", \"psychic\""), "unknown controller 'psychic'"),
@@ -439,6 +483,30 @@ def test_processes_split_the_batches_and_process_zero_merges(tmp_path, fake):
   a = pd.read_parquet(tmp_path / "one" / "results.parquet")
   b = pd.read_parquet(tmp_path / "two" / "results.parquet")
   pd.testing.assert_frame_equal(a, b)
+
+
+def test_a_whole_sweep_of_this_host_records_its_rate_and_a_resumed_or_shared_one_not(
+    tmp_path, fake, monkeypatch):
+  cfg = config.parse_config(TOML)
+  rates = []
+  monkeypatch.setattr(sweep.choice, "record", lambda *a: rates.append(a))
+  run = lambda out, **kw: sweep.run_sweep(cfg, tmp_path / out, engine="mjx", quiet=True,
+                                          figures=False, **kw)
+  run("one")
+  assert [a[:2] for a in rates] == [("mjx", cfg.n_rollouts)] and 0 < rates[0][2] < 60
+  run("one")  # resumed: nothing ran, so no rate
+  assert len(rates) == 1
+  # process 0 of two on this host whose other process is gone: all of it ran here
+  run("gone", process=(0, 2), others_alive=lambda: False)
+  assert [a[:2] for a in rates[1:]] == [("mjx", cfg.n_rollouts)]
+  # process 0 of two processes of a sweep shared between hosts: another host ran half of it
+  gather = sweep._gather
+  def other_host_done(batches, n_proc, wait_s, others_alive=None):
+    run("shared", process=(1, 2))
+    gather(batches, n_proc, wait_s, others_alive)
+  monkeypatch.setattr(sweep, "_gather", other_host_done)
+  run("shared", process=(0, 2))
+  assert len(rates) == 2
 
 
 def test_provenance_commit_comes_from_the_env_when_set(monkeypatch):
@@ -631,6 +699,22 @@ def test_a_parse_error_is_quoted_up_to_120_characters(monkeypatch):
   want = {"digest": "aaaa", "batch": 1, "engine": "c", "batch_size": 40, "rows": 40}
   assert sweep.check_chunk(b"a,b\n", None, want, [], stamped=False) == (
       None, "cannot be parsed as CSV (ValueError: " + "x" * 119 + "y)")
+
+
+def test_a_stamp_is_read_as_a_json_object_or_says_why_it_cannot_be(tmp_path):
+  path = tmp_path / "chunk_00000.json"
+  assert sweep.read_stamp(path) == (None, None)  # none yet
+  path.write_text('{"digest": "ab", "batch": 0}')
+  assert sweep.read_stamp(path) == ({"digest": "ab", "batch": 0}, None)
+  path.write_text("[0, 1]")  # JSON, but not an object
+  assert sweep.read_stamp(path) == (None, "it holds no JSON object")
+  path.write_text('{"digest": "')
+  stamp, why = sweep.read_stamp(path)
+  assert stamp is None and why.startswith("JSONDecodeError: Unterminated string")
+  path.unlink()
+  path.mkdir()  # unreadable as a file
+  stamp, why = sweep.read_stamp(path)
+  assert stamp is None and why.startswith("IsADirectoryError: ")
 
 
 def test_a_chunks_stamp_problem_names_what_differs():

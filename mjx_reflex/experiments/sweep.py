@@ -469,7 +469,6 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
     for i in todo:
       bar.update(batches.run(i))
     bar.close()
-  wall = time.perf_counter() - t0
   if rank > 0:
     if not quiet:
       print(f"process {rank}: its {len(mine)} batches are written; process 0 writes the summary",
