@@ -94,13 +94,32 @@ def test_a_sweep_with_figures_draws_them_into_its_folder_and_the_copy(tmp_path, 
     assert all(f.stat().st_size > 1000 for f in where.glob("*.p[dn][fg]"))
 
 
-def test_a_sweep_builds_its_scene_once_figures_included(tmp_path, fake, monkeypatch):
+def test_a_sweep_draws_its_figures_unless_told_not_to_from_the_scene_it_built(
+    tmp_path, fake, monkeypatch):
   # the figures draw the finger bases of the scene the batches ran on, not a second build
   built = []
   scene = config.SweepConfig.scene
   monkeypatch.setattr(config.SweepConfig, "scene", lambda self: built.append(1) or scene(self))
-  sweep.run_sweep(config.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=True)
+  sweep.run_sweep(config.parse_config(TOML), tmp_path, engine="mjx", quiet=True)
   assert len(built) == 1
+  assert sorted(f.name for f in tmp_path.glob("*.png")) == ["area_bars.png", "success_grid.png"]
+
+
+def test_jobs_start_the_processes_of_this_host_only_for_a_sweep_not_shared(tmp_path, fake,
+                                                                           monkeypatch):
+  handed = []
+  monkeypatch.setattr(sweep, "_run_jobs", lambda cfg, out, n, *a: handed.append(n) or {})
+  cfg = config.parse_config(TOML)
+  assert sweep.run_sweep(cfg, tmp_path / "jobs", engine="c", jobs=3) == {}
+  assert handed == [3]
+  # a process of a sweep shared between hosts runs its own share
+  shared = lambda k, **kw: sweep.run_sweep(cfg, tmp_path / "shared", engine="c", quiet=True,
+                                           figures=False, jobs=3, process=(k, 2), **kw)
+  with pytest.raises(TimeoutError, match="batches missing"):
+    shared(0, wait_s=0)
+  shared(1)
+  shared(0)
+  assert handed == [3] and (tmp_path / "shared" / "summary.json").exists()
 
 
 def test_each_results_column_carries_its_own_outcome_in_the_units_it_names():
@@ -175,6 +194,22 @@ def test_changed_config_in_same_dir_is_refused(tmp_path, fake):
   rebatched = config.parse_config(TOML.replace("batch_size = 7", "batch_size = 8"))
   with pytest.raises(config.ConfigError, match="batch_size"):
     sweep.run_sweep(rebatched, tmp_path, engine="mjx", quiet=True, figures=False)
+
+
+def test_a_run_folder_refuses_another_sweep_or_engine_and_says_what_to_do(tmp_path, fake):
+  cfg = config.parse_config(TOML)
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  changed = config.parse_config(TOML.replace("seeds = [0, 1]", "seeds = [0, 1, 2]"))
+  with pytest.raises(config.ConfigError) as e:
+    sweep.run_sweep(changed, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert str(e.value) == (
+      f"{tmp_path} holds a different sweep (config digest {cfg.digest()} != {changed.digest()}); "
+      f"use another --out directory, or delete {tmp_path} to start over")
+  with pytest.raises(config.ConfigError) as e:
+    sweep.run_sweep(cfg, tmp_path, engine="c", quiet=True, figures=False)
+  assert str(e.value) == (
+      f"{tmp_path} was started with engine = 'mjx', now 'c': resume with the same engine, or "
+      "use another --out directory")
 
 
 def test_success_on_the_border_is_flagged_loudly(tmp_path, fake, capsys):
@@ -779,7 +814,9 @@ def test_a_damaged_sweep_stamp_is_written_again_and_its_chunks_kept(tmp_path, fa
   stamp.write_text(stamp.read_text()[:20])
   before = fake.rollouts
   again = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
-  assert f"{stamp} cannot be read" in capsys.readouterr().err
+  said, = capsys.readouterr().err.splitlines()
+  assert said.startswith(f"sweep {cfg.name}: {stamp} cannot be read (JSONDecodeError: ")
+  assert said.endswith("): writing it again")
   assert fake.rollouts == before and again["controllers"] == clean["controllers"]
   assert json.loads(stamp.read_text())["digest"] == cfg.digest()
 
