@@ -240,7 +240,8 @@ def _pytest(mutant: str, files: list[str], timeout: float) -> int:
     return -1
 
 
-def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: list[str] = ()) -> int:
+def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: list[str] = (),
+                 untested: bool = False) -> int:
   """Run every survivor in scope again against the whole test files of the tests that reach its
   function, and record the outcome in mutants/file_retests.json (the report counts a mutant
   these kill as killed). mutmut runs a mutant only against the tests that reached its function
@@ -251,7 +252,10 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: lis
   times its files' own time (at least a minute) and counts as surviving. Entries carry the
   hashes of the function and of the files, so a survivor is retested once either has changed.
   ``within`` narrows each survivor's files to those named (a mutant killed by some of make test's
-  files is killed by make test; one that survives them may still be killed by the others)."""
+  files is killed by make test; one that survives them may still be killed by the others).
+  ``untested``: the mutants mutmut has not tested yet are tried too (with ``within``, a file
+  whose tests fail at once is a cheaper first pass than mutmut's run of every reaching test;
+  what survives it is left to mutmut, untested as before)."""
   import time
   from concurrent.futures import ThreadPoolExecutor
   found, hashes = results(ROOT / "mutants")
@@ -267,11 +271,13 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: lis
 
   marked = equivalents()[1]  # read once, not once a mutant
   todo = [k for r in found.values() for k, st in r.items() if in_scope(k)
-          and st not in ("killed", "not checked", "skipped") and not is_equivalent(
+          and st not in ("killed", "skipped") and (untested or st != "not checked")
+          and not is_equivalent(
               k, marked, hashes) and _files_of(k, tests_by_fn)
           and (done.get(k, {}).get("hash"), done.get(k, {}).get("tests")) != (
               hashes.get(k), tests_hash(k)) and _named(k, only)]
-  print(f"{len(todo)} survivors to run against their tests' whole files")
+  print(f"{len(todo)} {'mutants' if untested else 'survivors'} to run against their tests' "
+        "whole files")
   files_of = lambda k: [f for f in _files_of(k, tests_by_fn) if not within or f in within]
   usable, took = {}, {}
   for f in sorted({f for k in todo for f in files_of(k)}):
@@ -451,6 +457,8 @@ def main(argv=None) -> int:
                  help="only survivors whose name holds one of these")
   f.add_argument("--cap", type=float, default=60.0,
                  help="leave out test files whose default tests take longer, s")
+  f.add_argument("--untested", action="store_true",
+                 help="also the mutants mutmut has not tested yet (best with --in)")
   f.add_argument("--in", dest="within", nargs="+", default=[], metavar="FILE",
                  help="only these test files (e.g. tests/test_phases.py)")
   p = sub.add_parser("report", help="the kill rate per module and the survivors")
@@ -467,7 +475,7 @@ def main(argv=None) -> int:
   if args.cmd == "run":
     return run(args.jobs, args.only, args.retest, args.keep_kills)
   if args.cmd == "files":
-    return retest_files(args.jobs, args.only, args.cap, args.within)
+    return retest_files(args.jobs, args.only, args.cap, args.within, args.untested)
   return report(args.goal) if args.cmd == "report" else mark(args.kind, args.names)
 
 

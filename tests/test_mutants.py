@@ -324,6 +324,26 @@ def test_a_retest_within_some_files_records_its_kills_only(tmp_path, monkeypatch
   mutants.retest_files(1)  # so the whole files still try it
   assert [c for c in calls if c[0]] == [(f"{m}3", ("tests/test_a.py", "tests/test_b.py"))]
 
+def test_an_untested_mutant_is_retested_only_when_asked_and_a_survivor_stays_untested(
+    tmp_path, monkeypatch):
+  m = "mjx_reflex.control.reflexes.x_grasp_success__mutmut_"
+  _two_test_files(tmp_path, monkeypatch, {f"{m}1": None, f"{m}2": None, f"{m}3": 0})
+  calls = []
+
+  def fake_pytest(mutant, files, timeout):
+    calls.append(mutant)
+    return 1 if mutant == f"{m}1" else 0
+  monkeypatch.setattr(mutants, "_pytest", fake_pytest)
+  mutants.retest_files(1, within=["tests/test_b.py"])
+  assert [c for c in calls if c] == [f"{m}3"]  # survivors only, by default
+  calls.clear()
+  mutants.retest_files(1, within=["tests/test_b.py"], untested=True)
+  assert sorted(c for c in calls if c) == [f"{m}1", f"{m}2", f"{m}3"]
+  done = json.loads((tmp_path / "mutants" / mutants.RETESTS).read_text())
+  assert {k: v["exit"] for k, v in done.items()} == {f"{m}1": 1}  # 2 is left to mutmut
+  assert mutants._settled(tmp_path / "mutants") == {f"{m}1"}
+
+
 # mutmut's own tree (mutants/) holds every function once per mutant: the hand-written mutants'
 # texts can only be held to the project's source itself
 MUTATED = "__mutmut_" in (ROOT / "mjx_reflex" / "control" / "controllers.py").read_text()

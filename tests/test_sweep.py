@@ -108,10 +108,18 @@ def test_a_sweep_draws_its_figures_unless_told_not_to_from_the_scene_it_built(
 def test_jobs_start_the_processes_of_this_host_only_for_a_sweep_not_shared(tmp_path, fake,
                                                                            monkeypatch):
   handed = []
-  monkeypatch.setattr(sweep, "_run_jobs", lambda cfg, out, n, *a: handed.append(n) or {})
-  cfg = config.parse_config(TOML)
-  assert sweep.run_sweep(cfg, tmp_path / "jobs", engine="c", jobs=3) == {}
-  assert handed == [3]
+  monkeypatch.setattr(sweep, "_run_jobs", lambda *a: handed.append(a) or {})
+  # the file names MJX, the command line the C engine: the command line's choice is the one
+  cfg = config.parse_config(TOML.replace("[sweep]", '[sweep]\nengine = "mjx"'))
+  engines = {}
+  assert sweep.run_sweep(cfg, tmp_path / "jobs", engine="c", jobs=2, quiet=True, figures=False,
+                         figures_dir=tmp_path / "figs", wait_s=5.0, engines=engines,
+                         progress_bar=True) == {}
+  assert handed == [(cfg, tmp_path / "jobs", 2, True, False, tmp_path / "figs", 5.0, engines,
+                     True)]
+  handed.clear()
+  sweep.run_sweep(cfg, tmp_path / "jobs", engine="c", jobs=3)
+  assert [a[2:5] for a in handed] == [(3, False, True)]  # a sweep's defaults: loud, figures
   # a process of a sweep shared between hosts runs its own share
   shared = lambda k, **kw: sweep.run_sweep(cfg, tmp_path / "shared", engine="c", quiet=True,
                                            figures=False, jobs=3, process=(k, 2), **kw)
@@ -119,7 +127,7 @@ def test_jobs_start_the_processes_of_this_host_only_for_a_sweep_not_shared(tmp_p
     shared(0, wait_s=0)
   shared(1)
   shared(0)
-  assert handed == [3] and (tmp_path / "shared" / "summary.json").exists()
+  assert len(handed) == 1 and (tmp_path / "shared" / "summary.json").exists()
 
 
 def test_each_results_column_carries_its_own_outcome_in_the_units_it_names():
@@ -210,6 +218,55 @@ def test_a_run_folder_refuses_another_sweep_or_engine_and_says_what_to_do(tmp_pa
   assert str(e.value) == (
       f"{tmp_path} was started with engine = 'mjx', now 'c': resume with the same engine, or "
       "use another --out directory")
+  rebatched = config.parse_config(TOML.replace("batch_size = 7", "batch_size = 8"))
+  with pytest.raises(config.ConfigError) as e:
+    sweep.run_sweep(rebatched, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert str(e.value) == (
+      f"{tmp_path} was started with batch_size = 7, now 8: resume with the same batch_size, or "
+      "use another --out directory")
+
+
+def test_a_study_file_or_a_process_outside_the_sweep_is_refused(tmp_path, fake):
+  study = config.parse_config(TOML + "[vary]\ntask.approach_speed = [0.2, 0.8]\n")
+  with pytest.raises(config.ConfigError) as e:
+    sweep.run_sweep(study, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert str(e.value) == (f"{study.name} has a [vary] table: it is a study; run it with "
+                          "mjx-reflex study (or mjx-reflex sweep, which hands it on)")
+  cfg = config.parse_config(TOML)
+  for process, why in (((2, 2), "process index 2 is not in [0, 2)"),
+                       ((-1, 2), "process index -1 is not in [0, 2)")):
+    with pytest.raises(ValueError) as e:
+      sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False, process=process,
+                      wait_s=0)
+    assert str(e.value) == why
+  assert not (tmp_path / "sweep.json").exists()
+
+
+def test_the_run_stamp_is_one_key_a_line_in_order_and_names_how_it_runs(tmp_path, fake):
+  cfg = config.parse_config(TOML)
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  text = (tmp_path / "sweep.json").read_text()
+  meta = json.loads(text)
+  assert text == json.dumps(meta, indent=1, sort_keys=True)  # diffs line by line
+  assert meta == {"digest": cfg.digest(), "engine": "mjx", "batch_size": 7, "config": cfg.raw,
+                  "chunk_stamps": sweep.CHUNK_STAMPS}
+
+
+def test_a_sweep_fills_the_engine_cache_it_is_given_and_reuses_what_it_holds(tmp_path,
+                                                                            monkeypatch):
+  built = []
+  monkeypatch.setattr(sweep, "make_engine",
+                      lambda name, scene, **kw: built.append(name) or FakeEngine(scene))
+  cfg = config.parse_config(TOML)
+  engines = {}
+  sweep.run_sweep(cfg, tmp_path / "a", engine="mjx", quiet=True, figures=False, engines=engines)
+  assert built == ["mjx"] and list(engines) == [("mjx", cfg.scene_key(), 7)]
+  # another sweep of the same scene and batch size: its controller parameters differ
+  other = config.parse_config(TOML + "[controller]\nclearance = 0.03\n")
+  assert other.scene_key() == cfg.scene_key() and other.digest() != cfg.digest()
+  sweep.run_sweep(other, tmp_path / "b", engine="mjx", quiet=True, figures=False,
+                  engines=engines)
+  assert built == ["mjx"] and len(engines) == 1
 
 
 def test_success_on_the_border_is_flagged_loudly(tmp_path, fake, capsys):
@@ -474,10 +531,13 @@ def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, 
       MemoryEngine.probes += 1
       return 1.0
 
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: MemoryEngine(scene))
+  built = []
+  monkeypatch.setattr(sweep, "make_engine",
+                      lambda name, scene, **kw: built.append(name) or MemoryEngine(scene))
   monkeypatch.setattr(sweep, "free_device_bytes", lambda devices: 25 / 0.8)  # 25 rollouts fit
   cfg = config.parse_config(TOML.replace("batch_size = 7", 'batch_size = "auto"'))
   sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert built == ["mjx"]  # the engine that measured the memory runs the batches
   meta = json.loads((tmp_path / "sweep.json").read_text())
   assert meta["batch_size"] == 16 and meta["batch_size_auto"]["rule"] == "device memory"
   assert len(list((tmp_path / "chunks").glob("*.csv"))) == -(-cfg.n_rollouts // 16)
@@ -488,6 +548,16 @@ def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, 
   assert MemoryEngine.probes == 1 and summary["provenance"]["batch_size"] == 16
   with pytest.raises(config.ConfigError, match="positive integer or"):
     config.parse_config(TOML.replace("batch_size = 7", 'batch_size = "big"'))
+
+
+def test_an_auto_batch_of_the_c_engine_gives_each_process_its_share(tmp_path, fake):
+  cfg = config.parse_config(TOML.replace("batch_size = 7", 'batch_size = "auto"'))
+  with pytest.raises(TimeoutError, match="batches missing"):
+    sweep.run_sweep(cfg, tmp_path, engine="c", quiet=True, figures=False, process=(0, 2),
+                    wait_s=0)
+  meta = json.loads((tmp_path / "sweep.json").read_text())
+  assert meta["batch_size"] == cfg.n_rollouts // 2 == 126
+  assert meta["batch_size_auto"]["rule"] == "C engine, a share for each of 2 processes"
 
 
 # ----------------------------------------------------------------------------- several processes
