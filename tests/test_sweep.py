@@ -614,6 +614,23 @@ def test_a_whole_sweep_of_this_host_records_its_rate_and_a_resumed_or_shared_one
   assert len(rates) == 2
 
 
+def test_a_resumed_process_counts_the_batches_done_by_itself_and_by_the_others(tmp_path, fake,
+                                                                                capsys):
+  cfg = config.parse_config(TOML)  # 36 batches of 7
+  run = lambda k, **kw: sweep.run_sweep(cfg, tmp_path, engine="mjx", figures=False,
+                                        process=(k, 2), **kw)
+  with pytest.raises(TimeoutError, match="batches missing"):
+    run(0, quiet=True, wait_s=0)
+  run(1, quiet=True)
+  (tmp_path / "chunks" / "chunk_00002.csv").unlink()  # one of process 0's
+  capsys.readouterr()
+  summary = run(0, quiet=False, progress_bar=False)
+  said = capsys.readouterr().err.splitlines()[0]
+  # 17 of its own 18 and all 18 of the other's were there
+  assert said.endswith("[process 0 of 2: 18 of the batches], resuming: 35/36 batches done"), said
+  assert summary["provenance"]["resumed"] is True
+
+
 def test_provenance_commit_comes_from_the_env_when_set(monkeypatch):
   # a copy of the tree may carry a stale .git: the commit named in the environment must win
   monkeypatch.setenv("MJX_REFLEX_COMMIT", "f" * 40)
