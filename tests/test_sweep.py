@@ -43,6 +43,7 @@ def test_sweep_writes_results_and_summary(tmp_path, fake):
   summary = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
   df = pd.read_parquet(tmp_path / "results.parquet")
   assert len(df) == cfg.n_rollouts == 2 * 9 * 7 * 2
+  assert df.index.equals(pd.RangeIndex(len(df)))  # one table, not the chunks' indices end to end
   assert set(df.columns) >= {"controller", "dx_mm", "dy_mm", "seed", "success", "reason",
                              "t_grasp_s", "regrasps", "peak_force_n"}
   on_disk = json.loads((tmp_path / "summary.json").read_text())
@@ -429,6 +430,9 @@ def test_a_physics_error_names_the_first_bad_rollouts_of_the_whole_sweep():
       "seed) = [('baseline', np.float64(-37.5), np.float64(-25.0), 0), ('baseline', "
       "np.float64(-37.5), np.float64(-25.0), 1)]. Reduce [timing] dt")
   sweep._check_finite(cfg, table, sl, 2, {"nan": np.zeros(7, bool)})  # all finite: no error
+  with pytest.raises(sweep.PhysicsError) as e:  # the first five of them
+    sweep._check_finite(cfg, table, sl, 2, {"nan": np.ones(7, bool)})
+  assert "in 7 rollout(s)" in str(e.value) and str(e.value).count("('baseline'") == 5
 
 
 @pytest.mark.parametrize("edit, message", [
@@ -621,7 +625,10 @@ def test_a_resumed_process_counts_the_batches_done_by_itself_and_by_the_others(t
                                         process=(k, 2), **kw)
   with pytest.raises(TimeoutError, match="batches missing"):
     run(0, quiet=True, wait_s=0)
-  run(1, quiet=True)
+  capsys.readouterr()
+  assert run(1, quiet=False, progress_bar=False) is None
+  assert capsys.readouterr().err.splitlines()[-1] == (
+      "process 1: its 18 batches are written; process 0 writes the summary")
   (tmp_path / "chunks" / "chunk_00002.csv").unlink()  # one of process 0's
   capsys.readouterr()
   summary = run(0, quiet=False, progress_bar=False)
@@ -629,6 +636,36 @@ def test_a_resumed_process_counts_the_batches_done_by_itself_and_by_the_others(t
   # 17 of its own 18 and all 18 of the other's were there
   assert said.endswith("[process 0 of 2: 18 of the batches], resuming: 35/36 batches done"), said
   assert summary["provenance"]["resumed"] is True
+
+
+def test_the_progress_bar_counts_this_runs_rollouts_and_is_off_when_quiet(tmp_path, fake,
+                                                                           monkeypatch, capsys):
+  bars = []
+
+  class Bar:
+    def __init__(self, *args):
+      self.args, self.n = args, 0
+      bars.append(self)
+
+    def update(self, k):
+      self.n += k
+
+    def close(self):
+      pass
+  monkeypatch.setattr(sweep, "progress", Bar)
+  cfg = config.parse_config(TOML)
+  run = lambda **kw: sweep.run_sweep(cfg, tmp_path, engine="mjx", figures=False, **kw)
+  run(quiet=True)
+  assert capsys.readouterr().out == ""  # quiet: no table either
+  lose = lambda: [(tmp_path / "chunks" / f"chunk_{i:05d}.csv").unlink() for i in (0, 5)]
+  lose()
+  run(quiet=False)
+  lose()
+  run(quiet=True, progress_bar=True)
+  # (total, done before, label, off) and the rollouts it was told of
+  assert [(b.args, b.n) for b in bars] == [((252, 0, cfg.name, True), 252),
+                                           ((252, 238, cfg.name, False), 14),
+                                           ((252, 238, cfg.name, False), 14)]
 
 
 def test_provenance_commit_comes_from_the_env_when_set(monkeypatch):
