@@ -43,8 +43,11 @@ def still(n: int) -> dict:
 
 
 def install(monkeypatch, cls=FakeEngine):
-  """Make every sweep run on ``cls`` (FakeEngine or a subclass), its counters reset."""
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: cls(scene))
+  """Make every sweep run on ``cls`` (FakeEngine or a subclass), its counters reset; the names
+  of the engines built are kept in ``FakeEngine.built``."""
+  monkeypatch.setattr(sweep, "make_engine",
+                      lambda name, scene, **kw: FakeEngine.built.append(name) or cls(scene))
+  FakeEngine.built = []
   FakeEngine.calls = FakeEngine.rollouts = 0
   FakeEngine.fail_after = None
   return FakeEngine

@@ -253,11 +253,8 @@ def test_the_run_stamp_is_one_key_a_line_in_order_and_names_how_it_runs(tmp_path
                   "chunk_stamps": sweep.CHUNK_STAMPS}
 
 
-def test_a_sweep_fills_the_engine_cache_it_is_given_and_reuses_what_it_holds(tmp_path,
-                                                                            monkeypatch):
-  built = []
-  monkeypatch.setattr(sweep, "make_engine",
-                      lambda name, scene, **kw: built.append(name) or FakeEngine(scene))
+def test_a_sweep_fills_the_engine_cache_it_is_given_and_reuses_what_it_holds(tmp_path, fake):
+  built = fake.built
   cfg = config.parse_config(TOML)
   engines = {}
   sweep.run_sweep(cfg, tmp_path / "a", engine="mjx", quiet=True, figures=False, engines=engines)
@@ -535,9 +532,7 @@ def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, 
       MemoryEngine.probes += 1
       return 1.0
 
-  built = []
-  monkeypatch.setattr(sweep, "make_engine",
-                      lambda name, scene, **kw: built.append(name) or MemoryEngine(scene))
+  built = install(monkeypatch, MemoryEngine).built
   monkeypatch.setattr(sweep, "free_device_bytes", lambda devices: 25 / 0.8)  # 25 rollouts fit
   cfg = config.parse_config(TOML.replace("batch_size = 7", 'batch_size = "auto"'))
   sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
