@@ -16,6 +16,7 @@ class FakeEngine:
   calls = 0
   rollouts = 0
   fail_after = None
+  chunks: list = []  # install() resets it
 
   def __init__(self, scene, **kw):
     self.scene = scene
@@ -25,6 +26,7 @@ class FakeEngine:
     if FakeEngine.fail_after is not None and FakeEngine.calls > FakeEngine.fail_after:
       raise KeyboardInterrupt("stopped half-way")
     FakeEngine.rollouts += len(batch)
+    FakeEngine.chunks.append(getattr(self, "chunk", None))  # the size it was told to run at
     r = np.hypot(batch.dx, batch.dy)
     success = r < np.where(batch.variant == 0, 0.02, 0.035)
     n = len(batch)
@@ -44,10 +46,11 @@ def still(n: int) -> dict:
 
 def install(monkeypatch, cls=FakeEngine):
   """Make every sweep run on ``cls`` (FakeEngine or a subclass), its counters reset; the names
-  of the engines built are kept in ``FakeEngine.built``."""
+  of the engines built are kept in ``FakeEngine.built``, the chunk size each batch ran under in
+  ``FakeEngine.chunks``."""
   monkeypatch.setattr(sweep, "make_engine",
                       lambda name, scene, **kw: FakeEngine.built.append(name) or cls(scene))
-  FakeEngine.built = []
+  FakeEngine.built, FakeEngine.chunks = [], []
   FakeEngine.calls = FakeEngine.rollouts = 0
   FakeEngine.fail_after = None
   return FakeEngine

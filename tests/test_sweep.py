@@ -43,6 +43,7 @@ def test_sweep_writes_results_and_summary(tmp_path, fake):
   summary = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
   df = pd.read_parquet(tmp_path / "results.parquet")
   assert len(df) == cfg.n_rollouts == 2 * 9 * 7 * 2
+  assert fake.chunks == [7] * 36  # every batch run at the one compiled size
   assert df.index.equals(pd.RangeIndex(len(df)))  # one table, not the chunks' indices end to end
   assert set(df.columns) >= {"controller", "dx_mm", "dy_mm", "seed", "success", "reason",
                              "t_grasp_s", "regrasps", "peak_force_n"}
@@ -69,6 +70,8 @@ def test_the_summary_records_how_the_run_ran(tmp_path, fake, monkeypatch):
   times = [float(t.read_text()) for t in sorted((tmp_path / "chunks").glob("chunk_*.s"))]
   assert prov["processes"] == 1 and prov["batch_size"] == 7 and prov["batches_timed"] == 36
   assert prov["batches_s"] == round(sum(times), 2)
+  # each batch's own run time, which the sweep's wall time holds (times, not clock readings)
+  assert all(t >= 0 for t in times) and prov["batches_s"] <= prov["wall_s"] + 0.01
   assert prov["mjx_start"] == "kinematics"
   assert {k: prov["fingerprint"][k] for k in ("engine", "batch_size", "mjx_start")} == {
       "engine": "mjx", "batch_size": 7, "mjx_start": "kinematics"}
@@ -142,7 +145,7 @@ def test_each_results_column_carries_its_own_outcome_in_the_units_it_names():
              t_end=m(2.1, 2.2, 2.3, 2.4, 2.5), regrasps=np.array([0, 1, 2, 3, 4]),
              peak_force=m(5.5, 6.5, 7.5, 8.5, 9.5), final_phase=np.array([6, 7, 6, 7, 7]),
              motion=np.array([4, 0, 1, 2, 3]), max_shift=m(0.0123456, 0, 0, 0, 0.1),
-             max_rise=m(0.0800049, 0, 0, 0, 0), max_tilt=m(0.5, 0, 0, 0, np.pi / 2),
+             max_rise=m(0.0800049, 0.0123456, 0, 0, 0), max_tilt=m(0.5, 0, 0, 0, np.pi / 2),
              nan=np.zeros(5, bool))
   df = sweep._frame(cfg, table, sl, batch, res)
   assert list(df.columns) == list(sweep.CHUNK_COLUMNS)
@@ -166,7 +169,7 @@ def test_each_results_column_carries_its_own_outcome_in_the_units_it_names():
   assert df.motion.tolist() == ["lifted", "still", "pushed", "rolled", "tipped"]
   # lengths in mm and the tilt in degrees, to 0.01
   assert df.max_shift_mm.tolist() == [12.35, 0, 0, 0, 100]
-  assert df.max_rise_mm.tolist() == [80.0, 0, 0, 0, 0]
+  assert df.max_rise_mm.tolist() == [80.0, 12.35, 0, 0, 0]
   assert df.max_tilt_deg.tolist() == [28.65, 0, 0, 0, 90]
 
 
@@ -251,6 +254,17 @@ def test_the_run_stamp_is_one_key_a_line_in_order_and_names_how_it_runs(tmp_path
   assert text == json.dumps(meta, indent=1, sort_keys=True)  # diffs line by line
   assert meta == {"digest": cfg.digest(), "engine": "mjx", "batch_size": 7, "config": cfg.raw,
                   "chunk_stamps": sweep.CHUNK_STAMPS}
+
+
+def test_each_chunks_stamp_names_its_sweep_batch_rows_and_bytes_keys_in_order(tmp_path, fake):
+  cfg = config.parse_config(TOML)
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  ident = {"digest": cfg.digest(), "engine": "mjx", "batch_size": 7}
+  for i in (0, 35):
+    chunk = tmp_path / "chunks" / f"chunk_{i:05d}.csv"
+    # the same bytes from the same chunk, whatever order the stamp's keys were gathered in
+    assert chunk.with_suffix(".json").read_text() == json.dumps(
+        sweep.chunk_stamp(ident, i, 7, chunk.read_bytes()), sort_keys=True)
 
 
 def test_a_sweep_fills_the_engine_cache_it_is_given_and_reuses_what_it_holds(tmp_path, fake):
@@ -380,7 +394,8 @@ def test_a_nan_twice_or_under_deterministic_kernels_is_an_error(tmp_path, fake, 
     sweep.run_sweep(cfg, tmp_path / "twice", engine="mjx", quiet=True, figures=False)
   assert sizes[-1] == 1  # it was run again before the error
   sizes = _nan_once(monkeypatch, fast=False, times=1)
-  with pytest.raises(sweep.PhysicsError, match="NaN/inf in 1 rollout"):
+  # the first centre rollout, 62 of the sweep: baseline, x 4 of 9, y 3 of 7, seed 0 of 2
+  with pytest.raises(sweep.PhysicsError, match=r"NaN/inf in 1 rollout\(s\) of batch 8, "):
     sweep.run_sweep(cfg, tmp_path / "det", engine="mjx", quiet=True, figures=False)
   assert 1 not in sizes  # deterministic kernels would repeat it: no rerun
 
@@ -519,7 +534,8 @@ def test_fit_batch_fills_the_memory_it_is_given():
     sweep.fit_batch(100 * mib, 50 * mib, 1, 10)
 
 
-def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, monkeypatch):
+def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, monkeypatch,
+                                                                      capsys):
   import jax
 
   class MemoryEngine(FakeEngine):
@@ -535,8 +551,11 @@ def test_auto_batch_is_chosen_from_measured_memory_and_kept_on_resume(tmp_path, 
   built = install(monkeypatch, MemoryEngine).built
   monkeypatch.setattr(sweep, "free_device_bytes", lambda devices: 25 / 0.8)  # 25 rollouts fit
   cfg = config.parse_config(TOML.replace("batch_size = 7", 'batch_size = "auto"'))
-  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=False, progress_bar=False, figures=False)
+  assert capsys.readouterr().err.splitlines()[0].endswith(
+      "on engine 'mjx', batches of 16 (device memory)")  # the size and the rule that chose it
   assert built == ["mjx"]  # the engine that measured the memory runs the batches
+  assert FakeEngine.chunks == [16] * 16  # at the size it chose, the last batch's too
   meta = json.loads((tmp_path / "sweep.json").read_text())
   assert meta["batch_size"] == 16 and meta["batch_size_auto"]["rule"] == "device memory"
   assert len(list((tmp_path / "chunks").glob("*.csv"))) == -(-cfg.n_rollouts // 16)
@@ -628,8 +647,11 @@ def test_a_resumed_process_counts_the_batches_done_by_itself_and_by_the_others(t
   capsys.readouterr()
   summary = run(0, quiet=False, progress_bar=False)
   said = capsys.readouterr().err.splitlines()[0]
+  # what runs, on the engine named (not "auto", the config's), in batches of the config's 7;
   # 17 of its own 18 and all 18 of the other's were there
-  assert said.endswith("[process 0 of 2: 18 of the batches], resuming: 35/36 batches done"), said
+  assert said == (f"sweep {cfg.name}: 252 rollouts (2 controllers x 9x7 cells x 2 replicas) on "
+                  "engine 'mjx', batches of 7 [process 0 of 2: 18 of the batches], resuming: "
+                  "35/36 batches done"), said
   assert summary["provenance"]["resumed"] is True
 
 
