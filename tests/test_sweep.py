@@ -198,16 +198,6 @@ def test_stopped_sweep_resumes_without_rerunning(tmp_path, fake):
   assert again["batches_s"] == prov["batches_s"]
 
 
-def test_changed_config_in_same_dir_is_refused(tmp_path, fake):
-  sweep.run_sweep(config.parse_config(TOML), tmp_path, engine="mjx", quiet=True, figures=False)
-  changed = config.parse_config(TOML.replace("seeds = [0, 1]", "seeds = [0, 1, 2]"))
-  with pytest.raises(config.ConfigError, match="different sweep"):
-    sweep.run_sweep(changed, tmp_path, engine="mjx", quiet=True, figures=False)
-  rebatched = config.parse_config(TOML.replace("batch_size = 7", "batch_size = 8"))
-  with pytest.raises(config.ConfigError, match="batch_size"):
-    sweep.run_sweep(rebatched, tmp_path, engine="mjx", quiet=True, figures=False)
-
-
 def test_a_run_folder_refuses_another_sweep_or_engine_and_says_what_to_do(tmp_path, fake):
   cfg = config.parse_config(TOML)
   sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
