@@ -270,12 +270,14 @@ def retest_files(jobs: int, only: list[str] = (), cap: float = 60.0, within: lis
     return h.hexdigest()[:12]
 
   marked = equivalents()[1]  # read once, not once a mutant
-  todo = [k for r in found.values() for k, st in r.items() if in_scope(k)
-          and st not in ("killed", "skipped") and (untested or st != "not checked")
-          and not is_equivalent(
-              k, marked, hashes) and _files_of(k, tests_by_fn)
-          and (done.get(k, {}).get("hash"), done.get(k, {}).get("tests")) != (
-              hashes.get(k), tests_hash(k)) and _named(k, only)]
+  def due(k: str, st: str) -> bool:  # a survivor (or untested) not retested as it now is
+    tried = done.get(k, {})
+    return (in_scope(k) and st not in ("killed", "skipped") and (untested or st != "not checked")
+            and not is_equivalent(k, marked, hashes) and bool(_files_of(k, tests_by_fn))
+            and (tried.get("hash"), tried.get("tests")) != (hashes.get(k), tests_hash(k))
+            and _named(k, only))
+
+  todo = [k for r in found.values() for k, st in r.items() if due(k, st)]
   print(f"{len(todo)} {'mutants' if untested else 'survivors'} to run against their tests' "
         "whole files")
   files_of = lambda k: [f for f in _files_of(k, tests_by_fn) if not within or f in within]
