@@ -257,7 +257,10 @@ def test_the_digest_is_of_what_a_file_means_not_how_it_says_it():
   assert parse_config(BASE + "\n[reflex]\nk_in = 13.0\n").digest() != plain.digest()
   # a field added later leaves the digest of a file that keeps its default as it was (the runs
   # made before it resume), and changes it otherwise
-  assert config.ADDED_AT_DEFAULT == (("timing", "cone", "elliptic"), ("timing", "impratio", 10.0))
+  assert config.ADDED_AT_DEFAULT == (
+      ("timing", "cone", "elliptic"), ("timing", "impratio", 10.0),
+      ("cparams", "close_at", "tips"), ("cparams", "pull_grip", "squeeze"),
+      ("cparams", "pull_depth", 0.005), ("cparams", "empty_close", "regrasp"))
   assert parse_config(BASE + '\n[timing]\ncone = "elliptic"\nimpratio = 10.0\n').digest() == (
       plain.digest())
   # the paper sweep's digest as the code before those fields stamped its runs
@@ -266,6 +269,9 @@ def test_the_digest_is_of_what_a_file_means_not_how_it_says_it():
   assert config.load_config(paper).digest() == "d30b198665d51415"
   for extra in ('cone = "pyramidal"', "impratio = 1.0"):
     assert parse_config(BASE + f"\n[timing]\n{extra}\n").digest() != plain.digest()
+  for extra in ('close_at = "reach"', 'pull_grip = "surface"', "pull_depth = 0.002",
+                'empty_close = "reapproach"'):
+    assert parse_config(BASE + f"\n[controller]\n{extra}\n").digest() != plain.digest()
   # engine, batch size and name do not change results
   assert parse_config(BASE.replace("[sweep]", '[sweep]\nengine = "mjx"\nbatch_size = 7\n'
                                    'name = "x"')).digest() == plain.digest()

@@ -97,14 +97,14 @@ def _obs(t=0.0, q=None, qd=None, wrist=(0.0, 0.0, 0.0), reading=None):
 
 def _state(phase, variant=ctl.FULL, *, t_phase=0.0, t_trigger=INF, t_success=INF, target=TARGET,
            goal=None, wrist_goal=(0.0, 0.0, 0.0), plan=PP, stage=0, obj=(0.0, 0.0, 0.0),
-           regrasps=0):
+           regrasps=0, pull=0.0, reapproaches=0):
   f32 = lambda x: jnp.asarray(x, jnp.float32)
   return ctl.ControllerState(
       variant=jnp.int32(variant), phase=jnp.int32(phase), t_phase=f32(t_phase),
       t_trigger=f32(t_trigger), t_success=f32(t_success), target=f32(target),
       goal=f32(target if goal is None else goal), wrist_goal=f32(wrist_goal), plan=jnp.int32(plan),
       stage=jnp.int32(stage), obj=f32(obj), regrasps=jnp.int32(regrasps),
-      key=jax.random.PRNGKey(0))
+      key=jax.random.PRNGKey(0), pull=f32(pull), reapproaches=jnp.int32(reapproaches))
 
 
 def _ev(success=False, window=P.eval_window, timed_out=False, est=(0.2, 0.0, 0.03), plan=PP):
@@ -507,7 +507,9 @@ OBJ = (0.23, 0.005, 0.025)  # estimate: 35 mm ahead of the tips, 5 mm left of th
 
 
 def _goals(st, params, plan, obj=OBJ):
-  s = _state(ctl.REGRASP, target=CUR, plan=plan, obj=obj)
+  """Each stage's goal for a re-grasp started at the targets CUR (its pull fixed there)."""
+  pull = ctl.pull_length(params, jnp.asarray(obj, jnp.float32), jnp.asarray(CUR, jnp.float32))
+  s = _state(ctl.REGRASP, target=CUR, plan=plan, obj=obj, pull=pull)
   return [np.asarray(ctl.regrasp_goal(st, params, s, jnp.int32(k))) for k in range(4)]
 
 

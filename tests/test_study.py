@@ -128,7 +128,8 @@ def _another(value, ok):
   from mjx_reflex.sim import scene as scn
   if isinstance(value, str):  # a reading: another of the choices that the field accepts
     choices = (ctl.BASELINE_CLOSES, rx.TRIGGER_RULES, ctl.REGRASP_GOALS, ctl.PULLS,
-               ctl.REGRASP_ENDS, tuple(scn.CONES))
+               ctl.REGRASP_ENDS, ctl.CLOSE_ATS, ctl.PULL_GRIPS, ctl.EMPTY_CLOSES,
+               tuple(scn.CONES))
     return next(c for cs in choices for c in cs if c != value and ok(c))
   for f in (1.1, 0.9):
     move = lambda v: v + 1 if isinstance(v, int) else round(v * f, 9) if v else 0.001

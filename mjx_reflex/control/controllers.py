@@ -75,6 +75,11 @@ BASELINE_CLOSES = ("joint", "pinch")
 REGRASP_GOALS = ("evaluation", "tracked")
 PULLS = ("centre", "longest")
 REGRASP_ENDS = ("timer", "contact")
+# Where a reflex grasp closes along x, how a pinch-and-pull holds the object while it pulls, and
+# what follows a close on nothing (ControllerParams)
+CLOSE_ATS = ("tips", "reach")
+PULL_GRIPS = ("squeeze", "surface")
+EMPTY_CLOSES = ("regrasp", "reapproach", "palm")
 
 
 @jax.tree_util.register_dataclass
@@ -132,6 +137,29 @@ class ControllerParams:
       ``stage_time``; "contact", both tips touching (or the timer, whichever comes first). The
       paper: "after the re-grasping trajectory is completed, the resulting grasp is evaluated
       again".
+    close_at: where along x a reflex controller's grasp closes (``CLOSE_ATS``): "tips", across
+      the x at which the approach left the fingertips; "reach", forward to the object's centre
+      as the palm sensor places it (``palm_estimate``), at most ``x_max``, when the palm sees
+      something beyond the tips, so that an object the hand stopped short of is pinched at its
+      widest rather than on its near half. The paper says only that the hand grasps once a
+      trigger fires or "the gripper reaches the final grasp target".
+    pull_grip: how a pinch-and-pull holds the object while it pulls (``PULL_GRIPS``):
+      "squeeze", the tips' goal across the estimated centre line by ``overshoot``, as in every
+      squeeze; "surface", ``pull_depth`` inside the estimated surface, the grip coming from
+      ``f_grip``: a goal far past the surface loads the finger joints toward their torque
+      limit and the pull is not followed. The paper: it "pinches the object and pulls it
+      closer to the palm".
+    pull_depth: with ``pull_grip = "surface"``, how far inside the estimated object surface the
+      pulling tips' goal lies, m.
+    empty_close: what the full controller does after a grasp that closed on nothing, with the
+      hand short of its target (no contact on either tip, the palm seeing nothing within
+      d_far; ``EMPTY_CLOSES``): "regrasp", a re-grasp as after any evaluation, aimed at the
+      palm's fallback estimate; "reapproach", the hand reopens and resumes its approach toward
+      the target, and an occluded forward sensor no longer starts a grasp in this attempt;
+      "palm", the same, and the grasp restarts only when the palm sees the object within d_far
+      or the target is reached. The attempt keeps its ``t_fail`` from the first trigger. The
+      paper: "Since the controller can initiate a re-grasping attempt, it can rely on the
+      re-grasping if a finger is blocked rather than causing the grasp attempt to fail."
   """
 
   reflex: rx.ReflexParams = dataclasses.field(default_factory=rx.ReflexParams)
@@ -160,6 +188,10 @@ class ControllerParams:
   regrasp_goal: str = dataclasses.field(default="evaluation", metadata=dict(static=True))
   pull: str = dataclasses.field(default="centre", metadata=dict(static=True))
   regrasp_end: str = dataclasses.field(default="timer", metadata=dict(static=True))
+  close_at: str = dataclasses.field(default="tips", metadata=dict(static=True))
+  pull_grip: str = dataclasses.field(default="squeeze", metadata=dict(static=True))
+  pull_depth: float = 0.005
+  empty_close: str = dataclasses.field(default="regrasp", metadata=dict(static=True))
 
   def __post_init__(self):  # structure only: the leaves may be tracers here
     if not isinstance(self.stage_time, tuple) or len(self.stage_time) != 4:
@@ -170,7 +202,8 @@ class ControllerParams:
                        f"{self.closed_joint!r}")
     for name, choices in (("baseline_close", BASELINE_CLOSES), ("trigger", rx.TRIGGER_RULES),
                           ("regrasp_goal", REGRASP_GOALS), ("pull", PULLS),
-                          ("regrasp_end", REGRASP_ENDS)):
+                          ("regrasp_end", REGRASP_ENDS), ("close_at", CLOSE_ATS),
+                          ("pull_grip", PULL_GRIPS), ("empty_close", EMPTY_CLOSES)):
       if getattr(self, name) not in choices:
         raise ValueError(f"{name} must be one of {choices}, got {getattr(self, name)!r}")
 
@@ -187,7 +220,8 @@ class ControllerParams:
                  "eval_window", "regrasp_pull"):
       if not getattr(self, name) > 0:
         raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-    for name in ("clearance", "overshoot", "regrasp_release", "pull_margin", "wrap_reach"):
+    for name in ("clearance", "overshoot", "regrasp_release", "pull_margin", "wrap_reach",
+                 "pull_depth"):
       if getattr(self, name) < 0:
         raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
     if any(t <= 0 for t in self.stage_time):
@@ -257,6 +291,9 @@ class ControllerState(NamedTuple):
       reflex controllers open by and the baseline by default; and how far above the scene's
       grasp height the target's own grasp height lies (a shelf scene's other objects as the
       target), which the place position keeps.
+    pull: () how far the re-grasp under way pulls (a pinch-and-pull), m: fixed when it starts
+      (``pull_length``), so that its later stages aim at where the pull left the object.
+    reapproaches: () int32 approaches resumed after a close on nothing (``empty_close``).
   """
 
   variant: jax.Array
@@ -273,6 +310,8 @@ class ControllerState(NamedTuple):
   regrasps: jax.Array
   key: jax.Array
   aim: jax.Array | tuple = (0.0, 0.0, 0.0, 0.0)
+  pull: jax.Array | float = 0.0
+  reapproaches: jax.Array | int = 0
 
 
 class Controller(NamedTuple):
@@ -429,23 +468,31 @@ def fingers_of(k: Kinematics2D, obs: Observation) -> Fingers:
 
 
 def grasp_trigger(st: Static, rp: rx.ReflexParams, obs: Observation, f: Fingers, reflexive,
-                  rule: str = "any"):
+                  rule: str = "any", empty_close: str = "regrasp", reapproaching=False):
   """Whether to start grasping now (Sec. IV.B): the reflex triggers combined by ``rule``
-  (``reflexes.trigger_grasp``), or the target reached."""
+  (``reflexes.trigger_grasp``), or the target reached. ``reapproaching``: the approach was
+  resumed after a close on nothing (``ControllerParams.empty_close``): an occluded finger then
+  starts no grasp, and under "palm" only the palm (beta_far) or the target does."""
   d = obs.sensors.d
   at_target = obs.wrist[0] >= -1e-3
   near, far, tips, occlude = rx.grasp_triggers(d, f.q_tip[0], f.q_tip[1], rp)
-  return jnp.where(reflexive, rx.trigger_grasp(near, far, tips, occlude, at_target, rule),
-                   at_target)
+  if empty_close != "regrasp":
+    occlude = occlude & ~reapproaching
+  reflex = rx.trigger_grasp(near, far, tips, occlude, at_target, rule)
+  if empty_close == "palm":
+    reflex = jnp.where(reapproaching, far | at_target, reflex)
+  return jnp.where(reflexive, reflex, at_target)
 
 
 def occlusion_regrasp(rp: rx.ReflexParams, obs: Observation, f: Fingers, regrasping,
-                      rule: str):
+                      rule: str, reapproaching=False):
   """Whether a re-grasping controller, still approaching, starts a re-grasp of what the palm
   sees because a finger is occluded (``reflexes.occlusion_regrasp``; only under the
-  "occlusion_regrasps" rule, ``ControllerParams.trigger``, which every caller passes)."""
+  "occlusion_regrasps" rule, ``ControllerParams.trigger``, which every caller passes), and not
+  on an approach resumed after a close on nothing (``reapproaching``)."""
   d = obs.sensors.d
   near, far, _, occlude = rx.grasp_triggers(d, f.q_tip[0], f.q_tip[1], rp)
+  occlude = occlude & ~jnp.asarray(reapproaching, bool)
   palm_sees = d[rx.D_PALM] < obs.d_range - 1e-4
   return regrasping & rx.occlusion_regrasp(near, far, occlude, obs.wrist[0] >= -1e-3, palm_sees,
                                            rule)
@@ -460,6 +507,15 @@ class Evaluation(NamedTuple):
   window: jax.Array  # how long to wait for success before re-grasping, s
   timed_out: jax.Array  # t_fail has passed since the grasp was triggered
   both: jax.Array = False  # both tips touch: ``est`` comes from their contacts
+  # neither tip touches, the palm sees nothing within d_far and the hand is short of its target:
+  # the grasp closed on nothing (``ControllerParams.empty_close``)
+  empty: jax.Array = False
+
+
+def palm_estimate(st: Static, rp: rx.ReflexParams, d_palm) -> jax.Array:
+  """The object's centre x (gripper frame, m) that a palm reading ``d_palm`` implies for an
+  object of radius r_power on the gripper's axis: the estimate wherever no contact fit exists."""
+  return st.palm_tof_x + d_palm + rp.r_power
 
 
 def evaluate(st: Static, params: ControllerParams, s: ControllerState, obs: Observation,
@@ -477,14 +533,16 @@ def evaluate(st: Static, params: ControllerParams, s: ControllerState, obs: Obse
   p3 = jnp.concatenate([p_contact, jnp.zeros((2, 1))], -1)
   center, radius = rx.estimate_object(p3[0], n_obj[0], p3[1], n_obj[1])
   both = reading.contact[0] & reading.contact[1]
-  fallback_x = st.palm_tof_x + d[rx.D_PALM] + rp.r_power
+  fallback_x = palm_estimate(st, rp, d[rx.D_PALM])
   est = jnp.where(both, jnp.stack([center[0], center[1], radius]),
                   jnp.stack([fallback_x, 0.0, rp.r_power]))
   antipodal = both & rx.is_antipodal(n_obj[0], n_obj[1], rp)
   return Evaluation(
       success=success, est=est, plan=rx.plan_regrasp(est[0], est[2], f.tip[0, 0], f.tip[1, 0], rp),
       window=params.eval_window * jnp.where(antipodal, 2.0, 1.0),
-      timed_out=(obs.t - s.t_trigger) > rp.t_fail, both=both)
+      timed_out=(obs.t - s.t_trigger) > rp.t_fail, both=both,
+      empty=~(reading.contact[0] | reading.contact[1]) & ~(d[rx.D_PALM] < rp.d_far) & (
+          obs.wrist[0] < -1e-3))
 
 
 def regrasp_goal(st: Static, params: ControllerParams, s: ControllerState, stage) -> jax.Array:
@@ -497,19 +555,18 @@ def regrasp_goal(st: Static, params: ControllerParams, s: ControllerState, stage
   x_o, y_o, r_o = s.obj[0], s.obj[1], s.obj[2]
   open_y = y_o + side * (r_o + k.tip_radius + params.regrasp_release)
   squeeze_y = y_o - side * params.overshoot
-  if params.pull == "longest":
-    pull = jnp.asarray(params.regrasp_pull, jnp.float32)
-  else:  # "centre": the estimated centre to the tips, and a margin past it
-    pull = jnp.clip(x_o - jnp.mean(s.target[:, 0]) + params.pull_margin, 0.0,
-                    params.regrasp_pull)
+  pull = s.pull
   x_pinch = jnp.where(s.plan == rx.REGRASP_PINCH_PULL, x_o - pull, x_o)
+  # what the pulling tips aim at across the approach: the squeeze's, or just inside the surface
+  pull_y = (y_o + side * (r_o + k.tip_radius - params.pull_depth)
+            if params.pull_grip == "surface" else squeeze_y)
   x_wrap = x_o + params.wrap_reach * r_o
   cur = s.target
   release = jnp.stack([cur[:, 0], open_y, flex0], -1)
   at = lambda x, y, flex: jnp.stack([jnp.broadcast_to(x, (2,)), y, flex], -1)
   # PINCH_PULL: squeeze and drag back, release, move to the new centre, squeeze
   pp = [release.at[:, 1].set(cur[:, 1]),  # keep pinching while the pull starts
-        at(cur[:, 0] - pull, squeeze_y, flex0), at(x_pinch, open_y, flex0),
+        at(cur[:, 0] - pull, pull_y, flex0), at(x_pinch, open_y, flex0),
         at(x_pinch, squeeze_y, flex0)]
   # PINCH_BACK: release, move back to the centre, squeeze
   pb = [release, at(x_o, open_y, flex0), at(x_o, open_y, flex0), at(x_o, squeeze_y, flex0)]
@@ -520,6 +577,16 @@ def regrasp_goal(st: Static, params: ControllerParams, s: ControllerState, stage
   return table[s.plan, stage]
 
 
+def pull_length(params: ControllerParams, obj, target) -> jax.Array:
+  """How far a pinch-and-pull that starts now pulls, m (``ControllerParams.pull``), for the
+  estimate ``obj`` (3,) and the fingertip targets ``target`` (2, 3) of its start."""
+  if params.pull == "longest":
+    return jnp.asarray(params.regrasp_pull, jnp.float32)
+  # "centre": the estimated centre to the tips, and a margin past it
+  return jnp.clip(obj[0] - jnp.mean(target[:, 0]) + params.pull_margin, 0.0,
+                  params.regrasp_pull)
+
+
 class Transition(NamedTuple):
   """The phase machine's step: the new phase and re-grasp stage, and what started."""
 
@@ -527,6 +594,7 @@ class Transition(NamedTuple):
   stage: jax.Array
   start_regrasp: jax.Array
   stage_done: jax.Array
+  reapproach: jax.Array = False  # a close on nothing resumes the approach now
 
 
 def next_phase(st: Static, params: ControllerParams, s: ControllerState, obs: Observation,
@@ -548,28 +616,51 @@ def next_phase(st: Static, params: ControllerParams, s: ControllerState, obs: Ob
   eval_ok = jnp.where(reflexive, ev.success, elapsed > params.settle_time)
   in_eval = ph == EVALUATE
   new = jnp.where(in_eval & eval_ok, LIFT, new)
-  start_regrasp = (in_eval & ~eval_ok & regrasping & (elapsed > ev.window) & ~ev.timed_out) | (
-      from_approach)
+  again = in_eval & ~eval_ok & regrasping & (elapsed > ev.window) & ~ev.timed_out
+  # after a close on nothing short of the target, the approach resumes (empty_close)
+  reapproach = jnp.bool_(False) if params.empty_close == "regrasp" else again & ev.empty
+  start_regrasp = (again & ~reapproach) | from_approach
   new = jnp.where(start_regrasp, REGRASP, new)
+  new = jnp.where(reapproach, APPROACH, new)
   new = jnp.where((ph == REGRASP) & regrasp_over, EVALUATE, new)
-  fail = reflexive & ((ph == EVALUATE) | (ph == REGRASP) | (ph == GRASP)) & ev.timed_out & ~(
-      in_eval & eval_ok)
+  # an approach resumed after a close on nothing is part of the attempt its trigger started
+  attempt = (ph == EVALUATE) | (ph == REGRASP) | (ph == GRASP) | (
+      (ph == APPROACH) & (s.reapproaches > 0))
+  fail = reflexive & attempt & ev.timed_out & ~(in_eval & eval_ok)
   new = jnp.where(fail, FAILED, new)
   new = jnp.where((ph == LIFT) & (elapsed > st.lift_time), TRANSPORT, new)
   new = jnp.where((ph == TRANSPORT) & (elapsed > st.transport_time), DONE, new)
   stage = jnp.where(start_regrasp, 0, jnp.where(
       (ph == REGRASP) & stage_done & ~regrasp_over, s.stage + 1, s.stage))
-  return Transition(phase=new, stage=stage, start_regrasp=start_regrasp, stage_done=stage_done)
+  return Transition(phase=new, stage=stage, start_regrasp=start_regrasp, stage_done=stage_done,
+                    reapproach=reapproach)
+
+
+def close_line(st: Static, params: ControllerParams, target, obs: Observation,
+               reflexive) -> jax.Array:
+  """The x (2,) at which each fingertip closes when a grasp starts (``ControllerParams.
+  close_at``): where the approach left it, or, for a reflex controller under "reach", forward
+  to the palm's estimate of the object's centre (``palm_estimate``), at most ``x_max``, where
+  the palm sees something beyond the tips."""
+  x = target[:, 0]
+  if params.close_at == "tips":
+    return x
+  d = obs.sensors.d[rx.D_PALM]
+  est = palm_estimate(st, params.reflex, d)
+  reach = jnp.minimum(jnp.maximum(est, x), params.x_max)
+  return jnp.where(reflexive & (d < obs.d_range - 1e-4), reach, x)
 
 
 def finger_goal(st: Static, params: ControllerParams, s: ControllerState, tr: Transition,
-                open_pose) -> jax.Array:
+                open_pose, close_x=None) -> jax.Array:
   """The fingertip goals (2, 3): set on entering a phase or a re-grasp stage, from the targets
-  of that moment, and held in between."""
+  of that moment, and held in between; a grasp closes at ``close_x`` (2,) (``close_line``;
+  default: where the tips are)."""
   side = jnp.asarray(st.k.side)
+  close_x = s.target[:, 0] if close_x is None else close_x
   # squeeze past the midline: the tips stop on the object, or on each other (they collide), and
   # a tip that closes on nothing keeps pushing the object toward the other one
-  grasp = jnp.stack([s.target[:, 0], -side * params.overshoot, jnp.full(2, params.close_flex)], -1)
+  grasp = jnp.stack([close_x, -side * params.overshoot, jnp.full(2, params.close_flex)], -1)
   regrasp = regrasp_goal(st, params, s, jnp.clip(tr.stage, 0, 3))
   goal = jnp.select(
       [(tr.phase == GRASP) & (s.phase == APPROACH),
@@ -632,6 +723,9 @@ def wrist_command(st: Static, s: ControllerState, obs: Observation, tr: Transiti
   t, ph = obs.t, tr.phase
   changed = ph != s.phase
   approach_x = jnp.minimum(-st.approach_distance + st.approach_speed * t, 0.0)
+  # an approach resumed after a close on nothing goes on from where the hand stopped
+  resumed = jnp.minimum(s.wrist_goal[0] + st.approach_speed * (t - t_phase), 0.0)
+  approach_x = jnp.where((s.reapproaches > 0) | tr.reapproach, resumed, approach_x)
   dz = jnp.asarray(s.aim[0], jnp.float32)  # the planner's grasp height, above the scene's
   el = t - t_phase
   stops = (s.phase == APPROACH) | (ph == GRASP) | (ph == LIFT)
@@ -686,7 +780,8 @@ def make_program(scene: Scene):
         variant=jnp.asarray(variant, jnp.int32), phase=jnp.int32(APPROACH), t_phase=jnp.float32(0.0),
         t_trigger=inf, t_success=inf, target=pose, goal=pose,
         wrist_goal=jnp.zeros(3, jnp.float32), plan=jnp.int32(0), stage=jnp.int32(0),
-        obj=jnp.zeros(3, jnp.float32), regrasps=jnp.int32(0), key=key, aim=aim)
+        obj=jnp.zeros(3, jnp.float32), regrasps=jnp.int32(0), key=key, aim=aim,
+        pull=jnp.float32(0.0), reapproaches=jnp.int32(0))
 
   def step(params: ControllerParams, s: ControllerState, obs: Observation):
     reflexive = s.variant != BASELINE
@@ -694,13 +789,19 @@ def make_program(scene: Scene):
     base, wide = open_poses(st, params, planned_radius(st, s.aim), true_radius(st, s.aim))
     open_pose = jnp.where(reflexive, wide, base)
     f = fingers_of(st.k, obs)
-    trigger = grasp_trigger(st, params.reflex, obs, f, reflexive, params.trigger)
-    occluded = occlusion_regrasp(params.reflex, obs, f, regrasping, params.trigger)
+    reapproaching = s.reapproaches > 0
+    trigger = grasp_trigger(st, params.reflex, obs, f, reflexive, params.trigger,
+                            params.empty_close, reapproaching)
+    occluded = occlusion_regrasp(params.reflex, obs, f, regrasping, params.trigger,
+                                 reapproaching)
     ev = evaluate(st, params, s, obs, f)
     tr = next_phase(st, params, s, obs, trigger, ev, reflexive, regrasping, occluded)
-    s_plan = s._replace(obj=regrasp_estimate(params, s, tr, ev),
-                        plan=jnp.where(tr.start_regrasp, regrasp_plan(s, ev), s.plan))
-    goal = finger_goal(st, params, s_plan, tr, open_pose)
+    obj = regrasp_estimate(params, s, tr, ev)
+    s_plan = s._replace(obj=obj, plan=jnp.where(tr.start_regrasp, regrasp_plan(s, ev), s.plan),
+                        pull=jnp.where(tr.start_regrasp, pull_length(params, obj, s.target),
+                                       s.pull))
+    goal = finger_goal(st, params, s_plan, tr, open_pose,
+                       close_line(st, params, s.target, obs, reflexive))
     target = finger_target(st, params, s, tr, goal, open_pose, reflexive, obs.sensors.contact)
     joint_close = (~reflexive & (params.baseline_close == "joint") & (tr.phase != APPROACH))
     q_des = joint_targets(st, params, target, joint_close)
@@ -711,11 +812,13 @@ def make_program(scene: Scene):
     state = s_plan._replace(
         phase=tr.phase.astype(jnp.int32),
         t_phase=t_phase,
-        # the attempt (and its t_fail) starts when the approach ends
-        t_trigger=jnp.where((ph == APPROACH) & (tr.phase != APPROACH), obs.t, s.t_trigger),
+        # the attempt (and its t_fail) starts when the approach first ends
+        t_trigger=jnp.where((ph == APPROACH) & (tr.phase != APPROACH) & jnp.isinf(s.t_trigger),
+                            obs.t, s.t_trigger),
         t_success=jnp.where((ph == EVALUATE) & (tr.phase == LIFT), obs.t, s.t_success),
         target=target, goal=goal, wrist_goal=anchor, stage=tr.stage.astype(jnp.int32),
-        regrasps=s.regrasps + tr.start_regrasp.astype(jnp.int32))
+        regrasps=s.regrasps + (tr.start_regrasp | tr.reapproach).astype(jnp.int32),
+        reapproaches=s.reapproaches + tr.reapproach.astype(jnp.int32))
     cmd = Command(q_des=q_des, qd_des=jnp.zeros(8), tau_ff=tau_ff, wrist_des=wrist_des,
                   wrist_vel_des=wrist_vel_des)
     return state, cmd

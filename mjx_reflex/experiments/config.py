@@ -179,7 +179,9 @@ class SweepConfig:
 
 # Fields added after runs were made whose default is what those runs did: at the default they
 # leave a sweep's digest as it was, so those runs still resume and compare
-ADDED_AT_DEFAULT = (("timing", "cone", "elliptic"), ("timing", "impratio", 10.0))
+ADDED_AT_DEFAULT = (("timing", "cone", "elliptic"), ("timing", "impratio", 10.0),
+                    ("cparams", "close_at", "tips"), ("cparams", "pull_grip", "squeeze"),
+                    ("cparams", "pull_depth", 0.005), ("cparams", "empty_close", "regrasp"))
 
 
 def _hash(value) -> str:
