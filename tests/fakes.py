@@ -40,8 +40,9 @@ class FakeEngine:
 
 def still(n: int) -> dict:
   """The Outcome fields of n rollouts whose object stayed where it stood (episode.MOTIONS)."""
-  z = np.zeros(n)
-  return dict(motion=np.full(n, ep.STILL, np.int32), max_shift=z, max_rise=z, max_tilt=z)
+  z, no = np.zeros(n), np.zeros(n, bool)
+  return dict(motion=np.full(n, ep.STILL, np.int32), max_shift=z, max_rise=z, max_tilt=z,
+              carried=no, pinched=no)
 
 
 def install(monkeypatch, cls=FakeEngine):

@@ -857,13 +857,37 @@ def test_a_shelf_study_runs_each_variant_as_its_own_clutter_run(monkeypatch, tmp
     shelf_study.run(path, tmp_path / "out", engine="c", quiet=True)
 
 
-def test_a_shelf_study_varies_shelf_keys_only(tmp_path):
+def test_a_shelf_study_varies_shelf_and_camera_keys_only(tmp_path):
   from mjx_reflex.experiments import shelf_study
   from mjx_reflex.experiments.config import ConfigError
   path = tmp_path / "bad.toml"
   path.write_text(SMALL.format(root=ROOT) + "[vary]\ntask.approach_speed = [0.2]\n")
-  with pytest.raises(ConfigError, match=r"\[shelf\] keys only"):
+  with pytest.raises(ConfigError, match=r"\[shelf\] and \[camera\] keys only"):
     shelf_study.run(path, tmp_path / "out", quiet=True)
+  assert not (tmp_path / "out").exists()  # refused before anything is written
+
+
+def test_a_shelf_study_writes_each_variants_camera_and_shelf(tmp_path):
+  """One at a time about the file's own values: each variant's clutter file holds its value
+  of the key it varies and the file's value of the others."""
+  from mjx_reflex.experiments import clutter, shelf_study
+  base_file = tmp_path / "base.toml"
+  base_file.write_text(SMALL.format(root=ROOT))
+  base = clutter.load(base_file)
+  path = tmp_path / "study.toml"
+  path.write_text(SMALL.format(root=ROOT) + "[vary]\ndesign = \"one-at-a-time\"\n"
+                  "camera.offset = [[-0.3, 0.0, 0.5]]\ncamera.box_sd_px = [0.0, 8.0]\n"
+                  "shelf.gap = [0.03]\n")
+  vs = shelf_study.check(path)
+  raw, name, _ = shelf_study._read(path)
+  got = []
+  for vid, values in vs:
+    f = tmp_path / f"{vid}.toml"
+    f.write_text(shelf_study.variant_file(raw, name, vid, values))
+    cc = clutter.load(f)
+    got.append((list(cc.camera.offset), cc.camera.box_sd_px, cc.shelf.gap))
+  off, sd, gap = list(base.camera.offset), base.camera.box_sd_px, base.shelf.gap
+  assert got == [([-0.3, 0.0, 0.5], sd, gap), (off, 0.0, gap), (off, 8.0, gap), (off, sd, 0.03)]
 
 
 def test_the_start_check_puts_the_hand_at_the_targets_own_grasp_height(world):

@@ -40,13 +40,13 @@ def test_placements_are_reproducible_and_inside_the_scatter():
 
 
 def test_a_camera_behind_the_hand_puts_the_target_short_of_the_cup():
-  """The default camera looks from the hand's side: the target lies toward it, so the hand meets
-  the cup further away than planned, by between half and one radius along x, and hardly at all
-  across; wherever the cup stands in the scatter."""
+  """The default camera looks from the hand's side: the mean of the cup's own points lies toward
+  it, so the hand meets the cup further away than planned, by between half and one radius along
+  x, and hardly at all across; wherever the cup stands in the scatter."""
   from mjx_reflex.sim import perception
   from mjx_reflex.sim.scene import build_scene
   sc = build_scene("cup")
-  err = targets.aim(sc, perception.Camera(), targets.placements(6, 0.03, 1), 2)
+  err = targets.aim(sc, perception.Camera(segmentation="mask"), targets.placements(6, 0.03, 1), 2)
   r = sc.obj.radius
   assert (err[:, 0] > 0.5 * r).all() and (err[:, 0] < r).all(), err
   assert np.abs(err[:, 1]).max() < 0.15 * r

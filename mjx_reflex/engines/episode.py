@@ -116,6 +116,9 @@ class Outcome(NamedTuple):
       trial finds them.
     motion: int32 index into MOTIONS: what the object did.
     max_shift, max_rise, max_tilt: the measures ``motion`` comes from (Tracker), m, m, rad.
+    carried: bool, the object rose LIFT_RISE above its start while the hand lifted or carried
+      it (``Tracker.lifted``); a rise without it was a push up and out of the hand.
+    pinched: bool, both fingertips touched it at once before the decision.
   """
 
   success: jax.Array
@@ -132,6 +135,8 @@ class Outcome(NamedTuple):
   max_shift: jax.Array | None = None
   max_rise: jax.Array | None = None
   max_tilt: jax.Array | None = None
+  carried: jax.Array | None = None
+  pinched: jax.Array | None = None
 
 
 class LogFrame(NamedTuple):
@@ -536,7 +541,8 @@ def finish(tr: Tracker, cs: ctl.ControllerState, horizon: float,
                  t_end=jnp.where(decided(tr), tr.decided_at, jnp.float32(horizon)),
                  regrasps=cs.regrasps, peak_force=tr.peak_force, final_phase=cs.phase,
                  nan=tr.nan, poses=tr.poses, motion=motion(tr, upright),
-                 max_shift=tr.max_shift, max_rise=tr.max_rise, max_tilt=tr.max_tilt)
+                 max_shift=tr.max_shift, max_rise=tr.max_rise, max_tilt=tr.max_tilt,
+                 carried=tr.lifted, pinched=tr.pinched)
 
 
 def motion(tr: Tracker, upright: bool | jax.Array = True) -> jax.Array:

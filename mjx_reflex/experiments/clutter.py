@@ -83,6 +83,9 @@ class Shelf:
     baseline_width: the width the baseline opens to (``BASELINE_WIDTHS``): "true", the object's
       own at the grasp height; "camera", the spread of the camera's points across the approach
       (what a planner that sees the object would command).
+    wall_gap: how far behind the board's back edge the shelf's back wall stands, m; the camera
+      sees the wall (``perception.Backdrop``), the physics has none (no rollout reaches it).
+    wall_height: the back wall's height above the board, m (0: no wall).
   """
 
   objects: tuple[str, ...] = ("apple", "bowl", "can", "coffee", "cup")
@@ -99,6 +102,8 @@ class Shelf:
   seed: int = CLUTTER_SEED
   grasp_z: str = "task"
   baseline_width: str = "true"
+  wall_gap: float = 0.02
+  wall_height: float = 0.4
 
   def __post_init__(self):
     from mjx_reflex.sim.objects import get_object
@@ -116,7 +121,7 @@ class Shelf:
       v = getattr(self, name)
       if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
         raise ValueError(f"shelf.{name} must be a positive integer, got {v!r}")
-    for name in ("depth", "width", "gap", "box_yaw", "settle"):
+    for name in ("depth", "width", "gap", "box_yaw", "settle", "wall_gap", "wall_height"):
       v = getattr(self, name)
       if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
         raise ValueError(f"shelf.{name} must be a finite number >= 0, got {v!r}")
@@ -126,6 +131,15 @@ class Shelf:
   @property
   def n_per_scene(self) -> int:
     return self.per_scene or len(self.objects)
+
+  def backdrop(self, centre) -> object:
+    """The back wall the camera sees behind a board centred at ``centre`` (x, y, m), or None
+    (``perception.Backdrop``)."""
+    from mjx_reflex.sim.perception import Backdrop
+    if self.wall_height <= 0:
+      return None
+    return Backdrop(x=float(centre[0]) + self.depth / 2 + self.wall_gap, y=float(centre[1]),
+                    half_width=self.width / 2 + 0.1, height=self.wall_height)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -253,7 +267,9 @@ class World:
     return np.stack([d.qpos[a:a + 7] for a in self.scene.objects_qpos])
 
   def picture(self, poses: np.ndarray, rng):
-    """What the camera makes of the shelf at ``poses``: one ``perception.Estimate`` per object."""
+    """What the camera makes of the shelf at ``poses``: one ``perception.Estimate`` per object
+    (the detector's box of it and the points in the box, or its own points: ``Camera.
+    segmentation``)."""
     import mujoco
     from mjx_reflex.sim import perception
     cam = self.cc.camera
@@ -261,8 +277,9 @@ class World:
     d.qpos[:] = self.shelf_qpos(poses)
     mujoco.mj_forward(self.scene.model, d)
     home = np.array([*self.scene.object_home[:2], 0.0])  # the camera looks at the board's centre
-    view = perception.look(self.scene.model, d, cam, home + np.asarray(cam.offset), home)
-    return view.origin, [perception.points_on(view, int(g), cam, rng)
+    view = perception.look(self.scene.model, d, cam, home + np.asarray(cam.offset), home,
+                           self.cc.shelf.backdrop(home))
+    return view.origin, [perception.observe(view, int(g), cam, rng)
                          for g in self.scene.objects_geom]
 
   def rollout_poses(self, target: int, poses: np.ndarray, aim_xy) -> np.ndarray:
@@ -452,10 +469,13 @@ def run_trials(world: World, engines: dict, st: State, trials: list, engine_name
 
 def _rows(world, st, trials, names, out, rp):
   """The round's rows: one per trial (``trials``' (scene, target, estimate)) and controller,
-  from the batch's outcomes ``out`` and start poses ``rp`` (target first)."""
+  from the batch's outcomes ``out`` and start poses ``rp`` (target first), with what each
+  failure did to its object (``report.anatomy``) and how long each success took."""
   import pandas as pd
-  from mjx_reflex.engines.episode import MOTIONS, REASONS
+  from mjx_reflex.engines.episode import MOTIONS, MOVED, REASONS
+  from mjx_reflex.report import anatomy
   cc, nc = world.cc, len(names)
+  task = cc.sweep.task
   rows = []
   for t, (s, target, e) in enumerate(trials):
     order = world.order[target]
@@ -467,7 +487,9 @@ def _rows(world, st, trials, names, out, rp):
       end = out["poses"][j]
       knocked = sum(upright_on_board(cc.specs[order[m]], rp[t, m])
                     and not upright_on_board(cc.specs[order[m]], end[m]) for m in others)
-      moved = max((float(np.linalg.norm(end[m, :2] - rp[t, m, :2])) for m in others), default=0.0)
+      shifts = [float(np.linalg.norm(end[m, :2] - rp[t, m, :2])) for m in others]
+      moved = max(shifts, default=0.0)
+      t_success = float(out["t_success"][j])
       rows.append({
           "scene": s, "round": st.round, "object": cc.specs[target].name, "controller": names[c],
           "lead": names[c] == cc.shelf.lead, "success": bool(out["success"][j]),
@@ -477,11 +499,25 @@ def _rows(world, st, trials, names, out, rp):
           "motion": MOTIONS[int(out["motion"][j])],
           "max_shift": float(out["max_shift"][j]), "max_rise": float(out["max_rise"][j]),
           "max_tilt": float(out["max_tilt"][j]),
+          # from the start of the approach to the hand at the place position, where it lets go
+          "grasp_s": t_success + task.lift_time + task.transport_time
+          if out["success"][j] else math.nan,
+          "carried": bool(out["carried"][j]), "pinched": bool(out["pinched"][j]),
+          "upright": cc.specs[target].shape != "sphere",
+          "end_dx": float(end[0, 0] - rp[t, 0, 0]), "end_dy": float(end[0, 1] - rp[t, 0, 1]),
           "err_x": float(true[0] - e.target[0]), "err_y": float(true[1] - e.target[1]),
           "err_z": float(e.target[2] - true[2]), "n_points": e.n_points,
+          "box_points": len(e.points), "on_object": float(e.on_object),
           "neighbours": len(others), "gap": gap,
-          "neighbours_knocked": int(knocked), "neighbour_moved": moved})
-  return pd.DataFrame(rows)
+          "neighbours_knocked": int(knocked), "neighbour_moved": moved,
+          "neighbours_moved": int(sum(x > MOVED for x in shifts))})
+  df = pd.DataFrame(rows)
+  modes = anatomy.mode(df.carried, df.max_tilt, df.max_rise, df.max_shift, df.pinched,
+                       df.upright)  # m and rad, as the rows hold them
+  df["mode"] = modes
+  df["direction"] = anatomy.direction(modes, df.end_dx, df.end_dy)
+  df["failure"] = np.where(df.success, "", anatomy.label(modes, df.direction))
+  return df
 
 
 def advance(world: World, st: State, lead: dict) -> None:

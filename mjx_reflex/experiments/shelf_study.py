@@ -1,8 +1,9 @@
 """The shelf experiment over what the paper leaves open about the shelf: a study of clutter runs.
 
-The paper's shelves were "cluttered" and gives no density. A shelf-study file is a clutter file
-(``sweeps/clutter.toml``) with a ``[vary]`` table over ``[shelf]`` keys (``shelf.gap``,
-``shelf.per_scene``, ...), combined by a design as in a sweep study (``config.DESIGNS``). ``run``
+The paper's shelves were "cluttered" and gives no density, nor the camera's pose. A shelf-study
+file is a clutter file (``sweeps/clutter.toml``) with a ``[vary]`` table over ``[shelf]`` and
+``[camera]`` keys (``shelf.gap``, ``shelf.per_scene``, ``camera.offset``, ``camera.box_sd_px``,
+...), combined by a design as in a sweep study (``config.DESIGNS``). ``run``
 writes each variant's clutter file (the study's tables with the variant's values, whole: a file
 that ``mjx-reflex clutter`` runs and ``--show`` redraws) to ``DIR/variants/ID/clutter.toml``,
 runs it there (each resumes round by round on its own, so a study stopped half-way loses at
@@ -23,18 +24,22 @@ from mjx_reflex.experiments.config import DESIGNS, ConfigError, read_raw
 STUDY_FILE = "study.json"
 
 
+VARIED = ("shelf", "camera")  # the tables a shelf study's [vary] may name keys of
+
+
 def variants(raw: dict, source: str) -> list[tuple[str, dict]]:
-  """(id, {shelf key: value}) for each variant of the study file's ``[vary]`` table."""
+  """(id, {"table.key": value}) for each variant of the study file's ``[vary]`` table."""
   table = dict(raw.get("vary", {}))
   design = table.pop("design", "grid")
   if design not in DESIGNS:
     raise ConfigError(f"{source}: [vary] design must be one of {DESIGNS}, got {design!r}")
-  shelf = table.pop("shelf", None)
-  if table or not isinstance(shelf, dict) or not shelf:
-    raise ConfigError(f"{source}: a shelf study's [vary] names [shelf] keys only, e.g. "
-                      "shelf.gap = [0.015, 0.03]")
-  names = list(shelf)
-  lists = [shelf[n] for n in names]
+  varied = {t: v for t, v in table.items() if t in VARIED}  # in the file's order
+  if len(varied) < len(table) or not varied or not all(isinstance(v, dict) and v
+                                                       for v in varied.values()):
+    raise ConfigError(f"{source}: a shelf study's [vary] names [shelf] and [camera] keys only, "
+                      "e.g. shelf.gap = [0.015, 0.03]")
+  names = [f"{t}.{k}" for t, keys in varied.items() for k in keys]
+  lists = [varied[n.split(".")[0]][n.split(".", 1)[1]] for n in names]
   if not all(isinstance(v, list) and v for v in lists):
     raise ConfigError(f"{source}: each [vary] shelf key needs a non-empty list of values")
   if design == "together":
@@ -43,9 +48,9 @@ def variants(raw: dict, source: str) -> list[tuple[str, dict]]:
     combos = list(zip(*lists))
   elif design == "grid":
     combos = list(itertools.product(*lists))
-  else:  # one-at-a-time, about the file's own [shelf] values
-    base = raw.get("shelf", {})
-    combos = [tuple(base.get(m, None) if m != n else v for m in names)
+  else:  # one-at-a-time, about the file's own [shelf] and [camera] values
+    base = {n: raw.get(n.split(".")[0], {}).get(n.split(".", 1)[1]) for n in names}
+    combos = [tuple(base[m] if m != n else v for m in names)
               for n, vs in zip(names, lists) for v in vs]
   return [(f"v{i:03d}", {n: x for n, x in zip(names, c) if x is not None})
           for i, c in enumerate(combos)]
@@ -62,10 +67,12 @@ def _toml(raw: dict) -> str:
 
 
 def variant_file(raw: dict, name: str, vid: str, values: dict) -> str:
-  """The clutter file of one variant: the study's tables less [vary], its [shelf] values set."""
+  """The clutter file of one variant: the study's tables less [vary], its values set."""
   out = {k: dict(v) for k, v in raw.items() if k != "vary"}
   out.setdefault("sweep", {})["name"] = f"{name}/{vid}"
-  out.setdefault("shelf", {}).update(values)
+  for key, value in values.items():
+    t, k = key.split(".", 1)
+    out.setdefault(t, {})[k] = value
   return _toml(out)
 
 
@@ -138,7 +145,8 @@ def rows_of(vid: str, values: dict, summary: dict, df) -> list[dict]:
       df.groupby(["object", "controller"]))
   for (obj, c), g in groups:
     r = rates(g)
-    out.append({"variant": vid, **{f"shelf.{k}": v for k, v in values.items()}, "object": obj,
+    out.append({"variant": vid, **{k: str(v) if isinstance(v, list) else v
+                                   for k, v in values.items()}, "object": obj,
                 "controller": c, "trials": r["trials"], "successes": r["successes"],
                 "rate": r["rate"], "rate_lo": r["rate_95"][0], "rate_hi": r["rate_95"][1],
                 "cleared": summary["scenes"]["cleared_fraction_mean"]})
@@ -161,7 +169,7 @@ def overtakes(table, lead: str = "full", other: str = "baseline") -> list[dict]:
 
 def format_study(table) -> str:
   """A text table: per variant, its shelf values and each controller's rate over all objects."""
-  keys = [c for c in table.columns if c.startswith("shelf.")]
+  keys = [c for c in table.columns if c.split(".")[0] in VARIED]
   lines = [f"{'variant':<7} " + " ".join(f"{k:>15}" for k in keys)
            + "  controller  success [95 %] (all objects)"]
   for vid, g in table[table.object == "all"].groupby("variant", sort=True):
