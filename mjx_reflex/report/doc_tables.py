@@ -1,0 +1,154 @@
+"""The docs' tables, written from the committed results (``report.results``).
+
+Each entry of ``TABLES`` renders one Markdown table from ``results/*.json``; a page holds it
+between ``<!-- results-table: NAME -->`` and ``<!-- /results-table -->``, and a test keeps the
+two equal (``python scripts/results.py docs`` rewrites them).
+"""
+
+from __future__ import annotations
+
+from mjx_reflex.report.areas import PAPER_AREAS
+from mjx_reflex.report.results import load
+
+CONTROLLERS = ("baseline", "partial", "full")
+PITCH_MM = 12.5
+
+
+def _result(name: str) -> dict:
+  return load(name)["result"]
+
+
+def _rows(header: list[str], rows: list[list[str]]) -> str:
+  lines = ["| " + " | ".join(header) + " |", "|" + " --- |" * len(header)]
+  lines += ["| " + " | ".join(r) + " |" for r in rows]
+  return "\n".join(lines) + "\n"
+
+
+def _ci(lo, hi, fmt="{:,.0f}") -> str:
+  return f"[{fmt.format(lo)}, {fmt.format(hi)}]"
+
+
+def paper_grid() -> str:
+  """README's results table: each controller's cells, area and gain, beside the paper's."""
+  r = _result("paper_grid")["controllers"]
+  base = PAPER_AREAS["baseline"]
+  rows = []
+  for n in CONTROLLERS:
+    c = r[n]
+    gain = "" if n == "baseline" else (
+        f"{c['gain_pct']:+.1f} % {_ci(*c['gain_ci_pct'], fmt='{:+.1f}')}")
+    paper = PAPER_AREAS[n]
+    ptext = (f"{paper:,.0f} ({paper / PITCH_MM ** 2:.0f} cells)" if n == "baseline" else
+             f"{paper:,.0f} ({100 * (paper / base - 1):+.1f} %)")
+    rows.append([n, str(c["cells"]), f"{c['area_mm2']:,.0f} {_ci(*c['area_ci_mm2'])}", gain,
+                 ptext])
+  return _rows(["controller", "cells", "area mm² [95 % interval]",
+                "gain over baseline [95 %]", "paper"], rows)
+
+
+def grid_shape() -> str:
+  """The success sets' shape against the paper's two statements."""
+  s = _result("paper_grid")["shape"]
+  rows = [[n, f"{s[n]['near_width_cells']:.1f}", str(s[n]["ahead_cells"]),
+           str(s[n]["far_cells"]), f"{s[n]['farthest_mm']:.0f}"] for n in CONTROLLERS]
+  return _rows(["controller", "cells a row, dx = -25 to +12.5 mm", "cells ahead (dx > 0)",
+                "cells over 50 mm from the nominal spot", "farthest cell, mm"], rows)
+
+
+def _values(values: dict) -> str:
+  return ", ".join(f"`{k.split('.')[-1]} = {v}`" for k, v in values.items())
+
+
+def rows_ahead() -> str:
+  """Step 6.2: each set's cells and the protocol's measure."""
+  r = _result("rows_ahead")
+  rows = []
+  for s in r["sets"]:
+    mark = "**chosen**" if s["id"] == r["chosen"] else ""
+    rows.append([s["id"], _values(s["values"]),
+                 " / ".join(str(s["cells"][n]) for n in CONTROLLERS),
+                 f"{s['regrasped_successes_ahead']} of {s['rollouts_ahead']}",
+                 str(s["full_cells_outside"]), mark])
+  return _rows(["set", "readings", "cells", "full: successes after a re-grasp, rows ahead",
+                "full cells elsewhere", ""], rows)
+
+
+def empty_close() -> str:
+  """Step 6.4: each set's cells, gains and distance from the paper."""
+  r = _result("empty_close")
+  rows = []
+  for s in sorted(r["sets"], key=lambda s: (s["error"], s["id"])):
+    rows.append([s["id"], _values(s["values"]),
+                 " / ".join(str(s["cells"][n]) for n in CONTROLLERS),
+                 " / ".join(f"{s['gains_pct'][n]:+.0f} %" for n in ("partial", "full")),
+                 f"{s['error']:.3f}", "yes" if s["accepted"] else "no",
+                 "**chosen**" if s["id"] == r["chosen"] else ""])
+  return _rows(["set", "readings", "cells", "gains", "distance from the paper", "accepted", ""],
+               rows)
+
+
+def _rate(c: dict) -> str:
+  return f"{c['rate']:.2f} {_ci(*c['rate_95'], fmt='{:.2f}')}"
+
+
+def clutter_objects() -> str:
+  """The test set per object and over all: each controller's success rate and the full
+  controller's time per grasp."""
+  r = _result("clutter")["objects"]
+  rows = []
+  for obj, o in r.items():
+    if "target_error_mm" not in o:
+      continue
+    c = o["controllers"]
+    e = o["target_error_mm"]
+    rows.append([f"**{obj}**" if obj == "all" else obj, str(c["full"]["trials"]),
+                 *[_rate(c[n]) for n in ("full", "partial", "baseline") if n in c],
+                 f"{c['full']['grasp_s']:.2f}" if c["full"]["grasp_s"] else "",
+                 f"{e['mean_x']:+.0f} / {e['mean_y']:+.0f} / {e['mean_z']:+.0f}",
+                 f"{o['box_on_object']:.2f}"])
+  return _rows(["object", "trials", "full reflex [95 %]", "partial reflex", "baseline",
+                "full: grasp s", "target error x / y / z, mm", "box points on the object"],
+               rows)
+
+
+def clutter_failures() -> str:
+  """The full controller's failures per object by what they did to their object."""
+  r = _result("clutter")["objects"]
+  rows = []
+  for obj, o in r.items():
+    if "target_error_mm" not in o:
+      continue
+    f = o["controllers"]["full"]
+    fails = sum(f["failures"].values())
+    parts = ", ".join(f"{k} {v}" for k, v in sorted(f["failures"].items(), key=lambda kv: -kv[1]))
+    rows.append([f"**{obj}**" if obj == "all" else obj, str(fails), parts,
+                 str(f["neighbours_knocked"]), str(f["trials_moving_a_neighbour"])])
+  return _rows(["object", "failures", "what the object did", "neighbours knocked over",
+                "trials that moved a neighbour"], rows)
+
+
+def clutter_shown() -> str:
+  """One failed trial of the full controller per object and mode, to draw with --show."""
+  shown = _result("clutter")["shown"]
+  return _rows(["object / what it did", "SCENE:ROUND"], [[k, f"`{v}`"] for k, v in
+                                                          shown.items()])
+
+
+def shelf_camera() -> str:
+  """The camera and detector study: over all objects, each variant's success rates."""
+  rows = _result("shelf_camera")["rows"]
+  by: dict = {}
+  for row in rows:
+    by.setdefault(row["variant"], {"values": row["values"]})[row["controller"]] = row
+  out = []
+  for vid, v in sorted(by.items()):
+    out.append([vid, _values(v["values"]), str(v["full"]["trials"]),
+                *[_rate(v[n]) for n in ("full", "partial", "baseline") if n in v]])
+  return _rows(["variant", "camera", "trials", "full reflex [95 %]", "partial reflex",
+                "baseline"], out)
+
+
+TABLES = {"paper-grid": paper_grid, "grid-shape": grid_shape, "rows-ahead": rows_ahead,
+          "empty-close": empty_close, "clutter-objects": clutter_objects,
+          "clutter-failures": clutter_failures, "clutter-shown": clutter_shown,
+          "shelf-camera": shelf_camera}

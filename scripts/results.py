@@ -1,0 +1,212 @@
+"""The committed results (results/): gather them from finished runs, and write the docs from them.
+
+  python scripts/results.py collect NAME RUN   # results/NAME.json from the run folder RUN
+  python scripts/results.py docs               # rewrite every results table and quote in the docs
+  python scripts/results.py check              # list what in the docs differs (exit 1 if any)
+
+NAME is one of COLLECTORS: paper_grid (a sweep of sweeps/paper_grid.toml), rows_ahead (the
+study sweeps/studies/rows_ahead.toml), empty_close (the calibration
+sweeps/calibration_empty_close.toml), clutter (a run of sweeps/clutter.toml), shelf_camera (the
+shelf study sweeps/studies/shelf_camera.toml). The run's command goes with it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+
+import numpy as np
+import pandas as pd
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from mjx_reflex.report import doc_tables, results  # noqa: E402
+
+NEAR_ROWS_MM = (-25.0, -12.5, 0.0, 12.5)  # the rows around the nominal spot
+FAR_MM = 50.0  # a success cell this far from the nominal spot lies "farther away"
+AHEAD_ROWS_MM = (12.5, 25.0, 37.5)  # step 6.2's rows ahead of the nominal spot
+
+
+def _controllers(summary: dict) -> dict:
+  out = {}
+  for name, c in summary["controllers"].items():
+    out[name] = {k: c[k] for k in ("cells", "area_mm2", "area_ci_mm2", "success_rate",
+                                    "reasons", "mean_regrasps") if k in c}
+    for k in ("gain_pct", "gain_ci_pct"):
+      if k in c:
+        out[name][k] = c[k]
+  return out
+
+
+def shape(df) -> dict:
+  """The success sets' shape against the paper's two statements about them: per controller the
+  mean width (success cells across dy) of the rows around the nominal spot, the success cells
+  farther than FAR_MM from it and the farthest, the cells ahead of it (dx > 0), and each row's
+  map ('#' a success cell), rows from the largest dx down."""
+  out = {}
+  for name, g in df.groupby("controller", sort=False):
+    rate = g.groupby(["dx_mm", "dy_mm"]).success.mean()
+    ok = rate[rate >= 0.5].index.to_frame(index=False)
+    dist = np.hypot(ok.dx_mm, ok.dy_mm)
+    xs = sorted(df.dx_mm.unique())[::-1]
+    ys = sorted(df.dy_mm.unique())
+    out[name] = {
+        "near_width_cells": round(float(np.mean([(ok.dx_mm == x).sum() for x in NEAR_ROWS_MM])),
+                                  2),
+        "far_cells": int((dist > FAR_MM).sum()),
+        "farthest_mm": round(float(dist.max()), 1) if len(dist) else None,
+        "ahead_cells": int((ok.dx_mm > 0).sum()),
+        "rows": {f"{x:+.1f}": "".join("#" if rate.get((x, y), 0) >= 0.5 else "." for y in ys)
+                 for x in xs}}
+  return out
+
+
+def collect_paper_grid(run: pathlib.Path) -> dict:
+  summary = json.loads((run / "summary.json").read_text())
+  df = pd.read_parquet(run / "results.parquet")
+  return {"replicas": summary["replicas"], "controllers": _controllers(summary),
+          "shape": shape(df)}, summary["provenance"]
+
+
+def _study_rows(run: pathlib.Path) -> list[tuple[str, dict, pd.DataFrame, dict]]:
+  study = json.loads((run / "study.json").read_text())
+  out = []
+  for v in study["variants"]:
+    folder = run / "variants" / v["id"]
+    out.append((v["id"], v["values"], pd.read_parquet(folder / "results.parquet"),
+                json.loads((folder / "summary.json").read_text())))
+  return out
+
+
+def collect_rows_ahead(run: pathlib.Path) -> dict:
+  """Step 6.2: per set its cells and the protocol's measure, and the set it chose."""
+  sets, prov = [], None
+  for vid, values, df, summary in _study_rows(run):
+    full = df[df.controller == "full"]
+    rows = full[full.dx_mm.isin(AHEAD_ROWS_MM)]
+    rate = full.groupby(["dx_mm", "dy_mm"]).success.mean()
+    outside = rate[~rate.index.get_level_values(0).isin(AHEAD_ROWS_MM)]
+    sets.append({"id": vid, "values": values,
+                 "cells": {n: c["cells"] for n, c in summary["controllers"].items()},
+                 "regrasped_successes_ahead": int((rows.success & (rows.regrasps >= 1)).sum()),
+                 "rollouts_ahead": len(rows), "full_cells_outside": int((outside >= 0.5).sum()),
+                 "rows_ahead": shape(df[df.dx_mm.isin(AHEAD_ROWS_MM)])["full"]["rows"]})
+    prov = prov or summary["provenance"]
+  base = sets[0]
+  allowed = [s for s in sets if s["full_cells_outside"] >= base["full_cells_outside"] - 3]
+  best = max(s["regrasped_successes_ahead"] for s in allowed)
+  tied = [s for s in allowed if s["regrasped_successes_ahead"] >= best - 3]
+  changed = lambda s: sum(v != base["values"][k] for k, v in s["values"].items())
+  chosen = min(tied, key=lambda s: (changed(s), -s["regrasped_successes_ahead"]))
+  return {"sets": sets, "chosen": chosen["id"]}, prov
+
+
+def collect_study(run: pathlib.Path) -> dict:
+  """A grid study: per variant its values, each controller's cells and the full controller's
+  success map."""
+  variants, prov = [], None
+  for vid, values, df, summary in _study_rows(run):
+    variants.append({"id": vid, "values": values,
+                     "cells": {n: c["cells"] for n, c in summary["controllers"].items()},
+                     "rows_full": shape(df)["full"]["rows"]})
+    prov = prov or summary["provenance"]
+  return {"variants": variants}, prov
+
+
+def collect_empty_close(run: pathlib.Path) -> dict:
+  cal = json.loads((run / "calibration.json").read_text())
+  sets = [{"id": s["id"], "values": s["values"], "changed": s["changed"],
+           "cells": {n: p["cells"] for n, p in s["predictions"].items()},
+           "gains_pct": {n: round(p["gain_pct"], 1) for n, p in s["predictions"].items()
+                         if "gain_pct" in p},
+           "accepted": s["accepted"], "error": round(s["error"], 4)} for s in cal["sets"]]
+  pick = cal.get("chosen") or cal["closest"]
+  summary = json.loads((run / "grid" / "variants" / pick["id"] / "summary.json").read_text())
+  return {"sets": sets, "accepted": "chosen" in cal, "chosen": pick["id"]}, summary["provenance"]
+
+
+def _shown(df, lead: str) -> dict:
+  """One trial of the lead controller per object and failure label: the first, SCENE:ROUND."""
+  fails = df[df.lead & ~df.success].sort_values(["scene", "round"])
+  return {f"{o} / {f}": f"{int(g.scene.iloc[0])}:{int(g['round'].iloc[0])}"
+          for (o, f), g in fails.groupby(["object", "failure"])}
+
+
+def collect_clutter(run: pathlib.Path) -> dict:
+  from mjx_reflex.experiments import clutter
+  summary = json.loads((run / clutter.SUMMARY).read_text())
+  stamp = json.loads((run / clutter.STAMP).read_text())
+  df = pd.read_parquet(run / clutter.RESULTS)
+  lead = summary["scenes"]["lead"]
+  early = df.t_trigger < 0.8  # the hand arrives at its target after 0.875 s
+  extra = {"early_trigger": {c: {"trials": int(early[df.controller == c].sum()),
+                                 "successes": int((early & df.success)[df.controller == c].sum())}
+                             for c in df.controller.unique()},
+           "reapproached": int((df.regrasps[df.controller == lead] > 0).sum())}
+  return ({**summary, **extra, "shown": _shown(df, lead), "trials": int(df.lead.sum())},
+          {"engine": stamp.get("engine"), "wall_s": summary.get("run_s")})
+
+
+def collect_shelf_camera(run: pathlib.Path) -> dict:
+  study = json.loads((run / "study.json").read_text())
+  table = pd.read_parquet(run / "study.parquet")
+  rows = []
+  for _, r in table[table.object == "all"].iterrows():
+    rows.append({"variant": r.variant, "values": study["variants"][r.variant],
+                 "controller": r.controller, "trials": int(r.trials),
+                 "rate": float(r.rate), "rate_95": [float(r.rate_lo), float(r.rate_hi)]})
+  return {"rows": rows}, None
+
+
+COLLECTORS = {
+    "paper_grid": (collect_paper_grid, "the paper's grid experiment, 8 replicas a cell",
+                   "make sweep"),
+    "rows_ahead": (collect_rows_ahead, "step 6.2 of the readings protocol: the rows ahead",
+                   "mjx-reflex study sweeps/studies/rows_ahead.toml --out runs/rows_ahead "
+                   "--engine c"),
+    "empty_close": (collect_empty_close, "step 6.4 of the readings protocol: a close on nothing "
+                    "and the trigger", "mjx-reflex calibrate sweeps/calibration_empty_close.toml "
+                    "--out runs/calibration_empty_close --engine c"),
+    "forward_rows": (collect_study, "the contact and friction model in the rows ahead",
+                     "mjx-reflex study sweeps/studies/forward_rows.toml --out runs/forward_rows "
+                     "--engine c"),
+    "clutter": (collect_clutter, "the shelf's test set (docs/objects-and-shelf.md, \"The test "
+                "protocol\")", "make clutter"),
+    "shelf_camera": (collect_shelf_camera, "the camera pose and the detector's error on the "
+                     "shelf", "make shelves"),
+}
+
+
+def main() -> int:
+  ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+  sub = ap.add_subparsers(dest="cmd", required=True)
+  c = sub.add_parser("collect")
+  c.add_argument("name", choices=sorted(COLLECTORS))
+  c.add_argument("run", type=pathlib.Path)
+  sub.add_parser("docs")
+  sub.add_parser("check")
+  args = ap.parse_args()
+  if args.cmd == "collect":
+    fn, what, command = COLLECTORS[args.name]
+    result, run_prov = fn(args.run)
+    print(results.write(args.name, what, command, result, run_prov))
+    return 0
+  bad = []
+  for page in results.pages():
+    if args.cmd == "docs":
+      text = page.read_text()
+      new = results.render(text, doc_tables.TABLES)
+      if new != text:
+        page.write_text(new)
+        print(f"rewrote {page.relative_to(ROOT)}")
+    else:
+      bad += results.problems(page, doc_tables.TABLES)
+  print("\n".join(bad))
+  return 1 if bad else 0
+
+
+if __name__ == "__main__":
+  sys.exit(main())

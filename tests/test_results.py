@@ -1,0 +1,96 @@
+"""The docs quote the committed results (results/*.json), and nothing else: every generated table
+and every quoted number of README, BENCHMARKS and docs/ is what the result it names holds
+(mjx_reflex.report.results; `python scripts/results.py docs` rewrites them)."""
+
+import json
+import pathlib
+
+import pytest
+
+from mjx_reflex.report import doc_tables, results
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+
+
+def test_every_table_and_quote_of_the_docs_is_the_committed_result():
+  pages = results.pages()
+  assert {p.name for p in pages} >= {"README.md", "BENCHMARKS.md", "readings.md",
+                                     "objects-and-shelf.md", "calibration.md"}
+  found = sum(len(results.TABLE.findall(p.read_text())) + len(results.QUOTE.findall(
+      p.read_text())) for p in pages)
+  assert found >= 20  # the docs do quote results
+  bad = [b for p in pages for b in results.problems(p, doc_tables.TABLES)]
+  assert not bad, "\n".join(bad)
+
+
+def test_every_table_is_used_and_every_result_is_quoted():
+  text = "".join(p.read_text() for p in results.pages())
+  used = {m.group("name") for m in results.TABLE.finditer(text)}
+  assert used == set(doc_tables.TABLES)
+  quoted = {m.group("result") for m in results.QUOTE.finditer(text)}
+  tables = {"paper-grid": "paper_grid", "grid-shape": "paper_grid", "rows-ahead": "rows_ahead",
+            "empty-close": "empty_close", "clutter-objects": "clutter",
+            "clutter-failures": "clutter", "clutter-shown": "clutter",
+            "shelf-camera": "shelf_camera"}
+  assert set(tables) == set(doc_tables.TABLES)
+  committed = {p.stem for p in results.RESULTS.glob("*.json")}
+  assert committed == quoted | set(tables.values()), "a result no page quotes, or the reverse"
+
+
+def test_every_result_says_where_it_comes_from():
+  for path in sorted(results.RESULTS.glob("*.json")):
+    doc = json.loads(path.read_text())
+    assert doc["name"] == path.stem and doc["what"] and doc["command"], path.name
+    prov = doc["provenance"]
+    assert "cores of" in prov["machine"], path.name
+    assert len(prov["commit"]) == 40 and prov["mujoco"] and prov["jax"], path.name
+
+
+def _page(tmp_path, text):
+  page = tmp_path / "page.md"
+  page.write_text(text)
+  return page
+
+
+def test_a_quote_that_differs_from_its_result_is_found(tmp_path):
+  folder = tmp_path / "results"
+  results.write("demo", "a demo", "none", {"a": {"b": [0.5, 12345.678]}, "x": 0.0123},
+                folder=folder)
+  good = ("<!-- q: demo a.b.0 pct -->50 %<!-- /q --> and <!-- q: demo a.b.1 ,.0f -->12,346"
+          "<!-- /q --> and <!-- q: demo x mm1 -->12.3<!-- /q --> <!-- q: demo x cm2 -->1.23"
+          "<!-- /q -->")
+  assert results.problems(_page(tmp_path, good), {}, folder) == []
+  for wrong in ("51 %", "50%"):
+    page = _page(tmp_path, good.replace("50 %", wrong, 1))
+    assert len(results.problems(page, {}, folder)) == 1
+  page = _page(tmp_path, "<!-- q: demo a.c .2f -->1.00<!-- /q -->")
+  assert "cannot be read (KeyError" in results.problems(page, {}, folder)[0]
+  # the rewrite puts the result's value in
+  fixed = results.render(good.replace("12,346", "9"), {}, folder)
+  assert fixed == good
+
+
+def test_a_table_that_differs_from_its_result_is_found(tmp_path):
+  tables = {"t": lambda: "| a |\n| --- |\n| 1 |\n"}
+  good = "x\n<!-- results-table: t -->\n| a |\n| --- |\n| 1 |\n<!-- /results-table -->\ny\n"
+  assert results.problems(_page(tmp_path, good), tables) == []
+  assert len(results.problems(_page(tmp_path, good.replace("| 1 |", "| 2 |")), tables)) == 1
+  assert "no results table" in results.problems(_page(tmp_path, good), {})[0]
+  assert results.render(good.replace("| 1 |", "| 2 |"), tables) == good
+
+
+def test_the_paper_grid_result_is_the_golden_runs():
+  """results/paper_grid.json and the paper sweep's golden come from the same run: the counted
+  cells agree (make test-all reproduces the golden rollout for rollout)."""
+  golden = json.loads((ROOT / "sweeps" / "golden" / "paper_grid_c.json").read_text())
+  got = results.lookup("paper_grid", "controllers")
+  for name, c in got.items():
+    assert c["cells"] == golden["controllers"][name]["cells"], name
+
+
+@pytest.mark.parametrize("value, fmt, want", [
+    (0.823, "pct", "82 %"), (0.0254, "mm1", "25.4"), (0.0254, "mm0", "25"),
+    (0.091, "cm1", "9.1"), (22187.5, ",.0f", "22,188"), (0.5, ".2f", "0.50"), (142, "d", "142"),
+])
+def test_formats(value, fmt, want):
+  assert results.formatted(value, fmt) == want
