@@ -263,10 +263,15 @@ def test_the_digest_is_of_what_a_file_means_not_how_it_says_it():
       ("cparams", "pull_depth", 0.005), ("cparams", "empty_close", "regrasp"))
   assert parse_config(BASE + '\n[timing]\ncone = "elliptic"\nimpratio = 10.0\n').digest() == (
       plain.digest())
-  # the paper sweep's digest as the code before those fields stamped its runs
+  # the paper sweep's digest as its runs were stamped: the readings before step 6 written out
+  # give the digest the code before those fields gave the file then
   import pathlib
   paper = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "paper_grid.toml"
-  assert config.load_config(paper).digest() == "d30b198665d51415"
+  assert config.load_config(paper).digest() == "2e9243867d7adec4"
+  before = paper.read_text().replace('close_at = "reach"', 'close_at = "tips"').replace(
+      'pull_grip = "surface"', 'pull_grip = "squeeze"').replace(
+      'empty_close = "reapproach"', 'empty_close = "regrasp"')
+  assert config.parse_config(before, str(paper), paper.parent).digest() == "d30b198665d51415"
   for extra in ('cone = "pyramidal"', "impratio = 1.0"):
     assert parse_config(BASE + f"\n[timing]\n{extra}\n").digest() != plain.digest()
   for extra in ('close_at = "reach"', 'pull_grip = "surface"', "pull_depth = 0.002",
