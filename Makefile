@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves tune mutants clean
+.PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves shelf-camera tune mutants clean
 
 # uv installs the wheels in parallel and byte-compiles them on every core: under a minute of a
 # fresh clone's set-up on 2 cores, against two with pip (pip stays the fallback where uv cannot
@@ -77,6 +77,11 @@ clutter: $(STAMP)
 ## (docs/objects-and-shelf.md); on the C engine unless ENGINE names another, as make clutter
 shelves: $(STAMP)
 	$(PY) -m mjx_reflex.cli shelf-study sweeps/studies/shelf_density.toml --out runs/shelf_density --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
+
+## where the shelf's camera stands and how far off its detector's box is, on the test set's first
+## 40 shelves (docs/objects-and-shelf.md); on the C engine unless ENGINE names another
+shelf-camera: $(STAMP)
+	$(PY) -m mjx_reflex.cli shelf-study sweeps/studies/shelf_camera.toml --out runs/shelf_camera --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
 
 ## the full-reflex controller tuned by the benchmark: an Optuna study on training grids and
 ## shelves, checked on fresh seeds, reported on a held-out object and shelves (docs/tuning.md;

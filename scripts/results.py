@@ -3,6 +3,7 @@
   python scripts/results.py collect NAME RUN   # results/NAME.json from the run folder RUN
   python scripts/results.py docs               # rewrite every results table and quote in the docs
   python scripts/results.py check              # list what in the docs differs (exit 1 if any)
+  python scripts/results.py time NAME WHAT -- COMMAND ...   # a command's wall time as a result
 
 NAME is one of COLLECTORS: paper_grid (a sweep of sweeps/paper_grid.toml), rows_ahead (the
 study sweeps/studies/rows_ahead.toml), empty_close (the calibration
@@ -142,8 +143,10 @@ def collect_clutter(run: pathlib.Path) -> dict:
   df = pd.read_parquet(run / clutter.RESULTS)
   lead = summary["scenes"]["lead"]
   early = df.t_trigger < 0.8  # the hand arrives at its target after 0.875 s
-  extra = {"early_trigger": {c: {"trials": int(early[df.controller == c].sum()),
-                                 "successes": int((early & df.success)[df.controller == c].sum())}
+  mine = lambda mask, c: int(mask[df.controller == c].sum())
+  extra = {"early_trigger": {c: {"trials": mine(early, c), "successes": mine(early & df.success, c),
+                                 "successes_after_a_regrasp": mine(
+                                     early & df.success & (df.regrasps > 0), c)}
                              for c in df.controller.unique()},
            "reapproached": int((df.regrasps[df.controller == lead] > 0).sum())}
   return ({**summary, **extra, "shown": _shown(df, lead), "trials": int(df.lead.sum())},
@@ -180,15 +183,36 @@ COLLECTORS = {
 }
 
 
+def time_command(name: str, what: str, command: list[str]) -> int:
+  """Run ``command`` (from the project's root) and write its wall time, exit status and this
+  machine to results/NAME.json; returns the command's exit status."""
+  import subprocess
+  import time
+  t0 = time.perf_counter()
+  rc = subprocess.call(command, cwd=ROOT)
+  wall = time.perf_counter() - t0
+  minutes, seconds = divmod(round(wall), 60)
+  print(results.write(name, what, " ".join(command),
+                      {"wall_s": round(wall, 1), "wall": f"{minutes} min {seconds} s",
+                       "exit_status": rc}))
+  return rc
+
+
 def main() -> int:
   ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   sub = ap.add_subparsers(dest="cmd", required=True)
   c = sub.add_parser("collect")
   c.add_argument("name", choices=sorted(COLLECTORS))
   c.add_argument("run", type=pathlib.Path)
+  t = sub.add_parser("time", help="run a command and record its wall time as results/NAME.json")
+  t.add_argument("name")
+  t.add_argument("what")
+  t.add_argument("command", nargs=argparse.REMAINDER)
   sub.add_parser("docs")
   sub.add_parser("check")
   args = ap.parse_args()
+  if args.cmd == "time":
+    return time_command(args.name, args.what, [a for a in args.command if a != "--"])
   if args.cmd == "collect":
     fn, what, command = COLLECTORS[args.name]
     result, run_prov = fn(args.run)

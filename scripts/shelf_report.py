@@ -1,11 +1,14 @@
-"""The numbers docs/objects-and-shelf.md ("Clearing a shelf") gives of a finished clutter run.
+"""What a finished clutter run says, beyond its table: early triggers, success by room, the
+failures by what they did to their objects, and one trial of each to draw.
 
   python scripts/shelf_report.py runs/clutter
 
 Prints the per-object table (``clutter.format_table``), how much of the shelves the lead
-controller cleared, its early triggers (before the hand is within 30 mm of its target), its
-success by the gap to the nearest neighbour beside the other controllers', the object motions
-of its failures by reason, and one trial of each object and reason to draw with --show.
+controller cleared, its early triggers (before the hand is within 30 mm of its target), every
+controller's success by the gap to the nearest neighbour, each controller's failures per object
+by mode and direction (``report.anatomy``), and one failed trial of the lead per object and mode
+to draw with ``mjx-reflex clutter --out RUN --show SCENE:ROUND``. The numbers the docs quote
+are in ``results/clutter.json`` (``python scripts/results.py collect clutter RUN``).
 """
 
 import argparse
@@ -34,27 +37,22 @@ def main() -> None:
   early_t = (task.approach_distance - 0.03) / task.approach_speed
   early = lead.t_trigger < early_t
   print(f"\n{cfg.shelf.lead}: {int(early.sum())} of {len(lead)} trials triggered before "
-        f"{early_t:.2f} s ({int(lead[early].success.sum())} of them succeeded, "
-        f"{early[~lead.success].mean():.0%} of the failures); without an early trigger "
-        f"{lead[~early].success.mean():.0%} succeeded")
+        f"{early_t:.2f} s ({int(lead[early].success.sum())} of them succeeded); "
+        f"{int((lead.regrasps > 0).sum())} trials re-grasped or resumed their approach")
   gap = pd.cut((df.gap * 1000).clip(upper=1e9), GAP_BINS_MM, right=False)  # inf: alone
   rates = df.groupby([gap, "controller"], observed=True).success.agg(["mean", "size"])
   print("\nsuccess by the gap to the nearest neighbour, mm:")
   print(rates.unstack("controller").round(2).to_string())
-  print(f"\n{cfg.shelf.lead}'s failures, object motion by reason:")
-  fails = lead[~lead.success]
-  counts = fails.groupby(["object", "reason", "motion"]).size()
-  for (obj, reason), g in counts.groupby(level=[0, 1]):
-    parts = ", ".join(f"{m} {n}" for (_, _, m), n in g.sort_values(ascending=False).items())
-    print(f"  {obj:8s} {reason:12s} {parts}")
-  base = df[df.controller != cfg.shelf.lead]
-  for name, g in base[~base.success].groupby("controller"):
-    print(f"\n{name}'s failures: " + ", ".join(
-        f"{o} {r} {m} {n}" for (o, r, m), n in g.groupby(["object", "reason", "motion"]).size()
-        .items()))
-  print("\none trial of each object and reason (SCENE:ROUND, the first):")
-  for (obj, reason), g in fails.sort_values(["scene", "round"]).groupby(["object", "reason"]):
-    print(f"  {obj:8s} {reason:12s} {int(g.scene.iloc[0])}:{int(g['round'].iloc[0])}")
+  for name, g in df[~df.success].groupby("controller"):
+    print(f"\n{name}'s failures, by what the object did:")
+    for obj, h in g.groupby("object"):
+      parts = ", ".join(f"{k} {v}" for k, v in h.failure.value_counts().items())
+      print(f"  {obj:8s} {len(h):3d}: {parts}")
+  print(f"\none failed trial of the {cfg.shelf.lead} controller per object and mode "
+        "(SCENE:ROUND, the first):")
+  fails = lead[~lead.success].sort_values(["scene", "round"])
+  for (obj, mode), g in fails.groupby(["object", "failure"]):
+    print(f"  {obj:8s} {mode:22s} {int(g.scene.iloc[0])}:{int(g['round'].iloc[0])}")
 
 
 if __name__ == "__main__":

@@ -18,15 +18,26 @@ from mjx_reflex.sim import sensors as sn
 from mjx_reflex.sim.objects import get_object
 from mjx_reflex.sim.scene import build_scene, initial_qpos, pose_qpos, touching_gripper
 
+# the test shelf pins what these tests were written against (the shelf protocol before the fresh
+# test set: two controllers, its seed and density, the perfect segmentation from above)
 SMALL = """
 [sweep]
 name = "small"
 extends = "{root}/sweeps/clutter.toml"
+controllers = ["baseline", "full"]
 [shelf]
 objects = ["cup", "can"]
 scenes = 1
 attempts = 1
 settle = 0.1
+seed = 20230601
+gap = 0.015
+width = 0.40
+grasp_z = "task"
+wall_height = 0.0
+[camera]
+offset = [-0.15, 0.0, 0.7]
+segmentation = "mask"
 """
 
 
@@ -158,7 +169,8 @@ def test_file_refusals(tmp_path):
     clutter.load(_write(tmp_path, bad_lead))
   with pytest.raises(ConfigError, match="objects"):
     clutter.load(_write(tmp_path, SMALL.replace('["cup", "can"]', '["cup", 3]')))
-  tight = SMALL.replace("attempts = 1", "attempts = 1\ndepth = 0.05\nwidth = 0.1")
+  tight = SMALL.replace("attempts = 1", "attempts = 1\ndepth = 0.05").replace(
+      "width = 0.40", "width = 0.1")
   cc = clutter.load(_write(tmp_path, tight))
   with pytest.raises(ConfigError, match="cannot hold"):
     clutter.layout(cc, 0)

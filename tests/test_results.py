@@ -30,7 +30,8 @@ def test_every_table_is_used_and_every_result_is_quoted():
   quoted = {m.group("result") for m in results.QUOTE.finditer(text)}
   tables = {"paper-grid": "paper_grid", "grid-shape": "paper_grid", "rows-ahead": "rows_ahead",
             "empty-close": "empty_close", "clutter-objects": "clutter",
-            "clutter-failures": "clutter", "clutter-shown": "clutter",
+            "clutter-failures": "clutter", "clutter-failures-others": "clutter",
+            "clutter-shown": "clutter",
             "shelf-camera": "shelf_camera"}
   assert set(tables) == set(doc_tables.TABLES)
   committed = {p.stem for p in results.RESULTS.glob("*.json")}
@@ -91,6 +92,7 @@ def test_the_paper_grid_result_is_the_golden_runs():
 @pytest.mark.parametrize("value, fmt, want", [
     (0.823, "pct", "82 %"), (0.0254, "mm1", "25.4"), (0.0254, "mm0", "25"),
     (0.091, "cm1", "9.1"), (22187.5, ",.0f", "22,188"), (0.5, ".2f", "0.50"), (142, "d", "142"),
+    (301.8, "min", "5 min 2 s"), (42.4, "min", "42 s"),
 ])
 def test_formats(value, fmt, want):
   assert results.formatted(value, fmt) == want

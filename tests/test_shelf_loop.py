@@ -29,15 +29,26 @@ from mjx_reflex.sim.scene import pose_qpos, starts_clear, target_raise
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 # two objects, one scene, a short settle: a World of two scenes, built in milliseconds
+# the test shelf pins what these tests were written against (the shelf protocol before the fresh
+# test set: two controllers, its seed and density, the perfect segmentation from above)
 SMALL = """
 [sweep]
 name = "small"
 extends = "{root}/sweeps/clutter.toml"
+controllers = ["baseline", "full"]
 [shelf]
 objects = ["cup", "can"]
 scenes = 1
 attempts = 1
 settle = 0.1
+seed = 20230601
+gap = 0.015
+width = 0.40
+grasp_z = "task"
+wall_height = 0.0
+[camera]
+offset = [-0.15, 0.0, 0.7]
+segmentation = "mask"
 """
 CUP, CAN = 0, 1
 CAMERA = np.array([-0.15, 0.0, 0.7])  # where a fake picture says the camera stands, m
@@ -271,7 +282,7 @@ def test_a_clutter_runs_digest_holds_every_part_of_its_file(small_file):
   # the shelf experiment's digest as the finished runs of sweeps/clutter.toml were stamped:
   # another way of making digests (a key renamed) would leave every one of them unresumable
   shelf = pathlib.Path(__file__).resolve().parents[1] / "sweeps" / "clutter.toml"
-  assert clutter.load(shelf).digest() == "627a1975bd9556fe"
+  assert clutter.load(shelf).digest() == "69da129bf4a6812f"
 
 
 @pytest.mark.parametrize("target", [CUP, CAN])
@@ -933,33 +944,51 @@ def test_summarize_counts_what_the_trials_and_the_shelves_hold():
       "reason": ["success", "dropped", "timed_out", "success", "success", "success"],
       "t_success": [2.0, np.nan, np.nan, 3.0, 4.0, 1.0],
       "t_end": [5.0, 4.0, 6.0, 4.5, 7.0, 2.0],
+      "grasp_s": [3.0, np.nan, np.nan, 4.0, 5.0, 2.0],
+      "failure": ["", "dropped", "squeezed_out forward", "", "", ""],
       "err_x": [0.001, 0.001, -0.002, -0.002, 0.003, 0.003],
       "err_y": [0.0, 0.0, 0.004, 0.004, -0.002, -0.002],
+      "err_z": [-0.01, -0.01, 0.002, 0.002, -0.02, -0.02],
+      "on_object": [0.5, 0.5, 0.8, 0.8, 0.7, 0.7],
       "gap": [0.010, 0.12341, np.inf, np.nan, 0.020, np.nan],
-      "neighbours_knocked": [0, 1, 2, 0, 1, 1]})
+      "neighbours_knocked": [0, 1, 2, 0, 1, 1],
+      "neighbours_moved": [0, 2, 1, 0, 0, 1]})
   # an apple on scene 0's shelf, never seen well enough to be tried
   scenes = pd.DataFrame({"scene": [0, 0, 0, 1, 1], "object": ["can", "cup", "apple", "can", "cup"],
                          "picked": [True, False, False, True, True],
                          "left": ["", "tries used", "unseen", "", ""]})
   got = clutter.summarize(df, scenes, "full")
-  assert list(got["objects"]) == ["can", "cup", "apple"]
+  assert list(got["objects"]) == ["all", "can", "cup", "apple"]
   assert got["objects"]["apple"] == {
     "controllers": {}, "on_shelves": {"scenes": 1, "picked": 0, "left": {"unseen": 1}}}
   can, cup = got["objects"]["can"], got["objects"]["cup"]
   # the camera target's error, of the trials (the first controller's rows: every controller
-  # runs the same trials): the can's at +1 and +3 mm in x, 0 and -2 in y
+  # runs the same trials): the can's at +1 and +3 mm in x, 0 and -2 in y, -10 and -20 in z
   sd = round(1000 * float(np.std([0.001, 0.003], ddof=1)), 1)
-  assert can["target_error_mm"] == {"mean_x": 2.0, "mean_y": -1.0, "sd_x": sd, "sd_y": sd}
+  sd_z = round(1000 * float(np.std([-0.01, -0.02], ddof=1)), 1)
+  assert can["target_error_mm"] == {"mean_x": 2.0, "mean_y": -1.0, "mean_z": -15.0,
+                                    "sd_x": sd, "sd_y": sd, "sd_z": sd_z}
+  assert can["box_on_object"] == 0.6 and cup["box_on_object"] == 0.8
   assert can["gap_mm_median"] == 123.4  # the finite gaps' median (a NaN left out), to 0.1 mm
   assert cup["gap_mm_median"] is None and cup["target_error_mm"]["mean_y"] == 4.0
   full = can["controllers"]["full"]
   lo, hi = wilson(2, 2)
   assert full == {"trials": 2, "successes": 2, "rate": 1.0,
                   "rate_95": [round(float(lo), 3), round(float(hi), 3)], "pick_s": 3.0,
-                  "place_s": 3.0, "reasons": {"success": 2}, "neighbours_knocked": 1}
+                  "place_s": 3.0, "reasons": {"success": 2}, "grasp_s": 4.0, "failures": {},
+                  "neighbours_knocked": 1, "trials_moving_a_neighbour": 0}
   assert can["controllers"]["baseline"]["neighbours_knocked"] == 2
+  assert can["controllers"]["baseline"]["trials_moving_a_neighbour"] == 2
   assert can["controllers"]["baseline"]["reasons"] == {"dropped": 1, "success": 1}
+  assert can["controllers"]["baseline"]["failures"] == {"dropped": 1}
   assert cup["controllers"]["full"]["neighbours_knocked"] == 2
+  assert cup["controllers"]["full"]["failures"] == {"squeezed_out forward": 1}
+  assert cup["controllers"]["full"]["grasp_s"] is None
+  # over every object: the full controller's 2 of 3, the baseline's 2 of 3
+  every = got["objects"]["all"]["controllers"]
+  assert (every["full"]["successes"], every["full"]["trials"]) == (2, 3)
+  assert every["baseline"]["grasp_s"] == 3.0 and every["full"]["grasp_s"] == 4.0
+  assert every["full"]["neighbours_knocked"] == 3
   assert can["on_shelves"] == {"scenes": 2, "picked": 2, "left": {}}
   assert cup["on_shelves"] == {"scenes": 2, "picked": 1, "left": {"tries used": 1}}
   # scene 0 a third cleared, scene 1 whole; the lead ran 2 trials on scene 0 and 1 on scene 1
@@ -1148,7 +1177,9 @@ def test_summarize_counts_the_shelves_cleared_whole_and_rounds_the_trials_a_shel
       "lead": [True] * 4, "success": [True, False, False, True],
       "reason": ["success", "dropped", "dropped", "success"],
       "t_success": [2.0, np.nan, np.nan, 3.0], "t_end": [5.0, 4.0, 4.0, 6.0],
-      "err_x": [0.0] * 4, "err_y": [0.0] * 4, "gap": [0.02] * 4, "neighbours_knocked": [0] * 4})
+      "grasp_s": [3.0, np.nan, np.nan, 4.0], "failure": ["", "dropped", "dropped", ""],
+      "err_x": [0.0] * 4, "err_y": [0.0] * 4, "err_z": [0.0] * 4, "on_object": [1.0] * 4,
+      "gap": [0.02] * 4, "neighbours_knocked": [0] * 4, "neighbours_moved": [0] * 4})
   scenes = pd.DataFrame({"scene": [0, 1, 2, 2], "object": ["can", "can", "can", "cup"],
                          "picked": [True, False, True, False],
                          "left": ["", "tries used", "", "unseen"]})

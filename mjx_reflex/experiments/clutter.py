@@ -505,6 +505,7 @@ def _rows(world, st, trials, names, out, rp):
           "carried": bool(out["carried"][j]), "pinched": bool(out["pinched"][j]),
           "upright": cc.specs[target].shape != "sphere",
           "end_dx": float(end[0, 0] - rp[t, 0, 0]), "end_dy": float(end[0, 1] - rp[t, 0, 1]),
+          "end_rise": float(end[0, 2] - rp[t, 0, 2]),
           "err_x": float(true[0] - e.target[0]), "err_y": float(true[1] - e.target[1]),
           "err_z": float(e.target[2] - true[2]), "n_points": e.n_points,
           "box_points": len(e.points), "on_object": float(e.on_object),
@@ -513,7 +514,7 @@ def _rows(world, st, trials, names, out, rp):
           "neighbours_moved": int(sum(x > MOVED for x in shifts))})
   df = pd.DataFrame(rows)
   modes = anatomy.mode(df.carried, df.max_tilt, df.max_rise, df.max_shift, df.pinched,
-                       df.upright)  # m and rad, as the rows hold them
+                       df.upright, df.end_rise)  # m and rad, as the rows hold them
   df["mode"] = modes
   df["direction"] = anatomy.direction(modes, df.end_dx, df.end_dy)
   df["failure"] = np.where(df.success, "", anatomy.label(modes, df.direction))
@@ -745,19 +746,36 @@ def _mm(v) -> float | None:
   return round(1000 * float(v), 1) if np.isfinite(v) else None
 
 
-def summarize(df, scenes, lead: str) -> dict:
-  """Per object and controller: the success rate with its Wilson interval, times, reasons; and
-  per scene, how much of it the lead controller cleared."""
+def _controller_stats(g) -> dict:
+  """One group of trials of one controller: its rates (``targets.rates``), the time from the
+  approach's start to the release of its successes, what its failures did to their objects
+  (``report.anatomy``), and to their neighbours."""
   from mjx_reflex.experiments.targets import rates
+  ok, fails = g[g.success], g[~g.success]
+  return {**rates(g),
+          "grasp_s": round(float(ok.grasp_s.mean()), 2) if len(ok) else None,
+          "failures": {str(k): int(v) for k, v in fails.failure.value_counts().items()},
+          "neighbours_knocked": int(g.neighbours_knocked.sum()),
+          "trials_moving_a_neighbour": int((g.neighbours_moved > 0).sum())}
+
+
+def summarize(df, scenes, lead: str) -> dict:
+  """Per object and controller, and over all objects (``"all"``): the success rate with its
+  Wilson interval, times, reasons, failure modes; the camera target's error; and per scene, how
+  much of it the lead controller cleared."""
   out = {"objects": {}}
-  for (obj, c), g in df.groupby(["object", "controller"], sort=True):
+  groups = [(("all", c), g) for c, g in df.groupby("controller", sort=True)]
+  groups += list(df.groupby(["object", "controller"], sort=True))
+  for (obj, c), g in groups:
     o = out["objects"].setdefault(obj, {
         "target_error_mm": {"mean_x": _mm(g.err_x.mean()), "mean_y": _mm(g.err_y.mean()),
-                            "sd_x": _mm(g.err_x.std()), "sd_y": _mm(g.err_y.std())},
+                            "mean_z": _mm(g.err_z.mean()), "sd_x": _mm(g.err_x.std()),
+                            "sd_y": _mm(g.err_y.std()), "sd_z": _mm(g.err_z.std())},
+        "box_on_object": round(float(g.on_object.mean()), 3),
         "gap_mm_median": round(1000 * float(np.median(g.gap[np.isfinite(g.gap)])), 1)
         if np.isfinite(g.gap).any() else None,
         "controllers": {}})
-    o["controllers"][c] = {**rates(g), "neighbours_knocked": int(g.neighbours_knocked.sum())}
+    o["controllers"][c] = _controller_stats(g)
   for obj, g in scenes.groupby("object"):
     out["objects"].setdefault(obj, {"controllers": {}})["on_shelves"] = {
         "scenes": len(g), "picked": int(g.picked.sum()),
@@ -772,15 +790,14 @@ def summarize(df, scenes, lead: str) -> dict:
 
 
 def format_table(summary: dict) -> str:
-  lines = [f"{'object':<8} {'controller':<9} {'success':>9} {'[95 %]':>13} {'pick s':>7} "
-           f"{'place s':>8}  failures"]
+  lines = [f"{'object':<8} {'controller':<9} {'success':>9} {'[95 %]':>13} {'grasp s':>8}  "
+           f"failures"]
   for obj, s in summary["objects"].items():
     for i, (c, r) in enumerate(s["controllers"].items()):
       fails = ", ".join(f"{k} {v}" for k, v in r["reasons"].items() if k != "success")
       lines.append(f"{obj if i == 0 else '':<8} {c:<9} {r['successes']:>4}/{r['trials']:<4} "
                    f"[{r['rate_95'][0]:.2f}, {r['rate_95'][1]:.2f}] "
-                   f"{r['pick_s'] or float('nan'):>7.2f} {r['place_s'] or float('nan'):>8.2f}  "
-                   f"{fails}")
+                   f"{r['grasp_s'] or float('nan'):>8.2f}  {fails}")
   sc = summary["scenes"]
   lines.append(f"{sc['scenes']} scenes: the {sc['lead']} controller cleared "
                f"{100 * sc['cleared_fraction_mean']:.0f} % of each shelf on average, "

@@ -9,8 +9,10 @@ which way it went. Host-side numpy, one trial per element.
 
 Modes, the first that holds (``MODES``):
 
-* ``dropped``: it rose while the hand lifted or carried it, and the grasp still failed (lost in
-  the lift or the transport, or placed tilted);
+* ``held_off``: the hand lifted it and still holds it up when the rollout ends, but not within
+  the place position's tolerance, or tilted there (a grasp far off the object's centre: a bowl
+  held by its rim);
+* ``dropped``: the hand lifted or carried it, and it ended back down;
 * ``tipped``: it tilted past 45 degrees (not a sphere, which has no upright);
 * ``popped_up``: it rose 20 mm above its start without being carried: the grasp pushed it up
   and out of the hand;
@@ -29,23 +31,26 @@ import numpy as np
 
 from mjx_reflex.engines.episode import KNOCK_TILT, LIFT_RISE, MOVED
 
-MODES = ("dropped", "tipped", "popped_up", "squeezed_out", "rolled", "pushed", "still")
+MODES = ("held_off", "dropped", "tipped", "popped_up", "squeezed_out", "rolled", "pushed",
+         "still")
 DIRECTIONS = ("forward", "back", "sideways", "none")
 # the modes whose direction is told
 MOVING = ("squeezed_out", "rolled", "pushed")
 
 
-def mode(carried, max_tilt, max_rise, max_shift, pinched, upright) -> np.ndarray:
+def mode(carried, max_tilt, max_rise, max_shift, pinched, upright, end_rise=None) -> np.ndarray:
   """The failure mode (``MODES``) of each trial, from arrays (n,): ``carried`` and ``pinched``
   (bool), ``max_tilt`` (rad), ``max_rise`` and ``max_shift`` (m), ``upright`` (bool: the object
-  has an upright to keep, not a sphere)."""
+  has an upright to keep, not a sphere), ``end_rise`` (m: how far above its start it ended; None:
+  0, every carried object counted dropped)."""
   carried, pinched, upright = (np.asarray(x, bool) for x in (carried, pinched, upright))
   max_tilt, max_rise, max_shift = (np.asarray(x, float) for x in (max_tilt, max_rise, max_shift))
+  end_rise = np.zeros_like(max_rise) if end_rise is None else np.asarray(end_rise, float)
   moved = max_shift > MOVED
   which = np.select(
-      [carried, upright & (max_tilt > KNOCK_TILT), max_rise > LIFT_RISE, moved & pinched,
-       moved & ~upright, moved],
-      [0, 1, 2, 3, 4, 5], 6)
+      [carried & (end_rise > LIFT_RISE), carried, upright & (max_tilt > KNOCK_TILT),
+       max_rise > LIFT_RISE, moved & pinched, moved & ~upright, moved],
+      [0, 1, 2, 3, 4, 5, 6], 7)
   return np.asarray(MODES, object)[which]
 
 

@@ -104,27 +104,51 @@ def clutter_objects() -> str:
     rows.append([f"**{obj}**" if obj == "all" else obj, str(c["full"]["trials"]),
                  *[_rate(c[n]) for n in ("full", "partial", "baseline") if n in c],
                  f"{c['full']['grasp_s']:.2f}" if c["full"]["grasp_s"] else "",
-                 f"{e['mean_x']:+.0f} / {e['mean_y']:+.0f} / {e['mean_z']:+.0f}",
+                 " / ".join(f"{round(e[k]) + 0:+d}" for k in ("mean_x", "mean_y", "mean_z")),
                  f"{o['box_on_object']:.2f}"])
   return _rows(["object", "trials", "full reflex [95 %]", "partial reflex", "baseline",
-                "full: grasp s", "target error x / y / z, mm", "box points on the object"],
+                "full: grasp s", "object beyond the target x / y, target above its centre z, mm",
+                "box points on the object"],
                rows)
 
 
+def _modes(failures: dict, top: int | None = None) -> str:
+  """"label count (share)" of each failure label, the commonest first."""
+  total = sum(failures.values())
+  items = sorted(failures.items(), key=lambda kv: (-kv[1], kv[0]))[:top]
+  return ", ".join(f"{k} {v} ({100 * v / total:.0f} %)" for k, v in items)
+
+
 def clutter_failures() -> str:
-  """The full controller's failures per object by what they did to their object."""
+  """The full controller's failures per object by what they did to their object, with each
+  mode's share, and what they did to the neighbours."""
   r = _result("clutter")["objects"]
   rows = []
   for obj, o in r.items():
     if "target_error_mm" not in o:
       continue
     f = o["controllers"]["full"]
-    fails = sum(f["failures"].values())
-    parts = ", ".join(f"{k} {v}" for k, v in sorted(f["failures"].items(), key=lambda kv: -kv[1]))
-    rows.append([f"**{obj}**" if obj == "all" else obj, str(fails), parts,
-                 str(f["neighbours_knocked"]), str(f["trials_moving_a_neighbour"])])
-  return _rows(["object", "failures", "what the object did", "neighbours knocked over",
-                "trials that moved a neighbour"], rows)
+    rows.append([f"**{obj}**" if obj == "all" else obj, str(sum(f["failures"].values())),
+                 _modes(f["failures"]), str(f["neighbours_knocked"]),
+                 str(f["trials_moving_a_neighbour"])])
+  return _rows(["object", "failures", "what the object did (share of the failures)",
+                "neighbours knocked over", "trials that moved a neighbour"], rows)
+
+
+def clutter_failures_others() -> str:
+  """The partial controller's and the baseline's failures per object: their three commonest
+  modes with their shares."""
+  r = _result("clutter")["objects"]
+  rows = []
+  for obj, o in r.items():
+    if "target_error_mm" not in o:
+      continue
+    c = o["controllers"]
+    rows.append([f"**{obj}**" if obj == "all" else obj,
+                 *[f"{sum(c[n]['failures'].values())}: {_modes(c[n]['failures'], 3)}"
+                   for n in ("partial", "baseline")]])
+  return _rows(["object", "partial reflex: failures, the commonest modes",
+                "baseline: failures, the commonest modes"], rows)
 
 
 def clutter_shown() -> str:
@@ -150,5 +174,6 @@ def shelf_camera() -> str:
 
 TABLES = {"paper-grid": paper_grid, "grid-shape": grid_shape, "rows-ahead": rows_ahead,
           "empty-close": empty_close, "clutter-objects": clutter_objects,
-          "clutter-failures": clutter_failures, "clutter-shown": clutter_shown,
+          "clutter-failures": clutter_failures, "clutter-failures-others": clutter_failures_others,
+          "clutter-shown": clutter_shown,
           "shelf-camera": shelf_camera}

@@ -99,19 +99,25 @@ def load(name: str, folder: pathlib.Path = RESULTS) -> dict:
 
 
 def lookup(name: str, path: str, folder: pathlib.Path = RESULTS):
-  """The value at the dotted ``path`` of result ``name``'s ``result`` (list items by index)."""
-  value = load(name, folder)["result"]
+  """The value at the dotted ``path`` of result ``name``'s ``result`` (list items by index), or
+  of its ``provenance`` where the path starts with it."""
+  doc = load(name, folder)
+  value = doc if path.split(".")[0] == "provenance" else doc["result"]
   for part in path.split("."):
     value = value[int(part)] if isinstance(value, list) else value[part]
   return value
 
 
 def formatted(value, fmt: str) -> str:
-  """A quoted number as the docs write it: ``pct``, a fraction as a whole percentage; ``mmN``
+  """A quoted number as the docs write it: ``pct``, a fraction as a whole percentage; ``min``,
+  seconds as minutes and seconds; ``mmN``
   and ``cmN``, metres as millimetres or centimetres to N decimals; else a Python format spec
   (``,`` thousands separators included)."""
   if fmt == "pct":
     return f"{100 * value:.0f} %"
+  if fmt == "min":  # seconds as minutes and seconds
+    minutes, seconds = divmod(round(value), 60)
+    return f"{minutes} min {seconds} s" if minutes else f"{seconds} s"
   for unit, scale in (("mm", 1000), ("cm", 100)):
     if fmt.startswith(unit) and fmt[len(unit):].isdigit():
       return f"{scale * value:.{int(fmt[len(unit):])}f}"
@@ -124,7 +130,13 @@ def pages() -> list[pathlib.Path]:
 
 def render(text: str, tables: dict, folder: pathlib.Path = RESULTS) -> str:
   """``text`` with every results table regenerated and every quote reformatted."""
-  text = TABLE.sub(lambda m: m.group(1) + tables[m.group("name")]() + m.group(4), text)
+  def table(m):
+    try:
+      return m.group(1) + tables[m.group("name")]() + m.group(4)
+    except (FileNotFoundError, KeyError):
+      return m.group(0)  # left as it is: problems() names it
+
+  text = TABLE.sub(table, text)
 
   def quote(m):
     try:
@@ -137,6 +149,13 @@ def render(text: str, tables: dict, folder: pathlib.Path = RESULTS) -> str:
   return QUOTE.sub(quote, text)
 
 
+def _table(fn) -> str | None:
+  try:
+    return fn()
+  except (FileNotFoundError, KeyError):
+    return None
+
+
 def problems(path: pathlib.Path, tables: dict, folder: pathlib.Path = RESULTS) -> list[str]:
   """Every table or quote of the page ``path`` that differs from the committed results."""
   text = path.read_text()
@@ -146,7 +165,9 @@ def problems(path: pathlib.Path, tables: dict, folder: pathlib.Path = RESULTS) -
     name = m.group("name")
     if name not in tables:
       out.append(f"{where}: no results table named {name!r}")
-    elif m.group("body") != tables[name]():
+    elif (body := _table(tables[name])) is None:
+      out.append(f"{where}: the table {name!r} cannot be made from results/")
+    elif m.group("body") != body:
       out.append(f"{where}: the table {name!r} differs from results/ (python scripts/results.py "
                  "docs rewrites it)")
   for m in QUOTE.finditer(text):
