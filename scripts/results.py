@@ -5,7 +5,8 @@
   python scripts/results.py check              # list what in the docs differs (exit 1 if any)
   python scripts/results.py time NAME WHAT -- COMMAND ...   # a command's wall time as a result
 
-NAME is one of COLLECTORS: paper_grid (a sweep of sweeps/paper_grid.toml), rows_ahead (the
+NAME is one of COLLECTORS: paper_grid (a sweep of sweeps/paper_grid.toml), goldens (RUN: the
+runs/ folder holding the goldens' variation runs), rows_ahead (the
 study sweeps/studies/rows_ahead.toml), empty_close (the calibration
 sweeps/calibration_empty_close.toml), clutter (a run of sweeps/clutter.toml), shelf_camera (the
 shelf study sweeps/studies/shelf_camera.toml). The run's command goes with it.
@@ -117,6 +118,36 @@ def collect_study(run: pathlib.Path) -> dict:
   return {"variants": variants}, prov
 
 
+GOLDENS = {"ci_coarse_grid": "var_coarse", "ci_paper_grid": "var_cipaper",
+           "paper_grid": "var_paper"}  # golden -> its variation runs' folder under runs/
+
+
+def collect_goldens(runs: pathlib.Path) -> dict:
+  """Each C-engine golden of sweeps/golden/ (cells, successes after a re-grasp, tolerances,
+  order margins) beside how its counts moved when the same sweep ran on another instruction set
+  or library version (``runs/var_*/variation.json``, ``scripts/golden_variation.sh``)."""
+  out = {}
+  for name, var in GOLDENS.items():
+    golden = json.loads((ROOT / "sweeps" / "golden" / f"{name}_c.json").read_text())
+    entry = {"cells": {n: c["cells"] for n, c in golden["controllers"].items()},
+             "regrasped_successes": {n: c["regrasped_successes"]
+                                     for n, c in golden["controllers"].items()},
+             "rollouts": sum(sum(c["reasons"].values()) for c in golden["controllers"].values()),
+             "tolerance": {n: v for n, v in golden["tolerance"].items() if n != "why"},
+             "order_margin_cells": {k: v for k, v in golden["order_margin_cells"].items()
+                                    if k != "why"}}
+    path = runs / var / "variation.json"
+    if path.is_file():
+      v = json.loads(path.read_text())
+      entry["variation"] = {label: {"cells": r["cells"], "rollouts_differing": r["rollouts_differing"],
+                                    "reasons": max(d["reasons"] for d in r["diff"].values()),
+                                    "regrasped_successes": max(d["regrasped_successes"]
+                                                               for d in r["diff"].values())}
+                            for label, r in v["runs"].items()}
+    out[name] = entry
+  return out, None
+
+
 def collect_empty_close(run: pathlib.Path) -> dict:
   cal = json.loads((run / "calibration.json").read_text())
   sets = [{"id": s["id"], "values": s["values"], "changed": s["changed"],
@@ -154,6 +185,8 @@ def collect_clutter(run: pathlib.Path) -> dict:
 
 
 def collect_shelf_camera(run: pathlib.Path) -> dict:
+  """A shelf study: per variant and controller its success rate over every object, and per
+  variant the targets' error over every object."""
   study = json.loads((run / "study.json").read_text())
   table = pd.read_parquet(run / "study.parquet")
   rows = []
@@ -161,7 +194,11 @@ def collect_shelf_camera(run: pathlib.Path) -> dict:
     rows.append({"variant": r.variant, "values": study["variants"][r.variant],
                  "controller": r.controller, "trials": int(r.trials),
                  "rate": float(r.rate), "rate_95": [float(r.rate_lo), float(r.rate_hi)]})
-  return {"rows": rows}, None
+  targets = {}
+  for vid in study["variants"]:
+    every = json.loads((run / "variants" / vid / "clutter.json").read_text())["objects"]["all"]
+    targets[vid] = {**every["target_error_mm"], "box_on_object": every["box_on_object"]}
+  return {"rows": rows, "targets": targets}, None
 
 
 COLLECTORS = {
@@ -176,6 +213,11 @@ COLLECTORS = {
     "forward_rows": (collect_study, "the contact and friction model in the rows ahead",
                      "mjx-reflex study sweeps/studies/forward_rows.toml --out runs/forward_rows "
                      "--engine c"),
+    "goldens": (collect_goldens, "the C-engine goldens and how far their counts move with the "
+                "machine and the library versions", "bash scripts/golden_variation.sh "
+                "runs/var_coarse sweeps/ci_coarse_grid.toml jax0101=VENV/bin/python "
+                "mj410=VENV/bin/python (and the same for ci_paper_grid, paper_grid), then "
+                "python -m mjx_reflex.report.golden make"),
     "clutter": (collect_clutter, "the shelf's test set (docs/objects-and-shelf.md, \"The test "
                 "protocol\")", "make clutter"),
     "shelf_camera": (collect_shelf_camera, "the camera pose and the detector's error on the "

@@ -32,7 +32,8 @@ def test_every_table_is_used_and_every_result_is_quoted():
             "empty-close": "empty_close", "clutter-objects": "clutter",
             "clutter-failures": "clutter", "clutter-failures-others": "clutter",
             "clutter-shown": "clutter",
-            "shelf-camera": "shelf_camera"}
+            "shelf-camera": "shelf_camera", "variation-ci-paper-grid": "goldens",
+            "variation-ci-coarse-grid": "goldens", "variation-paper-grid": "goldens"}
   assert set(tables) == set(doc_tables.TABLES)
   committed = {p.stem for p in results.RESULTS.glob("*.json")}
   assert committed == quoted | set(tables.values()), "a result no page quotes, or the reverse"

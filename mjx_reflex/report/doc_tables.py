@@ -159,21 +159,42 @@ def clutter_shown() -> str:
 
 
 def shelf_camera() -> str:
-  """The camera and detector study: over all objects, each variant's success rates."""
-  rows = _result("shelf_camera")["rows"]
+  """The camera and detector study: over all objects, each variant's success rates and its
+  targets' error along the approach."""
+  r = _result("shelf_camera")
   by: dict = {}
-  for row in rows:
+  for row in r["rows"]:
     by.setdefault(row["variant"], {"values": row["values"]})[row["controller"]] = row
   out = []
   for vid, v in sorted(by.items()):
+    t = r["targets"][vid]
     out.append([vid, _values(v["values"]), str(v["full"]["trials"]),
-                *[_rate(v[n]) for n in ("full", "partial", "baseline") if n in v]])
+                *[_rate(v[n]) for n in ("full", "partial", "baseline") if n in v],
+                f"{t['mean_x']:+.0f} ({t['sd_x']:.0f})", f"{t['box_on_object']:.2f}"])
   return _rows(["variant", "camera", "trials", "full reflex [95 %]", "partial reflex",
-                "baseline"], out)
+                "baseline", "object beyond the target, mm (sd)", "points on the object"], out)
+
+
+VARIATION_LABELS = {"isa_avx2": "XLA's CPU code held to AVX2 (`--xla_cpu_max_isa=AVX2`)",
+                    "isa_sse42": "held to SSE4.2", "jax0101": "JAX and jaxlib 0.10.1",
+                    "mj410": "MuJoCo 4.1.0"}
+
+
+def _variation(name: str) -> str:
+  g = _result("goldens")[name]
+  cells = lambda c: " / ".join(str(c[n]) for n in CONTROLLERS)
+  rows = [["native", cells(g["cells"]), "", "", ""]]
+  for label, v in g.get("variation", {}).items():
+    rows.append([VARIATION_LABELS.get(label, label), cells(v["cells"]), str(v["rollouts_differing"]),
+                 str(v["reasons"]), str(v["regrasped_successes"])])
+  return _rows(["run", "cells", "rollouts changed", "reasons", "re-grasp successes"], rows)
 
 
 TABLES = {"paper-grid": paper_grid, "grid-shape": grid_shape, "rows-ahead": rows_ahead,
           "empty-close": empty_close, "clutter-objects": clutter_objects,
           "clutter-failures": clutter_failures, "clutter-failures-others": clutter_failures_others,
           "clutter-shown": clutter_shown,
-          "shelf-camera": shelf_camera}
+          "shelf-camera": shelf_camera,
+          "variation-ci-paper-grid": lambda: _variation("ci_paper_grid"),
+          "variation-ci-coarse-grid": lambda: _variation("ci_coarse_grid"),
+          "variation-paper-grid": lambda: _variation("paper_grid")}

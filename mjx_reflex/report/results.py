@@ -28,8 +28,8 @@ import re
 ROOT = pathlib.Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "results"
 PAGES = ("README.md", "BENCHMARKS.md", "docs/*.md")
-TABLE = re.compile(r"(<!-- results-table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)(<!-- /results-table -->)",
-                   re.S)
+TABLE = re.compile(r"(<!-- results-table: (?P<name>[\w-]+) -->\n)(?P<body>.*?)"
+                   r"(<!-- /results-table -->)", re.S)
 QUOTE = re.compile(r"<!-- q: (?P<result>[\w-]+) (?P<path>[\w.\-]+) (?P<fmt>\S+) -->"
                    r"(?P<text>.*?)<!-- /q -->", re.S)
 
