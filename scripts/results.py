@@ -107,13 +107,20 @@ def collect_rows_ahead(run: pathlib.Path) -> dict:
 
 
 def collect_study(run: pathlib.Path) -> dict:
-  """A grid study: per variant its values, each controller's cells and the full controller's
-  success map."""
+  """A grid study: per variant its values, each controller's cells with their 95 % interval
+  and gain over the baseline, and the full controller's success map."""
+  table = pd.read_parquet(run / "study.parquet")
   variants, prov = [], None
   for vid, values, df, summary in _study_rows(run):
+    rows = table[table.variant == vid].set_index("controller")
+    stats = {n: {"cells": int(r.cells), "cells_95": [int(round(r.area_lo_mm2 / 12.5 ** 2)),
+                                                      int(round(r.area_hi_mm2 / 12.5 ** 2))],
+                 **({} if np.isnan(r.gain_pct) else {"gain_pct": round(float(r.gain_pct), 1)})}
+             for n, r in rows.iterrows()}
     variants.append({"id": vid, "values": values,
                      "cells": {n: c["cells"] for n, c in summary["controllers"].items()},
-                     "rows_full": shape(df)["full"]["rows"]})
+                     "controllers": stats, "rows_full": shape(df)["full"]["rows"],
+                     "wall_s": summary["provenance"].get("wall_s")})
     prov = prov or summary["provenance"]
   return {"variants": variants}, prov
 
@@ -145,6 +152,9 @@ def collect_goldens(runs: pathlib.Path) -> dict:
                                                                for d in r["diff"].values())}
                             for label, r in v["runs"].items()}
     out[name] = entry
+  cases = pd.read_csv(ROOT / "tests" / "agreement_cases.csv")
+  out["agreement_cases"] = {"rollouts": len(cases), "kinds": {
+      f"{c} {k}": int(n) for (c, k), n in cases.groupby(["controller", "kind"]).size().items()}}
   return out, None
 
 
@@ -218,6 +228,10 @@ COLLECTORS = {
                 "runs/var_coarse sweeps/ci_coarse_grid.toml jax0101=VENV/bin/python "
                 "mj410=VENV/bin/python (and the same for ci_paper_grid, paper_grid), then "
                 "python -m mjx_reflex.report.golden make"),
+    "objects": (collect_study, "the paper's five objects on the paper grid",
+                "make objects"),
+    "targets": (lambda run: (json.loads((run / "targets.json").read_text()), None),
+                "grasps aimed at the camera's target, each object on a clear table", "make targets"),
     "clutter": (collect_clutter, "the shelf's test set (docs/objects-and-shelf.md, \"The test "
                 "protocol\")", "make clutter"),
     "shelf_camera": (collect_shelf_camera, "the camera pose and the detector's error on the "
@@ -228,15 +242,24 @@ COLLECTORS = {
 def time_command(name: str, what: str, command: list[str]) -> int:
   """Run ``command`` (from the project's root) and write its wall time, exit status and this
   machine to results/NAME.json; returns the command's exit status."""
+  import re
   import subprocess
   import time
   t0 = time.perf_counter()
-  rc = subprocess.call(command, cwd=ROOT)
+  proc = subprocess.Popen(command, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                          text=True)
+  lines = []
+  for line in proc.stdout:  # shown as it comes, kept for a test run's counts
+    print(line, end="")
+    lines.append(line)
+  rc = proc.wait()
   wall = time.perf_counter() - t0
-  minutes, seconds = divmod(round(wall), 60)
-  print(results.write(name, what, " ".join(command),
-                      {"wall_s": round(wall, 1), "wall": f"{minutes} min {seconds} s",
-                       "exit_status": rc}))
+  result = {"wall_s": round(wall, 1), "exit_status": rc}
+  tail = "".join(lines[-5:])
+  for key in ("passed", "failed", "skipped"):  # pytest's last line, where the command ran one
+    if m := re.search(rf"(\d+) {key}", tail):
+      result[key] = int(m.group(1))
+  print(results.write(name, what, " ".join(command), result))
   return rc
 
 

@@ -542,9 +542,13 @@ def test_pinch_pull_stages(setup):
   assert pull == pytest.approx(0.045) and pull < params.regrasp_pull
   # 0: keep pinching where the tips are while the pull starts
   np.testing.assert_allclose(g[0], cur, atol=1e-6)
-  # 1: drag back by the pull, still squeezing, flexion kept
+  # 1: drag back by the pull, still gripping (past the centre line, or just inside the
+  # estimated surface: ControllerParams.pull_grip), flexion kept
   np.testing.assert_allclose(g[1][:, 0], cur[:, 0] - pull, atol=1e-6)
-  np.testing.assert_allclose(g[1][:, 1], _squeeze_y(params), atol=1e-6)
+  gap = OBJ[2] + st.k.tip_radius - params.pull_depth
+  grip = np.array([OBJ[1] + gap, OBJ[1] - gap]) if params.pull_grip == "surface" else (
+      _squeeze_y(params))
+  np.testing.assert_allclose(g[1][:, 1], grip, atol=1e-6)
   np.testing.assert_allclose(g[1][:, 2], cur[:, 2], atol=1e-6)
   # 2: release, at the pulled object's centre: x = object x - pull
   np.testing.assert_allclose(g[2], np.stack([[0.185] * 2, _open_y(st, params), cur[:, 2]], -1),

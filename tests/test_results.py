@@ -33,7 +33,8 @@ def test_every_table_is_used_and_every_result_is_quoted():
             "clutter-failures": "clutter", "clutter-failures-others": "clutter",
             "clutter-shown": "clutter",
             "shelf-camera": "shelf_camera", "variation-ci-paper-grid": "goldens",
-            "variation-ci-coarse-grid": "goldens", "variation-paper-grid": "goldens"}
+            "variation-ci-coarse-grid": "goldens", "variation-paper-grid": "goldens",
+            "objects": "objects", "targets": "targets"}
   assert set(tables) == set(doc_tables.TABLES)
   committed = {p.stem for p in results.RESULTS.glob("*.json")}
   assert committed == quoted | set(tables.values()), "a result no page quotes, or the reverse"

@@ -175,6 +175,29 @@ def shelf_camera() -> str:
                 "baseline", "object beyond the target, mm (sd)", "points on the object"], out)
 
 
+def objects() -> str:
+  """The five objects on the paper grid: each controller's cells [95 %] and gain."""
+  rows = []
+  for v in _result("objects")["variants"]:
+    c = v["controllers"]
+    cell = lambda n: (f"{c[n]['cells']} {_ci(*c[n]['cells_95'], fmt='{}')}"
+                      + (f" {c[n]['gain_pct']:+.0f} %" if "gain_pct" in c[n] else ""))
+    rows.append([v["values"]["sweep.object"], *[cell(n) for n in CONTROLLERS]])
+  return _rows(["object", "baseline", "partial", "full"], rows)
+
+
+def targets() -> str:
+  """Grasps aimed at the camera's target, each object alone: the target's error and each
+  controller's success rate."""
+  rows = []
+  for obj, o in _result("targets").items():
+    e, c = o["target_error_mm"], o["controllers"]
+    rows.append([obj, f"{e['mean_x']:+.0f} / {e['mean_y']:+.0f}",
+                 *[_rate(c[n]) for n in CONTROLLERS if n in c]])
+  return _rows(["object", "object beyond the target x / y, mm", "baseline [95 %]", "partial",
+                "full"], rows)
+
+
 VARIATION_LABELS = {"isa_avx2": "XLA's CPU code held to AVX2 (`--xla_cpu_max_isa=AVX2`)",
                     "isa_sse42": "held to SSE4.2", "jax0101": "JAX and jaxlib 0.10.1",
                     "mj410": "MuJoCo 4.1.0"}
@@ -197,4 +220,5 @@ TABLES = {"paper-grid": paper_grid, "grid-shape": grid_shape, "rows-ahead": rows
           "shelf-camera": shelf_camera,
           "variation-ci-paper-grid": lambda: _variation("ci_paper_grid"),
           "variation-ci-coarse-grid": lambda: _variation("ci_coarse_grid"),
-          "variation-paper-grid": lambda: _variation("paper_grid")}
+          "variation-paper-grid": lambda: _variation("paper_grid"),
+          "objects": objects, "targets": targets}
