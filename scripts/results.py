@@ -122,7 +122,8 @@ def collect_study(run: pathlib.Path) -> dict:
                      "controllers": stats, "rows_full": shape(df)["full"]["rows"],
                      "wall_s": summary["provenance"].get("wall_s")})
     prov = prov or summary["provenance"]
-  return {"variants": variants}, prov
+  return {"variants": variants,
+          "wall_s_total": round(sum(v["wall_s"] or 0.0 for v in variants), 1)}, prov
 
 
 GOLDENS = {"ci_coarse_grid": "var_coarse", "ci_paper_grid": "var_cipaper",

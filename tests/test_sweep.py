@@ -712,7 +712,7 @@ def _commit_of_copy(repo, project, track):
   env = {k: v for k, v in os.environ.items() if k != "MJX_REFLEX_COMMIT"}
   code = ("import pathlib, mjx_reflex.report.summary as s; "
           "assert pathlib.Path(s.__file__).parents[2] == pathlib.Path.cwd(), s.__file__; "
-          "print(s._commit())")
+          "print(s.commit())")
   out = subprocess.run([sys.executable, "-c", code], cwd=repo, env={**env, "PYTHONPATH": str(repo)},
                        capture_output=True, text=True, check=True).stdout.strip()
   return out, _git(repo, "rev-parse", "HEAD")
@@ -731,7 +731,7 @@ def test_provenance_names_a_commit_of_this_project_only(tmp_path, project, track
 def test_provenance_names_this_checkouts_head(monkeypatch, tmp_path):
   monkeypatch.delenv("MJX_REFLEX_COMMIT", raising=False)
   monkeypatch.chdir(tmp_path)  # git is asked where the package is, not where the run is
-  assert sm._commit() == _this_trees_commit()
+  assert sm.commit() == _this_trees_commit()
 
 
 def test_seeds_can_be_a_count():

@@ -57,10 +57,10 @@ def machine() -> str:
 def provenance(run: dict | None = None) -> dict:
   """Where a result comes from: this machine, the package's versions and commit, and what the
   run itself recorded (``run``: a sweep summary's or a clutter run's provenance)."""
-  from mjx_reflex.report.summary import _commit
+  from mjx_reflex.report.summary import commit
   import jax
   import mujoco
-  out = {"machine": machine(), "date": datetime.date.today().isoformat(), "commit": _commit(),
+  out = {"machine": machine(), "date": datetime.date.today().isoformat(), "commit": commit(),
          "mujoco": mujoco.__version__, "jax": jax.__version__}
   for key in ("engine", "wall_s", "processes", "batch_size", "host_cpus", "git_commit"):
     if run and key in run:

@@ -144,12 +144,12 @@ def _is_project_checkout(top: pathlib.Path, package: pathlib.Path) -> bool:
           and bool(_git(top, "ls-files", "--", "mjx_reflex/__init__.py")))
 
 
-def _commit() -> str:
+def commit() -> str:
   """The commit of the checkout of this project that the package was imported from, or
   "unknown" (an installed copy, or a copy inside another repository, names no commit of ours)."""
   # a copy of the tree names its commit in the environment, and that wins over a .git it carries
-  if commit := os.environ.get("MJX_REFLEX_COMMIT"):
-    return commit
+  if given := os.environ.get("MJX_REFLEX_COMMIT"):
+    return given
   # git looks upward from where the package is, not from the working directory, and only a
   # repository that is this project counts: a copy inside another checkout would name its commit
   package = pathlib.Path(__file__).resolve().parents[1]
@@ -204,7 +204,7 @@ def provenance(engine: str, wall: float, resumed: bool) -> dict:
   except metadata.PackageNotFoundError:
     version = mjx_reflex.__version__
   dev = jax.devices()[0]
-  prov = {"package": version, "git_commit": _commit(), "jax": jax.__version__,
+  prov = {"package": version, "git_commit": commit(), "jax": jax.__version__,
           "mujoco": mujoco.__version__, "engine": engine,
           "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",
           "host_cpus": os.cpu_count(), "wall_s": round(wall, 2), "resumed": resumed}
