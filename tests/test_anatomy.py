@@ -1,16 +1,10 @@
 """What a failed grasp did to its object (mjx_reflex.report.anatomy): modes and directions on
-constructed trials, one per rule and boundary, and their shares per object."""
+constructed trials, one per rule and boundary, and the labels the tables show."""
 
-import numpy as np
-import pandas as pd
 import pytest
 
 from mjx_reflex.engines.episode import KNOCK_TILT, LIFT_RISE, MOVED
 from mjx_reflex.report import anatomy
-
-# one trial: carried, max_tilt (rad), max_rise (m), max_shift (m), pinched, upright
-STILL = (False, 0.0, 0.0, 0.0, False, True)
-
 
 def _mode(carried=False, tilt=0.0, rise=0.0, shift=0.0, pinched=False, upright=True, end=0.0):
   return str(anatomy.mode([carried], [tilt], [rise], [shift], [pinched], [upright], [end])[0])
@@ -49,15 +43,9 @@ def test_the_direction_is_of_the_larger_component(dx, dy, want):
     assert anatomy.direction([mode], [dx], [dy])[0] == "none"
 
 
-def test_labels_and_shares_per_object():
+def test_labels_say_the_mode_and_its_direction():
   modes = anatomy.mode([False, False, True, False], [0.0] * 4, [0.0, 0.0, 0.05, 0.0],
                        [0.03, 0.03, 0.0, 0.0], [True, False, False, False], [True] * 4)
   dirs = anatomy.direction(modes, [0.03, -0.01, 0.0, 0.0], [0.0, 0.03, 0.0, 0.0])
   labels = anatomy.label(modes, dirs)
   assert labels.tolist() == ["squeezed_out forward", "pushed sideways", "dropped", "still"]
-  df = pd.DataFrame({"object": ["cup", "cup", "can", "can"], "success": [False] * 3 + [True],
-                     "failure": np.where([False] * 3 + [True], "", labels)})
-  got = anatomy.shares(df)
-  assert got == {"can": {"dropped": {"trials": 1, "share": 1.0}},
-                 "cup": {"squeezed_out forward": {"trials": 1, "share": 0.5},
-                         "pushed sideways": {"trials": 1, "share": 0.5}}}

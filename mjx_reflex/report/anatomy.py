@@ -66,17 +66,3 @@ def direction(modes, dx, dy) -> np.ndarray:
 def label(modes, directions) -> np.ndarray:
   """"mode" or "mode direction" for each trial, as the tables show them."""
   return np.array([m if d == "none" else f"{m} {d}" for m, d in zip(modes, directions)], object)
-
-
-def shares(df, by=("object",), column: str = "failure") -> dict:
-  """Per group of the failed trials of ``df`` (pandas, one row per trial with ``success`` and
-  the ``column`` label): each label's count and its share of the group's failures."""
-  fails = df[~df.success]
-  out = {}
-  for key, g in fails.groupby(list(by), sort=True):
-    key = key[0] if isinstance(key, tuple) and len(key) == 1 else key
-    counts = g[column].value_counts()
-    out[key if not isinstance(key, tuple) else " / ".join(map(str, key))] = {
-        str(k): {"trials": int(v), "share": round(float(v) / len(g), 3)}
-        for k, v in counts.items()}
-  return out
