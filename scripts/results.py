@@ -9,7 +9,8 @@ NAME is one of COLLECTORS: paper_grid (a sweep of sweeps/paper_grid.toml), golde
 runs/ folder holding the goldens' variation runs), rows_ahead (the
 study sweeps/studies/rows_ahead.toml), empty_close (the calibration
 sweeps/calibration_empty_close.toml), clutter (a run of sweeps/clutter.toml), shelf_camera (the
-shelf study sweeps/studies/shelf_camera.toml). The run's command goes with it.
+shelf study sweeps/studies/shelf_camera.toml), shelf_density (sweeps/studies/shelf_density.toml),
+objects, targets, forward_rows. The run's command goes with it.
 """
 
 from __future__ import annotations
@@ -195,7 +196,7 @@ def collect_clutter(run: pathlib.Path) -> dict:
           {"engine": stamp.get("engine"), "wall_s": summary.get("run_s")})
 
 
-def collect_shelf_camera(run: pathlib.Path) -> dict:
+def collect_shelf_study(run: pathlib.Path) -> dict:
   """A shelf study: per variant and controller its success rate over every object, and per
   variant the targets' error over every object."""
   study = json.loads((run / "study.json").read_text())
@@ -235,8 +236,10 @@ COLLECTORS = {
                 "grasps aimed at the camera's target, each object on a clear table", "make targets"),
     "clutter": (collect_clutter, "the shelf's test set (docs/objects-and-shelf.md, \"The test "
                 "protocol\")", "make clutter"),
-    "shelf_camera": (collect_shelf_camera, "the camera pose and the detector's error on the "
-                     "shelf", "make shelves"),
+    "shelf_camera": (collect_shelf_study, "the camera pose and the detector's error on the "
+                     "shelf", "make shelf-camera"),
+    "shelf_density": (collect_shelf_study, "the shelf's density: footprint gaps and objects a "
+                      "shelf", "make shelves"),
 }
 
 

@@ -198,6 +198,20 @@ def targets() -> str:
                 "full"], rows)
 
 
+def shelf_density() -> str:
+  """The shelf at several densities: over all objects, each variant's success rates."""
+  by: dict = {}
+  for row in _result("shelf_density")["rows"]:
+    by.setdefault(row["variant"], {"values": row["values"]})[row["controller"]] = row
+  out = []
+  for vid, v in sorted(by.items()):
+    out.append([f"{1000 * v['values']['shelf.gap']:.0f} mm", str(v["values"]["shelf.per_scene"]),
+                str(v["full"]["trials"]),
+                *[_rate(v[n]) for n in ("full", "partial", "baseline") if n in v]])
+  return _rows(["footprint gap", "objects a shelf", "trials", "full reflex [95 %]",
+                "partial reflex", "baseline"], out)
+
+
 VARIATION_LABELS = {"isa_avx2": "XLA's CPU code held to AVX2 (`--xla_cpu_max_isa=AVX2`)",
                     "isa_sse42": "held to SSE4.2", "jax0101": "JAX and jaxlib 0.10.1",
                     "mj410": "MuJoCo 4.1.0"}
@@ -221,4 +235,4 @@ TABLES = {"paper-grid": paper_grid, "grid-shape": grid_shape, "rows-ahead": rows
           "variation-ci-paper-grid": lambda: _variation("ci_paper_grid"),
           "variation-ci-coarse-grid": lambda: _variation("ci_coarse_grid"),
           "variation-paper-grid": lambda: _variation("paper_grid"),
-          "objects": objects, "targets": targets}
+          "objects": objects, "targets": targets, "shelf-density": shelf_density}
