@@ -59,7 +59,8 @@ def trace(frames: ep.LogFrame, i: int) -> dict:
     stages = np.cumsum((0.0, *ctl.ControllerParams().stage_time))
     a = int(np.searchsorted(t, t[rg[0]] + stages[1]))
     b = min(int(np.searchsorted(t, t[rg[0]] + stages[2])), len(t) - 1)
-    pull = {"tips_x_pull_start": r(tips[a, :, 0].mean()), "tips_x_pull_end": r(tips[b, :, 0].mean()),
+    pull = {"tips_x_pull_start": r(tips[a, :, 0].mean()),
+            "tips_x_pull_end": r(tips[b, :, 0].mean()),
             "cup_x_pull_start": r(cup[a, 0]), "cup_x_pull_end": r(cup[b, 0]),
             "pull_held_both": bool(contact[a:b + 1].all())}
   if pull:

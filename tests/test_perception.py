@@ -71,8 +71,9 @@ def test_depth_noise_grows_with_the_square_of_the_depth(cup):
   """Each point moves along its ray by the depth noise: residuals of the noisy points against
   the noise-free ones, in depth, have the declared standard deviation noise_1m z^2."""
   sc, d = cup
-  exact = P.estimate(sc, d, P.Camera(segmentation="mask", noise_1m=0.0, stride=1), np.random.default_rng(1))
-  noisy = P.estimate(sc, d, P.Camera(segmentation="mask", noise_1m=0.01, stride=1), np.random.default_rng(1))
+  mask = lambda noise: P.Camera(segmentation="mask", noise_1m=noise, stride=1)
+  exact = P.estimate(sc, d, mask(0.0), np.random.default_rng(1))
+  noisy = P.estimate(sc, d, mask(0.01), np.random.default_rng(1))
   origin = sc.object_home + np.array(P.Camera().offset)
   axis = P.camera_frame(origin, sc.object_home)[2]
   z = (exact.points - origin) @ axis
