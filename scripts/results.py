@@ -127,6 +127,26 @@ def collect_study(run: pathlib.Path) -> dict:
           "wall_s_total": round(sum(v["wall_s"] or 0.0 for v in variants), 1)}, prov
 
 
+def collect_bandwidth(run: pathlib.Path) -> dict:
+  """The bandwidth study: its findings (``runs/bandwidth/findings.json``) and, per axis, each
+  variant's values and every controller's cells."""
+  from mjx_reflex.experiments import bandwidth
+  axes = {}
+  for axis in (*bandwidth.AXES, "speed_rate"):
+    folder = run / axis
+    study = json.loads((folder / "study.json").read_text())
+    table = pd.read_parquet(folder / "study.parquet")
+    axes[axis] = [{"id": v["id"], "values": v["values"],
+                   "cells": {r.controller: int(r.cells)
+                             for r in table[table.variant == v["id"]].itertuples()}}
+                  for v in study["variants"]]
+  sweeps = [json.loads(p.read_text())["provenance"]
+            for p in run.glob("*/variants/*/summary.json")]
+  return {"findings": json.loads((run / "findings.json").read_text()), "axes": axes,
+          "sweeps": len(sweeps),
+          "batches_s_longest_sweep": round(max(p["batches_s"] for p in sweeps), 1)}, sweeps[0]
+
+
 GOLDENS = {"ci_coarse_grid": "var_coarse", "ci_paper_grid": "var_cipaper",
            "paper_grid": "var_paper"}  # golden -> its variation runs' folder under runs/
 
@@ -230,6 +250,13 @@ COLLECTORS = {
                 "runs/var_coarse sweeps/ci_coarse_grid.toml jax0101=VENV/bin/python "
                 "mj410=VENV/bin/python (and the same for ci_paper_grid, paper_grid), then "
                 "python -m mjx_reflex.report.golden make"),
+    "readings": (collect_study, "step 1 of the readings protocol: each reading alone",
+                 "mjx-reflex study sweeps/studies/readings.toml --engine c --jobs 10"),
+    "sensitivity": (collect_study, "the sensitivity study: each unpublished number at the ends "
+                    "of its range", "mjx-reflex study sweeps/studies/sensitivity.toml --engine c "
+                    "--jobs 16"),
+    "bandwidth": (collect_bandwidth, "the bandwidth study on the chosen model",
+                  "mjx-reflex bandwidth --engine c --jobs 16"),
     "objects": (collect_study, "the paper's five objects on the paper grid",
                 "make objects"),
     "targets": (lambda run: (json.loads((run / "targets.json").read_text()), None),
@@ -273,6 +300,10 @@ def main() -> int:
   c = sub.add_parser("collect")
   c.add_argument("name", choices=sorted(COLLECTORS))
   c.add_argument("run", type=pathlib.Path)
+  c.add_argument("--machine", help="the machine the run was made on, in words (default: this "
+                 "one), e.g. \"16 cores of an Intel Xeon (an NVIDIA H200 host)\"")
+  c.add_argument("--run-commit", help="the commit the run's code was at, where the run could not "
+                 "record it (a copy of the tree without the project's history)")
   t = sub.add_parser("time", help="run a command and record its wall time as results/NAME.json")
   t.add_argument("name")
   t.add_argument("what")
@@ -285,7 +316,8 @@ def main() -> int:
   if args.cmd == "collect":
     fn, what, command = COLLECTORS[args.name]
     result, run_prov = fn(args.run)
-    print(results.write(args.name, what, command, result, run_prov))
+    print(results.write(args.name, what, command, result, run_prov, where=args.machine,
+                        run_commit=args.run_commit))
     return 0
   bad = []
   for page in results.pages():

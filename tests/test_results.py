@@ -34,7 +34,11 @@ def test_every_table_is_used_and_every_result_is_quoted():
             "clutter-shown": "clutter",
             "shelf-camera": "shelf_camera", "variation-ci-paper-grid": "goldens",
             "variation-ci-coarse-grid": "goldens", "variation-paper-grid": "goldens",
-            "objects": "objects", "targets": "targets", "shelf-density": "shelf_density"}
+            "objects": "objects", "targets": "targets", "shelf-density": "shelf_density",
+            "study-readings": "readings", "study-sensitivity": "sensitivity",
+            "bandwidth-control-rate": "bandwidth", "bandwidth-sensor-rate": "bandwidth",
+            "bandwidth-latency": "bandwidth", "bandwidth-noise": "bandwidth",
+            "bandwidth-speed-rate": "bandwidth"}
   assert set(tables) == set(doc_tables.TABLES)
   committed = {p.stem for p in results.RESULTS.glob("*.json")}
   assert committed == quoted | set(tables.values()), "a result no page quotes, or the reverse"

@@ -212,6 +212,82 @@ def shelf_density() -> str:
                 "partial reflex", "baseline"], out)
 
 
+def _study_cells(c: dict, base: dict | None) -> str:
+  """"cells [lo, hi] +gain %" of one controller of a study variant; only the cells where they
+  equal the base's."""
+  if base is not None and c == base:
+    return str(c["cells"])
+  out = f"{c['cells']} {_ci(*c['cells_95'], fmt='{}')}"
+  return out + (f" {c['gain_pct']:+.0f} %" if "gain_pct" in c else "")
+
+
+def study_readings() -> str:
+  """Step 1 of the readings protocol: each reading alone, cells [95 %] and gains."""
+  variants = _result("readings")["variants"]
+  base = variants[0]["controllers"]
+  rows = []
+  for v in variants:
+    label = ", ".join(f"`{k.split('.', 1)[1] if k.startswith('controller.') else k} = "
+                      f"{json_value(x)}`" for k, x in v["values"].items()) or "today's (the base)"
+    c = v["controllers"]
+    rows.append([label, str(c["baseline"]["cells"]),
+                 *[_study_cells(c[n], None if v is variants[0] else base[n])
+                   for n in ("partial", "full")]])
+  return _rows(["reading", "baseline", "partial", "full"], rows)
+
+
+def json_value(x) -> str:
+  return f'"{x}"' if isinstance(x, str) else str(x)
+
+
+def study_sensitivity() -> str:
+  """The sensitivity study: each number's values and the change in counted cells each gave,
+  against the study's base."""
+  variants = _result("sensitivity")["variants"]
+  base = variants[0]["cells"]
+  by: dict = {}
+  for v in variants[1:]:
+    (key, value), = v["values"].items()
+    by.setdefault(key, []).append((value, {n: v["cells"][n] - base[n] for n in CONTROLLERS}))
+  rows = []
+  for key, vals in by.items():
+    rows.append([f"`{key}`", " / ".join(json_value(x) for x, _ in vals),
+                 *[" / ".join(f"{d[n]:+d}" for _, d in vals) for n in CONTROLLERS]])
+  return _rows(["number", "values", "baseline", "partial", "full"], rows)
+
+
+BANDWIDTH_AXES = {"control_rate": ("control rate", "{:.0f} Hz", "{:.0f}"),
+                  "sensor_rate": ("sensor rate", "{:.0f} Hz", "{:.0f}"),
+                  "latency": ("sensor latency", "{:.0f} ms", "{:.0f}"),
+                  "noise": ("noise (distance / force)", "none", "{:.0f} mm")}
+
+
+def bandwidth_axis(axis: str) -> str:
+  """One axis of the bandwidth study: baseline / partial / full cells at each value, the paper's
+  point first."""
+  r = _result("bandwidth")
+  label, first, rest = BANDWIDTH_AXES[axis]
+  values = r["findings"][axis]["values"]
+  head = [label] + [first.format(values[0])] + [rest.format(v) for v in values[1:]]
+  if axis == "noise":  # each level is a distance and a force
+    head[2:] = [f"{v['values']['sensors.noise_d'] * 1000:g} mm / "
+                f"{v['values']['sensors.noise_f']:g} N" for v in r["axes"][axis][1:]]
+  cells = ["cells"] + [" / ".join(str(v["cells"][n]) for n in CONTROLLERS)
+                       for v in r["axes"][axis]]
+  return _rows(head, [cells])
+
+
+def bandwidth_speed_rate() -> str:
+  """The full controller's cells, approach speed by control rate."""
+  cells = _result("bandwidth")["findings"]["speed_rate"]["cells"]
+  rates = sorted({c["rate_hz"] for c in cells}, reverse=True)
+  speeds = sorted({c["speed_m_s"] for c in cells})
+  at = {(c["speed_m_s"], c["rate_hz"]): c["cells"] for c in cells}
+  rows = [[f"{v:g} m/s" + (" (the paper's)" if v == 0.4 else ""),
+           *[str(at[(v, hz)]) for hz in rates]] for v in speeds]
+  return _rows(["approach speed", *[f"{hz:.0f} Hz" for hz in rates]], rows)
+
+
 VARIATION_LABELS = {"isa_avx2": "XLA's CPU code held to AVX2 (`--xla_cpu_max_isa=AVX2`)",
                     "isa_sse42": "held to SSE4.2", "jax0101": "JAX and jaxlib 0.10.1",
                     "mj410": "MuJoCo 4.1.0"}
@@ -235,4 +311,8 @@ TABLES = {"paper-grid": paper_grid, "grid-shape": grid_shape, "rows-ahead": rows
           "variation-ci-paper-grid": lambda: _variation("ci_paper_grid"),
           "variation-ci-coarse-grid": lambda: _variation("ci_coarse_grid"),
           "variation-paper-grid": lambda: _variation("paper_grid"),
-          "objects": objects, "targets": targets, "shelf-density": shelf_density}
+          "objects": objects, "targets": targets, "shelf-density": shelf_density,
+          "study-readings": study_readings, "study-sensitivity": study_sensitivity,
+          **{f"bandwidth-{a.replace('_', '-')}": (lambda a=a: bandwidth_axis(a))
+             for a in BANDWIDTH_AXES},
+          "bandwidth-speed-rate": bandwidth_speed_rate}

@@ -54,27 +54,37 @@ def machine() -> str:
   return f"{cores} cores of {name or 'an unknown CPU'}{mem}"
 
 
-def provenance(run: dict | None = None) -> dict:
-  """Where a result comes from: this machine, the package's versions and commit, and what the
-  run itself recorded (``run``: a sweep summary's or a clutter run's provenance)."""
+def provenance(run: dict | None = None, where: str | None = None,
+               run_commit: str | None = None) -> dict:
+  """Where a result comes from: the machine the run was made on (``where``, in words; by
+  default this one), the library versions the run recorded (else this process's), the commit it
+  was gathered at, and what the run itself recorded (``run``: a sweep summary's or a clutter
+  run's provenance; ``run_commit`` names the run's commit where its own record cannot, as for a
+  copy of the tree without this project's history)."""
   from mjx_reflex.report.summary import commit
   import jax
   import mujoco
-  out = {"machine": machine(), "date": datetime.date.today().isoformat(), "commit": commit(),
-         "mujoco": mujoco.__version__, "jax": jax.__version__}
-  for key in ("engine", "wall_s", "processes", "batch_size", "host_cpus", "git_commit"):
-    if run and key in run:
+  run = dict(run or {})
+  out = {"machine": where or machine(), "date": datetime.date.today().isoformat(),
+         "commit": commit(), "mujoco": run.get("mujoco", mujoco.__version__),
+         "jax": run.get("jax", jax.__version__)}
+  if run_commit:
+    run["git_commit"] = run_commit
+  for key in ("engine", "wall_s", "resumed", "processes", "batch_size", "host_cpus",
+              "git_commit"):
+    if key in run:
       out["run_" + key] = run[key]
   return out
 
 
 def write(name: str, what: str, command: str, result: dict, run: dict | None = None,
-          folder: pathlib.Path = RESULTS) -> pathlib.Path:
-  """Write ``results/NAME.json``; returns its path."""
+          folder: pathlib.Path = RESULTS, where: str | None = None,
+          run_commit: str | None = None) -> pathlib.Path:
+  """Write ``results/NAME.json``; returns its path (``where``, ``run_commit``: ``provenance``)."""
   folder.mkdir(parents=True, exist_ok=True)
   path = folder / f"{name}.json"
-  doc = {"name": name, "what": what, "command": command, "provenance": provenance(run),
-         "result": result}
+  doc = {"name": name, "what": what, "command": command,
+         "provenance": provenance(run, where, run_commit), "result": result}
   path.write_text(json.dumps(doc, indent=1, sort_keys=False, default=_plain) + "\n")
   return path
 
