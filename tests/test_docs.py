@@ -213,11 +213,11 @@ def test_a_link_with_a_wrong_anchor_or_path_fails():
   assert "make-bench-on-this-cpu" in slugs(headings(ROOT / "BENCHMARKS.md"))
   assert slugs(["A", "A", "`x` y"]) == {"a", "a-1", "x-y"}
   # read as if it were a line of docs/bandwidth.md
-  text = ("[a](calibration.md#the-palm-side-borders) [b](calibraton.md) [c](#cells-counted) "
-          "[d](#cells-count) [e](calibration.md#the-palm-side-border) "
+  text = ("[a](calibration.md#the-palm-side-borders) [b](calibraton.md) [c](#on-the-chosen-model) "
+          "[d](#on-the-chosen-mode) [e](calibration.md#the-palm-side-border) "
           "![f](../figures/regrasp.png) ![g](figures/regrasp.png) `[h](nowhere.md)`\n")
   assert [b.split(": ", 1)[1] for b in broken_links(page, text)] == [
       "(calibration.md#the-palm-side-borders): no heading with the anchor #the-palm-side-borders",
       "(calibraton.md): no such file",
-      "(#cells-count): no heading with the anchor #cells-count",
+      "(#on-the-chosen-mode): no heading with the anchor #on-the-chosen-mode",
       "(figures/regrasp.png): no such file"]
