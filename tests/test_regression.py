@@ -7,8 +7,8 @@
   must stay within tolerances measured across instruction sets, versions and machines.
 * ``sweeps/ci_paper_grid.toml``: every cell of the paper grid, one replica a cell (918
   rollouts), against ``ci_paper_grid_c.json``: ``make test-all``.
-* The paper sweep itself (8 replicas, about 14 minutes) against ``paper_grid_c.json``, and MJX on
-  the CPU over ``sweeps/ci_subgrid.toml`` against ``ci_subgrid.json``: ``make test-all``.
+* The paper sweep itself (8 replicas, about 5 minutes on 2 cores) against ``paper_grid_c.json``,
+  and MJX on the CPU over ``sweeps/ci_subgrid.toml`` against ``ci_subgrid.json``: ``make test-all``.
 * MJX on a GPU against ``paper_grid_mjx.json``, where a GPU is present.
 
 BENCHMARKS.md has the measurements behind each tolerance and margin.
@@ -99,13 +99,15 @@ def test_one_rollout_that_changes_fails_where_the_run_is_exact(ci_golden):
 
 
 def test_gpu_only_flags_do_not_make_a_cpu_run_another_machine(ci_golden):
-  """The GPU kernels' default changed after the CPU goldens were made: off a GPU the flag does
-  nothing, so those goldens stay exact; on a GPU it decides the bits, so it counts."""
+  """The GPU kernels' default changed between golden runs: off a GPU the flag does nothing, so
+  CPU goldens made under either setting stay exact; on a GPU it decides the bits, so it counts."""
   g, _ = ci_golden
-  fp = g["fingerprint"]
+  base = g["fingerprint"]["xla_flags"]
+  for flag in ("--xla_gpu_deterministic_ops=true", "--xla_gpu_deterministic_ops=false"):
+    base = base.replace(flag, "")
+  fp = {**g["fingerprint"], "xla_flags": (base + " --xla_gpu_deterministic_ops=true").strip()}
   flip = lambda f, new: {**f, "xla_flags": f["xla_flags"].replace(
       "--xla_gpu_deterministic_ops=true", new)}
-  assert "--xla_gpu_deterministic_ops=true" in fp["xla_flags"]
   assert golden.same_machine(flip(fp, "--xla_gpu_deterministic_ops=false"), fp)
   assert golden.same_machine(flip(fp, ""), fp)
   assert not golden.same_machine(flip(fp, "--xla_cpu_other=1"), fp)  # a CPU flag counts
@@ -164,7 +166,7 @@ def test_ci_paper_grid_on_c_engine_matches_golden(tmp_path):
 
 
 @pytest.mark.rollouts
-@pytest.mark.slow  # the whole 8-replica paper sweep: about 14 minutes on 2 cores
+@pytest.mark.slow  # the whole 8-replica paper sweep: about 5 minutes on 2 cores
 def test_paper_grid_on_c_engine_matches_golden(tmp_path):
   _check("paper_grid_c.json", "paper_grid.toml", "c", tmp_path)
 
