@@ -20,6 +20,8 @@ from mjx_reflex.experiments.config import ConfigError
 import fakes
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+TEST_SET_SEED = clutter.load(ROOT / "sweeps" / "clutter.toml").shelf.seed  # the shelf test set's
+
 SMALL = f"""
 [tune]
 name = "small"
@@ -64,7 +66,7 @@ def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
   assert all(r.contains(base[r.name]) for r in tc.space)
   assert not set(tc.heldout_objects) & (set(tc.train_objects) | set(tc.train_shelves.objects))
   assert len({tc.train_shelves.seed, tc.check_shelves.seed, tc.heldout_shelves.seed,
-              clutter.CLUTTER_SEED}) == 4
+              TEST_SET_SEED}) == 4
 
 
 @pytest.mark.parametrize("edit, says", [
@@ -80,7 +82,7 @@ def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
     (('objects = ["bowl"]', 'objects = ["cup"]'), "also in [train]"),
     (('objects = ["bowl"]', 'objects = ["mug"]'), "unknown object 'mug'"),
     (("shelf_seed = 2", "shelf_seed = 1"), "must differ"),
-    (("shelf_seed = 3", "shelf_seed = 20230601"), "must differ"),
+    (("shelf_seed = 3", f"shelf_seed = {TEST_SET_SEED}"), "must differ"),
     (("[check]", "[check]\nseeds = [0]"), "fresh"),
     (('name = "small"', 'name = "small"\ncontroller = "baseline"'), "reflex controller"),
     (('name = "small"', 'name = "small"\nsampler = "grid"'), "sampler must be one of"),
