@@ -8,7 +8,9 @@
 NAME is one of COLLECTORS: paper_grid (a sweep of sweeps/paper_grid.toml), goldens (RUN: the
 runs/ folder holding the goldens' variation runs), rows_ahead (the
 study sweeps/studies/rows_ahead.toml), empty_close (the calibration
-sweeps/calibration_empty_close.toml), clutter (a run of sweeps/clutter.toml), shelf_camera (the
+sweeps/calibration_empty_close.toml; calibration_grid and calibration_grid_numbers, their
+files), calibration (make calibrate), paper_grid_step5 (sweeps/paper_grid_step5.toml),
+paper_grid_2ms (sweeps/paper_grid_2ms.toml), clutter (a run of sweeps/clutter.toml), shelf_camera (the
 shelf study sweeps/studies/shelf_camera.toml), shelf_density (sweeps/studies/shelf_density.toml),
 objects, targets, forward_rows. The run's command goes with it.
 """
@@ -180,7 +182,9 @@ def collect_goldens(runs: pathlib.Path) -> dict:
   return out, None
 
 
-def collect_empty_close(run: pathlib.Path) -> dict:
+def collect_calibration(run: pathlib.Path) -> dict:
+  """A calibration against the grid (``against = "grid"``): per set its values, cells, gains,
+  distance from the paper and whether accepted, and the set it chose (or the closest)."""
   cal = json.loads((run / "calibration.json").read_text())
   sets = [{"id": s["id"], "values": s["values"], "changed": s["changed"],
            "cells": {n: p["cells"] for n, p in s["predictions"].items()},
@@ -189,7 +193,31 @@ def collect_empty_close(run: pathlib.Path) -> dict:
            "accepted": s["accepted"], "error": round(s["error"], 4)} for s in cal["sets"]]
   pick = cal.get("chosen") or cal["closest"]
   summary = json.loads((run / "grid" / "variants" / pick["id"] / "summary.json").read_text())
-  return {"sets": sets, "accepted": "chosen" in cal, "chosen": pick["id"]}, summary["provenance"]
+  return ({"sets": sets, "accepted": "chosen" in cal, "chosen": pick["id"],
+           "accepted_sets": sum(s["accepted"] for s in sets)}, summary["provenance"])
+
+
+def collect_baseline_calibration(run: pathlib.Path) -> dict:
+  """The baseline-only calibration: per set its values, the baseline's cells and whether
+  accepted; per accepted set the three controllers' predicted cells and gains; their band and
+  the chosen set."""
+  cal = json.loads((run / "calibration.json").read_text())
+  pred = {sid: {n: {"cells": c["cells"], **({"gain_pct": round(c["gain_pct"], 1)}
+                                             if "gain_pct" in c else {})}
+                for n, c in p.items()} for sid, p in cal["predictions"].items()}
+  sets = [{"id": s["id"], "values": s["values"], "baseline_cells": s["baseline_cells"],
+           "accepted": s["accepted"], **({"predictions": pred[s["id"]]} if s["id"] in pred
+                                         else {})} for s in cal["sets"]]
+  band = {n: {k: [round(x, 1) for x in v] if k == "gain_pct" else v for k, v in b.items()
+              if k in ("cells", "gain_pct")} for n, b in cal.get("band", {}).items()}
+  chosen = cal.get("chosen") or cal["closest"]
+  where = run / ("predict" if "chosen" in cal else "baseline/variants") / chosen["id"]
+  summary = json.loads((where / "summary.json").read_text())
+  return ({"sets": sets, "accepted_sets": sum(s["accepted"] for s in sets),
+           "target_cells": cal["target_cells"], "tolerance": cal["tolerance"], "band": band,
+           "chosen": chosen["id"],
+           "chosen_values": {k.split(".")[-1]: v for k, v in chosen["values"].items()}},
+          summary["provenance"])
 
 
 def _shown(df, lead: str) -> dict:
@@ -236,10 +264,24 @@ def collect_shelf_study(run: pathlib.Path) -> dict:
 COLLECTORS = {
     "paper_grid": (collect_paper_grid, "the paper's grid experiment, 8 replicas a cell",
                    "make sweep"),
+    "paper_grid_step5": (collect_paper_grid, "step 5 of the readings protocol: the model it "
+                         "chose, before step 6, at 8 replicas a cell",
+                         "mjx-reflex sweep sweeps/paper_grid_step5.toml --engine c"),
+    "paper_grid_2ms": (collect_paper_grid, "the model before step 6 of the readings at a 2 ms "
+                       "physics step", "mjx-reflex sweep sweeps/paper_grid_2ms.toml --engine c"),
     "rows_ahead": (collect_rows_ahead, "step 6.2 of the readings protocol: the rows ahead",
                    "mjx-reflex study sweeps/studies/rows_ahead.toml --out runs/rows_ahead "
                    "--engine c"),
-    "empty_close": (collect_empty_close, "step 6.4 of the readings protocol: a close on nothing "
+    "calibration_grid": (collect_calibration, "step 2 of the readings protocol: the readings "
+                         "together", "mjx-reflex calibrate sweeps/calibration_grid.toml --out "
+                         "runs/calibration_grid --engine c"),
+    "calibration_grid_numbers": (collect_calibration, "step 4 of the readings protocol: four "
+                                 "numbers with the nearest set", "mjx-reflex calibrate "
+                                 "sweeps/calibration_grid_numbers.toml --out "
+                                 "runs/calibration_grid_numbers --engine c"),
+    "calibration": (collect_baseline_calibration, "the baseline-only calibration",
+                    "make calibrate"),
+    "empty_close": (collect_calibration, "step 6.4 of the readings protocol: a close on nothing "
                     "and the trigger", "mjx-reflex calibrate sweeps/calibration_empty_close.toml "
                     "--out runs/calibration_empty_close --engine c"),
     "forward_rows": (collect_study, "the contact and friction model in the rows ahead",

@@ -29,7 +29,11 @@ def test_every_table_is_used_and_every_result_is_quoted():
   assert used == set(doc_tables.TABLES)
   quoted = {m.group("result") for m in results.QUOTE.finditer(text)}
   tables = {"paper-grid": "paper_grid", "grid-shape": "paper_grid", "rows-ahead": "rows_ahead",
-            "empty-close": "empty_close", "clutter-objects": "clutter",
+            "empty-close": "empty_close", "paper-grid-step5": "paper_grid_step5",
+            "paper-grid-2ms": "paper_grid_2ms",
+            "calibration-grid": "calibration_grid",
+            "calibration-grid-numbers": "calibration_grid_numbers",
+            "calibration-baseline": "calibration", "clutter-objects": "clutter",
             "clutter-failures": "clutter", "clutter-failures-others": "clutter",
             "clutter-shown": "clutter",
             "shelf-camera": "shelf_camera", "variation-ci-paper-grid": "goldens",

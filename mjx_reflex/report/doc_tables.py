@@ -28,9 +28,10 @@ def _ci(lo, hi, fmt="{:,.0f}") -> str:
   return f"[{fmt.format(lo)}, {fmt.format(hi)}]"
 
 
-def paper_grid() -> str:
-  """README's results table: each controller's cells, area and gain, beside the paper's."""
-  r = _result("paper_grid")["controllers"]
+def paper_grid(name: str = "paper_grid") -> str:
+  """README's results table (and a paper sweep's of another model): each controller's cells,
+  area and gain, beside the paper's."""
+  r = _result(name)["controllers"]
   base = PAPER_AREAS["baseline"]
   rows = []
   for n in CONTROLLERS:
@@ -73,17 +74,37 @@ def rows_ahead() -> str:
                 "full cells elsewhere", ""], rows)
 
 
-def empty_close() -> str:
-  """Step 6.4: each set's cells, gains and distance from the paper."""
-  r = _result("empty_close")
+def calibration_sets(name: str, by_distance: bool = True, mark: str = "") -> str:
+  """A calibration against the grid (the readings protocol's steps 2, 4 and 6.4): each set's
+  readings, cells, gains and distance from the paper, nearest first or in the file's order; the
+  chosen set (or, where none was accepted, the nearest) marked ``mark``."""
+  r = _result(name)
+  mark = mark or ("**chosen**" if r["accepted"] else "**nearest**")
+  order = (lambda s: (s["error"], s["id"])) if by_distance else (lambda s: s["id"])
   rows = []
-  for s in sorted(r["sets"], key=lambda s: (s["error"], s["id"])):
+  for s in sorted(r["sets"], key=order):
     rows.append([s["id"], _values(s["values"]),
                  " / ".join(str(s["cells"][n]) for n in CONTROLLERS),
                  " / ".join(f"{s['gains_pct'][n]:+.0f} %" for n in ("partial", "full")),
                  f"{s['error']:.3f}", "yes" if s["accepted"] else "no",
-                 "**chosen**" if s["id"] == r["chosen"] else ""])
+                 mark if s["id"] == r["chosen"] else ""])
   return _rows(["set", "readings", "cells", "gains", "distance from the paper", "accepted", ""],
+               rows)
+
+
+def calibration_baseline() -> str:
+  """The baseline-only calibration: each accepted set's values, the baseline's cells and the
+  reflex controllers' predicted cells and gains, nearest the paper's baseline first."""
+  r = _result("calibration")
+  target = r["target_cells"]["baseline"]
+  rows = []
+  for s in sorted((s for s in r["sets"] if s["accepted"]),
+                  key=lambda s: (abs(s["baseline_cells"] - target), s["id"])):
+    p = s["predictions"]
+    rows.append([s["id"], _values(s["values"]), str(s["baseline_cells"])]
+                + [f"{p[n]['cells']} {p[n]['gain_pct']:+.0f} %" for n in ("partial", "full")]
+                + ["**chosen**" if s["id"] == r["chosen"] else ""])
+  return _rows(["set", "values", "baseline", "partial (predicted)", "full (predicted)", ""],
                rows)
 
 
@@ -304,7 +325,12 @@ def _variation(name: str) -> str:
 
 
 TABLES = {"paper-grid": paper_grid, "grid-shape": grid_shape, "rows-ahead": rows_ahead,
-          "empty-close": empty_close, "clutter-objects": clutter_objects,
+          "paper-grid-step5": lambda: paper_grid("paper_grid_step5"),
+          "paper-grid-2ms": lambda: paper_grid("paper_grid_2ms"),
+          "empty-close": lambda: calibration_sets("empty_close", mark="**chosen**"),
+          "calibration-grid": lambda: calibration_sets("calibration_grid", by_distance=False),
+          "calibration-grid-numbers": lambda: calibration_sets("calibration_grid_numbers"),
+          "calibration-baseline": calibration_baseline, "clutter-objects": clutter_objects,
           "clutter-failures": clutter_failures, "clutter-failures-others": clutter_failures_others,
           "clutter-shown": clutter_shown,
           "shelf-camera": shelf_camera,
