@@ -49,8 +49,8 @@ def cmd_sweep(args) -> int:
 def _study_jobs(jobs, engine: str) -> int:
   """A study's processes: a count, or for "auto" (the sweep command's default) what
   ``sweep.sweep_jobs`` gives its engine: one per core for the C engine on a many-core host."""
-  from mjx_reflex.experiments import sweep
-  return sweep.sweep_jobs(jobs, sweep.pick_engine(engine)) if jobs == "auto" else jobs
+  from mjx_reflex.experiments import config, sweep
+  return sweep.sweep_jobs(jobs, config.pick_engine(engine)) if jobs == "auto" else jobs
 
 
 def _study(cfg, out, args) -> int:
@@ -89,7 +89,8 @@ def cmd_show(args) -> int:
   import numpy as np
   from mjx_reflex.control import controllers as ctl
   from mjx_reflex.engines import episode as ep
-  from mjx_reflex.experiments import config, sweep
+  from mjx_reflex.engines.base import make_engine
+  from mjx_reflex.experiments import config
   from mjx_reflex.report import plots
 
   cfg = config.load_config(args.config)
@@ -100,7 +101,7 @@ def cmd_show(args) -> int:
     video.check_format(pathlib.Path(args.video))
   seed = args.seed if args.seed is not None else cfg.seeds[0]
   scene = cfg.scene()
-  engine = sweep.make_engine(sweep.pick_engine(args.engine or cfg.engine), scene, log_every=2)
+  engine = make_engine(config.pick_engine(args.engine or cfg.engine), scene, log_every=2)
   batch = ep.make_batch([index], [dx / 1000], [dy / 1000], [seed], perturb=cfg.perturb)
   out, frames = engine.run(batch, cfg.cparams, cfg.sensors)
   one = ep.LogFrame(*(np.asarray(f)[0] for f in frames))

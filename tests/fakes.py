@@ -1,18 +1,18 @@
-"""A fake engine for the bookkeeping tests (sweeps, studies, calibration, bandwidth): it succeeds
-inside a controller-dependent radius of the nominal location and counts what it runs, so that
-those tests need no physics. Subclasses make its success depend on a parameter."""
+"""The package's fake engine (``engines/fake.py``) with what the bookkeeping tests (sweeps,
+studies, calibration, bandwidth) watch: it succeeds inside a controller-dependent radius of the
+nominal location and counts what it runs, so that those tests need no physics. Subclasses make
+its success depend on a parameter."""
 
 import numpy as np
 
+from mjx_reflex.engines import base
 from mjx_reflex.engines import episode as ep
-from mjx_reflex.experiments import sweep
+from mjx_reflex.engines import fake
 
 
-class FakeEngine:
+class FakeEngine(fake.FakeEngine):
   """Succeeds inside a controller-dependent radius; counts the rollouts it runs."""
 
-  name = "fake"
-  whole_program = False  # a rollout's outcome depends on its cell alone
   calls = 0
   rollouts = 0
   fail_after = None
@@ -45,12 +45,24 @@ def still(n: int) -> dict:
               carried=no, pinched=no)
 
 
+def register_everywhere(monkeypatch, make):
+  """Register ``make(name)`` (a class) under every engine name, so that whichever engine a run
+  asks for it gets that class, through the registry as any engine is made."""
+  for name in list(base.REGISTRY):
+    monkeypatch.setitem(base.REGISTRY, name, make(name))
+
+
 def install(monkeypatch, cls=FakeEngine):
   """Make every sweep run on ``cls`` (FakeEngine or a subclass), its counters reset; the names
   of the engines built are kept in ``FakeEngine.built``, the chunk size each batch ran under in
   ``FakeEngine.chunks``."""
-  monkeypatch.setattr(sweep, "make_engine",
-                      lambda name, scene, **kw: FakeEngine.built.append(name) or cls(scene))
+  def make(name):
+    class Named(cls):
+      def __init__(self, scene, **kw):
+        FakeEngine.built.append(name)
+        super().__init__(scene)
+    return Named
+  register_everywhere(monkeypatch, make)
   FakeEngine.built, FakeEngine.chunks = [], []
   FakeEngine.calls = FakeEngine.rollouts = 0
   FakeEngine.fail_after = None

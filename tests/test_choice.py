@@ -64,12 +64,12 @@ def test_the_host_is_its_gpus_kind_and_its_cores():
 
 
 def test_pick_engine_auto_on_this_cpu_and_explicit_names(monkeypatch):
-  assert sweep.pick_engine("auto") == "c"  # CI's machines have no GPU
-  assert sweep.pick_engine("mjx") == "mjx" and sweep.pick_engine("c") == "c"
+  assert config.pick_engine("auto") == "c"  # CI's machines have no GPU
+  assert config.pick_engine("mjx") == "mjx" and config.pick_engine("c") == "c"
   monkeypatch.setattr(choice, "auto", lambda: ("mjx", "pretend"))
-  assert sweep.pick_engine("auto") == "mjx"
+  assert config.pick_engine("auto") == "mjx"
   with pytest.raises(config.ConfigError, match="unknown engine 'gpu'"):
-    sweep.pick_engine("gpu")
+    config.pick_engine("gpu")
 
 
 

@@ -5,6 +5,7 @@ import math
 
 import pytest
 
+from mjx_reflex.sim.objects import OBJECTS
 from mjx_reflex.experiments import config
 from mjx_reflex.experiments.config import ConfigError, parse_config
 
@@ -35,8 +36,8 @@ def _numeric_keys():
   """(section, key, default) of every number or list of numbers a sweep file may set."""
   out = []
   for section, cls in config.PARAMETER_SECTIONS.items():
-    defaults = config._defaults(cls) if section != "object" else dataclasses.asdict(
-        config.OBJECTS["cup"])
+    defaults = config.defaults(cls) if section != "object" else dataclasses.asdict(
+        OBJECTS["cup"])
     for key in config.SECTIONS[section]:
       d = defaults.get(key)
       if isinstance(d, bool) or isinstance(d, str):

@@ -13,17 +13,19 @@ from mjx_reflex.experiments import config, scaling
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
 
-def test_batch_size_is_set_in_the_sweep_table_only():
-  text = (ROOT / "sweeps" / "paper_grid.toml").read_text()
-  raw = tomllib.loads(scaling.with_batch_size(text, 2048))
+def test_batch_size_is_set_in_the_sweep_table_only(tmp_path):
+  path = ROOT / "sweeps" / "paper_grid.toml"
+  raw = tomllib.loads(scaling.with_batch_size(path, 2048))
   assert raw["sweep"]["batch_size"] == 2048
+  whole = config.read_raw(path.read_text(), str(path), path.parent)
   assert {k: v for k, v in raw.items() if k != "sweep"} == {
-      k: v for k, v in tomllib.loads(text).items() if k != "sweep"}
+      k: v for k, v in whole.items() if k != "sweep"}
   # the same sweep, so the same results: the digest leaves the batch size out
-  assert config.config_from_raw(raw).digest() == config.load_config(
-      ROOT / "sweeps" / "paper_grid.toml").digest()
-  added = tomllib.loads(scaling.with_batch_size('[sweep]\nname = "x"\n[grid]\n', 8))
-  assert added == {"sweep": {"batch_size": 8, "name": "x"}, "grid": {}}
+  assert config.config_from_raw(raw).digest() == config.load_config(path).digest()
+  small = tmp_path / "x.toml"
+  small.write_text('[sweep]\nname = "x"\nbatch_size = 4\n[grid]\n')
+  assert tomllib.loads(scaling.with_batch_size(small, 8)) == {
+      "sweep": {"batch_size": 8, "name": "x"}, "grid": {}}
 
 
 TINY = """

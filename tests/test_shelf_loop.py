@@ -23,7 +23,7 @@ import pytest
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import episode as ep
 from mjx_reflex.experiments import clutter, sweep
-from fakes import still
+from fakes import register_everywhere, still
 from mjx_reflex.sim.perception import Estimate
 from mjx_reflex.sim.scene import pose_qpos, starts_clear, target_raise
 
@@ -306,6 +306,8 @@ class RecordingEngine:
   """Records each batch; every row reports its index as t_end and the start poses as its end,
   the full controller succeeds and the others fail."""
 
+  whole_program = False
+
   def __init__(self, nan_rows=()):
     self.batches, self.params, self.nan_rows = [], [], list(nan_rows)
 
@@ -451,10 +453,15 @@ def test_run_trials_hands_on_the_targets_yaw_and_makes_the_engine_it_names(world
   trials = [(1, CUP, _est([*AIMS[1], 0.1]))]
   made = []
 
-  def make(name, scene, **kw):
-    made.append((name, kw))
-    return RecordingEngine()
-  monkeypatch.setattr(sweep, "make_engine", make)
+  def make(name):
+    class Made(RecordingEngine):
+      whole_program = name == "mjx"  # as the registered engines are
+
+      def __init__(self, scene, **kw):
+        made.append((name, kw))
+        super().__init__()
+    return Made
+  register_everywhere(monkeypatch, make)
   engines = {}
   clutter.run_trials(world, engines, st, trials, "mjx")
   b = engines["shelf"].batches[0]
@@ -508,7 +515,7 @@ class CountingEngine(RecordingEngine):
 
 def _count_rollouts(monkeypatch, stop_at=None):
   """Every engine the shelf loop makes is a CountingEngine, its record emptied."""
-  monkeypatch.setattr(sweep, "make_engine", lambda name, scene, **kw: CountingEngine(scene))
+  register_everywhere(monkeypatch, lambda name: CountingEngine)
   CountingEngine.calls, CountingEngine.stop_at = [], stop_at
 
 

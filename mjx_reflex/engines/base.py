@@ -23,9 +23,10 @@ import numpy as np
 from mjx_reflex.engines import episode as ep
 from mjx_reflex.sim.scene import Scene, start_contacts, starts_clear
 
-# engine name -> "module:class", imported only when the engine is made (the C engine needs no
-# MJX, and ``mjx-reflex --help`` needs neither)
-REGISTRY = {"mjx": "mjx_reflex.engines.mjx:MJXEngine", "c": "mjx_reflex.engines.c_mujoco:CEngine"}
+# engine name -> "module:class" (imported only when the engine is made: the C engine needs no
+# MJX, and ``mjx-reflex --help`` needs neither) or the class itself; ``register`` adds one
+REGISTRY = {"mjx": "mjx_reflex.engines.mjx:MJXEngine", "c": "mjx_reflex.engines.c_mujoco:CEngine",
+            "fake": "mjx_reflex.engines.fake:FakeEngine"}
 
 
 class StartError(ValueError):
@@ -100,10 +101,18 @@ class Engine:
 def engine_class(name: str) -> type:
   """The class of the registered engine ``name``; a clear error lists the known ones."""
   try:
-    module, cls = REGISTRY[name].split(":")
+    entry = REGISTRY[name]
   except KeyError:
     raise ValueError(f"unknown engine {name!r}; known engines: {', '.join(REGISTRY)}") from None
+  if not isinstance(entry, str):
+    return entry
+  module, cls = entry.split(":")
   return getattr(importlib.import_module(module), cls)
+
+
+def register(name: str, entry: str | type) -> None:
+  """Register an engine under ``name``: its class, or "module:class" to import when made."""
+  REGISTRY[name] = entry
 
 
 def make_engine(name: str, scene: Scene, **kw) -> Engine:

@@ -75,7 +75,7 @@ def run(out, engine=None, quiet=False, jobs: int = 1):
     todo = []
     for axis, cfg in cfgs.items():
       vs = config.variants(cfg)
-      study._bind(out / axis, cfg, vs)  # each axis tied to its folder before anything runs there
+      study.bind(out / axis, cfg, vs)  # each axis tied to its folder before anything runs there
       todo += [(v.config, out / axis / "variants" / v.id) for v in vs]
     study.run_in_processes(todo, jobs, engine, quiet=quiet)
   for axis, fname in axes:

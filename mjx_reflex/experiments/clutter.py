@@ -150,14 +150,15 @@ class ClutterConfig:
   shelf: Shelf
   camera: object  # perception.Camera
   specs: tuple  # the ObjectSpec of each shelf object, in shelf order
+  source: str = "<clutter>"  # the file it was read from
 
   @property
   def name(self) -> str:
     return self.sweep.name
 
   def digest(self) -> str:
-    from mjx_reflex.experiments.config import _hash
-    return _hash({"sweep": self.sweep.digest(), "shelf": dataclasses.asdict(self.shelf),
+    from mjx_reflex.experiments.config import digest
+    return digest({"sweep": self.sweep.digest(), "shelf": dataclasses.asdict(self.shelf),
                   "camera": dataclasses.asdict(self.camera),
                   "objects": [dataclasses.asdict(o) for o in self.specs]})
 
@@ -165,24 +166,41 @@ class ClutterConfig:
 def load(path) -> ClutterConfig:
   """Read a clutter file (``sweeps/clutter.toml``). Raises ``ConfigError`` saying what to fix."""
   from mjx_reflex.experiments import config
+  return from_raw(*config.load(path, "clutter"))
+
+
+def from_raw(raw: dict, source: str = "<clutter>") -> ClutterConfig:
+  """A clutter file's whole tables (``config.read``), validated (the first scene's layout
+  drawn: a shelf that cannot hold its objects is refused here; ``check_layouts`` draws all)."""
+  from mjx_reflex.experiments import config
   from mjx_reflex.sim import perception
   from mjx_reflex.sim.objects import get_object
-  path = pathlib.Path(path)
-  if not path.is_file():
-    raise ConfigError(f"clutter file {path} does not exist")
-  raw = config.read_raw(path.read_text(), str(path), path.parent)
+  raw = dict(raw)
   shelf_t, cam_t = raw.pop("shelf", {}), raw.pop("camera", {})
   if "vary" in raw:
-    raise ConfigError(f"{path}: a clutter file has no [vary]")
-  cfg = config.config_from_raw(raw, str(path))
-  shelf = config._dataclass_from("shelf", Shelf, shelf_t, str(path))
-  camera = config._dataclass_from("camera", perception.Camera, cam_t, str(path))
+    raise ConfigError(f"{source}: a clutter file has no [vary] (a shelf study has: run it with "
+                      "mjx-reflex shelf-study)")
+  cfg = config.config_from_raw(raw, source)
+  shelf = config.dataclass_from("shelf", Shelf, shelf_t, source)
+  camera = config.dataclass_from("camera", perception.Camera, cam_t, source)
   if shelf.lead not in cfg.controllers:
-    raise ConfigError(f"{path}: [shelf] lead {shelf.lead!r} is not one of the sweep's "
+    raise ConfigError(f"{source}: [shelf] lead {shelf.lead!r} is not one of the sweep's "
                       f"controllers {list(cfg.controllers)}")
   # the sweep's own object keeps its [object] overrides (the cup's calibrated table friction)
   specs = tuple(cfg.object if n == cfg.object.name else get_object(n) for n in shelf.objects)
-  return ClutterConfig(sweep=cfg, shelf=shelf, camera=camera, specs=specs)
+  cc = ClutterConfig(sweep=cfg, shelf=shelf, camera=camera, specs=specs, source=source)
+  check_layouts(cc, scenes=1)
+  return cc
+
+
+def check_layouts(cc: ClutterConfig, scenes: int | None = None) -> None:
+  """Draw the layout of the first ``scenes`` scenes (all by default): a ``ConfigError`` if the
+  shelf cannot hold one of them (a run calls this before it writes anything)."""
+  try:
+    for scene in range(cc.shelf.scenes if scenes is None else scenes):
+      layout(cc, scene)
+  except ConfigError as e:
+    raise ConfigError(f"{cc.source}: {e}") from None
 
 
 # ----------------------------------------------------------------------------- layouts
@@ -427,7 +445,7 @@ def run_trials(world: World, engines: dict, st: State, trials: list, engine_name
   from mjx_reflex.control import controllers as ctl
   from mjx_reflex.engines import episode as ep
   from mjx_reflex.engines.base import engine_class
-  from mjx_reflex.experiments.sweep import make_engine
+  from mjx_reflex.engines.base import make_engine
   cc = world.cc
   names = list(cc.sweep.controllers)
   nc = len(names)
@@ -679,11 +697,13 @@ def _state_at(world: World, rounds: pathlib.Path, r: int) -> State:
 
 
 def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
-  """Run (or resume, round by round) the clearing of every scene of the clutter file ``path``."""
+  """Run (or resume, round by round) the clearing of every scene of the clutter file ``path``
+  (or of a ``ClutterConfig`` already read)."""
   import time
   import pandas as pd
-  from mjx_reflex.experiments.sweep import pick_engine
-  cc = load(path)
+  from mjx_reflex.experiments.config import pick_engine
+  cc = path if isinstance(path, ClutterConfig) else load(path)
+  check_layouts(cc)  # before anything is written
   out = pathlib.Path(out)
   rounds = out / "rounds"
   rounds.mkdir(parents=True, exist_ok=True)
@@ -694,7 +714,7 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
     if {k: old.get(k) for k in stamp} != stamp:
       raise ConfigError(f"{out} holds a clutter run of another file or engine; use another "
                         "--out directory, or delete it to start over")
-  (out / STAMP).write_text(json.dumps({**stamp, "config": str(path)}, indent=1))
+  (out / STAMP).write_text(json.dumps({**stamp, "config": cc.source}, indent=1))
   world = World(cc)
   # even when quiet: rounds the run would otherwise have trusted are being run again
   st = resume(world, rounds, lambda msg: print(msg, file=sys.stderr))

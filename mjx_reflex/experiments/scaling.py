@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import re
 import subprocess
 import sys
 import time
@@ -27,20 +26,18 @@ import time
 ROOT = pathlib.Path(__file__).resolve().parents[2]  # the folder that holds the package
 
 
-def with_batch_size(text: str, batch: int) -> str:
-  """The sweep file's text with ``batch_size = batch`` in its [sweep] table."""
-  head = re.search(r"(?m)^\[sweep\][^\n]*\n", text)
-  if head is None:
-    raise SystemExit("the sweep file has no [sweep] table")
-  nxt = re.search(r"(?m)^\[", text[head.end():])
-  end = head.end() + nxt.start() if nxt else len(text)
-  body = re.sub(r"(?m)^batch_size\s*=.*(\n|$)", "", text[head.end():end])
-  return f"{text[:head.end()]}batch_size = {batch}\n{body}{text[end:]}"
+def with_batch_size(path, batch: int) -> str:
+  """The sweep file at ``path``, whole (any file it extends resolved), as TOML with
+  ``batch_size = batch`` in its [sweep] table."""
+  from mjx_reflex.experiments import config as toolkit
+  raw, _ = toolkit.load(path, "sweep")
+  raw = toolkit.with_values(raw, {"sweep.batch_size": batch})
+  return toolkit.to_toml(raw)
 
 
 def run(config: pathlib.Path, out: pathlib.Path, k: int, share: int, cpu: bool) -> dict:
   cfg = out / f"k{k}.toml"
-  cfg.write_text(with_batch_size(config.read_text(), k * share))
+  cfg.write_text(with_batch_size(config, k * share))
   env = dict(os.environ, MJX_REFLEX_CACHE=str(out / f"xla_k{k}"),
              PYTHONPATH=str(ROOT) + os.pathsep + os.environ.get("PYTHONPATH", ""))
   if cpu:

@@ -3,7 +3,7 @@
 The paper's shelves were "cluttered" and gives no density, nor the camera's pose. A shelf-study
 file is a clutter file (``sweeps/clutter.toml``) with a ``[vary]`` table over ``[shelf]`` and
 ``[camera]`` keys (``shelf.gap``, ``shelf.per_scene``, ``camera.offset``, ``camera.box_sd_px``,
-...), combined by a design as in a sweep study (``config.DESIGNS``). ``run``
+...), combined by a design as in a sweep study (``config.vary``). ``run``
 writes each variant's clutter file (the study's tables with the variant's values, whole: a file
 that ``mjx-reflex clutter`` runs and ``--show`` redraws) to ``DIR/variants/ID/clutter.toml``,
 runs it there (each resumes round by round on its own, so a study stopped half-way loses at
@@ -14,12 +14,12 @@ with the success rate and its 95 % Wilson interval, and the same over all object
 
 from __future__ import annotations
 
-import itertools
 import json
 import pathlib
 import sys
 
-from mjx_reflex.experiments.config import DESIGNS, ConfigError, read_raw
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.config import ConfigError
 
 STUDY_FILE = "study.json"
 
@@ -27,62 +27,37 @@ STUDY_FILE = "study.json"
 VARIED = ("shelf", "camera")  # the tables a shelf study's [vary] may name keys of
 
 
+def _varied(name: str) -> str | None:
+  table, _, key = name.partition(".")
+  if table in VARIED and key:
+    return None
+  return "is not one a shelf study varies: name [shelf] and [camera] keys only, e.g. shelf.gap"
+
+
 def variants(raw: dict, source: str) -> list[tuple[str, dict]]:
-  """(id, {"table.key": value}) for each variant of the study file's ``[vary]`` table."""
-  table = dict(raw.get("vary", {}))
-  design = table.pop("design", "grid")
-  if design not in DESIGNS:
-    raise ConfigError(f"{source}: [vary] design must be one of {DESIGNS}, got {design!r}")
-  varied = {t: v for t, v in table.items() if t in VARIED}  # in the file's order
-  if len(varied) < len(table) or not varied or not all(isinstance(v, dict) and v
-                                                       for v in varied.values()):
-    raise ConfigError(f"{source}: a shelf study's [vary] names [shelf] and [camera] keys only, "
-                      "e.g. shelf.gap = [0.015, 0.03]")
-  names = [f"{t}.{k}" for t, keys in varied.items() for k in keys]
-  lists = [varied[n.split(".")[0]][n.split(".", 1)[1]] for n in names]
-  if not all(isinstance(v, list) and v for v in lists):
-    raise ConfigError(f"{source}: each [vary] shelf key needs a non-empty list of values")
-  if design == "together":
-    if len({len(v) for v in lists}) != 1:
-      raise ConfigError(f"{source}: design \"together\" needs lists of one length")
-    combos = list(zip(*lists))
-  elif design == "grid":
-    combos = list(itertools.product(*lists))
-  else:  # one-at-a-time, about the file's own [shelf] and [camera] values
-    base = {n: raw.get(n.split(".")[0], {}).get(n.split(".", 1)[1]) for n in names}
-    combos = [tuple(base[m] if m != n else v for m in names)
-              for n, vs in zip(names, lists) for v in vs]
-  return [(f"v{i:03d}", {n: x for n, x in zip(names, c) if x is not None})
-          for i, c in enumerate(combos)]
-
-
-def _toml(raw: dict) -> str:
-  """A sweep file's tables as TOML (their values are numbers, strings, booleans and lists)."""
-  lines = []
-  for section, table in raw.items():
-    lines.append(f"[{section}]")
-    lines += [f"{k} = {json.dumps(v)}" for k, v in table.items()]
-    lines.append("")
-  return "\n".join(lines)
+  """(id, {"table.key": value}) for each variant of the study file's ``[vary]`` table, every
+  varied key's value given (the file's own where the variant leaves it)."""
+  vary = config.vary.parse(raw.get("vary", {}), source, _varied, default_design="grid")
+  names = vary.names
+  own = {n: raw.get(n.split(".")[0], {}).get(n.split(".", 1)[1]) for n in names}
+  out = []
+  for vid, values in zip(config.variant_ids(config.combine(vary)), config.combine(vary)):
+    full = {n: values.get(n, own[n]) for n in names}
+    out.append((vid, {n: v for n, v in full.items() if v is not None}))
+  return out
 
 
 def variant_file(raw: dict, name: str, vid: str, values: dict) -> str:
   """The clutter file of one variant: the study's tables less [vary], its values set."""
-  out = {k: dict(v) for k, v in raw.items() if k != "vary"}
+  out = config.with_values(raw, values)
   out.setdefault("sweep", {})["name"] = f"{name}/{vid}"
-  for key, value in values.items():
-    t, k = key.split(".", 1)
-    out.setdefault(t, {})[k] = value
-  return _toml(out)
+  return config.to_toml(out)
 
 
 def _read(path) -> tuple[dict, str, list[tuple[str, dict]]]:
   """The study file's tables, its name and its variants; raises ``ConfigError``."""
-  path = pathlib.Path(path)
-  if not path.is_file():
-    raise ConfigError(f"shelf study {path} does not exist")
-  raw = read_raw(path.read_text(), str(path), path.parent)
-  return raw, raw.get("sweep", {}).get("name", path.stem), variants(raw, str(path))
+  raw, source = config.load(path, "shelf study")
+  return raw, raw.get("sweep", {}).get("name", pathlib.Path(path).stem), variants(raw, source)
 
 
 def _write_variants(raw: dict, name: str, vs, out: pathlib.Path) -> list[pathlib.Path]:

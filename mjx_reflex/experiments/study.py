@@ -51,7 +51,7 @@ def rows_of(cfg: SweepConfig, variant: Variant, summary: dict) -> list[dict]:
   return out
 
 
-def _bind(out: pathlib.Path, cfg: SweepConfig, vs: list[Variant]) -> None:
+def bind(out: pathlib.Path, cfg: SweepConfig, vs: list[Variant]) -> None:
   """Tie ``out`` to this study, or refuse a directory that holds another one."""
   stamp = out / STUDY_FILE
   # the study is its variants: their configs (resolved) and what each varies
@@ -92,7 +92,8 @@ def run_in_processes(jobs: list[tuple[SweepConfig, pathlib.Path]], processes: in
   """
   import multiprocessing as mp
   import os
-  from mjx_reflex.experiments.sweep import finished, pick_engine
+  from mjx_reflex.experiments.config import pick_engine
+  from mjx_reflex.experiments.sweep import finished
   if pick_engine(engine or "auto") != "c":
     raise ConfigError("--jobs runs a study's variants in processes on the C engine (add "
                       "--engine c); MJX runs one batch at a time on its device")
@@ -127,7 +128,7 @@ def run_study(cfg: SweepConfig, out, engine: str | None = None, quiet: bool = Fa
     raise ConfigError(f"{cfg.name} has no [vary] table: run it with mjx-reflex sweep")
   out = pathlib.Path(out)
   vs = variants(cfg)
-  _bind(out, cfg, vs)
+  bind(out, cfg, vs)
   if jobs > 1:
     run_in_processes([(v.config, out / "variants" / v.id) for v in vs], jobs, engine, grids,
                      quiet)

@@ -32,7 +32,8 @@ import numpy as np
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import base, choice
 from mjx_reflex.engines import episode as ep
-from mjx_reflex.experiments.config import ENGINES, ConfigError, SweepConfig
+from mjx_reflex.experiments.config import (ENGINES, ConfigError, SweepConfig, pick_engine,
+                                          write_atomic)
 from mjx_reflex.report import summary as sm
 
 
@@ -53,23 +54,6 @@ def table_batch(cfg: SweepConfig, table: dict, sl: slice = slice(None)) -> ep.Ba
   variants = np.array([ctl.controller_index(c) for c in cfg.controllers])[table["controller"][sl]]
   return ep.make_batch(variants, table["dx_mm"][sl] / 1000.0, table["dy_mm"][sl] / 1000.0,
                        table["seed"][sl], perturb=cfg.perturb)
-
-
-def pick_engine(requested: str) -> str:
-  """'mjx' or 'c' for a requested engine; 'auto' takes MJX on a GPU only where it is the
-  faster (``engines.choice``: the engines' measured rates on this host)."""
-  if requested not in ENGINES:
-    raise ConfigError(f"unknown engine {requested!r}; use one of {ENGINES}")
-  if requested != "auto":
-    return requested
-  return choice.auto()[0]
-
-
-def make_engine(name: str, scene, **kw):
-  """The registered engine ``name`` ('mjx' or 'c', ``engines.base.REGISTRY``) for ``scene``."""
-  if name not in base.REGISTRY:
-    raise ConfigError(f"unknown engine {name!r}; use one of {ENGINES}")
-  return base.make_engine(name, scene, **kw)
 
 
 # the largest automatic batch per device: on an H100, MJX throughput of a prototype of this
@@ -167,14 +151,6 @@ def progress(total: int, done: int, label: str, quiet: bool):
   from tqdm import tqdm
   return tqdm(total=total, initial=done, unit=" rollouts", desc=label, file=sys.stderr,
               disable=True if quiet else None, dynamic_ncols=True, smoothing=0.3)
-
-
-def _write_atomic(path: pathlib.Path, data: str | bytes) -> None:
-  """Write ``path`` whole or not at all (a temporary file renamed over it)."""
-  # host and pid in the name: processes on several hosts may write the same chunk at once
-  tmp = path.with_name(f".{path.name}.{socket.gethostname()}.{os.getpid()}.tmp")
-  tmp.write_bytes(data.encode() if isinstance(data, str) else data)
-  os.replace(tmp, path)
 
 
 def _wait_for(what: str, ready, timeout_s: float, poll_s: float = 1.0):
@@ -449,7 +425,7 @@ def run_sweep(cfg: SweepConfig, out: str | os.PathLike, engine: str | None = Non
             "chunk_stamps": CHUNK_STAMPS}
     if how:
       meta["batch_size_auto"] = how
-    _write_atomic(stamp, json.dumps(meta, indent=1, sort_keys=True))
+    write_atomic(stamp, json.dumps(meta, indent=1, sort_keys=True))
   ident = {"digest": cfg.digest(), "engine": engine_name, "batch_size": bs}
   stamped = meta.get("chunk_stamps") == CHUNK_STAMPS
   batches = _Batches(cfg, table, chunks, ident, stamped, engines, scene, eng)
@@ -577,7 +553,7 @@ def _batch_size(cfg: SweepConfig, out: pathlib.Path, old: dict | None, n: int, e
           f"with the same batch_size, or use another --out directory")
   elif auto:
     scene = cfg.scene()
-    eng = make_engine(engine_name, scene)
+    eng = base.make_engine(engine_name, scene)
     bs, how = auto_batch(eng, n, n_proc)
   else:
     bs = min(cfg.batch_size, n)
@@ -648,7 +624,7 @@ class _Batches:
     if key not in self.engines:
       if self.eng is None:
         self.scene = self.scene or cfg.scene()
-        self.eng = make_engine(self.ident["engine"], self.scene, chunk=bs)
+        self.eng = base.make_engine(self.ident["engine"], self.scene, chunk=bs)
       self.eng.chunk = bs
       self.engines[key] = self.eng
     self.eng = eng = self.engines[key]
@@ -669,8 +645,8 @@ class _Batches:
     if reruns:
       stamp["nan_reruns"] = reruns
     # the stamp first: a chunk in place always has the stamp it was written with beside it
-    _write_atomic(self.path(i).with_suffix(".json"), json.dumps(stamp, sort_keys=True))
-    _write_atomic(self.path(i), data)  # a chunk is either whole or absent
+    write_atomic(self.path(i).with_suffix(".json"), json.dumps(stamp, sort_keys=True))
+    write_atomic(self.path(i), data)  # a chunk is either whole or absent
     self.frames[i] = pd.read_csv(io.BytesIO(data))  # as a resume would read it
     return sl.stop - sl.start
 

@@ -68,7 +68,7 @@ def _trials(v, cam, n: int, engine_name: str):
   import pandas as pd
   from mjx_reflex.control import controllers as ctl
   from mjx_reflex.engines import episode as ep
-  from mjx_reflex.experiments.sweep import make_engine
+  from mjx_reflex.engines.base import make_engine
   cfg = v.config
   scene = cfg.scene()
   place = placements(n, SCATTER, TARGET_SEED, cfg.perturb.yaw)
@@ -141,7 +141,7 @@ def run(study_cfg, out, trials: int = 100, engine: str | None = None, cam=None,
         quiet: bool = False) -> dict:
   """Run (or resume, object by object) the camera-target trials of every object of the study."""
   import pandas as pd
-  from mjx_reflex.experiments.sweep import pick_engine
+  from mjx_reflex.experiments.config import pick_engine
   from mjx_reflex.sim import perception
   if study_cfg.vary is None:
     raise ConfigError(f"{study_cfg.name}: the targets experiment takes a study whose variants "

@@ -138,7 +138,7 @@ class TuneConfig:
     keep = {k: self.raw.get(k) for k in ("space", "train")}
     keep["base"] = self.base_cfg.digest()
     keep["tune"] = {k: self.raw["tune"].get(k) for k in ("controller",)}
-    return config._hash(keep)
+    return config.digest(keep)
 
 
 def _field_default(name: str):
@@ -173,11 +173,11 @@ def _range(name: str, spec, where: str) -> Range:
     if not (isinstance(values, list) and len(values) >= 2 and len(set(map(str, values))) ==
             len(values)):
       raise ConfigError(f"{where}: [space] {name} choices must list two or more distinct values")
-    return Range(name, choices=tuple(config._typed(f"{where}: [space] {name}", v, default)
+    return Range(name, choices=tuple(config.typed(f"{where}: [space] {name}", v, default)
                                      for v in values))
   if isinstance(default, str):
     raise ConfigError(f"{where}: [space] {name} is a reading: list its choices")
-  num = lambda k: config._number(f"{where}: [space] {name} {k}", spec[k])
+  num = lambda k: config.number(f"{where}: [space] {name} {k}", spec[k])
   low, high = num("low"), num("high")
   step = num("step") if "step" in spec else None
   log = spec.get("log", False)
@@ -253,6 +253,21 @@ def load(path) -> TuneConfig:
   return _from_raw(raw, where, path.parent)
 
 
+def _seed(tune: dict, where: str) -> int:
+  seed = config.number(f"{where}: [tune] seed", tune.get("seed", 0), integer=True)
+  if seed < 0:
+    raise ConfigError(f"{where}: [tune] seed must be an integer >= 0, got {seed!r}")
+  return seed
+
+
+def _storage_url(tune: dict, where: str) -> str | None:
+  url = tune.get("storage")
+  if url is not None and not (isinstance(url, str) and "://" in url):
+    raise ConfigError(f"{where}: [tune] storage must be a database URL such as "
+                      f"sqlite:///study.db or postgresql://host/db, got {url!r}")
+  return url
+
+
 def _positive_int(table: dict, key: str, default: int, where: str) -> int:
   v = table.get(key, default)
   if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
@@ -281,9 +296,9 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
   space = tuple(_range(n, v, where) for n, v in raw.get("space", {}).items())
   if not space:
     raise ConfigError(f"{where}: [space] names no parameter to tune")
-  pitch, x_mm, y_mm, _ = config._grid({k: train[k] for k in ("pitch_mm", "x_mm", "y_mm")
+  pitch, x_mm, y_mm, _ = config.parse_grid({k: train[k] for k in ("pitch_mm", "x_mm", "y_mm")
                                        if k in train}, f"{where} [train]")
-  grid_weight = config._number(f"{where}: [train] grid_weight", train.get("grid_weight", 0.5))
+  grid_weight = config.number(f"{where}: [train] grid_weight", train.get("grid_weight", 0.5))
   shelf_file = clutter.load(shelf)
   shelf_objects = _names(train, "shelf_objects", f"{where}: [train]", shelf_file.shelf.objects)
   if set(shelf_objects) - set(shelf_file.shelf.objects):
@@ -294,8 +309,9 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
       controller=controller, trials=_positive_int(tune, "trials", 24, where),
       sampler=_choice(tune, "sampler", "cmaes", SAMPLERS, where),
       categorical_sampler=_choice(tune, "categorical_sampler", "tpe", CATEGORICAL_SAMPLERS, where),
-      seed=tune.get("seed", 0), storage=tune.get("storage"),
-      heartbeat_s=config._number(f"{where}: [tune] heartbeat_s", tune.get("heartbeat_s", 20.0)),
+      seed=_seed(tune, where),
+      storage=_storage_url(tune, where),
+      heartbeat_s=config.positive(f"{where}: [tune] heartbeat_s", tune.get("heartbeat_s", 20.0)),
       space=space, train_objects=_names(train, "objects", f"{where}: [train]", ["cup"]),
       train_grid={"pitch_mm": pitch, "x_mm": list(x_mm), "y_mm": list(y_mm), "bounded": []},
       train_seeds=_seeds(train, f"{where}: [train]", [0]),
@@ -307,7 +323,8 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
       heldout_objects=_names(held, "objects", f"{where}: [heldout]"),
       heldout_replicas=_positive_int(held, "replicas", 2, where),
       heldout_shelves=_shelves(held, "heldout", where), heldout_grid=_heldout_grid(
-          held, base_cfg, where), paper_grid=held.get("paper_grid", True),
+          held, base_cfg, where), paper_grid=config.boolean(
+          f"{where}: [heldout] paper_grid", held.get("paper_grid", True)),
       base_cfg=base_cfg, raw=raw)
   _check(tc, shelf_file, where)
   return tc
@@ -317,13 +334,16 @@ def _heldout_grid(held: dict, base_cfg, where: str) -> dict:
   keys = ("pitch_mm", "x_mm", "y_mm")
   if not any(k in held for k in keys):
     return dict(base_cfg.raw["grid"])
-  pitch, x_mm, y_mm, _ = config._grid({k: held[k] for k in keys if k in held},
+  pitch, x_mm, y_mm, _ = config.parse_grid({k: held[k] for k in keys if k in held},
                                       f"{where} [heldout]")
   return {"pitch_mm": pitch, "x_mm": list(x_mm), "y_mm": list(y_mm), "bounded": []}
 
 
 def _check(tc: TuneConfig, shelf_file, where: str) -> None:
   """The rules a tune file keeps: the base inside the space, training and report kept apart."""
+  if tc.trials < 2:
+    raise ConfigError(f"{where}: [tune] trials = {tc.trials}: the first trial is the base's own "
+                      "(Table II); give 2 or more so that something is tuned")
   for r, (name, v) in zip(tc.space, tc.base_values().items()):
     if not r.contains(v):
       raise ConfigError(f"{where}: [space] {name}: the base's value {v!r} lies outside the "
@@ -358,7 +378,7 @@ def grid_config(tc: TuneConfig, values: dict, obj: str, controllers, seeds, grid
   base's object keeps its [object] table, any other object its registered coefficients (and a
   box stands square to the approach, as on the shelf)."""
   from mjx_reflex.sim.objects import OBJECTS
-  raw = config._with(tc.base_cfg.raw, values)
+  raw = config.with_values(tc.base_cfg.raw, values)
   if obj != tc.base_cfg.object.name:
     raw.pop("object", None)
     if OBJECTS[obj].shape == "box":
@@ -374,7 +394,7 @@ def shelf_raw(tc: TuneConfig, values: dict, shelves: Shelves, controllers) -> di
   """The shelf file's tables (its [sweep] file's beneath) with ``values`` set, the lead the
   tuned controller, and the shelves' number, seed and objects."""
   raw = config.read_raw(tc.shelf.read_text(), str(tc.shelf), tc.shelf.parent)
-  raw = config._with(raw, values)
+  raw = config.with_values(raw, values)
   raw["sweep"]["controllers"] = list(controllers)
   raw["shelf"] = {**raw.get("shelf", {}), "scenes": shelves.scenes, "seed": shelves.seed,
                   "lead": tc.controller, **({"objects": list(shelves.objects)}
@@ -384,15 +404,11 @@ def shelf_raw(tc: TuneConfig, values: dict, shelves: Shelves, controllers) -> di
 
 def _clutter_config(raw: dict, where: str):
   """A ClutterConfig from a shelf file's whole tables (``shelf_raw``)."""
-  from mjx_reflex.experiments import clutter, shelf_study
-  import tempfile
-  with tempfile.TemporaryDirectory() as d:
-    p = pathlib.Path(d) / "shelf.toml"
-    p.write_text(shelf_study._toml(raw))
-    try:
-      return clutter.load(p)
-    except ConfigError as e:
-      raise ConfigError(f"{where}: {e}") from None
+  from mjx_reflex.experiments import clutter
+  try:
+    return clutter.from_raw(raw, where)
+  except ConfigError as e:
+    raise ConfigError(f"{where}: {e}") from None
 
 
 def clear_shelves(cc, engines: dict, engine_name: str):

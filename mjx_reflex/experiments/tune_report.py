@@ -43,8 +43,8 @@ def base_trial(study):
 
 
 def _write_json(path: pathlib.Path, value) -> None:
-  from mjx_reflex.experiments.sweep import _write_atomic
-  _write_atomic(path, json.dumps(value, indent=1, sort_keys=True))
+  from mjx_reflex.experiments.config import write_atomic
+  write_atomic(path, json.dumps(value, indent=1, sort_keys=True))
 
 
 def check(tc: tune.TuneConfig, study, out: pathlib.Path, engine_name: str, cache: dict,
@@ -77,7 +77,7 @@ def pick(rows: list[dict]) -> dict:
 
 def write_tuned(tc: tune.TuneConfig, params: dict, path: pathlib.Path, row: dict) -> None:
   """The tuned parameters as a sweep file over the base, which ``mjx-reflex sweep`` runs."""
-  from mjx_reflex.experiments import shelf_study
+  from mjx_reflex.experiments.config import to_toml
   sections: dict = {}
   for name, v in params.items():
     section, _, key = name.partition(".")
@@ -86,8 +86,8 @@ def write_tuned(tc: tune.TuneConfig, params: dict, path: pathlib.Path, row: dict
   head = (f"# TUNED parameters, not the paper's Table II: made by mjx-reflex tune {tc.source}\n"
           f"# (trial {row['number']}: training score {row['train']:.4f}, on fresh seeds "
           f"{row['check']:.4f}). Everything else is the base sweep's.\n")
-  body = shelf_study._toml({"sweep": {"name": f"{tc.base_cfg.name}_tuned", "extends": base},
-                            **sections})
+  body = to_toml({"sweep": {"name": f"{tc.base_cfg.name}_tuned", "extends": base},
+                  **sections})
   path.write_text(head + body)
 
 
@@ -105,14 +105,15 @@ def _grid_rows(tc, label: str, values: dict, obj: str, controllers, out, engine_
 
 def _shelf_rows(tc, label: str, values: dict, out, engine_name):
   import pandas as pd
-  from mjx_reflex.experiments import clutter, shelf_study
+  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments.config import to_toml
   from mjx_reflex.experiments.targets import rates
   where = out / "heldout" / f"{label}_shelves"
   where.mkdir(parents=True, exist_ok=True)
   raw = tune.shelf_raw(tc, values, tc.heldout_shelves, ["baseline", tc.controller])
   raw["sweep"]["name"] = f"{tc.name}/{label}_shelves"
   path = out / "heldout" / f"{label}_shelves.toml"
-  path.write_text(shelf_study._toml(raw))
+  path.write_text(to_toml(raw))
   summary = clutter.run(path, where, engine=engine_name, quiet=True)
   df = pd.read_parquet(where / clutter.RESULTS)
   rows = []
@@ -167,7 +168,7 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   """``mjx-reflex tune``: the study (resumed where it stopped), then the check, the tuned file,
   the held-out report and the figures. ``worker_only``: join the study's optimisation alone
   (another host's worker) and return None."""
-  from mjx_reflex.experiments.sweep import pick_engine
+  from mjx_reflex.experiments.config import pick_engine
   tc = tune.load(path)
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)

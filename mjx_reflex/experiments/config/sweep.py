@@ -13,15 +13,10 @@ Everything a file gets wrong is refused with a ``ConfigError`` whose message say
 
 from __future__ import annotations
 
-import copy
 import dataclasses
-import hashlib
-import itertools
 import json
-import math
 import os
 import pathlib
-import tomllib
 
 import numpy as np
 
@@ -34,8 +29,13 @@ from mjx_reflex.sim.objects import OBJECTS, ObjectSpec, object_from
 from mjx_reflex.sim.objects import FIELDS as OBJECT_FIELDS
 from mjx_reflex.sim.scene import HandParams, Scene, Task, Timing, build_scene
 
-ENGINES = (*REGISTRY, "auto")  # the registered engines, or "auto" (sweep.pick_engine)
-DESIGNS = ("one-at-a-time", "grid", "together")
+from mjx_reflex.experiments.config import vary
+from mjx_reflex.experiments.config.files import digest, load, read, with_values
+from mjx_reflex.experiments.config.values import (ConfigError, dataclass_from, defaults, number,
+                                                  typed)
+from mjx_reflex.experiments.config.vary import DESIGNS, Vary
+
+ENGINES = (*REGISTRY, "auto")  # the registered engines, or "auto" (pick_engine)
 SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "engine",
               "batch_size")
 GRID_KEYS = ("pitch_mm", "x_mm", "y_mm", "bounded")
@@ -74,6 +74,17 @@ class Calibration:
                        f"{self.gain_tolerance!r}")
 
 
+def pick_engine(requested: str) -> str:
+  """A registered engine's name for a requested one; "auto" takes MJX on a GPU only where it is
+  the faster (``engines.choice``: the engines' measured rates on this host)."""
+  from mjx_reflex.engines import choice
+  if requested not in ENGINES:
+    raise ConfigError(f"unknown engine {requested!r}; use one of {ENGINES}")
+  if requested != "auto":
+    return requested
+  return choice.auto()[0]
+
+
 # The parameter sections: section name -> the dataclass whose fields are its keys
 PARAMETER_SECTIONS = {
     "object": ObjectSpec, "hand": HandParams, "timing": Timing, "task": Task,
@@ -87,22 +98,6 @@ _PARAM_KEYS = {
 SECTIONS = {"sweep": SWEEP_KEYS, "grid": GRID_KEYS, "vary": ("design", "..."),
             **{s: _PARAM_KEYS.get(s, tuple(f.name for f in dataclasses.fields(c)))
                for s, c in PARAMETER_SECTIONS.items()}}
-
-
-class ConfigError(ValueError):
-  """A sweep file that cannot be run; the message says what to fix."""
-
-
-@dataclasses.dataclass(frozen=True)
-class Vary:
-  """A ``[vary]`` table: the design and each parameter's values, in file order."""
-
-  design: str
-  params: tuple[tuple[str, tuple], ...]
-
-  @property
-  def names(self) -> tuple[str, ...]:
-    return tuple(n for n, _ in self.params)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -156,7 +151,7 @@ class SweepConfig:
     for section, field, default in ADDED_AT_DEFAULT:  # runs made before they existed resume
       if keep[section].get(field) == default:
         keep[section].pop(field)
-    return _hash(keep)
+    return digest(keep)
 
   def scene_args(self) -> dict:
     """The arguments of ``scene.build_scene`` for this sweep: everything its compiled scene (and
@@ -173,7 +168,7 @@ class SweepConfig:
     derived from the very arguments the scene is built from, so a new argument cannot be left
     out of it."""
     args = self.scene_args()
-    return _hash({k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
+    return digest({k: dataclasses.asdict(v) if dataclasses.is_dataclass(v) else v
                   for k, v in args.items()})
 
 
@@ -184,70 +179,9 @@ ADDED_AT_DEFAULT = (("timing", "cone", "elliptic"), ("timing", "impratio", 10.0)
                     ("cparams", "pull_depth", 0.005), ("cparams", "empty_close", "regrasp"))
 
 
-def _hash(value) -> str:
-  return hashlib.sha256(json.dumps(value, sort_keys=True, default=list).encode()).hexdigest()[:16]
-
-
 def _axis(lim, pitch):
   n = int(round((lim[1] - lim[0]) / pitch))
   return np.round(lim[0] + pitch * np.arange(n + 1), 6)
-
-
-# ----------------------------------------------------------------------------- typed values
-
-
-def _number(where: str, value, integer: bool = False):
-  if isinstance(value, bool) or not isinstance(value, (int, float)):
-    raise ConfigError(f"{where} must be a{'n integer' if integer else ' number'}, got {value!r}")
-  if integer:
-    if isinstance(value, float):
-      raise ConfigError(f"{where} must be an integer, got {value!r}")
-    return value
-  if not math.isfinite(value):
-    raise ConfigError(f"{where} must be a finite number, got {value!r}")
-  return float(value)
-
-
-def _typed(where: str, value, default):
-  """``value`` converted to the type of the field's ``default``, or a ConfigError."""
-  if isinstance(default, bool):
-    if not isinstance(value, bool):
-      raise ConfigError(f"{where} must be true or false, got {value!r}")
-    return value
-  if isinstance(default, int):
-    return _number(where, value, integer=True)
-  if isinstance(default, str):
-    if not isinstance(value, str):
-      raise ConfigError(f"{where} must be a string, got {value!r}")
-    return value
-  if isinstance(default, tuple):
-    if default and all(isinstance(d, str) for d in default):  # a list of names
-      if not (isinstance(value, list) and all(isinstance(v, str) for v in value)):
-        raise ConfigError(f"{where} must be a list of names, got {value!r}")
-      return tuple(value)
-    if not isinstance(value, list):
-      raise ConfigError(f"{where} must be a list of numbers, got {value!r}")
-    return tuple(_number(f"{where}[{i}]", v) for i, v in enumerate(value))
-  return _number(where, value)  # floats, and fields whose default is None
-
-
-def _defaults(cls) -> dict:
-  out = {}
-  for f in dataclasses.fields(cls):
-    if f.default is not dataclasses.MISSING:
-      out[f.name] = f.default
-    elif f.default_factory is not dataclasses.MISSING:
-      out[f.name] = f.default_factory()
-  return out
-
-
-def _dataclass_from(section: str, cls, table: dict, source: str):
-  defaults = _defaults(cls)
-  values = {k: _typed(f"{source}: [{section}] {k}", v, defaults.get(k)) for k, v in table.items()}
-  try:
-    return cls(**values)
-  except (TypeError, ValueError) as e:
-    raise ConfigError(f"{source}: [{section}] {e}") from None
 
 
 # ----------------------------------------------------------------------------- the file
@@ -262,39 +196,13 @@ def parse_config(text: str, source: str = "<sweep>", base_dir=None) -> SweepConf
 
 
 def load_config(path: str | os.PathLike) -> SweepConfig:
-  path = pathlib.Path(path)
-  if not path.is_file():
-    raise ConfigError(f"sweep file {path} does not exist")
-  return parse_config(path.read_text(), str(path), path.parent)
+  """The sweep (or study) file at ``path``, validated."""
+  return config_from_raw(*load(path, "sweep"))
 
 
-def _merge(base: dict, over: dict) -> dict:
-  out = copy.deepcopy(base)
-  for k, v in over.items():
-    out[k] = _merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
-  return out
-
-
-def read_raw(text: str, source: str = "<sweep>", base_dir=None, _seen=()) -> dict:
-  """A sweep file's tables, with the file it ``extends`` (if any) underneath: the file's own
-  keys win, table by table. The result holds no ``extends`` (it is whole)."""
-  try:
-    raw = tomllib.loads(text)
-  except tomllib.TOMLDecodeError as e:
-    raise ConfigError(f"{source}: not valid TOML: {e}") from None
-  parent = raw.get("sweep", {}).pop("extends", None) if isinstance(raw.get("sweep"), dict) else None
-  if parent is None:
-    return raw
-  if not isinstance(parent, str):
-    raise ConfigError(f"{source}: [sweep] extends must be the path of a sweep file")
-  path = (pathlib.Path(base_dir or ".") / parent).resolve()
-  if not path.is_file():
-    raise ConfigError(f"{source}: [sweep] extends {parent!r}: no such file ({path})")
-  if path in _seen:
-    raise ConfigError(f"{source}: [sweep] extends {parent!r} goes round in a circle")
-  base = read_raw(path.read_text(), str(path), path.parent, _seen + (path,))
-  base.get("sweep", {}).pop("name", None)  # a run's name is its own file's
-  return _merge(base, raw)
+def read_raw(text: str, source: str = "<sweep>", base_dir=None) -> dict:
+  """A sweep file's tables, whole (``files.read``)."""
+  return read(text, source, base_dir)
 
 
 def _check_sections(raw: dict, source: str) -> None:
@@ -331,7 +239,8 @@ def _seeds(sw: dict, source: str) -> tuple[int, ...]:
   return tuple(seeds)
 
 
-def _grid(grid, source: str):
+def parse_grid(grid, source: str):
+  """A ``[grid]`` table: (pitch_mm, x_mm, y_mm, bounded), checked to hold a success set."""
   if grid is None or not {"pitch_mm", "x_mm", "y_mm"} <= set(grid):
     raise ConfigError(f"{source}: [grid] needs pitch_mm, x_mm = [min, max] and y_mm = [min, max]")
   bounded = grid.get("bounded", [])
@@ -339,7 +248,7 @@ def _grid(grid, source: str):
           and len(set(bounded)) == len(bounded)):
     raise ConfigError(f"{source}: [grid] bounded must list grid edges among {SIDES}, got "
                       f"{bounded!r}")
-  pitch = _number(f"{source}: [grid] pitch_mm", grid["pitch_mm"])
+  pitch = number(f"{source}: [grid] pitch_mm", grid["pitch_mm"])
   if not pitch > 0:
     raise ConfigError(f"{source}: [grid] pitch_mm must be positive")
   lims = {}
@@ -347,7 +256,7 @@ def _grid(grid, source: str):
     lim = grid[axis]
     if not (isinstance(lim, list) and len(lim) == 2):
       raise ConfigError(f"{source}: [grid] {axis} must be [min, max] in mm")
-    lo, hi = (_number(f"{source}: [grid] {axis}", v) for v in lim)
+    lo, hi = (number(f"{source}: [grid] {axis}", v) for v in lim)
     if not lo < 0 < hi:
       raise ConfigError(
           f"{source}: [grid] {axis} = {lim} must enclose the nominal grasp location 0 with room "
@@ -366,7 +275,7 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
   """Validate a sweep file already read into a dict (as stored in a run's sweep.json)."""
   _check_sections(raw, source)
   sw = raw.get("sweep", {})
-  pitch, x_mm, y_mm, bounded = _grid(raw.get("grid"), source)
+  pitch, x_mm, y_mm, bounded = parse_grid(raw.get("grid"), source)
   name = sw.get("object", "cup")
   if not isinstance(name, str):
     raise ConfigError(f"{source}: [sweep] object must be a name, got {name!r}")
@@ -391,19 +300,19 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
     raise ConfigError(f"{source}: [sweep] batch_size must be a positive integer or \"auto\" "
                       f"(as large as the device memory allows), got {batch!r}")
 
-  reflex = _dataclass_from("reflex", rx.ReflexParams, raw.get("reflex", {}), source)
+  reflex = dataclass_from("reflex", rx.ReflexParams, raw.get("reflex", {}), source)
   try:
     reflex.validate()
   except ValueError as e:
     raise ConfigError(f"{source}: [reflex] {e}") from None
-  cparams = _dataclass_from("controller", ctl.ControllerParams, raw.get("controller", {}), source)
+  cparams = dataclass_from("controller", ctl.ControllerParams, raw.get("controller", {}), source)
   cparams = dataclasses.replace(cparams, reflex=reflex)
   try:
     cparams.check()
   except ValueError as e:
     raise ConfigError(f"{source}: [controller] {e}") from None
-  timing = _dataclass_from("timing", Timing, raw.get("timing", {}), source)
-  sensors = _dataclass_from("sensors", sn.SensorParams, raw.get("sensors", {}), source)
+  timing = dataclass_from("timing", Timing, raw.get("timing", {}), source)
+  sensors = dataclass_from("sensors", sn.SensorParams, raw.get("sensors", {}), source)
   try:
     sensors.check(timing.max_latency)
   except ValueError as e:
@@ -411,11 +320,11 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
   cfg = SweepConfig(
       name=sw.get("name", pathlib.Path(source).stem), object=obj, controllers=controllers,
       seeds=seeds, engine=engine, batch_size=batch, pitch_mm=pitch, x_mm=x_mm, y_mm=y_mm,
-      bounded=bounded, timing=timing, task=_dataclass_from("task", Task, raw.get("task", {}), source),
-      hand=_dataclass_from("hand", HandParams, raw.get("hand", {}), source), sensors=sensors,
-      cparams=cparams, perturb=_dataclass_from("perturb", Perturb, raw.get("perturb", {}), source),
+      bounded=bounded, timing=timing, task=dataclass_from("task", Task, raw.get("task", {}), source),
+      hand=dataclass_from("hand", HandParams, raw.get("hand", {}), source), sensors=sensors,
+      cparams=cparams, perturb=dataclass_from("perturb", Perturb, raw.get("perturb", {}), source),
       vary=_vary(raw, source) if "vary" in raw else None,
-      calibration=(_dataclass_from("calibration", Calibration, raw["calibration"], source)
+      calibration=(dataclass_from("calibration", Calibration, raw["calibration"], source)
                    if "calibration" in raw else None), raw=raw)
   if cfg.vary is not None:
     variants(cfg)  # every variant is validated before anything runs
@@ -424,9 +333,9 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
 
 def _object(name: str, table: dict, source: str) -> ObjectSpec:
   """The [sweep] object with its [object] overrides; a new name declares a new object."""
-  defaults = dataclasses.asdict(OBJECTS[name]) if name in OBJECTS else {
-      **_defaults(ObjectSpec), "shape": "", "size": ()}
-  values = {k: _typed(f"{source}: [object] {k}", v, defaults.get(k)) for k, v in table.items()}
+  known = dataclasses.asdict(OBJECTS[name]) if name in OBJECTS else {
+      **defaults(ObjectSpec), "shape": "", "size": ()}
+  values = {k: typed(f"{source}: [object] {k}", v, known.get(k)) for k, v in table.items()}
   try:
     return object_from(name, values)
   except ValueError as e:
@@ -437,49 +346,20 @@ def _object(name: str, table: dict, source: str) -> ObjectSpec:
 # ----------------------------------------------------------------------------- studies
 
 
-def _flatten(table: dict, prefix: str = "") -> list[tuple[str, object]]:
-  out = []
-  for k, v in table.items():
-    name = f"{prefix}{k}"
-    if isinstance(v, dict):
-      out += _flatten(v, name + ".")
-    else:
-      out.append((name, v))
-  return out
+def _varied(name: str) -> str | None:
+  """None if a sweep study may vary ``name`` ("section.key"), else what it may vary."""
+  section, _, key = name.partition(".")
+  allowed = SECTIONS.get(section, ()) if section in PARAMETER_SECTIONS and (
+      section != "calibration") else (("object",) if section == "sweep" else ())
+  if key in allowed:
+    return None
+  return (f"is not a parameter a sweep file can set; use SECTION.KEY with a section of "
+          f"{sorted(PARAMETER_SECTIONS)} (or sweep.object) and one of its keys (mjx-reflex "
+          f"reference lists them)")
 
 
 def _vary(raw: dict, source: str) -> Vary:
-  table = dict(raw["vary"])
-  design = table.pop("design", "one-at-a-time")
-  if design not in DESIGNS:
-    raise ConfigError(f"{source}: [vary] design must be one of {DESIGNS}, got {design!r}")
-  params = []
-  for name, values in _flatten(table):
-    section, _, key = name.partition(".")
-    allowed = SECTIONS.get(section, ()) if section in PARAMETER_SECTIONS and (
-        section != "calibration") else (("object",) if section == "sweep" else ())
-    if key not in allowed:
-      raise ConfigError(
-          f"{source}: [vary] {name!r} is not a parameter a sweep file can set; use "
-          f"SECTION.KEY with a section of {sorted(PARAMETER_SECTIONS)} (or sweep.object) and one "
-          f"of its keys (mjx-reflex reference lists them)")
-    if not (isinstance(values, list) and values):
-      raise ConfigError(f"{source}: [vary] {name} must be a non-empty list of values")
-    # in step with others, one parameter may repeat a value; alone or in a grid it is a typo
-    if design != "together" and len({json.dumps(v) for v in values}) != len(values):
-      raise ConfigError(f"{source}: [vary] {name} lists a value twice")
-    params.append((name, tuple(values)))
-  if not params:
-    raise ConfigError(f"{source}: [vary] names no parameter to vary")
-  if design == "together" and len({len(v) for _, v in params}) != 1:
-    raise ConfigError(f"{source}: [vary] design \"together\" moves every parameter in step: "
-                      f"give each the same number of values, got "
-                      f"{ {n: len(v) for n, v in params} }")
-  if design == "together":
-    steps = [json.dumps([v[i] for _, v in params]) for i in range(len(params[0][1]))]
-    if len(set(steps)) != len(steps):
-      raise ConfigError(f"{source}: [vary] two steps of design \"together\" set the same values")
-  return Vary(design=design, params=tuple(params))
+  return vary.parse(raw["vary"], source, _varied)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -489,14 +369,6 @@ class Variant:
   id: str
   values: dict  # dotted name -> value; empty for the base
   config: SweepConfig
-
-
-def _with(raw: dict, values: dict) -> dict:
-  out = copy.deepcopy({k: v for k, v in raw.items() if k != "vary"})
-  for name, value in values.items():
-    section, _, key = name.partition(".")
-    out.setdefault(section, {})[key] = value
-  return out
 
 
 def base_value(cfg: SweepConfig, name: str):
@@ -521,19 +393,10 @@ def variants(cfg: SweepConfig) -> list[Variant]:
   if cfg.vary is None:
     return [Variant("base", {}, cfg)]
   name = cfg.raw.get("sweep", {}).get("name", cfg.name)
-  if cfg.vary.design == "grid":
-    combos = [dict(zip(cfg.vary.names, vs))
-              for vs in itertools.product(*(v for _, v in cfg.vary.params))]
-  elif cfg.vary.design == "together":
-    combos = [dict(zip(cfg.vary.names, vs)) for vs in zip(*(v for _, v in cfg.vary.params))]
-  else:
-    combos = [{}]
-    for pname, values in cfg.vary.params:
-      combos += [{pname: v} for v in values if v != base_value(cfg, pname)]
+  combos = vary.combine(cfg.vary, {n: base_value(cfg, n) for n in cfg.vary.names})
   out = []
-  for i, values in enumerate(combos):
-    vid = "base" if not values else f"v{i:03d}"
-    raw = _with(cfg.raw, values)
+  for vid, values in zip(vary.variant_ids(combos), combos):
+    raw = with_values(cfg.raw, values)
     raw.setdefault("sweep", {})["name"] = f"{name}/{vid}"
     where = ", ".join(f"{k} = {json.dumps(v)}" for k, v in values.items()) or "the base"
     try:
