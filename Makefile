@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves shelf-camera tune mutants clean
+.PHONY: sweep figures test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves shelf-camera tune mutants clean
 
 # uv installs the wheels in parallel and byte-compiles them on every core: under a minute of a
 # fresh clone's set-up on 2 cores, against two with pip (pip stays the fallback where uv cannot
@@ -18,8 +18,14 @@ $(STAMP): pyproject.toml
 	  --python $(PY) -e '.[dev]') || $(PY) -m pip install -q -e '.[dev]'
 	touch $(STAMP)
 
-## the paper's grid sweep: results, summary and figures in $(OUT), figures also in figures/
+## the paper's grid sweep: results, summary and figures in $(OUT) (runs/ is the user's, never
+## committed)
 sweep: $(STAMP)
+	$(PY) -m mjx_reflex.cli sweep sweeps/paper_grid.toml --out $(OUT) --engine $(ENGINE)
+
+## the committed figures of the paper sweep (figures/) refreshed from its run in $(OUT): the
+## sweep resumes (a finished one runs nothing) and copies its figures there
+figures: $(STAMP)
 	$(PY) -m mjx_reflex.cli sweep sweeps/paper_grid.toml --out $(OUT) --engine $(ENGINE) --figures figures
 
 ## the default test run (CPU, what CI runs), one worker per core, each test file on one worker

@@ -80,8 +80,9 @@ _PUBLIC = {
     "MJXEngine": "engines.mjx",
     "CEngine": "engines.c_mujoco",
     "load_config": "experiments.config",
-    "run_sweep": "experiments.sweep",
-    "run_study": "experiments.study",
+    "run_sweep": "experiments.grid.sweep",
+    "run_study": "experiments.grid.study",
+    "EXPERIMENTS": "registry",
 }
 __all__ = ["__version__", "gpu_deterministic_ops", *LAYERS, *_PUBLIC]
 

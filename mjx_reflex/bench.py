@@ -101,7 +101,7 @@ def bench_mjx(cfg, scene, sizes, max_run_s: float) -> list[dict]:
   import jax
   from mjx_reflex.control import controllers as ctl
   from mjx_reflex.engines.mjx import MJXEngine
-  from mjx_reflex.experiments import sweep
+  from mjx_reflex.experiments.grid import sweep
 
   dev = jax.local_devices()[0]
   steps = scene.n_ticks * scene.timing.control_substeps

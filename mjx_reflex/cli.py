@@ -1,4 +1,6 @@
-"""Command line: ``mjx-reflex sweep | study | show | compare | bench | reference``."""
+"""The command line: ``mjx-reflex COMMAND``. The run commands come from the experiment registry
+(``registry.EXPERIMENTS``); the others read a file or a finished run (reference, show, compare,
+cells) or time the engines (bench, scale). ``mjx-reflex --help`` lists them all."""
 
 from __future__ import annotations
 
@@ -17,62 +19,41 @@ def _enable_compile_cache():
   jax.config.update("jax_persistent_cache_min_compile_time_secs", 5.0)
 
 
-def _distributed(args) -> tuple[int, int]:
-  """Join a multi-host run (jax.distributed); returns (process index, process count)."""
-  if not args.distributed:
-    return 0, 1
-  import jax
-  # with no arguments JAX reads the cluster's environment (SLURM, Open MPI, Kubernetes, ...)
-  jax.distributed.initialize(coordinator_address=args.coordinator,
-                             num_processes=args.num_processes, process_id=args.process_id)
-  return jax.process_index(), jax.process_count()
-
-
-def cmd_sweep(args) -> int:
-  from mjx_reflex.experiments import config, sweep
-  cfg = config.load_config(args.config)
-  out = args.out or os.path.join("runs", cfg.name)
-  if cfg.vary is not None:  # a parameter study
-    if args.distributed:
-      raise config.ConfigError("a study runs on one host; drop --distributed")
-    return _study(cfg, out, args)
-  process = _distributed(args)
-  sweep.run_sweep(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
-                  figures_dir=args.figures, process=process,
-                  jobs=1 if args.distributed else args.jobs)
-  if process[0] > 0:
-    return 0
-  print(f"results in {out}", file=sys.stderr)
+def cmd_run(args) -> int:
+  """Any registered experiment (``registry``): its file loaded and checked, then run."""
+  from mjx_reflex import registry
+  e = registry.get(args.cmd)
+  cfg = e.load(args.config if args.config is not None else e.default_file)
+  out = e.out_for(cfg, args.out)
+  options = {o.dest: getattr(args, o.dest) for o in e.options}
+  e.run(cfg, out, args.engine, quiet=args.quiet, **options)
+  if not (options.get("worker") or options.get("show") or options.get("process_id")):
+    print(f"{e.name}: results in {out}", file=sys.stderr)
   return 0
 
 
-def _study_jobs(jobs, engine: str) -> int:
-  """A study's processes: a count, or for "auto" (the sweep command's default) what
-  ``sweep.sweep_jobs`` gives its engine: one per core for the C engine on a many-core host."""
-  from mjx_reflex.experiments import config, sweep
-  return sweep.sweep_jobs(jobs, config.pick_engine(engine)) if jobs == "auto" else jobs
-
-
-def _study(cfg, out, args) -> int:
-  from mjx_reflex.experiments import study
-  study.run_study(cfg, out, engine=args.engine, quiet=args.quiet, figures=not args.no_figures,
-                  grids=getattr(args, "grids", False), figures_dir=args.figures,
-                  jobs=_study_jobs(getattr(args, "jobs", 1), args.engine or cfg.engine))
-  print(f"study in {out}", file=sys.stderr)
-  return 0
-
-
-def cmd_study(args) -> int:
-  from mjx_reflex.experiments import config
-  cfg = config.load_config(args.config)
-  if cfg.vary is None:
-    raise config.ConfigError(f"{args.config} has no [vary] table: it is a sweep; run it with "
-                             "mjx-reflex sweep")
-  return _study(cfg, args.out or os.path.join("runs", cfg.name), args)
+def _add_run_parsers(sub) -> None:
+  """One command per registered experiment (``registry.EXPERIMENTS``), in its order."""
+  from mjx_reflex import registry
+  for e in registry.EXPERIMENTS.values():
+    s = sub.add_parser(e.name, help=e.help, description=f"{e.help}. Reads a {e.kind}.")
+    if e.default_file is None:
+      s.add_argument("config", help=f"the {e.kind} (TOML)")
+    else:
+      s.add_argument("config", nargs="?", default=None,
+                     help=f"the {e.kind} (default {e.default_file})")
+    s.add_argument("--out", help="output directory (default "
+                   f"{e.default_out or 'runs/NAME'}); rerun to resume")
+    s.add_argument("--engine", choices=registry.engine_choices(),
+                   help="override the file's engine")
+    for o in e.options:
+      s.add_argument(*o.flags, **o.kwargs)
+    s.add_argument("--quiet", action="store_true")
+    s.set_defaults(func=cmd_run)
 
 
 def cmd_reference(args) -> int:
-  from mjx_reflex.experiments import reference
+  from mjx_reflex import reference
   print(reference.markdown())
   return 0
 
@@ -151,60 +132,8 @@ def cmd_bench(args) -> int:
   return bench.main(args)
 
 
-def cmd_calibrate(args) -> int:
-  from mjx_reflex.experiments import calibrate
-  return calibrate.main(args)
-
-
-def cmd_bandwidth(args) -> int:
-  from mjx_reflex.experiments import bandwidth
-  return bandwidth.main(args)
-
-
-def cmd_targets(args) -> int:
-  from mjx_reflex.experiments import config, targets
-  from mjx_reflex.sim import perception
-  try:
-    cam = perception.Camera() if args.camera_offset is None else perception.Camera(
-        offset=tuple(float(v) for v in args.camera_offset.split(",")))
-  except ValueError as e:
-    raise config.ConfigError(f"--camera-offset {args.camera_offset!r}: {e} (three numbers, m, "
-                             "e.g. -0.35,0,0.25)") from None
-  targets.run(config.load_config(args.config), args.out, trials=args.trials, engine=args.engine,
-              cam=cam, quiet=args.quiet)
-  return 0
-
-
-def cmd_clutter(args) -> int:
-  from mjx_reflex.experiments import clutter
-  if args.show:
-    print(json.dumps(clutter.show(args.out, args.show, args.video)))
-    return 0
-  clutter.run(args.config, args.out, engine=args.engine, quiet=args.quiet)
-  return 0
-
-
-def cmd_shelf_study(args) -> int:
-  from mjx_reflex.experiments import shelf_study
-  table = shelf_study.run(args.config, args.out, engine=args.engine, quiet=args.quiet)
-  for o in shelf_study.overtakes(table):
-    print(f"{o['variant']} {o['object']}: full {o['full']:.2f} above baseline {o['baseline']:.2f}"
-          + (" (their 95 % intervals part)" if o["intervals_part"] else ""), file=sys.stderr)
-  return 0
-
-
-def cmd_tune(args) -> int:
-  from mjx_reflex.experiments import tune_report
-  tune_report.run(args.config, args.out, engine=args.engine, workers=args.workers,
-                  storage=args.storage, worker_only=args.worker, quiet=args.quiet,
-                  figures_dir=args.figures)
-  if not args.worker:
-    print(f"tuning run in {args.out}", file=sys.stderr)
-  return 0
-
-
 def cmd_scale(args) -> int:
-  from mjx_reflex.experiments import scaling
+  from mjx_reflex.experiments.grid import scaling
   return scaling.main(args)
 
 
@@ -212,108 +141,6 @@ def cmd_cells(args) -> int:
   from mjx_reflex.report import summary
   print(summary.cell_map(args.run))
   return 0
-
-
-def _add_run_parsers(sub) -> None:
-  """The commands that run (or resume) something: sweep, study, calibrate, bandwidth, targets,
-  clutter, shelf-study, tune."""
-  s = sub.add_parser("sweep", help="run (or resume) a grid sweep")
-  s.add_argument("config", help="sweep file (TOML), e.g. sweeps/paper_grid.toml")
-  s.add_argument("--out", help="output directory (default runs/NAME); rerun to resume")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"), help="override the sweep file's engine")
-  s.add_argument("--figures", help="also copy the figures into this directory")
-  s.add_argument("--no-figures", action="store_true")
-  s.add_argument("--quiet", action="store_true")
-  s.add_argument("--grids", action="store_true",
-                 help="for a study: also draw each variant's success grid")
-  s.add_argument("--jobs", type=_jobs, default="auto",
-                 help="processes of this host for a C-engine sweep, each with an equal share of "
-                 "the cores (default auto: one per core on a host of 8 or more cores, else 1)")
-  d = s.add_argument_group(
-      "several hosts", "every host runs the same command with the same --out on a shared file "
-      "system; each takes its share of the batches, process 0 writes the summary")
-  d.add_argument("--distributed", action="store_true", help="join a jax.distributed run")
-  d.add_argument("--coordinator", help="HOST:PORT of process 0 (default: from the cluster's env)")
-  d.add_argument("--num-processes", type=int)
-  d.add_argument("--process-id", type=int)
-  s.set_defaults(func=cmd_sweep)
-
-  s = sub.add_parser("study", help="run (or resume) a parameter study: a sweep file with [vary]")
-  s.add_argument("config", help="study file (TOML), e.g. sweeps/studies/sensitivity.toml")
-  s.add_argument("--out", help="output directory (default runs/NAME); rerun to resume")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"), help="override the file's engine")
-  s.add_argument("--figures", help="also copy the study's figures into this directory")
-  s.add_argument("--no-figures", action="store_true")
-  s.add_argument("--grids", action="store_true", help="also draw each variant's success grid")
-  _add_jobs(s)
-  s.add_argument("--quiet", action="store_true")
-  s.set_defaults(func=cmd_study)
-
-  s = sub.add_parser("calibrate", help="run (or resume) a calibration against the paper's "
-                     "baseline, then the reflex controllers' predictions")
-  s.add_argument("config", help="calibration file, e.g. sweeps/calibration.toml")
-  s.add_argument("--out", default="runs/calibration")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"))
-  s.add_argument("--quiet", action="store_true")
-  s.set_defaults(func=cmd_calibrate)
-
-  s = sub.add_parser("bandwidth", help="run (or resume) the bandwidth study: every axis of "
-                     "sweeps/studies/bandwidth/, its findings and figures")
-  s.add_argument("--out", default="runs/bandwidth")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"))
-  s.add_argument("--figures", help="also copy the figures into this directory")
-  _add_jobs(s)
-  s.add_argument("--quiet", action="store_true")
-  s.set_defaults(func=cmd_bandwidth)
-
-  s = sub.add_parser("targets", help="run (or resume) grasps aimed at a depth camera's target, "
-                     "each object of a study on a clear table")
-  s.add_argument("config", nargs="?", default="sweeps/studies/objects.toml",
-                 help="a study whose variants are the objects (default %(default)s)")
-  s.add_argument("--out", default="runs/targets")
-  s.add_argument("--trials", type=int, default=100, help="placements per object")
-  s.add_argument("--camera-offset", help="the camera's position from the nominal object "
-                 "centre, x,y,z in m (default -0.35,0,0.25: behind the hand and above)")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"))
-  s.add_argument("--quiet", action="store_true")
-  s.set_defaults(func=cmd_targets)
-
-  s = sub.add_parser("clutter", help="run (or resume) the clearing of cluttered shelves: camera "
-                     "targets, the full-reflex controller and the baseline")
-  s.add_argument("config", nargs="?", default="sweeps/clutter.toml",
-                 help="a clutter file (default %(default)s)")
-  s.add_argument("--out", default="runs/clutter")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"))
-  s.add_argument("--show", metavar="SCENE:ROUND[:CONTROLLER]",
-                 help="instead of running, draw one trial of the finished run in --out "
-                 "(controller: the lead's by default)")
-  s.add_argument("--video", help="with --show, also write the trial as a video (.mp4 or .gif)")
-  s.add_argument("--quiet", action="store_true")
-  s.set_defaults(func=cmd_clutter)
-  s = sub.add_parser("shelf-study", help="run (or resume) the shelf experiment over [shelf] "
-                     "values: a clutter file with a [vary] table")
-  s.add_argument("config", nargs="?", default="sweeps/studies/shelf_density.toml")
-  s.add_argument("--out", default="runs/shelf_density")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"))
-  s.add_argument("--quiet", action="store_true")
-  s.set_defaults(func=cmd_shelf_study)
-
-  s = sub.add_parser("tune", help="run (or resume) an Optuna study of the reflexes' parameters "
-                     "on a training set, then check and report it on held-out grasps")
-  s.add_argument("config", nargs="?", default="sweeps/tune/full_reflex.toml",
-                 help="a tune file (default %(default)s)")
-  s.add_argument("--out", default="runs/tune")
-  s.add_argument("--engine", choices=("mjx", "c", "auto"))
-  s.add_argument("--workers", type=_positive_int,
-                 help="trials run at once on this host, each in its own process with an equal "
-                 "share of the cores (default: one a core on the C engine; MJX runs one)")
-  s.add_argument("--storage", help="an Optuna storage URL shared by every worker (default: "
-                 "[tune] storage, else sqlite:///OUT/study.db)")
-  s.add_argument("--worker", action="store_true",
-                 help="only join the study's trials (a worker on another host) and exit")
-  s.add_argument("--figures", help="also copy the figures here")
-  s.add_argument("--quiet", action="store_true")
-  s.set_defaults(func=cmd_tune)
 
 
 def _add_read_parsers(sub) -> None:
@@ -326,7 +153,7 @@ def _add_read_parsers(sub) -> None:
   s.add_argument("--controller", required=True)
   s.add_argument("--cell", required=True, help="DX_MM,DY_MM")
   s.add_argument("--seed", type=int)
-  s.add_argument("--engine", choices=("mjx", "c", "auto"))
+  s.add_argument("--engine", choices=_engine_choices())
   s.add_argument("--out", help="figure path (PNG or PDF)")
   s.add_argument("--video", help="also render the rollout to this .gif or .mp4 (MuJoCo's renderer "
                  "where an OpenGL back end exists, else a matplotlib top and side view)")
@@ -376,24 +203,9 @@ def _add_tool_parsers(sub) -> None:
   s.set_defaults(func=cmd_cells)
 
 
-def _add_jobs(s) -> None:
-  s.add_argument("--jobs", type=_positive_int, default=1,
-                 help="run the variants in this many processes first, each with an equal share "
-                 "of the cores (C engine; a 16-core host runs 16 one-thread sweeps at once)")
-
-
-def _jobs(text: str):
-  return "auto" if text == "auto" else _positive_int(text)
-
-
-def _positive_int(text: str) -> int:
-  try:
-    n = int(text)
-  except ValueError:
-    n = 0
-  if n < 1:
-    raise argparse.ArgumentTypeError(f"{text!r}: a whole number of processes, 1 or more")
-  return n
+def _engine_choices() -> tuple[str, ...]:
+  from mjx_reflex import registry
+  return registry.engine_choices()
 
 
 def parser() -> argparse.ArgumentParser:

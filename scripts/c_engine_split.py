@@ -12,7 +12,8 @@ import mujoco.batch
 import numpy as np
 
 from mjx_reflex.engines import c_mujoco
-from mjx_reflex.experiments import config, sweep
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.grid import sweep
 
 
 def split(path: str, n: int) -> str:

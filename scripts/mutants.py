@@ -50,19 +50,15 @@ EQUIVALENT = ROOT / "scripts" / "mutants_equivalent.toml"
 SCOPE = {
   "mjx_reflex.control.controllers": ["*"],
   "mjx_reflex.control.reflexes": ["*"],
-  "mjx_reflex.experiments.clutter": [
-    "run", "play_round", "scenes_open", "run_trials", "resume", "plan", "advance", "first_state",
-    "aims",
-    "footprint", "_gap",
-    "_tilt", "upright_on_board", "state_problem", "step_problem", "trials_problem",
-    "state_path", "trials_path", "summarize", "ClutterConfig.digest", "State.save", "State.load",
-    "World.__init__", "World.shelf_qpos", "World.settle", "World.rollout_poses",
-    "World.clear_start"],
-  "mjx_reflex.experiments.sweep": [
+  "mjx_reflex.experiments.shelf.config": ["footprint", "ClutterConfig.digest"],
+  "mjx_reflex.experiments.shelf.world": ["first_state", "_tilt", "upright_on_board", "State.save", "State.load", "World.__init__", "World.shelf_qpos", "World.settle", "World.rollout_poses", "World.clear_start"],
+  "mjx_reflex.experiments.shelf.rounds": ["run", "play_round", "scenes_open", "run_trials", "resume", "plan", "advance", "aims", "_gap", "state_problem", "step_problem", "trials_problem", "state_path", "trials_path"],
+  "mjx_reflex.experiments.shelf.report": ["summarize"],
+  "mjx_reflex.experiments.grid.sweep": [
     "run_sweep", "finished", "n_chunks", "chunk_path", "_Batches.*", "_gather", "_finish",
     "_frame", "_check_finite", "rerun_nan", "chunk_stamp", "expected_keys", "_stamp_problem",
     "_rows_problem",
-    "check_chunk", "read_stamp", "read_chunk", "_bound_stamp", "_write_atomic", "_wait_for"],
+    "check_chunk", "read_stamp", "read_chunk", "_bound_stamp", "_wait_for"],
 }
 
 

@@ -89,7 +89,7 @@ def main() -> None:
 def shelf(args) -> None:
   """The shelf's programs: one per target in its own scene, then the one with the target as
   data (the kinematics start, as on a GPU)."""
-  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments import shelf as clutter
   from mjx_reflex.sim.scene import build_scene, target_order
   cc = clutter.load(args.config)
   cfg, n = cc.sweep, args.batch

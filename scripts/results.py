@@ -132,7 +132,7 @@ def collect_study(run: pathlib.Path) -> dict:
 def collect_bandwidth(run: pathlib.Path) -> dict:
   """The bandwidth study: its findings (``runs/bandwidth/findings.json``) and, per axis, each
   variant's values and every controller's cells."""
-  from mjx_reflex.experiments import bandwidth
+  from mjx_reflex.experiments.grid import bandwidth
   axes = {}
   for axis in (*bandwidth.AXES, "speed_rate"):
     folder = run / axis
@@ -228,7 +228,7 @@ def _shown(df, lead: str) -> dict:
 
 
 def collect_clutter(run: pathlib.Path) -> dict:
-  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments import shelf as clutter
   summary = json.loads((run / clutter.SUMMARY).read_text())
   stamp = json.loads((run / clutter.STAMP).read_text())
   df = pd.read_parquet(run / clutter.RESULTS)

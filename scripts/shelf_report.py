@@ -18,7 +18,7 @@ import pathlib
 import numpy as np
 import pandas as pd
 
-from mjx_reflex.experiments import clutter
+from mjx_reflex.experiments import shelf as clutter
 
 GAP_BINS_MM = (0, 30, 60, 100, np.inf)
 

@@ -57,7 +57,11 @@ def install(monkeypatch, cls=FakeEngine):
   of the engines built are kept in ``FakeEngine.built``, the chunk size each batch ran under in
   ``FakeEngine.chunks``."""
   def make(name):
+    real = base.engine_class(name)
+
     class Named(cls):
+      provenance = real.provenance  # what a run on the named engine records of itself
+
       def __init__(self, scene, **kw):
         FakeEngine.built.append(name)
         super().__init__(scene)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from mjx_reflex import cli
-from mjx_reflex.experiments import bandwidth
+from mjx_reflex.experiments.grid import bandwidth
 from fakes import FakeEngine, install
 
 

@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from mjx_reflex.experiments import calibrate, config
+from mjx_reflex.experiments.grid import calibrate
+from mjx_reflex.experiments import config
 import numpy as np
 
 from fakes import FakeEngine, install

@@ -6,7 +6,8 @@ import json
 import pytest
 
 from mjx_reflex.engines import choice
-from mjx_reflex.experiments import config, sweep
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.grid import sweep
 from fakes import install
 from test_sweep import TOML  # the sweep tests' small sweep
 

@@ -11,7 +11,7 @@ import pytest
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import episode as ep
 from mjx_reflex.engines.c_mujoco import CEngine
-from mjx_reflex.experiments import clutter
+from mjx_reflex.experiments import shelf as clutter
 from mjx_reflex.experiments.config import ConfigError
 from mjx_reflex.sim import perception
 from mjx_reflex.sim import sensors as sn
@@ -171,9 +171,9 @@ def test_file_refusals(tmp_path):
     clutter.load(_write(tmp_path, SMALL.replace('["cup", "can"]', '["cup", 3]')))
   tight = SMALL.replace("attempts = 1", "attempts = 1\ndepth = 0.05").replace(
       "width = 0.40", "width = 0.1")
-  cc = clutter.load(_write(tmp_path, tight))
+  # refused when the file is read, before any run writes a thing
   with pytest.raises(ConfigError, match="cannot hold"):
-    clutter.layout(cc, 0)
+    clutter.load(_write(tmp_path, tight))
 
 
 def test_layouts_keep_their_gaps_on_the_board():

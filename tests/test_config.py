@@ -193,7 +193,7 @@ def test_base_value_is_the_files_or_the_default():
 
 
 def test_the_reference_lists_every_key_of_every_section():
-  from mjx_reflex.experiments import reference
+  from mjx_reflex import reference
   text = reference.markdown()
   for section, keys in config.SECTIONS.items():
     assert f"**[{section}]**" in text
@@ -293,15 +293,15 @@ def test_every_shipped_sweep_and_study_file_loads():
   for path in files:
     text = path.read_text()
     if "[shelf]" in text and "[vary]" in text:  # a shelf study: clutter files over [shelf] keys
-      from mjx_reflex.experiments import shelf_study
+      from mjx_reflex.experiments.shelf import density as shelf_study
       assert len(shelf_study.check(path)) >= 2, path
       continue
     if "[tune]" in text:  # a tune file (mjx-reflex tune): its base and shelf files load too
-      from mjx_reflex.experiments import tune
+      from mjx_reflex.experiments.tuning import search as tune
       assert tune.load(path).space, path
       continue
     if "[shelf]" in text:  # a clutter file: a sweep file plus [shelf] and [camera]
-      from mjx_reflex.experiments import clutter
+      from mjx_reflex.experiments import shelf as clutter
       assert clutter.load(path).shelf.scenes >= 1, path
       continue
     cfg = config.load_config(path)

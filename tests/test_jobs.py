@@ -6,7 +6,8 @@ import json
 import pandas as pd
 import pytest
 
-from mjx_reflex.experiments import config, sweep
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.grid import sweep
 
 # whole rollouts on the C engine, in a spawned second process (make mutants leaves them out)
 pytestmark = pytest.mark.rollouts

@@ -34,12 +34,12 @@ def functions(module: str) -> set[str]:
 @pytest.mark.parametrize("name, module, function", [
   ("mjx_reflex.control.controllers.x_next_phase__mutmut_10",
    "mjx_reflex.control.controllers", "next_phase"),
-  ("mjx_reflex.experiments.clutter.x_run__mutmut_3", "mjx_reflex.experiments.clutter", "run"),
-  ("mjx_reflex.experiments.clutter.x__gap__mutmut_12", "mjx_reflex.experiments.clutter", "_gap"),
-  ("mjx_reflex.experiments.clutter.x\u01c1World\u01c1settle__mutmut_2",
-   "mjx_reflex.experiments.clutter", "World.settle"),
-  ("mjx_reflex.experiments.sweep.x\u01c1_Batches\u01c1__init____mutmut_1",
-   "mjx_reflex.experiments.sweep", "_Batches.__init__"),
+  ("mjx_reflex.experiments.shelf.rounds.x_run__mutmut_3", "mjx_reflex.experiments.shelf.rounds", "run"),
+  ("mjx_reflex.experiments.shelf.rounds.x__gap__mutmut_12", "mjx_reflex.experiments.shelf.rounds", "_gap"),
+  ("mjx_reflex.experiments.shelf.world.x\u01c1World\u01c1settle__mutmut_2",
+   "mjx_reflex.experiments.shelf.world", "World.settle"),
+  ("mjx_reflex.experiments.grid.sweep.x\u01c1_Batches\u01c1__init____mutmut_1",
+   "mjx_reflex.experiments.grid.sweep", "_Batches.__init__"),
 ])
 def test_a_mangled_mutant_name_maps_to_its_function(name, module, function):
   assert mutants._function(name) == (module, function)
@@ -56,10 +56,10 @@ def test_every_function_the_scope_names_exists_and_the_rest_stay_out():
       mangled = f"x\u01c1{cls}\u01c1{meth}" if cls else f"x_{f}"
       assert mutants.in_scope(f"{module}.{mangled}__mutmut_1") == (f in chosen), f
   # the shelf loop and the sweep's resume are in; the figures and the batch heuristics are out
-  assert mutants.in_scope("mjx_reflex.experiments.clutter.x_resume__mutmut_1")
-  assert not mutants.in_scope("mjx_reflex.experiments.clutter.x_show__mutmut_1")
-  assert mutants.in_scope("mjx_reflex.experiments.sweep.x_read_chunk__mutmut_1")
-  assert not mutants.in_scope("mjx_reflex.experiments.sweep.x_auto_batch__mutmut_1")
+  assert mutants.in_scope("mjx_reflex.experiments.shelf.rounds.x_resume__mutmut_1")
+  assert not mutants.in_scope("mjx_reflex.experiments.shelf.rounds.x_show__mutmut_1")
+  assert mutants.in_scope("mjx_reflex.experiments.grid.sweep.x_read_chunk__mutmut_1")
+  assert not mutants.in_scope("mjx_reflex.experiments.grid.sweep.x_auto_batch__mutmut_1")
   assert not mutants.in_scope("mjx_reflex.experiments.config.x_load__mutmut_1")
 
 
@@ -73,7 +73,7 @@ def test_the_modules_the_workers_fork_from_start_no_jax_backend():
   cfg = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["mutmut"]
   assert cfg["process_isolation"] == "forkserver" and cfg["forkserver_warmup"] == "import"
   mods = cfg["preload_modules"]
-  assert {"jax", "mjx_reflex.control.controllers", "mjx_reflex.experiments.sweep"} <= set(mods)
+  assert {"jax", "mjx_reflex.control.controllers", "mjx_reflex.experiments.grid.sweep"} <= set(mods)
   code = ("import importlib, sys\n"
           f"for m in {mods!r}: importlib.import_module(m)\n"
           "from jax._src import xla_bridge\n"
@@ -161,7 +161,7 @@ def test_a_run_tests_what_has_no_result_and_is_not_settled_already():
   assert not pend(f"{m}1", None, settled=[f"{m}1"])  # killed by whole files, or equivalent
   assert not pend(f"{m}1", 0, retest=True, settled=[f"{m}1"])
   assert pend(f"{m}1", None, only=["x_grasp_success"]) and not pend(f"{m}1", None, only=["x_fit"])
-  assert not pend("mjx_reflex.experiments.clutter.x_show__mutmut_1", None)  # out of scope
+  assert not pend("mjx_reflex.experiments.shelf.rounds.x_show__mutmut_1", None)  # out of scope
 
 
 def _one_killed_by_files_one_equivalent(tmp_path, monkeypatch, codes, killed, equivalent):
@@ -232,12 +232,12 @@ def test_mark_records_the_functions_hash(tmp_path, monkeypatch):
 
 
 def test_a_survivor_is_retested_against_the_whole_files_of_its_tests():
-  tests = {"mjx_reflex.experiments.clutter.x_plan": [
+  tests = {"mjx_reflex.experiments.shelf.rounds.x_plan": [
       "tests/test_shelf_loop.py::test_a[1]", "tests/test_clutter.py::test_b",
       "tests/test_shelf_loop.py::test_c"]}
-  assert mutants._files_of("mjx_reflex.experiments.clutter.x_plan__mutmut_7", tests) == [
+  assert mutants._files_of("mjx_reflex.experiments.shelf.rounds.x_plan__mutmut_7", tests) == [
       "tests/test_clutter.py", "tests/test_shelf_loop.py"]
-  assert mutants._files_of("mjx_reflex.experiments.clutter.x_run__mutmut_7", tests) == []
+  assert mutants._files_of("mjx_reflex.experiments.shelf.rounds.x_run__mutmut_7", tests) == []
 
 
 def test_the_report_counts_a_whole_file_kill_while_its_function_is_unchanged(

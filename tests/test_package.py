@@ -55,7 +55,7 @@ def test_the_command_line_asks_for_deterministic_kernels_before_jax_starts(monke
   seen = []
   # the cache set-up is the first thing that starts JAX: the flag must be in place by then
   monkeypatch.setattr(cli, "_enable_compile_cache", lambda: seen.append(os.environ["XLA_FLAGS"]))
-  monkeypatch.setattr(cli, "cmd_sweep", lambda args: 0)
+  monkeypatch.setattr(cli, "cmd_run", lambda args: 0)
   for argv, want in ((["--deterministic", "sweep", "any.toml"], True), (["sweep", "any.toml"], False)):
     monkeypatch.setenv("XLA_FLAGS", f"{EIGEN} {FAST}")
     assert cli.main(argv) == 0
@@ -166,12 +166,44 @@ def test_every_module_of_every_layer_is_in_the_import_graph():
           "mjx_reflex.engines.mjx", "mjx_reflex.cli"} <= set(graph)
   # each module sits in a layer or at the top, never loose beside cli and bench
   assert {m for m in graph if m.count(".") == 1 and m.split(".")[1] not in LAYERS} == \
-      {"mjx_reflex.cli", "mjx_reflex.bench"}
+      {"mjx_reflex.cli", "mjx_reflex.bench", "mjx_reflex.registry", "mjx_reflex.reference"}
   # the root imports no module of the package (its public names are imported on first use)
   assert graph["mjx_reflex"] == set()
   # a layer's __init__ says what the layer is and imports nothing
   for layer in LAYERS:
     assert graph[f"mjx_reflex.{layer}"] == set(), layer
+
+
+WINGS = ("config", "grid", "shelf", "tuning")  # experiments/, each importing only those before it
+
+
+def test_the_experiments_wings_import_only_the_wings_before_them():
+  graph = _package_imports()
+  wing = lambda m: WINGS.index(m.split(".")[2]) if m.startswith("mjx_reflex.experiments.") else -1
+  mods = [m for m in graph if m.startswith("mjx_reflex.experiments.")]
+  assert {m.split(".")[2] for m in mods} == set(WINGS), mods
+  back = sorted((m, d) for m in mods for d in graph[m] if wing(d) > wing(m))
+  assert not back, back
+
+
+def test_no_module_uses_another_modules_private_names():
+  """A name with a leading underscore is its module's own: no other module of the package
+  imports it or reaches it through the module (``other._name``)."""
+  import ast
+  modules = _modules(ROOT / "mjx_reflex")
+  short = {name.rpartition(".")[2] for name in modules}
+  found = []
+  for name, path in modules.items():
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+      if isinstance(node, ast.ImportFrom) and node.module and node.module.startswith("mjx_reflex"):
+        found += [(name, a.name) for a in node.names if a.name.startswith("_")
+                  and not a.name.startswith("__")]
+      if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+          and not node.attr.startswith("__") and isinstance(node.value, ast.Name)
+          and node.value.id in short and node.value.id not in ("self", "cls")):
+        found.append((name, f"{node.value.id}.{node.attr}"))
+  assert not found, found
 
 
 def test_no_module_imports_one_that_imports_it_back():
@@ -207,7 +239,7 @@ def test_the_package_ships_the_files_it_reads():
   extend (pyproject.toml's package data)."""
   import fnmatch
   import tomllib
-  from mjx_reflex.experiments import bandwidth
+  from mjx_reflex.experiments.grid import bandwidth
   from mjx_reflex.sim import scene
   pkg = ROOT / "mjx_reflex"
   shipped = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"][
@@ -253,11 +285,23 @@ def test_the_public_names_are_importable_from_the_package():
     mjx_reflex.sweep  # a module of the flat layout: gone, not silently kept
 
 
+def test_the_reference_documents_every_key_each_file_kind_accepts():
+  from mjx_reflex import reference
+  from mjx_reflex.experiments.tuning import search
+  assert set(reference.TUNE_DOC) == set(search.SECTIONS)
+  for section, keys in search.SECTIONS.items():
+    assert set(reference.TUNE_DOC[section]) == set(keys or ("SECTION.KEY",)), section
+  text = reference.markdown()
+  for section in ("shelf", "camera", "tune", "space", "train", "check", "heldout"):
+    assert f"**[{section}]**" in text, section
+  assert "| `box_sd_px` |" in text and "| `per_scene` |" in text and "| `heartbeat_s` |" in text
+
+
 def test_the_docs_reference_is_the_generated_one():
   """docs/reference.md's sweep-file reference is what `mjx-reflex reference` prints: regenerate it
-  with python -c 'from mjx_reflex.experiments import reference; print(reference.markdown())'
+  with python -c 'from mjx_reflex import reference; print(reference.markdown())'
   when a field moves. The markers appear once each, in order, and nowhere else carries a copy."""
-  from mjx_reflex.experiments import reference
+  from mjx_reflex import reference
   start, end = "<!-- reference:start -->\n", "<!-- reference:end -->"
   text = (ROOT / "docs" / "reference.md").read_text()
   assert text.count(start) == 1 and text.count(end) == 1

@@ -22,7 +22,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from mjx_reflex.experiments import config, sweep
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.grid import sweep
 from mjx_reflex.report import golden
 from mjx_reflex.report.summary import read_results
 

@@ -8,7 +8,8 @@ import tomllib
 
 import pytest
 
-from mjx_reflex.experiments import config, scaling
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.grid import scaling
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

@@ -1,4 +1,4 @@
-"""The shelf loop of experiments/clutter.py: how ``plan`` picks a scene's next target, how
+"""The shelf loop of experiments/shelf/rounds.py: how ``plan`` picks a scene's next target, how
 ``run_trials`` batches a round's trials, how ``advance`` carries the lead's outcome back onto the
 shelf, and how ``run`` resumes. The physics of a grasp is a recording fake engine throughout;
 only the settling, the camera and the hand's start-pose check are real where a test needs them.
@@ -22,7 +22,10 @@ import pytest
 
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import episode as ep
-from mjx_reflex.experiments import clutter, sweep
+from mjx_reflex.experiments import shelf as clutter
+from mjx_reflex.experiments.config import ConfigError
+from mjx_reflex.experiments.shelf import world as shelf_world
+from mjx_reflex.experiments.shelf import rounds as shelf_rounds
 from fakes import register_everywhere, still
 from mjx_reflex.sim.perception import Estimate
 from mjx_reflex.sim.scene import pose_qpos, starts_clear, target_raise
@@ -555,8 +558,8 @@ def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tm
 def test_a_round_that_neither_tries_nor_ends_a_scene_stops_the_run(monkeypatch, small_file,
                                                                      tmp_path):
   """plan ends every scene it has nothing to try in; a round that did neither would leave the
-  loops of clutter.run and tune.clear_shelves spinning, so it stops them with what went wrong."""
-  monkeypatch.setattr(clutter, "plan", lambda world, st, s: None)
+  loops of clutter.run and rounds.clear spinning, so it stops them with what went wrong."""
+  monkeypatch.setattr(shelf_rounds, "plan", lambda world, st, s: None)
   with pytest.raises(RuntimeError, match=r"^clutter: round 0 ran no trial yet left 1 scene\(s\) "
                                          r"open: plan must end a scene it has nothing to try in$"):
     _counted_run(monkeypatch, small_file, tmp_path / "run")
@@ -604,7 +607,7 @@ def test_a_run_says_each_round_and_writes_its_tables(monkeypatch, small_file, tm
   other = tmp_path / "other.toml"
   other.write_text(small_file.read_text().replace("settle = 0.1", "settle = 0.2"))
   for other, engine in [(other, "c"), (path, "mjx")]:
-    with pytest.raises(clutter.ConfigError, match=rf"^{re.escape(str(out))} holds a clutter run "
+    with pytest.raises(ConfigError, match=rf"^{re.escape(str(out))} holds a clutter run "
                        "of another file or engine; use another --out directory, or delete it to "
                        "start over$"):
       clutter.run(other, out, engine=engine, quiet=True)
@@ -614,7 +617,7 @@ def test_a_run_with_no_trial_at_all_says_what_to_check(monkeypatch, small_file, 
   def nothing_seen(world, st, s):  # plan's answer when the camera finds no object to try
     st.done[s] = True
 
-  monkeypatch.setattr(clutter, "plan", nothing_seen)
+  monkeypatch.setattr(shelf_rounds, "plan", nothing_seen)
   with pytest.raises(RuntimeError, match=r"^no trial ran: the camera found no graspable object "
                                          r"on any shelf; check \[camera\] and \[shelf\] "
                                          r"min_points$"):
@@ -629,12 +632,12 @@ def test_a_run_past_the_rounds_any_shelf_needs_stops(monkeypatch, small_file, tm
   """Two objects at one try each clear a shelf within three rounds (five at two tries); a
   round that tries something yet never ends a scene (a bug) stops the run there instead of
   spinning."""
-  from mjx_reflex.experiments import tune
+  from mjx_reflex.experiments.tuning import search as tune
   path = tmp_path / "small.toml"
   path.write_text(small_file.read_text().replace("attempts = 1", f"attempts = {attempts}"))
   most = 2 * attempts + 1
   played = []
-  monkeypatch.setattr(clutter, "play_round", lambda world, engines, st, name: played.append(
+  monkeypatch.setattr(shelf_rounds, "play_round", lambda world, engines, st, name: played.append(
       st.round))
   with pytest.raises(RuntimeError, match=rf"^clutter: round {most} finds 1 scene\(s\) open, "
                      rf"though {most} rounds clear any shelf of 2 objects at {attempts} tries "
@@ -642,18 +645,18 @@ def test_a_run_past_the_rounds_any_shelf_needs_stops(monkeypatch, small_file, tm
     if loop == "run":
       clutter.run(path, tmp_path / "run", engine="c", quiet=True)
     else:
-      tune.clear_shelves(clutter.load(path), {}, "c")
+      clutter.clear(clutter.load(path), {}, "c")
   assert played == list(range(most))
 
 
 def test_the_tuning_objectives_shelves_are_the_runs_trials(monkeypatch, small_file, tmp_path):
-  """mjx-reflex tune clears its training shelves in memory (tune.clear_shelves): the same
+  """mjx-reflex tune clears its training shelves in memory (shelf.rounds.clear): the same
   trials, round by round, as clutter.run writes."""
-  from mjx_reflex.experiments import tune
+  from mjx_reflex.experiments.tuning import search as tune
   _counted_run(monkeypatch, small_file, tmp_path / "run")
   want = pd.read_parquet(tmp_path / "run" / clutter.RESULTS)
   CountingEngine.calls = []
-  rows, st = tune.clear_shelves(clutter.load(small_file), {}, "c")
+  rows, st = clutter.clear(clutter.load(small_file), {}, "c")
   assert CountingEngine.calls == ["can", "cup"]
   pd.testing.assert_frame_equal(rows, want)
   assert st.done.all() and (st.status == clutter.PICKED).all() and st.round == 3
@@ -849,7 +852,7 @@ def test_a_shelf_study_runs_each_variant_as_its_own_clutter_run(monkeypatch, tmp
   """Two variants of the small shelf (its gap), each a clutter file of its own that clutter
   runs and reloads; the table has every variant, object and controller, and all objects; a
   rerun resumes every variant to its end without the engine; another study is refused."""
-  from mjx_reflex.experiments import shelf_study
+  from mjx_reflex.experiments.shelf import density as shelf_study
   from mjx_reflex.experiments.config import ConfigError
   text = SMALL.format(root=ROOT) + '[vary]\ndesign = "grid"\nshelf.gap = [0.015, 0.03]\n'
   path = tmp_path / "study.toml"
@@ -876,7 +879,7 @@ def test_a_shelf_study_runs_each_variant_as_its_own_clutter_run(monkeypatch, tmp
 
 
 def test_a_shelf_study_varies_shelf_and_camera_keys_only(tmp_path):
-  from mjx_reflex.experiments import shelf_study
+  from mjx_reflex.experiments.shelf import density as shelf_study
   from mjx_reflex.experiments.config import ConfigError
   path = tmp_path / "bad.toml"
   path.write_text(SMALL.format(root=ROOT) + "[vary]\ntask.approach_speed = [0.2]\n")
@@ -888,7 +891,8 @@ def test_a_shelf_study_varies_shelf_and_camera_keys_only(tmp_path):
 def test_a_shelf_study_writes_each_variants_camera_and_shelf(tmp_path):
   """One at a time about the file's own values: each variant's clutter file holds its value
   of the key it varies and the file's value of the others."""
-  from mjx_reflex.experiments import clutter, shelf_study
+  from mjx_reflex.experiments import shelf as clutter
+  from mjx_reflex.experiments.shelf import density as shelf_study
   base_file = tmp_path / "base.toml"
   base_file.write_text(SMALL.format(root=ROOT))
   base = clutter.load(base_file)
@@ -1037,16 +1041,16 @@ def test_gap_is_the_narrowest_footprint_gap_to_another_object_on_the_shelf(world
   poses = np.zeros((3, 7))
   poses[:, :2] = [(0.1, 0.05), (0.1, 0.35), (0.3, 0.05)]  # the second can is the nearer
   on = np.full(3, clutter.ON_SHELF)
-  assert clutter._gap(fake, poses, on, 0) == pytest.approx(0.20 - r_cup - r_can, abs=1e-12)
+  assert shelf_rounds._gap(fake, poses, on, 0) == pytest.approx(0.20 - r_cup - r_can, abs=1e-12)
   # from the second can: the cup, 0.2 m away, not the first can, 0.36 m away
-  assert clutter._gap(fake, poses, on, 2) == pytest.approx(0.20 - r_cup - r_can, abs=1e-12)
-  assert clutter._gap(fake, poses, on, 1) > clutter._gap(fake, poses, on, 0)
+  assert shelf_rounds._gap(fake, poses, on, 2) == pytest.approx(0.20 - r_cup - r_can, abs=1e-12)
+  assert shelf_rounds._gap(fake, poses, on, 1) > shelf_rounds._gap(fake, poses, on, 0)
   # only what stands on the shelf counts, and never the object itself
   picked = on.copy()
   picked[2] = clutter.PICKED
-  assert clutter._gap(fake, poses, picked, 0) == pytest.approx(0.30 - r_cup - r_can, abs=1e-12)
+  assert shelf_rounds._gap(fake, poses, picked, 0) == pytest.approx(0.30 - r_cup - r_can, abs=1e-12)
   picked[1] = clutter.ABSENT
-  assert clutter._gap(fake, poses, picked, 0) == math.inf
+  assert shelf_rounds._gap(fake, poses, picked, 0) == math.inf
 
 
 def test_plan_pictures_the_round_with_its_own_seed_and_sees_at_min_points(monkeypatch, world):
@@ -1155,7 +1159,7 @@ def test_a_footprint_is_the_circle_about_the_axis_that_holds_its_base():
     ((0.0, 1.0 + 1e-7, 0.0, 0.0), math.pi),  # a float32 pose a hair past unit length
 ])
 def test_tilt_is_the_angle_between_the_objects_axis_and_the_vertical(quat, tilt):
-  assert clutter._tilt(quat) == pytest.approx(tilt, abs=1e-6)
+  assert shelf_world._tilt(quat) == pytest.approx(tilt, abs=1e-6)
 
 
 def test_upright_on_board_needs_the_placed_height_and_less_than_the_knock_tilt(monkeypatch):
@@ -1171,9 +1175,9 @@ def test_upright_on_board_needs_the_placed_height_and_less_than_the_knock_tilt(m
   low = O(shape="cylinder", com_height=0.01)
   assert not clutter.upright_on_board(low, (0.1, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0))
   tilted = (math.cos(0.2), math.sin(0.2), 0.0, 0.0)
-  monkeypatch.setattr(ep, "KNOCK_TILT", clutter._tilt(tilted))
+  monkeypatch.setattr(ep, "KNOCK_TILT", shelf_world._tilt(tilted))
   assert not clutter.upright_on_board(can, (0.1, 0.0, 0.06, *tilted))
-  monkeypatch.setattr(ep, "KNOCK_TILT", clutter._tilt(tilted) + 1e-9)
+  monkeypatch.setattr(ep, "KNOCK_TILT", shelf_world._tilt(tilted) + 1e-9)
   assert clutter.upright_on_board(can, (0.1, 0.0, 0.06, *tilted))
 
 

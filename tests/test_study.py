@@ -11,7 +11,8 @@ import pandas as pd
 import pytest
 
 from mjx_reflex import cli
-from mjx_reflex.experiments import config, study
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.grid import study
 from fakes import FakeEngine, install
 
 STUDY = """
@@ -255,7 +256,7 @@ def test_variants_run_in_processes_come_out_as_they_run_alone(tmp_path):
 def test_a_variant_counts_as_finished_only_with_its_summary_and_every_chunk(tmp_path, fake):
   """What the process pool of --jobs skips (sweep.finished) is what a resume would not run
   again: a variant whose chunks are gone has a summary, yet its sweep runs it again."""
-  from mjx_reflex.experiments import sweep
+  from mjx_reflex.experiments.grid import sweep
   cfg = config.parse_config(STUDY)
   study.run_study(cfg, tmp_path, engine="c", quiet=True, figures=False)
   vs = {v.id: v.config for v in config.variants(cfg)}

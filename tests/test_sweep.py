@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from mjx_reflex.experiments import config
-from mjx_reflex.experiments import sweep
+from mjx_reflex.experiments.grid import sweep
 from mjx_reflex.report import summary as sm
 from fakes import FakeEngine, install
 

@@ -7,7 +7,8 @@ import json
 import numpy as np
 import pytest
 
-from mjx_reflex.experiments import config, targets
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.shelf import targets
 from fakes import FakeEngine, install
 
 STUDY = """

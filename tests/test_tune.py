@@ -1,4 +1,4 @@
-"""mjx-reflex tune (mjx_reflex/experiments/tune.py, tune_report.py): the tune file and what it
+"""mjx-reflex tune (mjx_reflex/experiments/tuning/search.py, tune_report.py): the tune file and what it
 refuses, the parameters a trial sets reaching the sweeps and shelves it runs, the study shared
 by worker processes (none of its trials lost or run twice, a killed worker's trial run again),
 the check that picks the tuned set, and the tuned sweep file."""
@@ -15,7 +15,10 @@ import numpy as np
 import optuna
 import pytest
 
-from mjx_reflex.experiments import clutter, config, tune, tune_report
+from mjx_reflex.experiments import shelf as clutter
+from mjx_reflex.experiments import config
+from mjx_reflex.experiments.tuning import search as tune
+from mjx_reflex.experiments.tuning import report as tune_report
 from mjx_reflex.experiments.config import ConfigError
 import fakes
 

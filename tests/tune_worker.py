@@ -13,7 +13,7 @@ import os
 import sys
 import time
 
-from mjx_reflex.experiments import tune
+from mjx_reflex.experiments.tuning import search as tune
 
 
 def main(url: str, name: str, n: int, log: str, slow: int = -1) -> None:

@@ -21,12 +21,9 @@ import importlib
 import numpy as np
 
 from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines.names import REGISTRY, register  # noqa: F401  (the registry's home)
 from mjx_reflex.sim.scene import Scene, start_contacts, starts_clear
 
-# engine name -> "module:class" (imported only when the engine is made: the C engine needs no
-# MJX, and ``mjx-reflex --help`` needs neither) or the class itself; ``register`` adds one
-REGISTRY = {"mjx": "mjx_reflex.engines.mjx:MJXEngine", "c": "mjx_reflex.engines.c_mujoco:CEngine",
-            "fake": "mjx_reflex.engines.fake:FakeEngine"}
 
 
 class StartError(ValueError):
@@ -110,9 +107,7 @@ def engine_class(name: str) -> type:
   return getattr(importlib.import_module(module), cls)
 
 
-def register(name: str, entry: str | type) -> None:
-  """Register an engine under ``name``: its class, or "module:class" to import when made."""
-  REGISTRY[name] = entry
+
 
 
 def make_engine(name: str, scene: Scene, **kw) -> Engine:

@@ -8,7 +8,7 @@
 * ``rollout_figure``: one rollout seen from above, with its forces and palm distance over time.
 * ``sweep_figures``: the first two for a finished sweep, written as PNG and PDF.
 * ``tornado_figure``, ``response_figure``, ``heatmap_figure``: a study's areas over its
-  parameters (``experiments/study.py``).
+  parameters (``experiments/grid/study.py``).
 
 Displacements are in the gripper frame, in mm, from the nominal grasp location (the object's
 nominal centre): ``dx`` forward (from the palm toward the fingertips), ``dy`` toward the left

@@ -22,7 +22,7 @@ import numpy as np
 
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.control import reflexes as rx
-from mjx_reflex.engines.base import REGISTRY
+from mjx_reflex.engines.names import REGISTRY
 from mjx_reflex.engines.episode import Perturb
 from mjx_reflex.sim import sensors as sn
 from mjx_reflex.sim.objects import OBJECTS, ObjectSpec, object_from
@@ -33,7 +33,7 @@ from mjx_reflex.experiments.config import vary
 from mjx_reflex.experiments.config.files import digest, load, read, with_values
 from mjx_reflex.experiments.config.values import (ConfigError, dataclass_from, defaults, number,
                                                   typed)
-from mjx_reflex.experiments.config.vary import DESIGNS, Vary
+from mjx_reflex.experiments.config.vary import Vary
 
 ENGINES = (*REGISTRY, "auto")  # the registered engines, or "auto" (pick_engine)
 SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "engine",

@@ -34,8 +34,6 @@ was cleared).
 
 from __future__ import annotations
 
-import copy
-import dataclasses
 import json
 import math
 import pathlib
@@ -44,346 +42,13 @@ import sys
 
 import numpy as np
 
-from mjx_reflex.experiments.config import ConfigError, SweepConfig
+from mjx_reflex.experiments.config import ConfigError
+from mjx_reflex.experiments.shelf.config import (ABSENT, ON_SHELF, PICKED, ClutterConfig, footprint,
+                                                 load, check_layouts)
+from mjx_reflex.experiments.shelf.report import format_table, summarize
+from mjx_reflex.experiments.shelf.world import State, World, first_state, upright_on_board
 
-CLUTTER_SEED = 20230601  # of the layouts, the camera noise and every rollout's key
 RESULTS, SCENES, SUMMARY, STAMP = "clutter.parquet", "scenes.parquet", "clutter.json", "clutter_run.json"
-# what each object of a scene is at the end: still on the shelf, picked, never tried and why
-ABSENT, ON_SHELF, PICKED = 0, 1, 2
-# the hand waits here while the camera looks: wrist x at its joint limit, behind the camera
-HAND_AWAY = -1.0
-# readings of what the paper's planner sends the hand (Shelf.grasp_z, Shelf.baseline_width)
-GRASP_ZS = ("task", "target")
-BASELINE_WIDTHS = ("true", "camera")
-
-
-@dataclasses.dataclass(frozen=True)
-class Shelf:
-  """The shelf experiment's numbers (SI units); the paper gives none but the objects.
-
-  Attributes:
-    objects: the objects that may stand on the shelf (registered names, each once).
-    per_scene: how many of them stand on it in each scene, a random subset (0: all).
-    scenes: random scenes to clear.
-    depth, width: the board's usable size along x (the approach) and y, m, centred on the
-      nominal grasp location: every footprint lies inside it.
-    gap: the smallest distance between two objects' footprint circles, m (clutter: a
-      fingertip, 14 mm across, barely fits between them).
-    box_yaw: a box's largest turn from square to the approach, rad (round objects take any).
-    attempts: trials one object gets in a scene before it is left on the shelf.
-    min_points: depth points an object must show the camera to be detected.
-    settle: how long a scene settles under gravity before each picture, s.
-    lead: the controller whose outcome the shelf follows; the others are tried from the same
-      starts, for comparison.
-    seed: of the layouts, the camera noise and every rollout's key.
-    grasp_z: the height the hand is sent to (``GRASP_ZS``): "task", the task's grasp height, a
-      fraction of the object's own height (a planner that knows the object); "target", the
-      camera target's z (the paper sends the mean (x, y, z) of the trimmed depth points as the
-      grasp location).
-    baseline_width: the width the baseline opens to (``BASELINE_WIDTHS``): "true", the object's
-      own at the grasp height; "camera", the spread of the camera's points across the approach
-      (what a planner that sees the object would command).
-    wall_gap: how far behind the board's back edge the shelf's back wall stands, m; the camera
-      sees the wall (``perception.Backdrop``), the physics has none (no rollout reaches it).
-    wall_height: the back wall's height above the board, m (0: no wall).
-  """
-
-  objects: tuple[str, ...] = ("apple", "bowl", "can", "coffee", "cup")
-  per_scene: int = 0
-  scenes: int = 40
-  depth: float = 0.24
-  width: float = 0.40
-  gap: float = 0.015
-  box_yaw: float = 0.1
-  attempts: int = 2
-  min_points: int = 30
-  settle: float = 0.5
-  lead: str = "full"
-  seed: int = CLUTTER_SEED
-  grasp_z: str = "task"
-  baseline_width: str = "true"
-  wall_gap: float = 0.02
-  wall_height: float = 0.4
-
-  def __post_init__(self):
-    from mjx_reflex.sim.objects import get_object
-    for name, choices in (("grasp_z", GRASP_ZS), ("baseline_width", BASELINE_WIDTHS)):
-      if getattr(self, name) not in choices:
-        raise ValueError(f"shelf.{name} must be one of {choices}, got {getattr(self, name)!r}")
-    if not self.objects or len(set(self.objects)) != len(self.objects):
-      raise ValueError(f"shelf.objects must name each object once, got {list(self.objects)}")
-    for name in self.objects:
-      get_object(name)  # a clear error names the known ones
-    if not (isinstance(self.per_scene, int) and 0 <= self.per_scene <= len(self.objects)):
-      raise ValueError(f"shelf.per_scene must be 0 (all) to {len(self.objects)}, got "
-                       f"{self.per_scene!r}")
-    for name in ("scenes", "attempts", "min_points"):
-      v = getattr(self, name)
-      if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
-        raise ValueError(f"shelf.{name} must be a positive integer, got {v!r}")
-    for name in ("depth", "width", "gap", "box_yaw", "settle", "wall_gap", "wall_height"):
-      v = getattr(self, name)
-      if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-        raise ValueError(f"shelf.{name} must be a finite number >= 0, got {v!r}")
-    if min(self.depth, self.width) <= 0:
-      raise ValueError("shelf.depth and shelf.width must be positive (m)")
-
-  @property
-  def n_per_scene(self) -> int:
-    return self.per_scene or len(self.objects)
-
-  def backdrop(self, centre) -> object:
-    """The back wall the camera sees behind a board centred at ``centre`` (x, y, m), or None
-    (``perception.Backdrop``)."""
-    from mjx_reflex.sim.perception import Backdrop
-    if self.wall_height <= 0:
-      return None
-    return Backdrop(x=float(centre[0]) + self.depth / 2 + self.wall_gap, y=float(centre[1]),
-                    half_width=self.width / 2 + 0.1, height=self.wall_height)
-
-
-@dataclasses.dataclass(frozen=True)
-class ClutterConfig:
-  """A parsed clutter file: a sweep file (everything but the grid) plus [shelf] and [camera]."""
-
-  sweep: SweepConfig
-  shelf: Shelf
-  camera: object  # perception.Camera
-  specs: tuple  # the ObjectSpec of each shelf object, in shelf order
-  source: str = "<clutter>"  # the file it was read from
-
-  @property
-  def name(self) -> str:
-    return self.sweep.name
-
-  def digest(self) -> str:
-    from mjx_reflex.experiments.config import digest
-    return digest({"sweep": self.sweep.digest(), "shelf": dataclasses.asdict(self.shelf),
-                  "camera": dataclasses.asdict(self.camera),
-                  "objects": [dataclasses.asdict(o) for o in self.specs]})
-
-
-def load(path) -> ClutterConfig:
-  """Read a clutter file (``sweeps/clutter.toml``). Raises ``ConfigError`` saying what to fix."""
-  from mjx_reflex.experiments import config
-  return from_raw(*config.load(path, "clutter"))
-
-
-def from_raw(raw: dict, source: str = "<clutter>") -> ClutterConfig:
-  """A clutter file's whole tables (``config.read``), validated (the first scene's layout
-  drawn: a shelf that cannot hold its objects is refused here; ``check_layouts`` draws all)."""
-  from mjx_reflex.experiments import config
-  from mjx_reflex.sim import perception
-  from mjx_reflex.sim.objects import get_object
-  raw = dict(raw)
-  shelf_t, cam_t = raw.pop("shelf", {}), raw.pop("camera", {})
-  if "vary" in raw:
-    raise ConfigError(f"{source}: a clutter file has no [vary] (a shelf study has: run it with "
-                      "mjx-reflex shelf-study)")
-  cfg = config.config_from_raw(raw, source)
-  shelf = config.dataclass_from("shelf", Shelf, shelf_t, source)
-  camera = config.dataclass_from("camera", perception.Camera, cam_t, source)
-  if shelf.lead not in cfg.controllers:
-    raise ConfigError(f"{source}: [shelf] lead {shelf.lead!r} is not one of the sweep's "
-                      f"controllers {list(cfg.controllers)}")
-  # the sweep's own object keeps its [object] overrides (the cup's calibrated table friction)
-  specs = tuple(cfg.object if n == cfg.object.name else get_object(n) for n in shelf.objects)
-  cc = ClutterConfig(sweep=cfg, shelf=shelf, camera=camera, specs=specs, source=source)
-  check_layouts(cc, scenes=1)
-  return cc
-
-
-def check_layouts(cc: ClutterConfig, scenes: int | None = None) -> None:
-  """Draw the layout of the first ``scenes`` scenes (all by default): a ``ConfigError`` if the
-  shelf cannot hold one of them (a run calls this before it writes anything)."""
-  try:
-    for scene in range(cc.shelf.scenes if scenes is None else scenes):
-      layout(cc, scene)
-  except ConfigError as e:
-    raise ConfigError(f"{cc.source}: {e}") from None
-
-
-# ----------------------------------------------------------------------------- layouts
-
-
-def footprint(obj) -> float:
-  """The radius of the smallest circle about the object's axis that holds its footprint, m."""
-  if obj.shape == "box":
-    return math.hypot(obj.size[0], obj.size[1]) / 2
-  if obj.shape == "frustum":
-    return max(obj.size[0], obj.size[1]) / 2
-  return obj.size[0] / 2
-
-
-def layout(cc: ClutterConfig, scene: int, tries: int = 20000):
-  """One scene's objects on the board: (on (N,) bool, xy (N, 2) m, yaw (N,) rad), shelf order;
-  random and reproducible from (``Shelf.seed``, ``scene``)."""
-  sh = cc.shelf
-  rng = np.random.default_rng([sh.seed, scene, 0])
-  n = len(sh.objects)
-  on = np.zeros(n, bool)
-  on[rng.choice(n, sh.n_per_scene, replace=False)] = True
-  r = np.array([footprint(o) for o in cc.specs])
-  lim = np.stack([sh.depth / 2 - r, sh.width / 2 - r], 1)  # where each centre may stand
-  pairs = on[:, None] & on[None] & ~np.eye(n, dtype=bool)
-  for _ in range(tries if (lim >= 0).all() else 0):
-    xy = rng.uniform(-1, 1, (n, 2)) * lim
-    d = np.linalg.norm(xy[:, None] - xy[None], axis=-1) - r[:, None] - r[None]
-    if not ((d < sh.gap) & pairs).any():
-      yaw = np.where([o.shape == "box" for o in cc.specs], sh.box_yaw, math.pi)
-      return on, xy, rng.uniform(-1, 1, n) * yaw
-  raise ConfigError(
-      f"a {sh.depth:g} x {sh.width:g} m shelf cannot hold {sh.n_per_scene} of "
-      f"{list(sh.objects)} at least {sh.gap:g} m apart: widen [shelf] depth or width, lower gap "
-      "or per_scene")
-
-
-# ----------------------------------------------------------------------------- the scenes
-
-
-class World:
-  """The compiled scene of one clutter run, every shelf object in it in shelf order (the first
-  the scene's ``obj``, the others its neighbours): every trial runs in it, whichever object is
-  its target (``episode.Batch.target``), so one compiled program serves them all; the same
-  scene is the camera's and the settling's, on the host."""
-
-  def __init__(self, cc: ClutterConfig):
-    import mujoco
-    from mjx_reflex.sim.scene import PARK_X, build_scene, gripper_geoms, target_order
-    cfg = cc.sweep
-    n = len(cc.specs)
-    self.cc = cc
-    self.scene = build_scene(cc.specs[0], cfg.timing, cfg.task, cfg.hand,
-                             t_fail=cfg.cparams.reflex.t_fail, neighbours=cc.specs[1:])
-    # a rollout's object order (the target first) -> shelf order
-    self.order = [list(target_order(self.scene, i)) for i in range(n)]
-    settle = copy.deepcopy(self.scene.model)
-    gripper = sorted(gripper_geoms(self.scene))
-    settle.geom_contype[gripper] = 0  # the hand has gone: nothing of it touches the shelf
-    settle.geom_conaffinity[gripper] = 0
-    self.settle_model = settle
-    self.data = mujoco.MjData(self.scene.model)
-    # each shelf object's own park position (two parked in one place would collide)
-    self.parked = np.array([[PARK_X - 1.0 * i, 0.0, o.com_height, 1, 0, 0, 0]
-                            for i, o in enumerate(cc.specs)])
-
-  def shelf_qpos(self, poses: np.ndarray) -> np.ndarray:
-    """The scene's qpos with the shelf's objects at ``poses`` (N, 7) and the hand away."""
-    from mjx_reflex.sim.scene import pose_qpos
-    q = pose_qpos(self.scene, poses)
-    q[self.scene.wrist_qpos[0]] = HAND_AWAY
-    return q
-
-  def settle(self, poses: np.ndarray) -> np.ndarray:
-    """The shelf's objects after ``Shelf.settle`` s of gravity from ``poses`` at rest (N, 7)."""
-    import mujoco
-    m = self.settle_model
-    d = mujoco.MjData(m)
-    d.qpos[:] = self.shelf_qpos(poses)
-    for _ in range(int(round(self.cc.shelf.settle / m.opt.timestep))):
-      mujoco.mj_step(m, d)
-    return np.stack([d.qpos[a:a + 7] for a in self.scene.objects_qpos])
-
-  def picture(self, poses: np.ndarray, rng):
-    """What the camera makes of the shelf at ``poses``: one ``perception.Estimate`` per object
-    (the detector's box of it and the points in the box, or its own points: ``Camera.
-    segmentation``)."""
-    import mujoco
-    from mjx_reflex.sim import perception
-    cam = self.cc.camera
-    d = self.data
-    d.qpos[:] = self.shelf_qpos(poses)
-    mujoco.mj_forward(self.scene.model, d)
-    home = np.array([*self.scene.object_home[:2], 0.0])  # the camera looks at the board's centre
-    view = perception.look(self.scene.model, d, cam, home + np.asarray(cam.offset), home,
-                           self.cc.shelf.backdrop(home))
-    return view.origin, [perception.observe(view, int(g), cam, rng)
-                         for g in self.scene.objects_geom]
-
-  def rollout_poses(self, target: int, poses: np.ndarray, aim_xy) -> np.ndarray:
-    """(N, 7) the shelf's poses as the target's scene orders them, in the frame of a hand
-    aimed at ``aim_xy`` (the nominal grasp location moved there)."""
-    out = poses[self.order[target]].copy()
-    out[:, :2] -= np.asarray(aim_xy)
-    return out
-
-  def clear_start(self, target: int, rposes: np.ndarray, dz: float = 0.0) -> bool:
-    """Whether the hand's start pose, aimed as ``rposes`` says and ``dz`` m above the target's
-    grasp height, touches no object."""
-    from mjx_reflex.sim.scene import starts_clear, target_raise
-    raise_z = [dz + target_raise(self.scene, target)]
-    return bool(starts_clear(self.scene, rposes[None], [target], raise_z)[0])
-
-  def scene_of(self, target: int):
-    """The scene as a drawing of a trial of ``target`` shows it: that object as the scene's
-    ``obj``, at its own nominal location (``report.plots``, ``report.video``)."""
-    sc, obj = self.scene, self.cc.specs[target]
-    return dataclasses.replace(sc, obj=obj,
-                               object_home=np.array([*sc.object_home[:2], obj.com_height]))
-
-
-def _tilt(quat) -> float:
-  w, x, y, z = quat
-  return math.acos(max(-1.0, min(1.0, 1 - 2 * (x * x + y * y))))
-
-
-def upright_on_board(obj, pose) -> bool:
-  """Whether an object stands as it was placed: on the board and (unless a sphere) upright."""
-  from mjx_reflex.engines.episode import KNOCK_TILT
-  standing = obj.shape == "sphere" or _tilt(pose[3:]) < KNOCK_TILT
-  return standing and abs(pose[2] - obj.com_height) < 0.01
-
-
-# ----------------------------------------------------------------------------- rounds
-
-
-@dataclasses.dataclass
-class State:
-  """Every scene's shelf between rounds (host arrays, shelf order, S scenes x N objects).
-
-  Attributes:
-    poses: (S, N, 7) each object's pose on the board (shelf frame, m), or its park position.
-    status: (S, N) ABSENT, ON_SHELF or PICKED.
-    tries: (S, N) trials each object has had.
-    left: (S, N) why an object was left on the shelf when its scene ended ("" otherwise).
-    done: (S,) the scene has ended.
-    round: rounds run so far.
-  """
-
-  poses: np.ndarray
-  status: np.ndarray
-  tries: np.ndarray
-  left: np.ndarray
-  done: np.ndarray
-  round: int = 0
-
-  def save(self, path: pathlib.Path) -> None:
-    # a name the resume never reads as a round (it reads state_NNN.npz only)
-    tmp = path.with_name(f".{path.stem}.tmp.npz")
-    np.savez(tmp, poses=self.poses, status=self.status, tries=self.tries, left=self.left,
-             done=self.done, round=self.round)
-    tmp.replace(path)
-
-  @classmethod
-  def load(cls, path: pathlib.Path) -> "State":
-    with np.load(path) as z:
-      return cls(poses=z["poses"], status=z["status"], tries=z["tries"], left=z["left"],
-                 done=z["done"], round=int(z["round"]))
-
-
-def first_state(world: World) -> State:
-  cc = world.cc
-  n_s, n = cc.shelf.scenes, len(cc.specs)
-  poses = np.repeat(world.parked[None], n_s, 0)
-  status = np.zeros((n_s, n), int)
-  for s in range(n_s):
-    on, xy, yaw = layout(cc, s)
-    for i in np.flatnonzero(on):
-      poses[s, i] = [xy[i, 0], xy[i, 1], cc.specs[i].com_height, math.cos(yaw[i] / 2), 0, 0,
-                     math.sin(yaw[i] / 2)]
-    status[s, on] = ON_SHELF
-  return State(poses=poses, status=status, tries=np.zeros((n_s, n), int),
-               left=np.full((n_s, n), "", dtype="<U16"), done=np.zeros(n_s, bool))
 
 
 def _gap(world: World, poses, status, i) -> float:
@@ -589,6 +254,31 @@ def scenes_open(world: World, st: State) -> bool:
   return True
 
 
+def play(world: World, engines: dict, st: State, engine_name: str, after=None) -> list:
+  """The shelf loop: rounds from ``st`` until every scene has ended, ``st`` advanced in place.
+  After each round, ``after(rows, st)`` (its trials, or None; ``st.round`` counts it already).
+  Returns the rounds' trial tables (a run on disk keeps them in files, tuning in memory)."""
+  frames = []
+  while scenes_open(world, st):
+    rows = play_round(world, engines, st, engine_name)
+    if rows is not None:
+      frames.append(rows)
+    st.round += 1
+    if after is not None:
+      after(rows, st)
+  return frames
+
+
+def clear(cc: ClutterConfig, engines: dict, engine_name: str):
+  """Every shelf of ``cc`` cleared in memory, as ``run`` does on disk: (the trials' rows, or
+  None if none ran; the last state)."""
+  import pandas as pd
+  world = World(cc)
+  st = first_state(world)
+  frames = play(world, engines, st, engine_name)
+  return (pd.concat(frames, ignore_index=True) if frames else None), st
+
+
 def _stamp(cc: ClutterConfig, engine_name: str) -> dict:
   return {"digest": cc.digest(), "engine": engine_name}
 
@@ -720,18 +410,20 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
   st = resume(world, rounds, lambda msg: print(msg, file=sys.stderr))
   engines: dict = {}
   t0 = time.perf_counter()
-  while scenes_open(world, st):
-    rows = play_round(world, engines, st, engine_name)
+
+  def keep(rows, st: State) -> None:  # after each round: its trials, then the shelves after it
+    r = st.round - 1
     if rows is not None:
-      tmp = rounds / f".trials_{st.round:03d}.tmp.parquet"
+      tmp = rounds / f".trials_{r:03d}.tmp.parquet"
       rows.to_parquet(tmp, index=False)
-      tmp.replace(trials_path(rounds, st.round))  # whole or absent, and before the round's state
+      tmp.replace(trials_path(rounds, r))  # whole or absent, and before the round's state
     if not quiet:
       n = 0 if rows is None else int(rows.lead.sum())
-      print(f"clutter: round {st.round}, {n} trials, {int(st.done.sum())} of "
+      print(f"clutter: round {r}, {n} trials, {int(st.done.sum())} of "
             f"{len(st.done)} scenes ended, {time.perf_counter() - t0:.0f} s", file=sys.stderr)
-    st.round += 1
     st.save(state_path(rounds, st.round))  # a round is whole or absent
+
+  play(world, engines, st, engine_name, keep)
   files = [f for r in range(st.round) if (f := trials_path(rounds, r)).exists()]
   df = pd.concat([pd.read_parquet(f) for f in files], ignore_index=True) if files else None
   if df is None:
@@ -759,70 +451,6 @@ def scene_table(world: World, st: State):
       rows.append({"scene": s, "object": o.name, "tries": int(st.tries[s, i]),
                    "picked": bool(st.status[s, i] == PICKED), "left": str(st.left[s, i])})
   return pd.DataFrame(rows)
-
-
-def _mm(v) -> float | None:
-  """Metres as millimetres to 0.1 mm; None for what is not a number (the spread of one trial)."""
-  return round(1000 * float(v), 1) if np.isfinite(v) else None
-
-
-def _controller_stats(g) -> dict:
-  """One group of trials of one controller: its rates (``targets.rates``), the time from the
-  approach's start to the release of its successes, what its failures did to their objects
-  (``report.anatomy``), and to their neighbours."""
-  from mjx_reflex.experiments.targets import rates
-  ok, fails = g[g.success], g[~g.success]
-  return {**rates(g),
-          "grasp_s": round(float(ok.grasp_s.mean()), 2) if len(ok) else None,
-          "failures": {str(k): int(v) for k, v in fails.failure.value_counts().items()},
-          "neighbours_knocked": int(g.neighbours_knocked.sum()),
-          "trials_moving_a_neighbour": int((g.neighbours_moved > 0).sum())}
-
-
-def summarize(df, scenes, lead: str) -> dict:
-  """Per object and controller, and over all objects (``"all"``): the success rate with its
-  Wilson interval, times, reasons, failure modes; the camera target's error; and per scene, how
-  much of it the lead controller cleared."""
-  out = {"objects": {}}
-  groups = [(("all", c), g) for c, g in df.groupby("controller", sort=True)]
-  groups += list(df.groupby(["object", "controller"], sort=True))
-  for (obj, c), g in groups:
-    o = out["objects"].setdefault(obj, {
-        "target_error_mm": {"mean_x": _mm(g.err_x.mean()), "mean_y": _mm(g.err_y.mean()),
-                            "mean_z": _mm(g.err_z.mean()), "sd_x": _mm(g.err_x.std()),
-                            "sd_y": _mm(g.err_y.std()), "sd_z": _mm(g.err_z.std())},
-        "box_on_object": round(float(g.on_object.mean()), 3),
-        "gap_mm_median": round(1000 * float(np.median(g.gap[np.isfinite(g.gap)])), 1)
-        if np.isfinite(g.gap).any() else None,
-        "controllers": {}})
-    o["controllers"][c] = _controller_stats(g)
-  for obj, g in scenes.groupby("object"):
-    out["objects"].setdefault(obj, {"controllers": {}})["on_shelves"] = {
-        "scenes": len(g), "picked": int(g.picked.sum()),
-        "left": {r: int(x) for r, x in g.left[g.left != ""].value_counts().items()}}
-  per = scenes.groupby("scene")
-  cleared = per.picked.mean()
-  out["scenes"] = {"scenes": int(per.ngroups), "lead": lead,
-                   "cleared_fraction_mean": round(float(cleared.mean()), 3),
-                   "fully_cleared": int((cleared == 1).sum()),
-                   "trials_per_scene": round(float(df[df.lead].groupby("scene").size().mean()), 2)}
-  return out
-
-
-def format_table(summary: dict) -> str:
-  lines = [f"{'object':<8} {'controller':<9} {'success':>9} {'[95 %]':>13} {'grasp s':>8}  "
-           f"failures"]
-  for obj, s in summary["objects"].items():
-    for i, (c, r) in enumerate(s["controllers"].items()):
-      fails = ", ".join(f"{k} {v}" for k, v in r["reasons"].items() if k != "success")
-      lines.append(f"{obj if i == 0 else '':<8} {c:<9} {r['successes']:>4}/{r['trials']:<4} "
-                   f"[{r['rate_95'][0]:.2f}, {r['rate_95'][1]:.2f}] "
-                   f"{r['grasp_s'] or float('nan'):>8.2f}  {fails}")
-  sc = summary["scenes"]
-  lines.append(f"{sc['scenes']} scenes: the {sc['lead']} controller cleared "
-               f"{100 * sc['cleared_fraction_mean']:.0f} % of each shelf on average, "
-               f"{sc['fully_cleared']} shelves whole, {sc['trials_per_scene']} trials a shelf")
-  return "\n".join(lines)
 
 
 def show(out, which: str, video: str | None = None) -> dict:

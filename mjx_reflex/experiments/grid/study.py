@@ -19,7 +19,7 @@ import sys
 import numpy as np
 
 from mjx_reflex.experiments.config import ConfigError, SweepConfig, Variant, base_value, variants
-from mjx_reflex.experiments.sweep import run_sweep
+from mjx_reflex.experiments.grid.sweep import run_sweep
 from mjx_reflex.report import areas
 
 STUDY_FILE = "study.json"
@@ -93,7 +93,7 @@ def run_in_processes(jobs: list[tuple[SweepConfig, pathlib.Path]], processes: in
   import multiprocessing as mp
   import os
   from mjx_reflex.experiments.config import pick_engine
-  from mjx_reflex.experiments.sweep import finished
+  from mjx_reflex.experiments.grid.sweep import finished
   if pick_engine(engine or "auto") != "c":
     raise ConfigError("--jobs runs a study's variants in processes on the C engine (add "
                       "--engine c); MJX runs one batch at a time on its device")

@@ -33,8 +33,8 @@ import sys
 
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.experiments.config import ConfigError, SweepConfig, config_from_raw, variants
-from mjx_reflex.experiments.study import run_study
-from mjx_reflex.experiments.sweep import run_sweep
+from mjx_reflex.experiments.grid.study import run_study
+from mjx_reflex.experiments.grid.sweep import run_sweep
 from mjx_reflex.report import areas
 
 AREA_TOLERANCE = 0.15  # the targets: each area within 15 % of the paper's

@@ -23,7 +23,6 @@ import io
 import json
 import os
 import pathlib
-import socket
 import sys
 import time
 
@@ -32,7 +31,7 @@ import numpy as np
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import base, choice
 from mjx_reflex.engines import episode as ep
-from mjx_reflex.experiments.config import (ENGINES, ConfigError, SweepConfig, pick_engine,
+from mjx_reflex.experiments.config import (ConfigError, SweepConfig, pick_engine,
                                           write_atomic)
 from mjx_reflex.report import summary as sm
 

@@ -63,14 +63,30 @@ def _study_cfg(name: str):
   return config.load_config(STUDIES / name)
 
 
-def run(out, engine=None, quiet=False, jobs: int = 1):
+def _axes() -> list[tuple[str, str]]:
+  return [(a, spec[0]) for a, spec in AXES.items()] + [("speed_rate", MAP[0])]
+
+
+def load(folder=STUDIES) -> dict:
+  """{axis: its study's config} from the folder of the axes' study files, each validated."""
+  from mjx_reflex.experiments import config
+  folder = pathlib.Path(folder)
+  if not folder.is_dir():
+    raise config.ConfigError(f"bandwidth studies {folder}: no such folder (it holds "
+                             f"{', '.join(f for _, f in _axes())})")
+  return {axis: config.load_config(folder / fname) for axis, fname in _axes()}
+
+
+def run(out, engine=None, quiet=False, jobs: int = 1, cfgs: dict | None = None):
   """Run (or resume) every axis and the map into ``out/AXIS``; returns {axis: table}.
-  ``jobs``: first run every axis's variants together in this many processes (C engine)."""
-  from mjx_reflex.experiments import config, study
+  ``jobs``: first run every axis's variants together in this many processes (C engine);
+  ``cfgs``: the axes' studies (``load``; the package's by default)."""
+  from mjx_reflex.experiments import config
+  from mjx_reflex.experiments.grid import study
   out = pathlib.Path(out)
   tables = {}
-  axes = [(a, spec[0]) for a, spec in AXES.items()] + [("speed_rate", MAP[0])]
-  cfgs = {axis: _study_cfg(fname) for axis, fname in axes}
+  axes = _axes()
+  cfgs = load() if cfgs is None else cfgs
   if jobs > 1:
     todo = []
     for axis, cfg in cfgs.items():
@@ -159,7 +175,8 @@ def map_findings(table, dt: float) -> dict:
 
 def findings(out) -> dict:
   """Read every finished axis under ``out`` and say what it shows."""
-  from mjx_reflex.experiments import config, study
+  from mjx_reflex.experiments import config
+  from mjx_reflex.experiments.grid import study
   out = pathlib.Path(out)
   result = {}
   for axis, (fname, param, _label, quantity, log) in AXES.items():
@@ -179,7 +196,8 @@ def figures(out, copy_to=None) -> list[pathlib.Path]:
   """One figure per axis (areas against the axis, 95 % bands, the paper's point marked) and the
   speed x rate heat map with lines of constant distance per tick."""
   import shutil
-  from mjx_reflex.experiments import config, study
+  from mjx_reflex.experiments import config
+  from mjx_reflex.experiments.grid import study
   from mjx_reflex.report import plots
   out = pathlib.Path(out)
   written = []
@@ -216,11 +234,14 @@ def figures(out, copy_to=None) -> list[pathlib.Path]:
   return written
 
 
-def main(args) -> int:
-  run(args.out, engine=args.engine, quiet=args.quiet, jobs=getattr(args, "jobs", 1))
-  found = findings(args.out)
-  (pathlib.Path(args.out) / "findings.json").write_text(json.dumps(found, indent=2))
-  for path in figures(args.out, copy_to=args.figures):
+def run_and_report(cfgs: dict, out, engine=None, quiet: bool = False, jobs: int = 1,
+                   figures_dir=None) -> dict:
+  """``mjx-reflex bandwidth``: every axis run (or resumed), then ``out/findings.json``, the
+  figures and a summary on stdout; returns the findings."""
+  run(out, engine=engine, quiet=quiet, jobs=jobs, cfgs=cfgs)
+  found = findings(out)
+  (pathlib.Path(out) / "findings.json").write_text(json.dumps(found, indent=2))
+  for path in figures(out, copy_to=figures_dir):
     print(f"figure: {path}")
   for axis in SENSING:
     moved = found.get(axis, {}).get("baseline", {}).get("largest_move", 0)
@@ -233,4 +254,4 @@ def main(args) -> int:
     m = found["speed_rate"]
     print(f"map: R^2 of area on log(distance per tick) {m['r2_distance_per_tick']:.2f}, "
           f"on log(rate) {m['r2_rate']:.2f}, on log(speed) {m['r2_speed']:.2f}")
-  return 0
+  return found

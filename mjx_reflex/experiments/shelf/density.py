@@ -14,6 +14,7 @@ with the success rate and its 95 % Wilson interval, and the same over all object
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import sys
@@ -63,7 +64,7 @@ def _read(path) -> tuple[dict, str, list[tuple[str, dict]]]:
 def _write_variants(raw: dict, name: str, vs, out: pathlib.Path) -> list[pathlib.Path]:
   """Each variant's clutter file under ``out/variants/ID/``, each loaded (so checked) before any
   runs. Raises ``ConfigError`` naming the variant, or where ``out`` holds another study."""
-  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments.shelf import config as shelf_config
   files = []
   for vid, values in vs:
     text = variant_file(raw, name, vid, values)
@@ -74,36 +75,55 @@ def _write_variants(raw: dict, name: str, vs, out: pathlib.Path) -> list[pathlib
       raise ConfigError(f"{out} holds another shelf study ({f} differs); use another --out")
     f.write_text(text)
     try:
-      clutter.load(f)
+      shelf_config.load(f)
     except ConfigError as e:
       raise ConfigError(f"[vary] variant {vid} {values}: {e}") from None
     files.append(f)
   return files
 
 
-def check(path) -> list[tuple[str, dict]]:
-  """Validate every variant of the shelf study ``path`` without running any; returns them."""
+@dataclasses.dataclass(frozen=True)
+class ShelfStudy:
+  """A shelf-study file, read and every variant's clutter file checked."""
+
+  source: str
+  raw: dict
+  name: str
+  variants: tuple  # (id, {"table.key": value}) each
+
+
+def load(path) -> ShelfStudy:
+  """Read the shelf study ``path`` and check every variant (each variant's clutter file is
+  written to a temporary folder and loaded); raises ``ConfigError`` naming the variant."""
   import tempfile
   raw, name, vs = _read(path)
   with tempfile.TemporaryDirectory() as tmp:
     _write_variants(raw, name, vs, pathlib.Path(tmp))
-  return vs
+  return ShelfStudy(source=str(path), raw=raw, name=name, variants=tuple(vs))
 
 
-def run(path, out, engine: str | None = None, quiet: bool = False):
-  """Run (or resume) every variant of the shelf study ``path`` into ``out``; returns the table."""
+def check(path) -> list[tuple[str, dict]]:
+  """Validate every variant of the shelf study ``path`` without running any; returns them."""
+  return list(load(path).variants)
+
+
+def run(study, out, engine: str | None = None, quiet: bool = False):
+  """Run (or resume) every variant of the shelf study (a ``ShelfStudy``, or its file's path)
+  into ``out``; returns the table."""
   import pandas as pd
-  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments.shelf import rounds
+  study = study if isinstance(study, ShelfStudy) else load(study)
   out = pathlib.Path(out)
-  raw, name, vs = _read(path)
+  raw, name, vs = study.raw, study.name, list(study.variants)
   files = _write_variants(raw, name, vs, out)
-  (out / STUDY_FILE).write_text(json.dumps({"file": str(path), "variants": dict(vs)}, indent=1))
+  (out / STUDY_FILE).write_text(json.dumps({"file": study.source, "variants": dict(vs)},
+                                           indent=1))
   rows = []
   for (vid, values), f in zip(vs, files):
     if not quiet:
       print(f"[{vid}] {values}", file=sys.stderr)
-    summary = clutter.run(f, f.parent, engine=engine, quiet=True)
-    rows += rows_of(vid, values, summary, pd.read_parquet(f.parent / clutter.RESULTS))
+    summary = rounds.run(f, f.parent, engine=engine, quiet=True)
+    rows += rows_of(vid, values, summary, pd.read_parquet(f.parent / rounds.RESULTS))
   table = pd.DataFrame(rows)
   table.to_parquet(out / "study.parquet", index=False)
   if not quiet:
@@ -114,7 +134,7 @@ def run(path, out, engine: str | None = None, quiet: bool = False):
 def rows_of(vid: str, values: dict, summary: dict, df) -> list[dict]:
   """The study table's rows of one finished variant: per object and controller, and over all
   objects, the trials, successes, success rate and its Wilson interval."""
-  from mjx_reflex.experiments.targets import rates
+  from mjx_reflex.experiments.shelf.targets import rates
   out = []
   groups = [(("all", c), g) for c, g in df.groupby("controller")] + list(
       df.groupby(["object", "controller"]))

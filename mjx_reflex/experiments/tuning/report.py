@@ -20,7 +20,7 @@ import os
 import pathlib
 import sys
 
-from mjx_reflex.experiments import tune
+from mjx_reflex.experiments.tuning import search
 from mjx_reflex.experiments.config import ConfigError
 
 
@@ -36,7 +36,7 @@ def ranked(study) -> list:
 
 def base_trial(study):
   for t in _complete(study):
-    if t.user_attrs.get(tune.TABLE_II):
+    if t.user_attrs.get(search.TABLE_II):
       return t
   raise ConfigError("the study has no complete trial of the base's parameters (its first): "
                     "run mjx-reflex tune again to finish it")
@@ -47,7 +47,7 @@ def _write_json(path: pathlib.Path, value) -> None:
   write_atomic(path, json.dumps(value, indent=1, sort_keys=True))
 
 
-def check(tc: tune.TuneConfig, study, out: pathlib.Path, engine_name: str, cache: dict,
+def check(tc: search.TuneConfig, study, out: pathlib.Path, engine_name: str, cache: dict,
           say=print) -> list[dict]:
   """The base and the best ``tc.check_top`` other trials on the check seeds (``check.json``
   keeps each as it is done); returns their rows, the base first."""
@@ -59,7 +59,7 @@ def check(tc: tune.TuneConfig, study, out: pathlib.Path, engine_name: str, cache
     if str(t.number) in done:
       continue
     say(f"check: trial {t.number} (training score {t.value:.3f}) on fresh seeds")
-    res = tune.evaluate(tc, t.params, tc.check_seeds, tc.check_shelves,
+    res = search.evaluate(tc, t.params, tc.check_seeds, tc.check_shelves,
                         out / "check" / f"{t.number:04d}", engine_name, cache)
     done[str(t.number)] = {"number": t.number, "params": t.params, "train": t.value,
                            "check": res["score"], "result": res, "base": t is base}
@@ -75,7 +75,7 @@ def pick(rows: list[dict]) -> dict:
   return max(tried, key=lambda r: (r["check"], r["train"], -r["number"]))
 
 
-def write_tuned(tc: tune.TuneConfig, params: dict, path: pathlib.Path, row: dict) -> None:
+def write_tuned(tc: search.TuneConfig, params: dict, path: pathlib.Path, row: dict) -> None:
   """The tuned parameters as a sweep file over the base, which ``mjx-reflex sweep`` runs."""
   from mjx_reflex.experiments.config import to_toml
   sections: dict = {}
@@ -92,8 +92,8 @@ def write_tuned(tc: tune.TuneConfig, params: dict, path: pathlib.Path, row: dict
 
 
 def _grid_rows(tc, label: str, values: dict, obj: str, controllers, out, engine_name, cache):
-  from mjx_reflex.experiments.sweep import run_sweep
-  cfg = tune.grid_config(tc, values, obj, controllers, range(tc.heldout_replicas),
+  from mjx_reflex.experiments.grid.sweep import run_sweep
+  cfg = search.grid_config(tc, values, obj, controllers, range(tc.heldout_replicas),
                          grid=tc.heldout_grid, name=f"{tc.name}/{label}_{obj}")
   s = run_sweep(cfg, out / "heldout" / f"{label}_{obj}", engine=engine_name, quiet=True,
                 figures=False, engines=cache.setdefault("grid", {}), progress_bar=False)
@@ -105,17 +105,17 @@ def _grid_rows(tc, label: str, values: dict, obj: str, controllers, out, engine_
 
 def _shelf_rows(tc, label: str, values: dict, out, engine_name):
   import pandas as pd
-  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments.shelf import rounds
   from mjx_reflex.experiments.config import to_toml
-  from mjx_reflex.experiments.targets import rates
+  from mjx_reflex.experiments.shelf.targets import rates
   where = out / "heldout" / f"{label}_shelves"
   where.mkdir(parents=True, exist_ok=True)
-  raw = tune.shelf_raw(tc, values, tc.heldout_shelves, ["baseline", tc.controller])
+  raw = search.shelf_raw(tc, values, tc.heldout_shelves, ["baseline", tc.controller])
   raw["sweep"]["name"] = f"{tc.name}/{label}_shelves"
   path = out / "heldout" / f"{label}_shelves.toml"
   path.write_text(to_toml(raw))
-  summary = clutter.run(path, where, engine=engine_name, quiet=True)
-  df = pd.read_parquet(where / clutter.RESULTS)
+  summary = rounds.run(path, where, engine=engine_name, quiet=True)
+  df = pd.read_parquet(where / rounds.RESULTS)
   rows = []
   for c in ("baseline", tc.controller):
     r = rates(df[df.controller == c])
@@ -130,7 +130,7 @@ def _shelf_rows(tc, label: str, values: dict, out, engine_name):
   return rows
 
 
-def heldout(tc: tune.TuneConfig, tuned: dict, out: pathlib.Path, engine_name: str, cache: dict,
+def heldout(tc: search.TuneConfig, tuned: dict, out: pathlib.Path, engine_name: str, cache: dict,
             say=print) -> list[dict]:
   """Table II, the tuned set and the baseline on what tuning never saw; one row per set,
   parameters and controller."""
@@ -166,10 +166,11 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
         storage: str | None = None,
         worker_only: bool = False, quiet: bool = False, figures_dir=None) -> dict | None:
   """``mjx-reflex tune``: the study (resumed where it stopped), then the check, the tuned file,
-  the held-out report and the figures. ``worker_only``: join the study's optimisation alone
-  (another host's worker) and return None."""
+  the held-out report and the figures. ``path``: the tune file, or its ``TuneConfig`` read
+  already. ``worker_only``: join the study's optimisation alone (another host's worker) and
+  return None."""
   from mjx_reflex.experiments.config import pick_engine
-  tc = tune.load(path)
+  tc = path if isinstance(path, search.TuneConfig) else search.load(path)
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
   engine_name = pick_engine(engine or tc.base_cfg.engine)
@@ -178,24 +179,24 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   if workers > 1 and engine_name != "c":
     raise ConfigError("--workers runs trials in processes on the C engine (add --engine c); "
                       "MJX runs one batch at a time on its device")
-  url = tune.storage_url(tc, out, storage)
+  url = search.storage_url(tc, out, storage)
   say = (lambda m: None) if quiet else (lambda m: print(f"tune: {m}", file=sys.stderr))
   if worker_only:
-    study = tune.open_study(tc, url, worker=os.getpid())
-    tune.work(study, tc.trials, tune.Objective(tc, out, engine_name))
+    study = search.open_study(tc, url, worker=os.getpid())
+    search.work(study, tc.trials, search.Objective(tc, out, engine_name))
     return None
-  tune.optimize(tc, out, url, engine_name, workers, quiet=quiet)
-  study = tune.open_study(tc, url)
+  search.optimize(tc, out, url, engine_name, workers, quiet=quiet)
+  study = search.open_study(tc, url)
   cache: dict = {}
   rows = check(tc, study, out, engine_name, cache, say)
   best = pick(rows)
-  write_tuned(tc, best["params"], out / tune.TUNED, best)
-  say(f"tuned parameters: {out / tune.TUNED}")
+  write_tuned(tc, best["params"], out / search.TUNED, best)
+  say(f"tuned parameters: {out / search.TUNED}")
   summary = {"name": tc.name, "file": tc.source, "engine": engine_name,
              "trials": _trial_counts(study), "check": rows, "tuned": best,
              "importances": importances(study),
              "heldout": heldout(tc, best["params"], out, engine_name, cache, say)}
-  _write_json(out / tune.SUMMARY, summary)
+  _write_json(out / search.SUMMARY, summary)
   from mjx_reflex.report import tune_figures
   tune_figures.write(tc, study, summary, out, copy_to=figures_dir)
   if not quiet:

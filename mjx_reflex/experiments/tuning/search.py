@@ -283,7 +283,7 @@ def _choice(table: dict, key: str, default: str, choices, where: str) -> str:
 
 
 def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
-  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments.shelf import config as shelf_config
   tune, train = raw.get("tune", {}), raw.get("train", {})
   check, held = raw.get("check", {}), raw.get("heldout", {})
   base = _path(tune, "base", "../paper_grid.toml", base_dir, where)
@@ -299,7 +299,7 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
   pitch, x_mm, y_mm, _ = config.parse_grid({k: train[k] for k in ("pitch_mm", "x_mm", "y_mm")
                                        if k in train}, f"{where} [train]")
   grid_weight = config.number(f"{where}: [train] grid_weight", train.get("grid_weight", 0.5))
-  shelf_file = clutter.load(shelf)
+  shelf_file = shelf_config.load(shelf)
   shelf_objects = _names(train, "shelf_objects", f"{where}: [train]", shelf_file.shelf.objects)
   if set(shelf_objects) - set(shelf_file.shelf.objects):
     raise ConfigError(f"{where}: [train] shelf_objects must be among the shelf file's "
@@ -404,26 +404,11 @@ def shelf_raw(tc: TuneConfig, values: dict, shelves: Shelves, controllers) -> di
 
 def _clutter_config(raw: dict, where: str):
   """A ClutterConfig from a shelf file's whole tables (``shelf_raw``)."""
-  from mjx_reflex.experiments import clutter
+  from mjx_reflex.experiments.shelf import config as shelf_config
   try:
-    return clutter.from_raw(raw, where)
+    return shelf_config.from_raw(raw, where)
   except ConfigError as e:
     raise ConfigError(f"{where}: {e}") from None
-
-
-def clear_shelves(cc, engines: dict, engine_name: str):
-  """Every shelf of ``cc`` cleared in memory, as ``clutter.run`` does on disk: the trials'
-  rows and the last state."""
-  import pandas as pd
-  from mjx_reflex.experiments import clutter
-  world = clutter.World(cc)
-  st, frames = clutter.first_state(world), []
-  while clutter.scenes_open(world, st):
-    rows = clutter.play_round(world, engines, st, engine_name)
-    if rows is not None:
-      frames.append(rows)
-    st.round += 1
-  return (pd.concat(frames, ignore_index=True) if frames else None), st
 
 
 def evaluate(tc: TuneConfig, values: dict, seeds, shelves: Shelves | None, out: pathlib.Path,
@@ -431,8 +416,8 @@ def evaluate(tc: TuneConfig, values: dict, seeds, shelves: Shelves | None, out: 
   """The objective's parts for the parameter set ``values`` (dotted name -> value) on grid
   seeds ``seeds`` and ``shelves``: per object its grid success rate, the shelves' cleared
   fraction, and the weighted score. ``cache`` keeps compiled engines between calls."""
-  from mjx_reflex.experiments import clutter
-  from mjx_reflex.experiments.sweep import run_sweep
+  from mjx_reflex.experiments.shelf import config as shelf_config, rounds
+  from mjx_reflex.experiments.grid.sweep import run_sweep
   t0 = time.perf_counter()
   res = {"grid": {}, "score": 0.0}
   for obj in tc.train_objects if tc.grid_weight > 0 else ():
@@ -446,9 +431,9 @@ def evaluate(tc: TuneConfig, values: dict, seeds, shelves: Shelves | None, out: 
   if shelves is not None and tc.grid_weight < 1:
     cc = _clutter_config(shelf_raw(tc, values, shelves, [tc.controller]), tc.source)
     key = (cc.sweep.scene_key(), cc.shelf.objects)
-    rows, st = clear_shelves(cc, cache.setdefault(("shelf", key), {}), engine_name)
-    on = st.status != clutter.ABSENT
-    shelf_rate = float((st.status == clutter.PICKED).sum() / on.sum())
+    rows, st = rounds.clear(cc, cache.setdefault(("shelf", key), {}), engine_name)
+    on = st.status != shelf_config.ABSENT
+    shelf_rate = float((st.status == shelf_config.PICKED).sum() / on.sum())
     res["shelf"] = {"cleared": shelf_rate, "trials": 0 if rows is None else len(rows),
                     "successes": 0 if rows is None else int(rows.success.sum())}
   res["score"] = tc.grid_weight * grid_rate + (1 - tc.grid_weight) * shelf_rate

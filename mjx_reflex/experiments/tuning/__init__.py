@@ -1,0 +1,1 @@
+"""Tuning the reflexes' parameters with Optuna (``search``) and the held-out report (``report``)."""
