@@ -85,8 +85,8 @@ def slugs(page_headings: list[str]) -> set[str]:
 def resolve(name: str, citing: pathlib.Path) -> pathlib.Path | None:
   """The cited file: README is README.md at the root; a path is taken from the citing file's
   folder, then from the root."""
-  if name == "README":
-    name = "README.md"
+  if name == "README":  # the project's front page, wherever it is cited from
+    return ROOT / "README.md"
   for base in (citing.parent, ROOT):
     p = (base / name).resolve()
     if p.is_file():
