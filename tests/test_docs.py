@@ -221,3 +221,13 @@ def test_a_link_with_a_wrong_anchor_or_path_fails():
       "(calibraton.md): no such file",
       "(#on-the-chosen-mode): no heading with the anchor #on-the-chosen-mode",
       "(figures/regrasp.png): no such file"]
+
+
+def test_the_readme_quotes_the_engine_priors_the_code_uses():
+  """The README's priors of engine = "auto" are engines/choice.py's, with the hosts they were
+  measured on."""
+  from mjx_reflex.engines import choice
+  text = _flat((ROOT / "README.md").read_text())
+  assert (f"{choice.PRIOR_C_PER_CORE:g} rollouts/s per core for C MuJoCo (a 16-core Intel Xeon "
+          "host)") in text
+  assert f"{choice.PRIOR_MJX:g} for MJX (one NVIDIA H200, 16 host cores)" in text
