@@ -216,9 +216,3 @@ def format_calibration(result: dict) -> str:
     lines.append("prediction band: " + ", ".join(
         f"{n} {b['cells'][0]}-{b['cells'][1]} cells" for n, b in result["band"].items()))
   return "\n".join(lines)
-
-
-def main(args) -> int:
-  from mjx_reflex.experiments import config
-  run(config.load_config(args.config), args.out, engine=args.engine, quiet=args.quiet)
-  return 0
