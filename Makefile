@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep figures test test-all bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves shelf-camera tune mutants clean
+.PHONY: sweep figures test test-all agreement-cache bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves shelf-camera tune mutants clean
 
 # uv installs the wheels in parallel and byte-compiles them on every core: under a minute of a
 # fresh clone's set-up on 2 cores, against two with pip (pip stays the fallback where uv cannot
@@ -36,6 +36,12 @@ test: $(STAMP)
 ## every test, including the slow MJX rollouts
 test-all: $(STAMP)
 	$(PY) -m pytest -q -m '' -n auto --dist loadfile
+
+## the MJX outcomes of the agreement cases, run live and written to tests/agreement_mjx.npz: the
+## default run reads them where their key (the engines' sources, the scene, the versions)
+## matches; after a change to what a rollout follows from, run this and commit the file
+agreement-cache: $(STAMP)
+	MJX_REFLEX_WRITE_AGREEMENT_CACHE=1 $(PY) -m pytest -q -m '' tests/test_rollout.py -k "c_engine_outcome_on_mjx"
 
 ## MJX against the C MuJoCo peer on the paper's rollouts (BENCHMARKS.md)
 bench: $(STAMP)

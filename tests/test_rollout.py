@@ -12,6 +12,10 @@ holds the agreement: one MJX batch of the cases and the C engine on the same bat
 program and the reruns of the batch are in make test-all.
 """
 
+import hashlib
+import importlib.metadata
+import json
+import os
 import pathlib
 import types
 
@@ -35,6 +39,32 @@ CFG = config.load_config(ROOT / "sweeps" / "paper_grid.toml")
 CASES = pd.read_csv(ROOT / "tests" / "agreement_cases.csv")
 OUTCOME = ("success", "reason", "regrasps", "t_trigger", "t_success", "t_end", "peak_force",
            "final_phase")
+CACHE = ROOT / "tests" / "agreement_mjx.npz"
+WRITE_CACHE = "MJX_REFLEX_WRITE_AGREEMENT_CACHE"  # set: a live batch writes CACHE
+
+
+def cache_key() -> str:
+  """A hash of everything the MJX batch's outcomes follow from."""
+  h = hashlib.sha256()
+  pkg = ROOT / "mjx_reflex"
+  files = sorted(p for layer in ("sim", "control", "engines") for p in (pkg / layer).rglob("*")
+                 if p.suffix in (".py", ".xml"))
+  for p in [*files, ROOT / "sweeps" / "paper_grid.toml", ROOT / "tests" / "agreement_cases.csv"]:
+    h.update(p.relative_to(ROOT).as_posix().encode())
+    h.update(p.read_bytes())
+  versions = {d: importlib.metadata.version(d) for d in ("jax", "jaxlib", "mujoco", "mujoco-mjx")}
+  h.update(json.dumps(versions, sort_keys=True).encode())
+  return h.hexdigest()[:20]
+
+
+def cached_outcome():
+  """The cached MJX outcomes (an Outcome of numpy arrays), or None where the key misses."""
+  if not CACHE.exists():
+    return None
+  with np.load(CACHE) as z:
+    if str(z["key"]) != cache_key():
+      return None
+    return ep.Outcome(**{f: z[f] for f in ep.Outcome._fields if f in z.files})
 
 
 def _kind(out, i):
@@ -65,8 +95,20 @@ def _run(eng, cases=CASES):
 
 
 @pytest.fixture(scope="module")
-def batch_result(engine):
-  return _run(engine)
+def live_result(engine):
+  """The MJX batch run now; with MJX_REFLEX_WRITE_AGREEMENT_CACHE set it becomes the cache."""
+  out, frames = _run(engine)
+  if os.environ.get(WRITE_CACHE):
+    arrays = {f: np.asarray(v) for f, v in out._asdict().items() if v is not None}
+    np.savez(CACHE, key=np.array(cache_key()), **arrays)
+  return out, frames
+
+
+@pytest.fixture(scope="module")
+def batch_result(request):
+  """The MJX batch's outcomes: the cache where its key matches, else the batch run live."""
+  cached = None if os.environ.get(WRITE_CACHE) else cached_outcome()
+  return (cached, None) if cached is not None else request.getfixturevalue("live_result")
 
 
 @pytest.fixture(scope="module")
@@ -152,9 +194,19 @@ def test_stopping_when_decided_changes_no_outcome(scene, batch_result, logged):
   assert (early.t_end[ok] >= early.t_success[ok]).all()
 
 
-def test_one_compile_serves_all_three_controllers(engine, batch_result):
+@pytest.mark.slow  # the live batch (the default run reads its outcomes from the cache)
+def test_one_compile_serves_all_three_controllers(engine, live_result):
   # CASES mixes baseline, partial and full in one batch: one program
   assert engine._run._cache_size() == 1
+
+
+@pytest.mark.slow  # the live batch's outcomes are the cache's: what the default run reads
+def test_the_cache_is_what_mjx_gives_now(live_result):
+  out, _ = live_result
+  cached = cached_outcome()
+  assert cached is not None, (f"{CACHE.name} misses today's key: remake it with make "
+                              "agreement-cache")
+  assert _equal(jax.tree.map(np.asarray, out), cached)
 
 
 @pytest.mark.slow  # two more runs of the batch (MJX on a CPU runs a batch for minutes)
