@@ -112,17 +112,21 @@ def _rate(c: dict) -> str:
   return f"{c['rate']:.2f} {_ci(*c['rate_95'], fmt='{:.2f}')}"
 
 
+def _test_set_objects():
+  """(label, the object's result, its controllers') of each object of the shelf test set and of
+  "all" (bold), in the result's order; the rows without a camera target are left out."""
+  for obj, o in _result("clutter")["objects"].items():
+    if "target_error_mm" in o:
+      yield (f"**{obj}**" if obj == "all" else obj), o, o["controllers"]
+
+
 def clutter_objects() -> str:
   """The test set per object and over all: each controller's success rate and the full
   controller's time per grasp."""
-  r = _result("clutter")["objects"]
   rows = []
-  for obj, o in r.items():
-    if "target_error_mm" not in o:
-      continue
-    c = o["controllers"]
+  for obj, o, c in _test_set_objects():
     e = o["target_error_mm"]
-    rows.append([f"**{obj}**" if obj == "all" else obj, str(c["full"]["trials"]),
+    rows.append([obj, str(c["full"]["trials"]),
                  *[_rate(c[n]) for n in ("full", "partial", "baseline") if n in c],
                  f"{c['full']['grasp_s']:.2f}" if c["full"]["grasp_s"] else "",
                  " / ".join(f"{round(e[k]) + 0:+d}" for k in ("mean_x", "mean_y", "mean_z")),
@@ -143,13 +147,10 @@ def _modes(failures: dict, top: int | None = None) -> str:
 def clutter_failures() -> str:
   """The full controller's failures per object by what they did to their object, with each
   mode's share, and what they did to the neighbours."""
-  r = _result("clutter")["objects"]
   rows = []
-  for obj, o in r.items():
-    if "target_error_mm" not in o:
-      continue
-    f = o["controllers"]["full"]
-    rows.append([f"**{obj}**" if obj == "all" else obj, str(sum(f["failures"].values())),
+  for obj, _, c in _test_set_objects():
+    f = c["full"]
+    rows.append([obj, str(sum(f["failures"].values())),
                  _modes(f["failures"]), str(f["neighbours_knocked"]),
                  str(f["trials_moving_a_neighbour"])])
   return _rows(["object", "failures", "what the object did (share of the failures)",
@@ -159,13 +160,9 @@ def clutter_failures() -> str:
 def clutter_failures_others() -> str:
   """The partial controller's and the baseline's failures per object: their three commonest
   modes with their shares."""
-  r = _result("clutter")["objects"]
   rows = []
-  for obj, o in r.items():
-    if "target_error_mm" not in o:
-      continue
-    c = o["controllers"]
-    rows.append([f"**{obj}**" if obj == "all" else obj,
+  for obj, _, c in _test_set_objects():
+    rows.append([obj,
                  *[f"{sum(c[n]['failures'].values())}: {_modes(c[n]['failures'], 3)}"
                    for n in ("partial", "baseline")]])
   return _rows(["object", "partial reflex: failures, the commonest modes",
