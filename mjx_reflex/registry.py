@@ -252,7 +252,8 @@ EXPERIMENTS = {e.name: e for e in (
                options=(Option(("--trials",), {"type": _positive_int, "default": 100,
                                                "help": "placements per object"}),
                         Option(("--camera-offset",), {"help": "the camera's position from the "
-                                                      "nominal object centre, x,y,z in m"})), result="targets.json"),
+                                                      "nominal object centre, x,y,z in m"})),
+               result="targets.json"),
     Experiment("clutter", "clutter file",
                "run (or resume) the clearing of cluttered shelves (the shelf test set)",
                _clutter_file, _run_clutter, default_file="sweeps/clutter.toml",
@@ -262,11 +263,13 @@ EXPERIMENTS = {e.name: e for e in (
                                              "finished run in --out (controller: the lead's by "
                                              "default)"}),
                         Option(("--video",), {"help": "with --show, also write the trial as a "
-                                              "video (.mp4 or .gif)"})), result="clutter.json"),
+                                              "video (.mp4 or .gif)"})),
+               result="clutter.json"),
     Experiment("shelf-study", "shelf study (a clutter file with [vary])",
                "run (or resume) the shelf experiment over [shelf] and [camera] values",
                _shelf_study_file, _run_shelf_study,
-               default_file="sweeps/studies/shelf_density.toml", default_out="runs/shelf_density", result="study.parquet"),
+               default_file="sweeps/studies/shelf_density.toml", default_out="runs/shelf_density",
+               result="study.parquet"),
     Experiment("tune", "tune file",
                "run (or resume) an Optuna study of the reflexes' parameters, then check and "
                "report it on held-out grasps", _tune_file, _run_tune,

@@ -48,7 +48,8 @@ from mjx_reflex.experiments.shelf.config import (ABSENT, ON_SHELF, PICKED, Clutt
 from mjx_reflex.experiments.shelf.report import format_table, summarize
 from mjx_reflex.experiments.shelf.world import State, World, first_state, upright_on_board
 
-RESULTS, SCENES, SUMMARY, STAMP = "clutter.parquet", "scenes.parquet", "clutter.json", "clutter_run.json"
+RESULTS, SCENES = "clutter.parquet", "scenes.parquet"
+SUMMARY, STAMP = "clutter.json", "clutter_run.json"
 
 
 def _gap(world: World, poses, status, i) -> float:
