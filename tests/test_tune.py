@@ -94,6 +94,14 @@ def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
     (("[heldout]", "[heldout]\nrounds = 2"), "unknown key"),
     (("[space]", "[shelf]\n[space]"), "unknown section"),
     (("pitch_mm = 25.0", "pitch_mm = 50.0"), "fewer than 5 cells"),
+    # values of the wrong type or out of range, refused when the file is read
+    (('name = "small"', 'name = "small"\nseed = "zero"'), "seed must be an integer"),
+    (('name = "small"', 'name = "small"\nseed = -1'), "seed must be an integer >= 0"),
+    (("[heldout]", '[heldout]\npaper_grid = "no"'), "paper_grid must be true or false"),
+    (('name = "small"', 'name = "small"\nheartbeat_s = -5'), "heartbeat_s must be a positive"),
+    (("trials = 4", "trials = 1"), "trials = 1"),
+    (('name = "small"', 'name = "small"\nstorage = 5'), "storage must be a database URL"),
+    (('name = "small"', 'name = 3'), "name must be a string"),
 ])
 def test_a_bad_tune_file_is_refused_saying_what_to_fix(tmp_path, edit, says):
   old, new = edit

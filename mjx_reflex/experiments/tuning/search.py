@@ -305,7 +305,8 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
     raise ConfigError(f"{where}: [train] shelf_objects must be among the shelf file's "
                       f"{list(shelf_file.shelf.objects)}")
   tc = TuneConfig(
-      name=tune.get("name", pathlib.Path(where).stem), source=where, base=base, shelf=shelf,
+      name=config.text(f"{where}: [tune] name", tune.get("name", pathlib.Path(where).stem)),
+      source=where, base=base, shelf=shelf,
       controller=controller, trials=_positive_int(tune, "trials", 24, where),
       sampler=_choice(tune, "sampler", "cmaes", SAMPLERS, where),
       categorical_sampler=_choice(tune, "categorical_sampler", "tpe", CATEGORICAL_SAMPLERS, where),
