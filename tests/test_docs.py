@@ -231,3 +231,7 @@ def test_the_readme_quotes_the_engine_priors_the_code_uses():
   assert (f"{choice.PRIOR_C_PER_CORE:g} rollouts/s per core for C MuJoCo (a 16-core Intel Xeon "
           "host)") in text
   assert f"{choice.PRIOR_MJX:g} for MJX (one NVIDIA H200, 16 host cores)" in text
+  # the C prior is the grid calibration's 16 one-core sweeps of 1,836 rollouts in 164 s
+  assert "16 sweeps of 1,836 rollouts ran as 16 one-core processes" in text
+  assert "in 164 s on a 16-core Intel Xeon host" in text
+  assert round(16 * 1836 / 164 / 16, 1) == choice.PRIOR_C_PER_CORE
