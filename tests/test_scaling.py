@@ -18,7 +18,7 @@ def test_batch_size_is_set_in_the_sweep_table_only(tmp_path):
   path = ROOT / "sweeps" / "paper_grid.toml"
   raw = tomllib.loads(scaling.with_batch_size(path, 2048))
   assert raw["sweep"]["batch_size"] == 2048
-  whole = config.read_raw(path.read_text(), str(path), path.parent)
+  whole, _ = config.load(path)
   assert {k: v for k, v in raw.items() if k != "sweep"} == {
       k: v for k, v in whole.items() if k != "sweep"}
   # the same sweep, so the same results: the digest leaves the batch size out

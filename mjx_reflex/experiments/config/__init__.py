@@ -20,5 +20,4 @@ from mjx_reflex.experiments.config.sweep import (ADDED_AT_DEFAULT, CALIBRATION_T
                                                  GRID_KEYS, PARAMETER_SECTIONS, SECTIONS, SIDES,
                                                  SWEEP_KEYS, Calibration, SweepConfig, Variant,
                                                  base_value, config_from_raw, load_config,
-                                                 parse_config, parse_grid, pick_engine, read_raw,
-                                                 variants)
+                                                 parse_config, parse_grid, pick_engine, variants)

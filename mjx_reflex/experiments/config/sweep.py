@@ -192,17 +192,13 @@ def parse_config(text: str, source: str = "<sweep>", base_dir=None) -> SweepConf
 
   ``base_dir``: where a relative ``[sweep] extends`` path starts (the file's folder).
   """
-  return config_from_raw(read_raw(text, source, base_dir), source)
+  return config_from_raw(read(text, source, base_dir), source)
 
 
 def load_config(path: str | os.PathLike) -> SweepConfig:
   """The sweep (or study) file at ``path``, validated."""
   return config_from_raw(*load(path, "sweep"))
 
-
-def read_raw(text: str, source: str = "<sweep>", base_dir=None) -> dict:
-  """A sweep file's tables, whole (``files.read``)."""
-  return read(text, source, base_dir)
 
 
 def _check_sections(raw: dict, source: str) -> None:

@@ -268,20 +268,6 @@ def _storage_url(tune: dict, where: str) -> str | None:
   return url
 
 
-def _positive_int(table: dict, key: str, default: int, where: str) -> int:
-  v = table.get(key, default)
-  if not (isinstance(v, int) and not isinstance(v, bool) and v >= 1):
-    raise ConfigError(f"{where}: {key} must be a positive integer, got {v!r}")
-  return v
-
-
-def _choice(table: dict, key: str, default: str, choices, where: str) -> str:
-  v = table.get(key, default)
-  if v not in choices:
-    raise ConfigError(f"{where}: [tune] {key} must be one of {choices}, got {v!r}")
-  return v
-
-
 def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
   from mjx_reflex.experiments.shelf import config as shelf_config
   tune, train = raw.get("tune", {}), raw.get("train", {})
@@ -307,9 +293,12 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
   tc = TuneConfig(
       name=config.text(f"{where}: [tune] name", tune.get("name", pathlib.Path(where).stem)),
       source=where, base=base, shelf=shelf,
-      controller=controller, trials=_positive_int(tune, "trials", 24, where),
-      sampler=_choice(tune, "sampler", "cmaes", SAMPLERS, where),
-      categorical_sampler=_choice(tune, "categorical_sampler", "tpe", CATEGORICAL_SAMPLERS, where),
+      controller=controller,
+      trials=config.positive_int(f"{where}: [tune] trials", tune.get("trials", 24)),
+      sampler=config.choice(f"{where}: [tune] sampler", tune.get("sampler", "cmaes"), SAMPLERS),
+      categorical_sampler=config.choice(f"{where}: [tune] categorical_sampler",
+                                         tune.get("categorical_sampler", "tpe"),
+                                         CATEGORICAL_SAMPLERS),
       seed=_seed(tune, where),
       storage=_storage_url(tune, where),
       heartbeat_s=config.positive(f"{where}: [tune] heartbeat_s", tune.get("heartbeat_s", 20.0)),
@@ -317,12 +306,13 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
       train_grid={"pitch_mm": pitch, "x_mm": list(x_mm), "y_mm": list(y_mm), "bounded": []},
       train_seeds=_seeds(train, f"{where}: [train]", [0]),
       train_shelves=_shelves(train, "train", where, shelf_objects), grid_weight=grid_weight,
-      check_top=_positive_int(check, "top", 3, where),
+      check_top=config.positive_int(f"{where}: [check] top", check.get("top", 3)),
       check_seeds=_seeds(check, f"{where}: [check]", [1]),
       check_shelves=_shelves({"shelves": train.get("shelves", 0), **check}, "check", where,
                              shelf_objects),
       heldout_objects=_names(held, "objects", f"{where}: [heldout]"),
-      heldout_replicas=_positive_int(held, "replicas", 2, where),
+      heldout_replicas=config.positive_int(f"{where}: [heldout] replicas",
+                                          held.get("replicas", 2)),
       heldout_shelves=_shelves(held, "heldout", where), heldout_grid=_heldout_grid(
           held, base_cfg, where), paper_grid=config.boolean(
           f"{where}: [heldout] paper_grid", held.get("paper_grid", True)),
@@ -394,7 +384,7 @@ def grid_config(tc: TuneConfig, values: dict, obj: str, controllers, seeds, grid
 def shelf_raw(tc: TuneConfig, values: dict, shelves: Shelves, controllers) -> dict:
   """The shelf file's tables (its [sweep] file's beneath) with ``values`` set, the lead the
   tuned controller, and the shelves' number, seed and objects."""
-  raw = config.read_raw(tc.shelf.read_text(), str(tc.shelf), tc.shelf.parent)
+  raw, _ = config.load(tc.shelf, "clutter")
   raw = config.with_values(raw, values)
   raw["sweep"]["controllers"] = list(controllers)
   raw["shelf"] = {**raw.get("shelf", {}), "scenes": shelves.scenes, "seed": shelves.seed,
