@@ -27,15 +27,8 @@ class FakeEngine(fake.FakeEngine):
       raise KeyboardInterrupt("stopped half-way")
     FakeEngine.rollouts += len(batch)
     FakeEngine.chunks.append(getattr(self, "chunk", None))  # the size it was told to run at
-    r = np.hypot(batch.dx, batch.dy)
-    success = r < np.where(batch.variant == 0, 0.02, 0.035)
-    n = len(batch)
-    out = ep.Outcome(success=success, reason=np.where(success, 0, 1).astype(np.int32),
-                     t_trigger=np.full(n, 0.5), t_success=np.full(n, 0.8), t_end=np.full(n, 2.0),
-                     regrasps=(batch.variant == 2).astype(np.int32), peak_force=np.ones(n),
-                     final_phase=np.full(n, 6, np.int32), nan=np.zeros(n, bool),
-                     **still(n))
-    return out, None
+    # the package's answer, with nothing carried or pinched (the bookkeeping tests read none)
+    return fake.outcome(batch)._replace(**still(len(batch))), None
 
 
 def still(n: int) -> dict:

@@ -43,16 +43,22 @@ class FakeEngine(Engine):
     """(Outcome of numpy arrays (n,), None): no log is recorded."""
     type(self).calls += 1
     type(self).rollouts += len(batch)
-    n = len(batch)
-    radius = np.asarray(RADIUS)[np.clip(batch.variant, 0, len(RADIUS) - 1)]
-    success = np.hypot(batch.dx, batch.dy) < radius
-    z, no = np.zeros(n), np.zeros(n, bool)
-    out = ep.Outcome(
-        success=success, reason=np.where(success, 0, 1).astype(np.int32),
-        t_trigger=np.full(n, 0.5), t_success=np.full(n, 0.8), t_end=np.full(n, 2.0),
-        regrasps=(batch.variant == 2).astype(np.int32), peak_force=np.ones(n),
-        final_phase=np.full(n, 6, np.int32), nan=no,
-        poses=None if batch.poses is None else np.asarray(batch.poses, float).copy(),
-        motion=np.full(n, ep.STILL, np.int32), max_shift=z, max_rise=z, max_tilt=z,
-        carried=success.copy(), pinched=success.copy())
-    return out, None
+    return outcome(batch), None
+
+
+def outcome(batch: ep.Batch) -> ep.Outcome:
+  """What the fake engine answers for ``batch``: a success within ``RADIUS`` of the nominal
+  location (the controller's own), a re-grasp for each full-controller rollout, the object
+  left where it stood (a success carried it)."""
+  n = len(batch)
+  radius = np.asarray(RADIUS)[np.clip(batch.variant, 0, len(RADIUS) - 1)]
+  success = np.hypot(batch.dx, batch.dy) < radius
+  z, no = np.zeros(n), np.zeros(n, bool)
+  return ep.Outcome(
+      success=success, reason=np.where(success, 0, 1).astype(np.int32),
+      t_trigger=np.full(n, 0.5), t_success=np.full(n, 0.8), t_end=np.full(n, 2.0),
+      regrasps=(batch.variant == 2).astype(np.int32), peak_force=np.ones(n),
+      final_phase=np.full(n, 6, np.int32), nan=no,
+      poses=None if batch.poses is None else np.asarray(batch.poses, float).copy(),
+      motion=np.full(n, ep.STILL, np.int32), max_shift=z, max_rise=z, max_tilt=z,
+      carried=success.copy(), pinched=success.copy())
