@@ -391,8 +391,10 @@ def main(args) -> int:
   def sizes(engine, text):
     return [int(v) for v in text.split(",")] if text else list(DEFAULT_SIZES[engine, gpu])
 
-  # no disk cache: every compile is measured cold (bench_sweep measures the cache separately)
+  # no disk cache: every trace and compile is measured cold (bench_sweep measures the caches
+  # separately)
   jax.config.update("jax_enable_compilation_cache", False)
+  os.environ["MJX_REFLEX_PROGRAMS"] = ""
   dev = jax.local_devices()[0]
   prov = summary.provenance("bench", 0.0, False)
   result = {"config": str(args.config), "device": f"{dev.platform}:{getattr(dev, 'device_kind', '')}",

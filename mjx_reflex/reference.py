@@ -28,10 +28,13 @@ SWEEP_DOC = {
                  "sensor-noise seed; a cell counts when at least half succeed"),
     "seeds": ("[0]", "instead of replicas: the replicas' seeds, as a list (or a count N for "
               "0 .. N-1)"),
-    "engine": ('"auto"', '"mjx", "c" (C MuJoCo) or "auto" (C MuJoCo on a CPU; on a GPU host '
-               'the engine measured faster there: README, "Engines")'),
+    "engine": ('"auto"', '"mjx", "mjx-warp" (MJX on MuJoCo Warp), "c" (C MuJoCo) or "auto" (C '
+               'MuJoCo on a CPU; on a GPU host the engine measured faster there: '
+               'README, "Engines")'),
     "batch_size": ("1024", 'rollouts per compiled batch, or "auto" (as many as the device '
                    "memory holds); a run is bound to its batch size"),
+    "slots": ('"all"', "MJX engines: rollouts a compiled batch steps at once; a slot whose "
+              'rollout is decided takes the next ("all": every rollout of the batch at once)'),
 }
 GRID_DOC = {
     "pitch_mm": ("(required)", "cell size, mm (the paper's grid: 12.5)"),

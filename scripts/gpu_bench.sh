@@ -19,10 +19,19 @@
 #                                          # deterministic kernels (a golden's source), the C
 #                                          # engine in one process, then a 2 ms step while time
 #                                          # is left; OUT/targets/areas.txt compares them
+#   bash scripts/gpu_bench.sh OUT warp     # the GPU engines against the host's cores, each result
+#                                          # written as soon as it is measured: MuJoCo Warp
+#                                          # (--engine mjx-warp) cold (empty XLA and Warp kernel
+#                                          # caches) then warm, its time to the first physics step
+#                                          # warm, MJX (impl "jax") cold then warm (the warm run
+#                                          # loads its saved program) and its first step warm, the
+#                                          # C engine on every host core, the Warp engine with half
+#                                          # the slots, then the shelf test set on Warp and on C
+#                                          # while time is left; OUT/warp/areas.txt compares them
 #   SWEEP=file.toml and BENCH_ARGS="..." override the sweep file and add bench arguments.
 set -uo pipefail
-out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets}
-part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets}
+out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp}
+part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp}
 sweep=${SWEEP:-sweeps/paper_grid.toml}
 mkdir -p "$out/$part"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
@@ -39,8 +48,9 @@ sweep() {
   local left=$(( ${LIMIT_S:-570} - ($(date +%s) - t0) - 10 ))
   [ "$left" -lt 30 ] && { echo "$name: skipped, ${left} s left" | tee -a "$out/$part/times.txt"; return; }
   local s=$(date +%s%N)
+  local flags=(--quiet); [ "$1" = sweep ] && flags+=(--no-figures)
   MJX_REFLEX_CACHE="$cache" timeout "$left" python3 -m mjx_reflex.cli "$@" --out "/tmp/gpu_bench/$name" \
-    --no-figures --quiet > "$out/$part/$name.log" 2>&1
+    "${flags[@]}" > "$out/$part/$name.log" 2>&1
   local rc=$?
   echo "$name rc=$rc wall_s=$(awk "BEGIN{printf \"%.1f\", ($(date +%s%N) - $s) / 1e9}")" | tee -a "$out/$part/times.txt"
   cp "/tmp/gpu_bench/$name/summary.json" "$out/$part/$name.json" 2>/dev/null
@@ -61,6 +71,30 @@ targets() {
   sweep c_2ms /tmp/gpu_bench_xla_c sweep /tmp/paper_grid_2ms.toml --engine c
   python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"
 }
+# the time before the first physics step, in a fresh process on a cache that a sweep warmed
+first() {
+  local name=$1 cache=$2 engine=$3
+  MJX_REFLEX_CACHE="$cache" timeout 120 python3 scripts/first_step.py "$sweep" --engine "$engine" \
+    > "$out/$part/$name.txt" 2> "$out/$part/$name.log"
+  tail -1 "$out/$part/$name.txt" >> "$out/$part/times.txt"
+}
+warp() {
+  rm -rf /tmp/gpu_bench /tmp/gpu_bench_xla* /tmp/gpu_bench_warp_kernels
+  export WARP_CACHE_PATH=/tmp/gpu_bench_warp_kernels  # the kernels built anew: a cold start
+  printf '[sweep]\nname = "paper_grid_half_slots"\nextends = "%s"\nslots = 3672\n' \
+    "$PWD/$sweep" > /tmp/paper_grid_half_slots.toml
+  sweep mjx_warp_cold /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
+  sweep mjx_warp_warm /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
+  first first_step_warp_warm /tmp/gpu_bench_xla_w mjx-warp
+  sweep mjx_cold /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
+  sweep mjx_warm /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
+  first first_step_mjx_warm /tmp/gpu_bench_xla_j mjx
+  sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
+  sweep mjx_warp_half_slots /tmp/gpu_bench_xla_w sweep /tmp/paper_grid_half_slots.toml --engine mjx-warp
+  python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"
+  sweep clutter_warp /tmp/gpu_bench_xla_w clutter sweeps/clutter.toml --engine mjx-warp
+  sweep clutter_c /tmp/gpu_bench_xla_c clutter sweeps/clutter.toml --engine c
+}
 case "$part" in
   golden) KERNELS=--deterministic bench --engine mjx --batch-sizes 1024 --sweep --sweep-engines mjx ;;
   det) KERNELS=--deterministic bench --engine mjx,floor,c --batch-sizes 16384 --floor-batch-sizes 16384 \
@@ -68,5 +102,6 @@ case "$part" in
   nondet) XLA_FLAGS=--xla_gpu_deterministic_ops=false bench --engine mjx,floor \
             --batch-sizes 16384,32768 --floor-batch-sizes 16384 --no-sweep --max-run-s 200 ;;
   targets) targets ;;
-  *) echo "unknown part $part: golden, det, nondet or targets" >&2; exit 2 ;;
+  warp) warp ;;
+  *) echo "unknown part $part: golden, det, nondet, targets or warp" >&2; exit 2 ;;
 esac

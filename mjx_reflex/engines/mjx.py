@@ -1,18 +1,26 @@
 """Rollouts on MJX: one compiled function runs a whole batch of pick-and-place attempts.
 
-``MJXEngine`` steps the episode of ``engines/episode.py`` with MJX: ``vmap`` over the batch, control ticks
-in a ``lax.while_loop`` over chunks of ``episode.DECIDE_TICKS`` (a ``lax.scan`` each), the physics
-substeps in a ``fori_loop`` inside, everything under one ``jit``, compiled once per scene and
-batch size. Which controller a rollout runs is data (its index), so one program serves all three.
-The loop ends when every rollout of the batch is decided or the horizon is reached; a decided
-rollout's state is frozen from its first check, so its outcome is the same as with the whole
-horizon. Recording a log or the controls runs the whole horizon.
+``MJXEngine`` steps the episode of ``engines/episode.py`` with MJX, everything under one ``jit``,
+compiled once per scene and batch size: a fixed set of slots (``engines/slots.py``), ``vmap``
+over them, control ticks in chunks of ``episode.DECIDE_TICKS`` (a ``lax.scan`` each), the physics
+substeps in a ``fori_loop`` inside; a slot whose rollout is decided takes the batch's next one,
+and the program ends when every rollout is decided. Which controller a rollout runs is data (its
+index), so one program serves all three. Recording a log or the controls runs every rollout over
+the whole horizon instead (``RolloutProgram.rollout``).
+
+Two implementations of MJX's physics run it: impl "jax" (``--engine mjx``) and MuJoCo Warp
+(``--engine mjx-warp``, ``MJXWarpEngine``), NVIDIA Warp's kernels called from JAX. In a Warp
+``Data`` the contact and constraint buffers are shared by all the worlds of a batch, so the
+Warp program makes its data under ``vmap`` and merges states with ``Data.where``; the rollout's
+own loop is the slots' loop at the batch level, never a ``vmap`` of a ``while_loop`` (whose
+batched predicate would give every buffer a batch axis).
 """
 
 from __future__ import annotations
 
 import functools
 import time
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -21,6 +29,8 @@ import numpy as np
 
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines import programs
+from mjx_reflex.engines import slots as sl
 from mjx_reflex.engines.base import Engine
 from mjx_reflex.sim import sensors as sn
 from mjx_reflex.sim.scene import Scene, initial_qpos
@@ -36,51 +46,101 @@ from mjx_reflex.sim.scene import Scene, initial_qpos
 #   3 times in 6 on the kinematics program in a batched-LAPACK thread-pool deadlock and the
 #   forward program has a clean CI history.
 START_MODES = ("auto", "forward", "kinematics")
+# MJX's physics implementations (``mjx.put_model(impl=...)``)
+IMPLS = ("jax", "warp")
+# MuJoCo Warp's buffers, shared by the worlds of a program: contacts per slot (the paper scene
+# has at most 13 at once: tips, links and palm on the cup, the cup on the table) and
+# constraint rows per world (elliptic cones, condim 4 on the tips)
+WARP_CONTACTS_PER_SLOT = 24
+WARP_NJMAX = 128
+# MuJoCo Warp's overflow bits that make a state wrong (a buffer too small), as against its
+# solver's iteration caps (bits 9 and 10: ITERATIONS, LS_ITERATIONS), which only say it stopped
+# early, as MJX's and C MuJoCo's solvers do without saying so
+WARP_BAD_OVERFLOW = (1 << 9) - 1
 
 
-def resolve_start(start: str, devices) -> str:
-  """The start mode ``start`` means on ``devices``: "auto" becomes "kinematics" on GPUs."""
+class SlotCounts(NamedTuple):
+  """Per rollout of a slot program's batch, (n,) int32 each: the chunks of
+  ``episode.DECIDE_TICKS`` ticks it ran, the loop iteration after which it was written, and
+  MuJoCo Warp's overflow bits that it raised (0 on impl "jax")."""
+
+  ran: jax.Array
+  done_at: jax.Array
+  overflow: jax.Array
+
+
+def resolve_start(start: str, devices, impl: str = "jax") -> str:
+  """The start mode ``start`` means on ``devices``: "auto" becomes "kinematics" on GPUs; MuJoCo
+  Warp starts with a full forward pass."""
   if start not in START_MODES:
     raise ValueError(f"unknown start {start!r}; use one of {START_MODES}")
+  if impl == "warp":
+    if start == "kinematics":
+      raise ValueError('impl "warp" starts with mjx.forward: use start "forward" or "auto"')
+    return "forward"
   if start != "auto":
     return start
   return "kinematics" if all(d.platform == "gpu" for d in devices) else "forward"
 
 
 class RolloutProgram:
-  """One rollout on MJX as a function JAX traces: its first state from the start pose, one
-  control tick, and the loop of ticks, until the rollout is decided or, when it records a log or
-  the controls, over the whole horizon. ``MJXEngine`` vmaps ``rollout`` over a batch and jits
-  it.
+  """Rollouts on MJX as functions JAX traces: a rollout's first state from its start pose, one
+  control tick, a batch's rollouts through slots until each is decided (``batch``, what
+  ``MJXEngine`` jits), and one rollout over the whole horizon with a log or its controls
+  (``rollout``, vmapped; impl "jax" only).
 
   Args:
     scene: the compiled scene.
     start: the resolved start mode, "forward" or "kinematics" (``resolve_start``).
     log_every: if set, record a ``LogFrame`` every this many control ticks (the whole horizon).
+    impl: MJX's implementation, "jax" or "warp" (``IMPLS``).
+    slots: the most rollouts a program steps at once (None: as many as its batch holds).
   """
 
-  def __init__(self, scene: Scene, start: str, log_every: int | None = None):
+  def __init__(self, scene: Scene, start: str, log_every: int | None = None, impl: str = "jax",
+               slots: int | None = None):
     from mujoco import mjx  # imported here so the C engine needs no MJX
 
+    if impl not in IMPLS:
+      raise ValueError(f"unknown MJX impl {impl!r}; use one of {IMPLS}")
     self.scene = scene
     self.start = start
     self.log_every = log_every
+    self.impl = impl
+    self.slots = slots
     self.em = ep.EpisodeModel.from_scene(scene)
     self._mjx = mjx
-    self.mx = mjx.put_model(scene.model)
-    data = mujoco.MjData(scene.model)
-    data.qpos[:] = initial_qpos(scene, 0.0, 0.0)  # the start pose: nothing touches the gripper
-    mujoco.mj_forward(scene.model, data)
-    self.d0 = mjx.put_data(scene.model, data)
+    self.mx = mjx.put_model(scene.model, impl=impl)
+    if impl == "warp":  # no printed warning for the solvers' iteration caps (WARP_BAD_OVERFLOW)
+      opt = self.mx.opt
+      self.mx = self.mx.replace(opt=opt.replace(_impl=opt._impl.replace(
+          warn_overflow=WARP_BAD_OVERFLOW)))
     self._init, self._step = ctl.make_program(scene)
+    self.d0 = None  # MuJoCo Warp's first states are made per batch (``blank``)
+    if impl == "jax":
+      data = mujoco.MjData(scene.model)
+      data.qpos[:] = initial_qpos(scene, 0.0, 0.0)  # the start pose: nothing touches the gripper
+      mujoco.mj_forward(scene.model, data)
+      self.d0 = mjx.put_data(scene.model, data)
+
+  def blank(self, n: int):
+    """The data that ``n`` slots start from: None on impl "jax" (every slot starts from
+    ``d0``); on MuJoCo Warp, ``n`` worlds of fresh data made under ``vmap``, their contact and
+    constraint buffers shared and sized for all of them."""
+    if self.impl == "jax":
+      return None
+    make = lambda _: self._mjx.make_data(self.scene.model, impl="warp",
+                                         naconmax=WARP_CONTACTS_PER_SLOT * n, njmax=WARP_NJMAX)
+    return jax.vmap(make)(jnp.arange(n))
 
   def kinematics(self, d) -> sn.Kinematics:
     return sn.kinematics_of(self.scene, d)
 
-  def start_data(self, dx, dy, yaw, poses=None, dz=0.0, tg: ep.Target | None = None):
+  def start_data(self, dx, dy, yaw, poses=None, dz=0.0, tg: ep.Target | None = None,
+                 base=None):
     """The rollout's first MJX state: the start pose with the object displaced by (dx, dy) and
     turned by yaw (or, in a shelf scene, every object at its pose, ``tg``'s target first) and
-    the hand raised by dz, then the start mode's pass."""
+    the hand raised by dz, then the start mode's pass, on ``base`` (default ``d0``)."""
     scene, oq = self.scene, self.scene.object_qpos
     qpos = jnp.asarray(initial_qpos(scene, 0.0, 0.0))
     qpos = qpos.at[scene.wrist_qpos[2]].add(dz)
@@ -95,41 +155,108 @@ class RolloutProgram:
       else:  # the target is data: its addresses too
         qpos = qpos.at[adrs[:, None] + jnp.arange(7)].set(poses.astype(qpos.dtype))
     start = self._mjx.kinematics if self.start == "kinematics" else self._mjx.forward
-    return start(self.mx, self.d0.replace(qpos=qpos))
+    base = self.d0 if base is None else base
+    return start(self.mx, base.replace(qpos=qpos.astype(base.qpos.dtype)))
 
   def tick(self, cparams, sparams, record: bool, tg: ep.Target | None = None):
     """One control tick as a ``lax.scan`` step over (d, cs, ss, tr, key): sensors and the
     controller on the kinematics, its ctrl held for ``control_substeps`` physics steps, the
     bookkeeping on the new kinematics (of ``tg``, the rollout's target); it yields the ctrl
-    when ``record``."""
+    when ``record``. On MuJoCo Warp the carry holds a sixth element, the overflow bits the
+    physics raised (``WARP_BAD_OVERFLOW``), or'ed over every substep."""
     mjx, mx, em = self._mjx, self.mx, self.em
     substeps = self.scene.timing.control_substeps
 
+    def physics(d, ovf):
+      if not ovf:
+        return jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(mx, dd), d), ()
+
+      def sub(_, c):
+        dd = mjx.step(mx, c[0])
+        return dd, c[1] | (dd._impl.overflow & WARP_BAD_OVERFLOW)
+
+      d, bits = jax.lax.fori_loop(0, substeps, sub, (d, ovf[0]))
+      return d, (bits,)
+
     def tick(carry, _):
-      d, cs, ss, tr, key = carry
+      d, cs, ss, tr, key, *ovf = carry
       cs, ss, key, u = ep.control(em, self._step, cparams, sparams, cs, ss, key,
                                   self.kinematics(d))
-      d = d.replace(ctrl=u.astype(d.ctrl.dtype))
-      d = jax.lax.fori_loop(0, substeps, lambda _, dd: mjx.step(mx, dd), d)
+      d, ovf = physics(d.replace(ctrl=u.astype(d.ctrl.dtype)), ovf)
       tr = ep.track(em, tr, self.kinematics(d), cs, ss.held, tg)
-      return (d, cs, ss, tr, key), (u if record else None)
+      return (d, cs, ss, tr, key, *ovf), (u if record else None)
 
     return tick
 
+  def first(self, cparams, sparams, base, variant, dx, dy, yaw, key, poses, aim, target):
+    """One slot's first carry for a rollout: (d, cs, ss, tr, key, target, overflow bits)."""
+    tg = ep.target_of(self.em, target)
+    d = self.start_data(dx, dy, yaw, poses, aim[0], tg, base)
+    cs, ss, tr, key = ep.begin(self.em, self._init, cparams, sparams, variant, key,
+                               self.kinematics(d), aim, tg)
+    return d, cs, ss, tr, key, target, jnp.int32(0)
+
+  def chunk(self, cparams, sparams, carry, chunk):
+    """One slot's next ``episode.DECIDE_TICKS`` ticks, its ``chunk``-th. When the horizon's
+    ticks are not a whole number of chunks, the last chunk's ticks past the horizon still step
+    the physics but leave the controller and the tracker as they were, so the outcome is the
+    horizon's. The one tick body serves every chunk: a separate scan for the last ticks would
+    put a second copy of it (and of the physics step) into the program, 38 % of its HLO
+    instructions with the kinematics start (BENCHMARKS.md, "The MJX rollout program's size")."""
+    d, cs, ss, tr, key, target, ovf = carry
+    tick = self.tick(cparams, sparams, False, ep.target_of(self.em, target))
+    warp = self.impl == "warp"
+    n_ticks, k = self.scene.n_ticks, ep.DECIDE_TICKS
+
+    def live_tick(c, j):
+      new, _ = tick(c, None)
+      keep = lambda a, b: jax.tree.map(lambda x, y: jnp.where(j < n_ticks, x, y), a, b)
+      cs, tr = keep((new[1], new[3]), (c[1], c[3]))
+      return (new[0], cs, new[2], tr, *new[4:]), None
+
+    start = (d, cs, ss, tr, key) + ((ovf,) if warp else ())
+    end, _ = jax.lax.scan(live_tick, start, chunk * k + jnp.arange(k, dtype=jnp.int32))
+    return (*end[:5], target, end[5] if warp else ovf)
+
+  def batch(self, cparams, sparams, variant, dx, dy, yaw, key, poses, aim, target):
+    """The rollouts of a batch (leading axis n on every argument after ``sparams``) through
+    ``slots`` slots (``engines/slots.py``): (their Outcome, their ``SlotCounts``)."""
+    n = dx.shape[0]
+    n_slots = min(self.slots or n, n)
+    args = (variant, dx, dy, yaw, key, poses, aim, target)
+    base = self.blank(n_slots)
+    em, horizon = self.em, self.scene.timing.horizon
+    first = jax.vmap(self.first, in_axes=(None, None, None if base is None else 0) + (0,) * 8)
+    chunk = jax.vmap(functools.partial(self.chunk, cparams, sparams))
+
+    def begin(idx):
+      return first(cparams, sparams, base, *jax.tree.map(lambda a: a[idx], args))
+
+    def finish(c):
+      out = jax.vmap(lambda cs, tr, t: ep.finish(tr, cs, horizon, ep.target_of(em, t).upright))
+      return out(c[1], c[3], c[5]), c[6]
+
+    def merge(mask, new, old):
+      def one(m, a, b):
+        return (b[0].where(m, a[0]), *jax.tree.map(lambda x, y: jnp.where(m, x, y), a[1:], b[1:]))
+      return jax.vmap(one)(mask, new, old)
+
+    n_chunks = -(-self.scene.n_ticks // ep.DECIDE_TICKS)
+    (out, ovf), ran, done_at = sl.run(n, n_slots, n_chunks, begin, chunk,
+                                      lambda c: ep.decided(c[3]), finish, merge)
+    return out, SlotCounts(ran, done_at, ovf)
+
   def rollout(self, cparams, sparams, variant, dx, dy, yaw, key, poses, aim, target,
               record: bool = False):
-    """One rollout: (its Outcome, its LogFrames, its controls (n_ticks, nu), or None); ``aim``
-    its (``episode.Batch.aims``), ``target`` its target object (None: the scene's first)."""
+    """One rollout over the whole horizon: (its Outcome, its LogFrames or its controls (n_ticks,
+    nu) when ``record``); ``aim`` its (``episode.Batch.aims``), ``target`` its target object
+    (None: the scene's first). Impl "jax" only."""
     tg = ep.target_of(self.em, target)
     d = self.start_data(dx, dy, yaw, poses, aim[0], tg)
     cs, ss, tr, key = ep.begin(self.em, self._init, cparams, sparams, variant, key,
                                self.kinematics(d), aim, tg)
     tick = self.tick(cparams, sparams, record, tg)
-    carry = (d, cs, ss, tr, key)
-    if record or self.log_every:
-      return self.whole_horizon(tick, carry, record, tg)
-    return until_decided(tick, carry, self.scene.n_ticks, self.scene.timing.horizon,
-                         tg.upright)
+    return self.whole_horizon(tick, (d, cs, ss, tr, key), record, tg)
 
   def whole_horizon(self, tick, carry, record: bool, tg: ep.Target):
     """Every tick of the horizon, in frames of ``log_every`` ticks (one frame without a log):
@@ -151,40 +278,6 @@ class RolloutProgram:
     return out, log
 
 
-
-def until_decided(tick, carry, n_ticks: int, horizon: float, upright=True):
-  """A rollout's ticks (``RolloutProgram.tick``) from ``carry`` until it is decided or the
-  ``n_ticks`` are done: whole chunks of ``episode.DECIDE_TICKS`` ticks in a while loop, the state
-  frozen where it was decided; (the Outcome, None).
-
-  When ``n_ticks`` is not a whole number of chunks, the last chunk's ticks past the horizon
-  still step the physics but leave the controller and the tracker as they were, so the
-  outcome is the horizon's. The one tick body serves every chunk: a separate scan for the last
-  ticks would put a second copy of it (and of the physics step) into the program, 38 % of its
-  HLO instructions with the kinematics start (BENCHMARKS.md, "The MJX rollout program's
-  size")."""
-  k = ep.DECIDE_TICKS
-  n_chunks = -(-n_ticks // k)
-
-  def live_tick(carry, j):
-    """``tick`` number ``j``; past the horizon, it keeps the controller and the tracker."""
-    (d, cs, ss, tr, key), out = tick(carry, None)
-    keep = lambda new, old: jax.tree.map(lambda a, b: jnp.where(j < n_ticks, a, b), new, old)
-    cs, tr = keep((cs, tr), (carry[1], carry[3]))
-    return (d, cs, ss, tr, key), out
-
-  def undecided(c):
-    i, (_, _, _, tr, _) = c
-    return (i < n_chunks) & ~ep.decided(tr)
-
-  def chunk(c):
-    i, carry = c
-    ticks = i * k + jnp.arange(k, dtype=jnp.int32)
-    return i + 1, jax.lax.scan(live_tick, carry, ticks)[0]
-
-  _, carry = jax.lax.while_loop(undecided, chunk, (jnp.int32(0), carry))
-  _, cs, _, tr, _ = carry
-  return ep.finish(tr, cs, horizon, upright), None
 
 
 def device_args(batch: ep.Batch, cparams, sparams, idx, device, em: ep.EpisodeModel) -> tuple:
@@ -239,21 +332,44 @@ class MJXEngine(Engine):
     start: how a rollout's first state is made: "forward", "kinematics" or "auto" (the default:
       "kinematics" on GPUs, "forward" on CPUs; START_MODES). ``self.start`` is the resolved
       mode.
+    slots: the most rollouts a program steps at once (``engines/slots.py``); a slot whose
+      rollout is decided takes the next. None (the default): as many as the program's share of
+      a chunk, so no rollout waits and the program ends when the last is decided.
+    impl: MJX's physics, "jax" (the default) or "warp" (MuJoCo Warp; ``MJXWarpEngine``).
+
+  After each ``run`` without a log, ``steps`` holds the physics steps it took: "slots", what the
+  slot programs stepped; "one_per_slot", what one rollout a slot until all are decided would
+  have stepped (the engine before slots); "rollouts", what the rollouts needed.
   """
 
   name = "mjx"
   whole_program = True
+  impl = "jax"
 
   def __init__(self, scene: Scene, log_every: int | None = None, chunk: int | None = None,
-               devices=None, start: str = "auto"):
+               devices=None, start: str = "auto", slots: int | None = None,
+               impl: str | None = None):
+    self.impl = impl or self.impl
     self.devices = list(devices) if devices is not None else jax.local_devices()
-    self.start = resolve_start(start, self.devices)
+    self.start = resolve_start(start, self.devices, self.impl)
+    if slots is not None and not (isinstance(slots, int) and slots >= 1):
+      raise ValueError(f"slots must be a whole number >= 1 or None, got {slots!r}")
     super().__init__(scene)
     self.log_every = log_every
     self.chunk = chunk
-    self.program = RolloutProgram(scene, self.start, log_every)
+    self.slots = slots
+    self.steps: dict = {}
+    self.program = RolloutProgram(scene, self.start, log_every, self.impl, slots)
     axes = (None, None, 0, 0, 0, 0, 0, 0, 0, 0)
-    self._run = jax.jit(jax.vmap(self.program.rollout, in_axes=axes))
+    if log_every:
+      self._run = jax.jit(jax.vmap(self.program.rollout, in_axes=axes))
+    elif self.impl == "jax":  # traced once per machine, then loaded (engines/programs.py)
+      static = {"engine": "mjx", "impl": self.impl, "start": self.start, "slots": slots}
+      self._run = programs.Saved(self.program.batch, scene, static, "rollouts")
+    else:  # MuJoCo Warp's kernels are called by name from the process that built them
+      self._run = jax.jit(self.program.batch)
+    # the program kept on disk (its ``loaded`` and ``exported`` counts), where there is one
+    self.saved = self._run if isinstance(self._run, programs.Saved) else None
     # the same rollouts, recording every tick's ctrl (open-loop replays, bench)
     self._run_ctrl = jax.jit(jax.vmap(functools.partial(self.program.rollout, record=True),
                                       in_axes=axes))
@@ -263,14 +379,40 @@ class MJXEngine(Engine):
     """The start mode (``engine.start``, or what "auto" means on this host's devices when no
     engine ran), and for the fingerprint the batch size and the start mode: each changes the
     compiled program, hence the last bits of its outcomes."""
-    start = getattr(engine, "start", None) or resolve_start("auto", jax.local_devices())
-    return {"mjx_start": start}, {"batch_size": batch_size, "mjx_start": start}
+    start = getattr(engine, "start", None) or resolve_start("auto", jax.local_devices(),
+                                                            cls.impl)
+    slots = getattr(engine, "slots", None)
+    mine = {"mjx_start": start, **({"mjx_slots": slots} if slots else {})}
+    return mine, {"batch_size": batch_size, **mine}
 
   def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
           sparams: sn.SensorParams | None = None):
     """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None)."""
-    out, frames = self._dispatch(self._run, batch, cparams, sparams)
-    return out, (frames if self.log_every else None)
+    if self.log_every and self.impl != "jax":
+      raise ValueError(f'--engine {self.name} records no logs: run the log on --engine mjx or c')
+    out, extra = self._dispatch(self._run, batch, cparams, sparams)
+    if self.log_every:
+      return out, extra
+    self.steps = self._count_steps(extra, len(batch))
+    bad = np.flatnonzero(extra.overflow)
+    if len(bad):
+      raise ValueError(
+          f"MuJoCo Warp's contact or constraint buffers overflowed in {len(bad)} rollouts (the "
+          f"first: {bad[0]}, bits {int(extra.overflow[bad[0]])}): raise "
+          f"engines.mjx.WARP_CONTACTS_PER_SLOT or WARP_NJMAX")
+    return out, None
+
+  def _count_steps(self, counts: SlotCounts, n: int) -> dict:
+    """``steps`` of a run of ``n`` rollouts whose ``SlotCounts`` are ``counts``."""
+    share = -(-(self.chunk or n) // len(self.devices))
+    per_chunk = ep.DECIDE_TICKS * self.scene.timing.control_substeps
+    slots = one = 0
+    for lo in range(0, n, share):  # one program call a share
+      n_slots = min(self.slots or share, share)
+      slots += n_slots * int(counts.done_at[lo:lo + share].max())
+      one += share * int(counts.ran[lo:lo + share].max())
+    return {"slots": slots * per_chunk, "one_per_slot": one * per_chunk,
+            "rollouts": int(counts.ran.sum()) * per_chunk}
 
   def controls(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
                sparams: sn.SensorParams | None = None):
@@ -280,6 +422,8 @@ class MJXEngine(Engine):
     physics steps: replaying it open loop (``mujoco.rollout``) repeats the physics without the
     controller and sensors (the upper bound of ``mjx-reflex bench``).
     """
+    if self.impl != "jax":
+      raise ValueError(f"--engine {self.name} records no controls: use --engine mjx")
     return self._dispatch(self._run_ctrl, batch, cparams, sparams)
 
   def compile(self, n: int, cparams: ctl.ControllerParams | None = None,
@@ -325,3 +469,21 @@ class MJXEngine(Engine):
     self.check_start(batch)
     return dispatch(fn, batch, cparams, sparams, self.devices, self.chunk or len(batch),
                     self.em)
+
+
+class MJXWarpEngine(MJXEngine):
+  """``MJXEngine`` on MuJoCo Warp's physics (``mjx.put_model(impl="warp")``): the same sensors,
+  controller and slots, NVIDIA Warp's kernels for the physics; on a CPU they run on Warp's CPU
+  backend (slow, for tests). Needs the ``warp-lang`` package (``pip install mjx-reflex[warp]``).
+  Records no logs or controls."""
+
+  name = "mjx-warp"
+  impl = "warp"
+
+  def __init__(self, scene: Scene, **kw):
+    try:
+      import warp  # noqa: F401
+    except ImportError:
+      raise ValueError("--engine mjx-warp needs NVIDIA Warp: pip install 'warp-lang==1.18.0' "
+                       "(or the project's [warp] extra)") from None
+    super().__init__(scene, **kw)

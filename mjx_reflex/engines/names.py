@@ -3,7 +3,9 @@ themselves so that naming one (a command line's ``--engine`` choices) starts no 
 
 # engine name -> "module:class" (imported only when the engine is made: the C engine needs no
 # MJX, and ``mjx-reflex --help`` needs neither) or the class itself; ``register`` adds one
-REGISTRY = {"mjx": "mjx_reflex.engines.mjx:MJXEngine", "c": "mjx_reflex.engines.c_mujoco:CEngine",
+REGISTRY = {"mjx": "mjx_reflex.engines.mjx:MJXEngine",
+            "mjx-warp": "mjx_reflex.engines.mjx:MJXWarpEngine",
+            "c": "mjx_reflex.engines.c_mujoco:CEngine",
             "fake": "mjx_reflex.engines.fake:FakeEngine"}
 
 

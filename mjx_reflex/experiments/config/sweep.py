@@ -37,7 +37,7 @@ from mjx_reflex.experiments.config.vary import Vary
 
 ENGINES = (*REGISTRY, "auto")  # the registered engines, or "auto" (pick_engine)
 SWEEP_KEYS = ("name", "extends", "object", "controllers", "replicas", "seeds", "engine",
-              "batch_size")
+              "batch_size", "slots")
 GRID_KEYS = ("pitch_mm", "x_mm", "y_mm", "bounded")
 SIDES = ("dx_min", "dx_max", "dy_min", "dy_max")
 CALIBRATION_TARGETS = ("baseline", "grid")
@@ -123,6 +123,12 @@ class SweepConfig:
   vary: Vary | None
   calibration: Calibration | None
   raw: dict
+  slots: int | None = None  # MJX: rollouts a program steps at once (None: its whole batch)
+
+  def engine_options(self, engine) -> dict:
+    """What the sweep file sets of the engine ``engine`` (a class or instance) beyond its
+    scene: the MJX engines' slots."""
+    return {"slots": self.slots} if self.slots and engine.whole_program else {}
 
   @property
   def xs_mm(self) -> np.ndarray:
@@ -295,6 +301,11 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
           or batch == "auto"):
     raise ConfigError(f"{source}: [sweep] batch_size must be a positive integer or \"auto\" "
                       f"(as large as the device memory allows), got {batch!r}")
+  slots = sw.get("slots", "all")
+  if not ((isinstance(slots, int) and not isinstance(slots, bool) and slots >= 1)
+          or slots == "all"):
+    raise ConfigError(f"{source}: [sweep] slots must be a positive integer or \"all\" (every "
+                      f"rollout of a batch at once), got {slots!r}")
 
   reflex = dataclass_from("reflex", rx.ReflexParams, raw.get("reflex", {}), source)
   try:
@@ -321,7 +332,8 @@ def config_from_raw(raw: dict, source: str = "<sweep>") -> SweepConfig:
       cparams=cparams, perturb=dataclass_from("perturb", Perturb, raw.get("perturb", {}), source),
       vary=_vary(raw, source) if "vary" in raw else None,
       calibration=(dataclass_from("calibration", Calibration, raw["calibration"], source)
-                   if "calibration" in raw else None), raw=raw)
+                   if "calibration" in raw else None), raw=raw,
+      slots=None if slots == "all" else slots)
   if cfg.vary is not None:
     variants(cfg)  # every variant is validated before anything runs
   return cfg

@@ -552,7 +552,8 @@ def _batch_size(cfg: SweepConfig, out: pathlib.Path, old: dict | None, n: int, e
           f"with the same batch_size, or use another --out directory")
   elif auto:
     scene = cfg.scene()
-    eng = base.make_engine(engine_name, scene)
+    eng = base.make_engine(engine_name, scene,
+                           **cfg.engine_options(base.engine_class(engine_name)))
     bs, how = auto_batch(eng, n, n_proc)
   else:
     bs = min(cfg.batch_size, n)
@@ -598,6 +599,16 @@ class _Batches:
   def size(self, i: int) -> int:
     return self.slice(i).stop - self.slice(i).start
 
+  def physics_steps(self) -> dict:
+    """The physics steps of the engine's slots over every batch that recorded them (MJX:
+    ``MJXEngine.steps``), summed per kind; {} when none did."""
+    total: dict = {}
+    for i in range(self.n_chunks):
+      st = read_stamp(self.path(i).with_suffix(".json"))[0] or {}
+      for k, v in (st.get("physics_steps") or {}).items():
+        total[k] = total.get(k, 0) + int(v)
+    return total
+
   def nan_reruns(self) -> int:
     """Rollouts that gave NaN/inf under fast GPU kernels and were run again (``rerun_nan``),
     over every batch, whichever run made it (from the chunks' stamps)."""
@@ -623,7 +634,9 @@ class _Batches:
     if key not in self.engines:
       if self.eng is None:
         self.scene = self.scene or cfg.scene()
-        self.eng = base.make_engine(self.ident["engine"], self.scene, chunk=bs)
+        name = self.ident["engine"]
+        self.eng = base.make_engine(name, self.scene, chunk=bs,
+                                    **cfg.engine_options(base.engine_class(name)))
       self.eng.chunk = bs
       self.engines[key] = self.eng
     self.eng = eng = self.engines[key]
@@ -634,6 +647,7 @@ class _Batches:
     # the engine runs every batch at the compiled size bs (the last one padded)
     batch = table_batch(cfg, table, sl)
     res, _ = eng.run(batch, cfg.cparams, cfg.sensors)
+    steps = dict(getattr(eng, "steps", None) or {})  # MJX: its slots' physics steps
     res = {k: np.asarray(v) for k, v in res._asdict().items()}
     res, reruns = rerun_nan(eng, batch, cfg, res)
     _check_finite(cfg, table, sl, i, res)
@@ -643,6 +657,8 @@ class _Batches:
     stamp = chunk_stamp(self.ident, i, sl.stop - sl.start, data)
     if reruns:
       stamp["nan_reruns"] = reruns
+    if steps:
+      stamp["physics_steps"] = steps
     # the stamp first: a chunk in place always has the stamp it was written with beside it
     write_atomic(self.path(i).with_suffix(".json"), json.dumps(stamp, sort_keys=True))
     write_atomic(self.path(i), data)  # a chunk is either whole or absent
@@ -687,6 +703,8 @@ def _finish(cfg: SweepConfig, out: pathlib.Path, df, batches: _Batches, engine_n
            if (t := _batch_seconds(batches.path(i).with_suffix(".s"))) is not None]
   prov.update(batch_size=batches.bs, processes=n_proc, batches_s=round(sum(times), 2),
               batches_timed=len(times), nan_reruns=batches.nan_reruns())
+  if steps := batches.physics_steps():
+    prov["physics_steps"] = steps
   # what the engine records of how it ran (MJX: its start mode), and what of that changes the
   # last bits of its outcomes; so does the batch shape, on either engine (the C engine's
   # controller is one XLA program per batch shape)
