@@ -91,3 +91,15 @@ def test_a_finished_sweep_records_its_rate_and_a_resumed_one_does_not(tmp_path, 
   summary = sweep.run_sweep(cfg, tmp_path / "b", engine="mjx", quiet=True, figures=False)
   rate = json.loads(path.read_text())["this host"]["mjx"]
   assert rate == pytest.approx(cfg.n_rollouts / summary["provenance"]["wall_s"], rel=0.05)
+
+
+def test_mujoco_warp_is_a_candidate_only_where_warp_is_installed_and_rated():
+  rates = {H: {"mjx-warp": 900.0, "c": 180.0}}
+  assert choice.decide(True, H, 16, rates, warp=True)[0] == "mjx-warp"
+  engine, why = choice.decide(True, H, 16, rates, warp=False)  # no warp-lang: never picked
+  assert engine == "c" and "mjx-warp" not in why
+  rates[H]["c"] = 950.0
+  assert choice.decide(True, H, 16, rates, warp=True)[0] == "c"
+  # without a rate of its own on this host, Warp's prior stands in (none: not a candidate)
+  exp = choice.expected_rates(H, 16, {}, warp=True)
+  assert ("mjx-warp" in exp) == (choice.PRIOR_MJX_WARP is not None)

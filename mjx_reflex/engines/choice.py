@@ -1,4 +1,4 @@
-"""What ``engine = "auto"`` means on this host: MJX on a GPU only where it is the faster engine.
+"""What ``engine = "auto"`` means on this host: an MJX engine on a GPU only where it is the faster.
 
 The choice compares each engine's rate of whole sweeps on this host, rollouts per second end to
 end (the program's compile included, every core the C engine uses):
@@ -6,13 +6,16 @@ end (the program's compile included, every core the C engine uses):
 1. Without a GPU: the C engine (on a CPU it runs the same scene tens of times faster than MJX).
 2. With a GPU: the faster engine by its rate on this host, as measured by the last finished
    sweep of at least ``MIN_ROLLOUTS`` rollouts that this host ran on it (every such sweep
-   records its rate in ``rates_path()``; ``mjx-reflex sweep FILE --engine c`` and ``--engine
-   mjx`` measure both). An engine with no measurement on this host gets its prior rate:
-   ``PRIOR_C_PER_CORE`` per host core for the C engine, ``PRIOR_MJX`` for MJX, both measured on
-   the one GPU host the project has numbers of (BENCHMARKS.md, "Which engine auto picks").
+   records its rate in ``rates_path()``; ``mjx-reflex sweep FILE --engine c``, ``--engine mjx``
+   and ``--engine mjx-warp`` measure each). An engine with no measurement on this host gets its
+   prior rate: ``PRIOR_C_PER_CORE`` per host core for the C engine, ``PRIOR_MJX`` for MJX on
+   JAX's physics, ``PRIOR_MJX_WARP`` for MJX on MuJoCo Warp's (a candidate only where NVIDIA
+   Warp is installed), measured on the GPU hosts the project has numbers of (BENCHMARKS.md,
+   "Which engine auto picks").
 
 A host is its GPU's kind and its core count: a measurement on one H100 host stands for another
-H100 host with as many cores. ``--engine mjx`` or ``--engine c`` always overrides the choice.
+H100 host with as many cores. A named engine (``--engine mjx``, ``c``, ...) always overrides the
+choice.
 """
 
 from __future__ import annotations
@@ -29,6 +32,9 @@ MIN_ROLLOUTS = 1000
 # kernels, the model before the grid calibration: the only MJX sweep timed on a GPU alone)
 PRIOR_C_PER_CORE = 11.2
 PRIOR_MJX = 52.1
+# MuJoCo Warp's engine (--engine mjx-warp): no prior until it has been timed on a GPU; a host
+# that ran one of its sweeps has its own rate
+PRIOR_MJX_WARP = None
 
 
 def rates_path() -> pathlib.Path:
@@ -76,23 +82,37 @@ def record(engine: str, rollouts: int, seconds: float, host: str | None = None,
   return rate
 
 
-def expected_rates(host: str, cores: int, rates: dict) -> dict:
-  """{engine: (rollouts per second, where the number comes from)} on ``host``."""
+def expected_rates(host: str, cores: int, rates: dict, warp: bool = False) -> dict:
+  """{engine: (rollouts per second, where the number comes from)} on ``host``; MuJoCo Warp's
+  engine only where ``warp`` (its package is installed) and it has a rate or a prior."""
   mine = rates.get(host, {})
-  c = mine.get("c")
-  mjx = mine.get("mjx")
-  return {"c": (c, "measured") if c else (PRIOR_C_PER_CORE * cores, "prior"),
-          "mjx": (mjx, "measured") if mjx else (PRIOR_MJX, "prior")}
+  priors = {"c": PRIOR_C_PER_CORE * cores, "mjx": PRIOR_MJX, "mjx-warp": PRIOR_MJX_WARP}
+  exp = {}
+  for engine, prior in priors.items():
+    if engine == "mjx-warp" and not warp:
+      continue
+    if mine.get(engine):
+      exp[engine] = (mine[engine], "measured")
+    elif prior is not None:
+      exp[engine] = (prior, "prior")
+  return exp
 
 
-def decide(has_gpu: bool, host: str, cores: int, rates: dict) -> tuple[str, str]:
+def decide(has_gpu: bool, host: str, cores: int, rates: dict,
+           warp: bool = False) -> tuple[str, str]:
   """(engine, why) for "auto": the pure rule of this module's docstring."""
   if not has_gpu:
     return "c", "no GPU"
-  exp = expected_rates(host, cores, rates)
-  engine = "mjx" if exp["mjx"][0] > exp["c"][0] else "c"
+  exp = expected_rates(host, cores, rates, warp)
+  engine = max(sorted(exp), key=lambda e: exp[e][0])
   why = ", ".join(f"{e} {r:.1f} rollouts/s ({src})" for e, (r, src) in sorted(exp.items()))
   return engine, f"the faster here: {why}"
+
+
+def warp_installed() -> bool:
+  """Whether NVIDIA Warp (MuJoCo Warp's runtime) can be imported here."""
+  import importlib.util
+  return importlib.util.find_spec("warp") is not None
 
 
 def auto() -> tuple[str, str]:
@@ -100,5 +120,5 @@ def auto() -> tuple[str, str]:
   import jax
   devices = jax.devices()
   cores = os.cpu_count() or 1
-  return decide(any(d.platform == "gpu" for d in devices), host_key(devices, cores), cores,
-                read_rates())
+  gpu = any(d.platform == "gpu" for d in devices)
+  return decide(gpu, host_key(devices, cores), cores, read_rates(), gpu and warp_installed())

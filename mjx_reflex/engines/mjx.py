@@ -449,17 +449,18 @@ class MJXEngine(Engine):
     compiled = lowered.compile()
     return compiled, args, t1 - t0, time.perf_counter() - t1
 
-  def memory_per_rollout(self, probe: int = 64) -> float:
-    """Device bytes one rollout of the program needs, from the compiled program of ``probe``.
-
-    Arguments, outputs and XLA's temporaries, divided by ``probe``: the fixed part of the
-    program is counted as if it grew with the batch, so this over-estimates and a chunk sized
-    from it fits. One compile (a minute on a CPU, cached on disk like any other).
-    """
-    compiled, *_ = self.compile(probe)
+  def memory_of(self, n: int) -> float:
+    """Device bytes the program for ``n`` rollouts needs: its arguments, outputs and XLA's
+    temporaries, from its compiled executable (one compile, cached on disk like any other)."""
+    compiled, *_ = self.compile(n)
     ma = compiled.memory_analysis()
-    total = ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes
-    return total / probe
+    return float(ma.temp_size_in_bytes + ma.argument_size_in_bytes + ma.output_size_in_bytes)
+
+  def memory_per_rollout(self, probe: int = 64) -> float:
+    """Device bytes one rollout of the program needs, from the compiled program of ``probe``
+    (``memory_of``): the fixed part of the program is counted as if it grew with the batch, so
+    this over-estimates and a chunk sized from it fits."""
+    return self.memory_of(probe) / probe
 
   def _dispatch(self, fn, batch: ep.Batch, cparams, sparams):
     """``dispatch`` over this engine's devices in chunks of ``chunk`` (default: the whole
@@ -482,8 +483,9 @@ class MJXWarpEngine(MJXEngine):
 
   def __init__(self, scene: Scene, **kw):
     try:
-      import warp  # noqa: F401
+      import warp
     except ImportError:
       raise ValueError("--engine mjx-warp needs NVIDIA Warp: pip install 'warp-lang==1.18.0' "
                        "(or the project's [warp] extra)") from None
+    warp.config.quiet = True  # no banner or line per kernel module built
     super().__init__(scene, **kw)

@@ -138,8 +138,17 @@ def auto_batch(eng, n_rollouts: int, n_proc: int = 1) -> tuple[int, dict]:
       bs = min(n_rollouts, AUTO_C_BATCH, -(-n_rollouts // n_proc))
       return bs, {"rule": f"C engine, a share for each of {n_proc} processes"}
     return min(n_rollouts, AUTO_C_BATCH), {"rule": "C engine default"}
-  per = eng.memory_per_rollout()
   free = free_device_bytes(eng.devices)
+  share = -(-n_rollouts // len(eng.devices))
+  if hasattr(eng, "memory_of") and share <= AUTO_MAX_PER_DEVICE:
+    # the whole sweep's own program first: where it fits, it is the one the sweep runs (its
+    # compile is then cached), and no probe's compile is spent beside it
+    total = eng.memory_of(share)
+    if total <= 0.8 * free:
+      return n_rollouts, {"rule": "device memory: the whole sweep fits",
+                          "bytes": round(total), "free_bytes_per_device": round(free),
+                          "devices": len(eng.devices)}
+  per = eng.memory_per_rollout()
   bs = fit_batch(per, free, len(eng.devices), n_rollouts)
   return bs, {"rule": "device memory", "bytes_per_rollout": round(per),
               "free_bytes_per_device": round(free), "devices": len(eng.devices)}
