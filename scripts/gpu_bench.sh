@@ -23,10 +23,10 @@
 #                                          # written as soon as it is measured: MuJoCo Warp
 #                                          # (--engine mjx-warp) cold (empty XLA and Warp kernel
 #                                          # caches) then warm, its time to the first physics step
-#                                          # warm, MJX (impl "jax") cold then warm (the warm run
-#                                          # loads its saved program) and its first step warm, the
-#                                          # C engine on every host core, the Warp engine with half
-#                                          # the slots, then the shelf test set on Warp and on C
+#                                          # warm, the C engine on every host core, the Warp engine
+#                                          # with half the slots, MJX (impl "jax") cold then warm
+#                                          # (the warm run loads its saved program) and its first
+#                                          # step warm, then the shelf test set on Warp and on C
 #                                          # while time is left; OUT/warp/areas.txt compares them
 #   SWEEP=file.toml and BENCH_ARGS="..." override the sweep file and add bench arguments.
 set -uo pipefail
@@ -86,11 +86,11 @@ warp() {
   sweep mjx_warp_cold /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
   sweep mjx_warp_warm /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
   first first_step_warp_warm /tmp/gpu_bench_xla_w mjx-warp
+  sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
+  sweep mjx_warp_half_slots /tmp/gpu_bench_xla_w sweep /tmp/paper_grid_half_slots.toml --engine mjx-warp
   sweep mjx_cold /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
   sweep mjx_warm /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
   first first_step_mjx_warm /tmp/gpu_bench_xla_j mjx
-  sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
-  sweep mjx_warp_half_slots /tmp/gpu_bench_xla_w sweep /tmp/paper_grid_half_slots.toml --engine mjx-warp
   python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"
   sweep clutter_warp /tmp/gpu_bench_xla_w clutter sweeps/clutter.toml --engine mjx-warp
   sweep clutter_c /tmp/gpu_bench_xla_c clutter sweeps/clutter.toml --engine c

@@ -261,6 +261,39 @@ def collect_shelf_study(run: pathlib.Path) -> dict:
   return {"rows": rows, "targets": targets}, None
 
 
+def collect_first_step(run: pathlib.Path) -> dict:
+  """The time before the first physics step (``scripts/first_step.py``): the run folder's
+  cold.json and warm.json, one line each, made in that order on one cache."""
+  out = {k: json.loads((run / f"{k}.json").read_text().splitlines()[-1]) for k in ("cold", "warm")}
+  return out, None
+
+
+def collect_gpu_engines(run: pathlib.Path) -> dict:
+  """``scripts/gpu_bench.sh OUT warp`` (RUN: OUT/warp): each sweep's process wall time, its
+  sweep's own time, cells and physics steps; each first-step line; the card and host."""
+  walls = {}
+  for line in (run / "times.txt").read_text().splitlines():
+    if line.startswith("{"):
+      row = json.loads(line)
+      walls[f"first_step_{row['engine']}"] = row
+    elif " rc=" in line:
+      name, rest = line.split(" ", 1)
+      fields = dict(f.split("=") for f in rest.split())
+      walls[name] = {"rc": int(fields["rc"]), "process_wall_s": float(fields["wall_s"])}
+  for name, row in walls.items():
+    path = run / f"{name}.json"
+    if not name.startswith("first_step") and path.is_file():
+      summary = json.loads(path.read_text())
+      prov = summary.get("provenance", {})
+      row.update(sweep_wall_s=prov.get("wall_s"), batch_size=prov.get("batch_size"),
+                 physics_steps=prov.get("physics_steps"), engine=prov.get("engine"),
+                 nan_reruns=prov.get("nan_reruns"))
+      if "controllers" in summary:
+        row["cells"] = {c: v["cells"] for c, v in summary["controllers"].items()}
+  machine = (run / "machine.txt").read_text().splitlines()
+  return {"runs": walls, "machine": machine}, None
+
+
 COLLECTORS = {
     "paper_grid": (collect_paper_grid, "the paper's grid experiment, 8 replicas a cell",
                    "make sweep"),
@@ -309,6 +342,12 @@ COLLECTORS = {
                      "shelf", "make shelf-camera"),
     "shelf_density": (collect_shelf_study, "the shelf's density: footprint gaps and objects a "
                       "shelf", "make shelves"),
+    "first_step": (collect_first_step, "the time before a process's first physics step on MJX, "
+                   "cold (empty caches) then warm", "MJX_REFLEX_CACHE=DIR python "
+                   "scripts/first_step.py sweeps/paper_grid.toml --batch 4, twice"),
+    "gpu_engines": (collect_gpu_engines, "the paper sweep on MJX on MuJoCo Warp, on MJX and on "
+                    "the C engine of the host's cores, each in a fresh process",
+                    "LIMIT_S=530 bash scripts/gpu_bench.sh OUT warp"),
 }
 
 
