@@ -263,8 +263,10 @@ def collect_shelf_study(run: pathlib.Path) -> dict:
 
 def collect_first_step(run: pathlib.Path) -> dict:
   """The time before the first physics step (``scripts/first_step.py``): the run folder's
-  cold.json and warm.json, one line each, made in that order on one cache."""
-  out = {k: json.loads((run / f"{k}.json").read_text().splitlines()[-1]) for k in ("cold", "warm")}
+  cold.json and warm.json, one line each, made in that order on one cache, and warm_traced.json
+  where there is one (warm XLA cache, the saved programs off: MJX_REFLEX_PROGRAMS=)."""
+  out = {k: json.loads((run / f"{k}.json").read_text().splitlines()[-1])
+         for k in ("cold", "warm", "warm_traced") if (run / f"{k}.json").is_file()}
   return out, None
 
 
@@ -292,6 +294,19 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
         row["cells"] = {c: v["cells"] for c, v in summary["controllers"].items()}
   machine = (run / "machine.txt").read_text().splitlines()
   return {"runs": walls, "machine": machine}, None
+
+
+SCHEDULE_SLOTS = [7344, 3672, 1836, 1024, 256]
+
+
+def collect_slot_schedule(run: pathlib.Path) -> dict:
+  """The MJX slots' physics steps for the paper sweep's rollouts as a run of it ended them
+  (``scripts/slot_schedule.py``; RUN: a finished sweep of sweeps/paper_grid.toml)."""
+  sys.path.insert(0, str(ROOT / "scripts"))
+  import slot_schedule
+  summary = json.loads((run / "summary.json").read_text())
+  return (slot_schedule.schedule(run / "results.parquet", str(ROOT / "sweeps" / "paper_grid.toml"),
+                                 SCHEDULE_SLOTS), summary["provenance"])
 
 
 COLLECTORS = {
@@ -344,7 +359,12 @@ COLLECTORS = {
                       "shelf", "make shelves"),
     "first_step": (collect_first_step, "the time before a process's first physics step on MJX, "
                    "cold (empty caches) then warm", "MJX_REFLEX_CACHE=DIR python "
-                   "scripts/first_step.py sweeps/paper_grid.toml --batch 4, twice"),
+                   "scripts/first_step.py sweeps/paper_grid.toml --batch 4, twice, then once more with "
+                   "MJX_REFLEX_PROGRAMS= (nothing saved or loaded)"),
+    "slot_schedule": (collect_slot_schedule, "the physics steps of MJX's slots for the paper "
+                      "sweep's rollouts, from their lengths in a C-engine run",
+                      "mjx-reflex sweep sweeps/paper_grid.toml --engine c, then python "
+                      "scripts/slot_schedule.py RUN/results.parquet"),
     "gpu_engines": (collect_gpu_engines, "the paper sweep on MJX on MuJoCo Warp, on MJX and on "
                     "the C engine of the host's cores, each in a fresh process",
                     "LIMIT_S=530 bash scripts/gpu_bench.sh OUT warp"),

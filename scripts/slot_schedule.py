@@ -35,28 +35,33 @@ def iterations(ran: np.ndarray, n_slots: int) -> int:
   return int(ends.max())
 
 
+def schedule(results: str, config_path: str, slots: list[int]) -> dict:
+  """The steps of one rollout a slot, of each number of ``slots``, and the rollouts' need."""
+  cfg = config.load_config(config_path)
+  scene = cfg.scene()
+  tick_s = scene.timing.dt * scene.timing.control_substeps
+  n_chunks = math.ceil(scene.n_ticks / ep.DECIDE_TICKS)
+  df = pd.read_parquet(results) if str(results).endswith(".parquet") else pd.read_csv(results)
+  ran = chunks_of(df["t_end_s"].to_numpy(), tick_s, n_chunks)
+  per_chunk = ep.DECIDE_TICKS * scene.timing.control_substeps
+  n = len(ran)
+  out = {"rollouts": n, "mean_t_end_s": round(float(df["t_end_s"].mean()), 3),
+         "needed_steps": int(ran.sum()) * per_chunk,
+         "one_per_slot_steps": n * int(ran.max()) * per_chunk, "slots": {}}
+  for s in slots or [n, n // 2, n // 4]:
+    it = iterations(ran, min(s, n))
+    out["slots"][str(s)] = {"iterations": it, "steps": min(s, n) * it * per_chunk}
+  return out
+
+
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   ap.add_argument("results")
   ap.add_argument("--config", default="sweeps/paper_grid.toml")
   ap.add_argument("--slots", default="")
   args = ap.parse_args()
-  cfg = config.load_config(args.config)
-  scene = cfg.scene()
-  tick_s = scene.timing.dt * scene.timing.control_substeps
-  n_chunks = math.ceil(scene.n_ticks / ep.DECIDE_TICKS)
-  df = pd.read_parquet(args.results) if args.results.endswith(".parquet") else pd.read_csv(
-      args.results)
-  ran = chunks_of(df["t_end_s"].to_numpy(), tick_s, n_chunks)
-  per_chunk = ep.DECIDE_TICKS * scene.timing.control_substeps
-  n = len(ran)
-  rows = {"rollouts": n, "mean_t_end_s": round(float(df["t_end_s"].mean()), 3),
-          "needed_steps": int(ran.sum()) * per_chunk,
-          "one_per_slot_steps": n * int(ran.max()) * per_chunk}
-  for s in [int(v) for v in args.slots.split(",") if v] or [n, n // 2, n // 4]:
-    rows[f"slots_{s}_steps"] = min(s, n) * iterations(ran, min(s, n)) * per_chunk
-    rows[f"slots_{s}_iterations"] = iterations(ran, min(s, n))
-  print(json.dumps(rows, indent=1))
+  slots = [int(v) for v in args.slots.split(",") if v]
+  print(json.dumps(schedule(args.results, args.config, slots), indent=1))
 
 
 if __name__ == "__main__":

@@ -74,3 +74,14 @@ def test_results_follow_the_rollouts_in_any_order():
 def test_slots_beyond_the_batch_are_refused(n_slots):
   with pytest.raises(ValueError, match="slots for"):
     _run(LIVES, n_slots)
+
+
+@pytest.mark.parametrize("n_slots", [1, 2, 5, len(LIVES)])
+def test_the_schedule_script_counts_the_loops_iterations(n_slots):
+  """scripts/slot_schedule.py, which the docs' slot counts come from, on the same lengths."""
+  import pathlib
+  import sys
+  sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[1] / "scripts"))
+  import slot_schedule
+  _, _, done_at = _run(LIVES, n_slots)
+  assert slot_schedule.iterations(np.asarray(LIVES), n_slots) == done_at.max()
