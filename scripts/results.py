@@ -12,7 +12,9 @@ sweeps/calibration_empty_close.toml; calibration_grid and calibration_grid_numbe
 files), calibration (make calibrate), paper_grid_step5 (sweeps/paper_grid_step5.toml),
 paper_grid_2ms (sweeps/paper_grid_2ms.toml), clutter (a run of sweeps/clutter.toml), shelf_camera (the
 shelf study sweeps/studies/shelf_camera.toml), shelf_density (sweeps/studies/shelf_density.toml),
-objects, targets, forward_rows. The run's command goes with it.
+objects, targets, forward_rows; first_step (RUN: a folder of scripts/first_step.py's lines),
+slot_schedule (a C-engine sweep of sweeps/paper_grid.toml), gpu_engines (OUT/warp of
+scripts/gpu_bench.sh). The run's command goes with it.
 """
 
 from __future__ import annotations
@@ -305,8 +307,9 @@ def collect_slot_schedule(run: pathlib.Path) -> dict:
   sys.path.insert(0, str(ROOT / "scripts"))
   import slot_schedule
   summary = json.loads((run / "summary.json").read_text())
-  return (slot_schedule.schedule(run / "results.parquet", str(ROOT / "sweeps" / "paper_grid.toml"),
-                                 SCHEDULE_SLOTS), summary["provenance"])
+  grid = str(ROOT / "sweeps" / "paper_grid.toml")
+  return (slot_schedule.schedule(run / "results.parquet", grid, SCHEDULE_SLOTS),
+          summary["provenance"])
 
 
 COLLECTORS = {
@@ -359,8 +362,8 @@ COLLECTORS = {
                       "shelf", "make shelves"),
     "first_step": (collect_first_step, "the time before a process's first physics step on MJX, "
                    "cold (empty caches) then warm", "MJX_REFLEX_CACHE=DIR python "
-                   "scripts/first_step.py sweeps/paper_grid.toml --batch 4, twice, then once more with "
-                   "MJX_REFLEX_PROGRAMS= (nothing saved or loaded)"),
+                   "scripts/first_step.py sweeps/paper_grid.toml --batch 4, twice, then once "
+                   "more with MJX_REFLEX_PROGRAMS= (nothing saved or loaded)"),
     "slot_schedule": (collect_slot_schedule, "the physics steps of MJX's slots for the paper "
                       "sweep's rollouts, from their lengths in a C-engine run",
                       "mjx-reflex sweep sweeps/paper_grid.toml --engine c, then python "
