@@ -113,7 +113,10 @@ TUNE_DOC = {
     },
     "heldout": {
         "objects": ("[]", "objects tuning never sees, on the held-out grid"),
-        "replicas": ("2", "replicas a cell of the held-out grid"),
+        "replicas": ("2", "replicas a cell of the held-out grid, their seeds the next after "
+                     "every [train] and [check] seed"),
+        "seeds": ("(from replicas)", "instead of replicas: the held-out grid's seeds, none of "
+                  "[train]'s or [check]'s (a seed fixes a rollout's start and noise)"),
         "shelves": ("0", "held-out shelves of all the shelf file's objects"),
         "shelf_seed": ("(required with shelves)", "the held-out shelves' layout seed"),
         "paper_grid": ("true", "also the base's own object on its own grid"),

@@ -280,12 +280,46 @@ def _row(number, train, check, base=False):
 
 
 def test_the_tuned_set_is_the_best_on_fresh_seeds_not_in_training():
-  rows = [_row(0, 0.5, 0.9, base=True), _row(3, 0.8, 0.55), _row(5, 0.7, 0.65), _row(7, 0.6, 0.6)]
-  assert tune_report.pick(rows)["number"] == 5  # not 3, the training winner
+  rows = [_row(0, 0.5, 0.6, base=True), _row(3, 0.8, 0.55), _row(5, 0.7, 0.65), _row(7, 0.6, 0.6)]
+  best = tune_report.pick(rows)
+  assert best["number"] == 5 and not best["base"]  # not 3, the training winner
+  assert "trial 5 scored 0.6500 on the fresh seeds against Table II's 0.6000" in best["why"]
   assert tune_report.pick([_row(0, 0.5, 0.5, True), _row(2, 0.6, 0.6), _row(1, 0.7, 0.6)])[
       "number"] == 1  # a tie on fresh seeds: the better in training
   with pytest.raises(ConfigError, match="trials >= 2"):
     tune_report.pick([_row(0, 0.5, 0.5, True)])
+
+
+def test_the_check_may_choose_table_ii():
+  """Where no checked trial beats Table II on the fresh seeds, Table II is the choice (a tie
+  too: it changes nothing), and the report says so."""
+  for base_check in (0.9, 0.65):
+    rows = [_row(0, 0.5, base_check, base=True), _row(3, 0.8, 0.55), _row(5, 0.7, 0.65)]
+    best = tune_report.pick(rows)
+    assert best["base"] and best["number"] == 0
+    assert "no checked trial more (the best, trial 5: 0.6500)" in best["why"]
+
+
+def test_no_held_out_grid_rollout_repeats_a_training_or_check_rollout(tmp_path):
+  """A rollout's start and noise follow from its cell and seed: the held-out report's seeds are
+  fresh, so none of its grid rollouts is one that training or the check ran, though its grid
+  (the cup on the paper's 12.5 mm grid) holds every cell of training's 25 mm grid."""
+  for tc in (tune.load(ROOT / "sweeps" / "tune" / "full_reflex.toml"), _load(tmp_path)):
+    sets = tune.grid_rollouts(tc)
+    assert all(sets.values())
+    assert not sets["heldout"] & sets["train"] and not sets["heldout"] & sets["check"]
+    assert not sets["train"] & sets["check"]
+    cells = lambda part: {r[:3] for r in sets[part]}
+    cup = {c for c in cells("train") if c[0] == "cup"}
+    assert cup and cup <= cells("heldout")  # the cup's training cells, other rollouts
+  assert tc.heldout_seeds == (2, 3)  # the defaults: after [train]'s [0] and [check]'s [1]
+
+
+def test_held_out_seeds_that_tuning_used_are_refused(tmp_path):
+  with pytest.raises(ConfigError, match=r"\[heldout\] seeds \[0, 5\] must be fresh"):
+    _load(tmp_path, SMALL.replace("[heldout]", "[heldout]\nseeds = [0, 5]"))
+  with pytest.raises(ConfigError, match="seeds or replicas, not both"):
+    _load(tmp_path, SMALL.replace("[heldout]", "[heldout]\nseeds = [7]\nreplicas = 1"))
 
 
 def test_the_tuned_file_is_a_sweep_file_with_the_tuned_values(tmp_path):
@@ -349,7 +383,10 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   assert summary["trials"]["complete"] == 6
   base, *top = summary["check"]
   assert base["base"] and base["params"]["reflex.k_in"] == 12.0 and len(top) == 2
-  assert summary["tuned"] == max(top, key=lambda r: r["check"])
+  best = max(top, key=lambda r: r["check"])
+  assert best["check"] > base["check"]  # so the check chose a tuned set, and says why
+  assert summary["tuned"] == {**best, "why": f"trial {best['number']} scored {best['check']:.4f} "
+                              f"on the fresh seeds against Table II's {base['check']:.4f}"}
   # the fake rewards k_in; the tuned set's held-out reach follows its own k_in
   k = summary["tuned"]["params"]["reflex.k_in"]
   rows = {(r["set"], r["params"]): r for r in summary["heldout"]}

@@ -68,11 +68,22 @@ def check(tc: search.TuneConfig, study, out: pathlib.Path, engine_name: str, cac
 
 
 def pick(rows: list[dict]) -> dict:
-  """The tuned set: the best of the checked trials on the fresh seeds (not the base)."""
+  """The set the check chooses: the best on the fresh seeds, Table II's own trial among the
+  candidates. A tie goes to Table II (it changes nothing), then to the better in training.
+  Returns its row with ``why``, the comparison that chose it."""
   tried = [r for r in rows if not r["base"]]
   if not tried:
     raise ConfigError("no trial besides the base's is complete: give [tune] trials >= 2")
-  return max(tried, key=lambda r: (r["check"], r["train"], -r["number"]))
+  best = max(rows, key=lambda r: (r["check"], r["base"], r["train"], -r["number"]))
+  base = next(r for r in rows if r["base"])
+  rival = max(tried, key=lambda r: (r["check"], r["train"], -r["number"]))
+  if best["base"]:
+    why = (f"Table II scored {base['check']:.4f} on the fresh seeds, no checked trial more (the "
+           f"best, trial {rival['number']}: {rival['check']:.4f}): nothing is tuned")
+  else:
+    why = (f"trial {best['number']} scored {best['check']:.4f} on the fresh seeds against "
+           f"Table II's {base['check']:.4f}")
+  return {**best, "why": why}
 
 
 def write_tuned(tc: search.TuneConfig, params: dict, path: pathlib.Path, row: dict) -> None:
@@ -83,7 +94,9 @@ def write_tuned(tc: search.TuneConfig, params: dict, path: pathlib.Path, row: di
     section, _, key = name.partition(".")
     sections.setdefault(section, {})[key] = v
   base = os.path.relpath(tc.base, path.parent.resolve())
-  head = (f"# TUNED parameters, not the paper's Table II: made by mjx-reflex tune {tc.source}\n"
+  what = ("TABLE II, as the check chose (no tuned set beat it on fresh seeds)" if row["base"]
+          else "TUNED parameters, not the paper's Table II")
+  head = (f"# {what}: made by mjx-reflex tune {tc.source}\n"
           f"# (trial {row['number']}: training score {row['train']:.4f}, on fresh seeds "
           f"{row['check']:.4f}). Everything else is the base sweep's.\n")
   body = to_toml({"sweep": {"name": f"{tc.base_cfg.name}_tuned", "extends": base},
@@ -93,7 +106,7 @@ def write_tuned(tc: search.TuneConfig, params: dict, path: pathlib.Path, row: di
 
 def _grid_rows(tc, label: str, values: dict, obj: str, controllers, out, engine_name, cache):
   from mjx_reflex.experiments.grid.sweep import run_sweep
-  cfg = search.grid_config(tc, values, obj, controllers, range(tc.heldout_replicas),
+  cfg = search.grid_config(tc, values, obj, controllers, tc.heldout_seeds,
                          grid=tc.heldout_grid, name=f"{tc.name}/{label}_{obj}")
   s = run_sweep(cfg, out / "heldout" / f"{label}_{obj}", engine=engine_name, quiet=True,
                 figures=False, engines=cache.setdefault("grid", {}), progress_bar=False)
@@ -130,19 +143,21 @@ def _shelf_rows(tc, label: str, values: dict, out, engine_name):
   return rows
 
 
-def heldout(tc: search.TuneConfig, tuned: dict, out: pathlib.Path, engine_name: str, cache: dict,
-            say=print) -> list[dict]:
-  """Table II, the tuned set and the baseline on what tuning never saw; one row per set,
-  parameters and controller."""
+def heldout(tc: search.TuneConfig, tuned: dict | None, out: pathlib.Path, engine_name: str,
+            cache: dict, say=print) -> list[dict]:
+  """Table II, the tuned set (None: the check chose Table II, so there is none) and the
+  baseline on what tuning never saw; one row per set, parameters and controller."""
   rows = []
   objects = list(tc.heldout_objects) + ([tc.base_cfg.object.name] if tc.paper_grid else [])
+  sets = [("table_ii", {}, ["baseline", tc.controller])]
+  if tuned is not None:
+    sets.append(("tuned", tuned, [tc.controller]))
   for obj in objects:
-    for label, values, controllers in (("table_ii", {}, ["baseline", tc.controller]),
-                                       ("tuned", tuned, [tc.controller])):
+    for label, values, controllers in sets:
       say(f"held out: the paper's grid, {obj}, {label}")
       rows += _grid_rows(tc, label, values, obj, controllers, out, engine_name, cache)
   if tc.heldout_shelves is not None:
-    for label, values in (("table_ii", {}), ("tuned", tuned)):
+    for label, values, _ in sets:
       say(f"held out: {tc.heldout_shelves.scenes} shelves of seed {tc.heldout_shelves.seed}, "
           f"{label}")
       rows += _shelf_rows(tc, label, values, out, engine_name)
@@ -191,11 +206,12 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   rows = check(tc, study, out, engine_name, cache, say)
   best = pick(rows)
   write_tuned(tc, best["params"], out / search.TUNED, best)
-  say(f"tuned parameters: {out / search.TUNED}")
+  say(f"the check's choice: {best['why']}; its file: {out / search.TUNED}")
   summary = {"name": tc.name, "file": tc.source, "engine": engine_name,
              "trials": _trial_counts(study), "check": rows, "tuned": best,
              "importances": importances(study),
-             "heldout": heldout(tc, best["params"], out, engine_name, cache, say)}
+             "heldout": heldout(tc, None if best["base"] else best["params"], out, engine_name,
+                                cache, say)}
   _write_json(out / search.SUMMARY, summary)
   from mjx_reflex.report import tune_figures
   tune_figures.write(tc, study, summary, out, copy_to=figures_dir)
@@ -223,6 +239,7 @@ def format_report(summary: dict) -> str:
       what = f"{r['successes']:>3}/{r['trials']:<3} = {r['rate']:.2f} [{lo:.2f}, {hi:.2f}]"
     lines.append(f"{r['set']:<22} {r['params']:<10} {r['controller']:<9} {what:>30}")
   c = summary["check"]
+  lines.append(f"the check chose: {summary['tuned'].get('why', '')}")
   lines.append(f"training score: Table II {c[0]['train']:.3f}, tuned {summary['tuned']['train']:.3f}"
                f"; on fresh seeds: Table II {c[0]['check']:.3f}, tuned "
                f"{summary['tuned']['check']:.3f}")

@@ -51,8 +51,8 @@ SECTIONS = {"tune": ("name", "base", "shelf", "controller", "trials", "sampler",
             "train": ("objects", "pitch_mm", "x_mm", "y_mm", "seeds", "shelves",
                       "shelf_objects", "shelf_seed", "grid_weight"),
             "check": ("top", "seeds", "shelf_seed"),
-            "heldout": ("objects", "replicas", "shelves", "shelf_seed", "paper_grid", "pitch_mm", "x_mm",
-                        "y_mm")}
+            "heldout": ("objects", "replicas", "seeds", "shelves", "shelf_seed", "paper_grid",
+                        "pitch_mm", "x_mm", "y_mm")}
 
 
 # ----------------------------------------------------------------------------- the tune file
@@ -122,7 +122,7 @@ class TuneConfig:
   check_seeds: tuple[int, ...]
   check_shelves: Shelves | None
   heldout_objects: tuple[str, ...]
-  heldout_replicas: int
+  heldout_seeds: tuple[int, ...]  # fresh: none of [train]'s or [check]'s
   heldout_shelves: Shelves | None
   heldout_grid: dict  # the base's [grid] unless [heldout] gives pitch_mm, x_mm, y_mm
   paper_grid: bool  # the tuned set on the base's own grid and object too
@@ -311,14 +311,26 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
       check_shelves=_shelves({"shelves": train.get("shelves", 0), **check}, "check", where,
                              shelf_objects),
       heldout_objects=_names(held, "objects", f"{where}: [heldout]"),
-      heldout_replicas=config.positive_int(f"{where}: [heldout] replicas",
-                                          held.get("replicas", 2)),
+      heldout_seeds=_heldout_seeds(held, train, check, where),
       heldout_shelves=_shelves(held, "heldout", where), heldout_grid=_heldout_grid(
           held, base_cfg, where), paper_grid=config.boolean(
           f"{where}: [heldout] paper_grid", held.get("paper_grid", True)),
       base_cfg=base_cfg, raw=raw)
   _check(tc, shelf_file, where)
   return tc
+
+
+def _heldout_seeds(held: dict, train: dict, check: dict, where: str) -> tuple[int, ...]:
+  """[heldout] seeds as given, else ``replicas`` seeds (default 2) after every seed of [train]
+  and [check]: a rollout's start perturbation and sensor noise follow from its seed alone, so
+  a seed tuning used would repeat its rollouts on any cell the grids share."""
+  if "seeds" in held:
+    if "replicas" in held:
+      raise ConfigError(f"{where}: [heldout] gives seeds or replicas, not both")
+    return _seeds(held, f"{where}: [heldout]", None)
+  n = config.positive_int(f"{where}: [heldout] replicas", held.get("replicas", 2))
+  used = _seeds(train, f"{where}: [train]", [0]) + _seeds(check, f"{where}: [check]", [1])
+  return tuple(range(max(used) + 1, max(used) + 1 + n))
 
 
 def _heldout_grid(held: dict, base_cfg, where: str) -> dict:
@@ -352,12 +364,35 @@ def _check(tc: TuneConfig, shelf_file, where: str) -> None:
                       "also in [train]: a held-out object is one tuning never sees")
   if set(tc.check_seeds) & set(tc.train_seeds):
     raise ConfigError(f"{where}: [check] seeds must be fresh: none of [train] seeds")
+  if set(tc.heldout_seeds) & (set(tc.train_seeds) | set(tc.check_seeds)):
+    raise ConfigError(f"{where}: [heldout] seeds {sorted(tc.heldout_seeds)} must be fresh: none "
+                      f"of [train]'s {list(tc.train_seeds)} or [check]'s "
+                      f"{list(tc.check_seeds)} (a seed fixes a rollout's start and noise)")
   seeds = {"[train]": tc.train_shelves, "[check]": tc.check_shelves,
            "[heldout]": tc.heldout_shelves}
   used = {k: s.seed for k, s in seeds.items() if s is not None}
   if len(set(used.values())) != len(used) or shelf_file.shelf.seed in used.values():
     raise ConfigError(f"{where}: the shelf seeds {used} must differ from one another and from "
                       f"the shelf file's own {shelf_file.shelf.seed} (the reproduction's shelves)")
+
+
+def grid_rollouts(tc: TuneConfig) -> dict[str, set]:
+  """Every grid rollout of training, the check and the held-out report, as (object, dx mm, dy
+  mm, seed): what makes a rollout's start and noise (its controller and parameters aside). The
+  three sets share none where the file is valid; a test holds that."""
+  from mjx_reflex.experiments.grid.sweep import rollout_table
+  parts = {"train": (tc.train_objects, tc.train_seeds, None),
+           "check": (tc.train_objects, tc.check_seeds, None),
+           "heldout": (list(tc.heldout_objects) + ([tc.base_cfg.object.name] if tc.paper_grid
+                                                   else []), tc.heldout_seeds, tc.heldout_grid)}
+  out = {}
+  for part, (objects, seeds, grid) in parts.items():
+    out[part] = set()
+    for obj in objects:
+      t = rollout_table(grid_config(tc, {}, obj, [tc.controller], seeds, grid=grid))
+      out[part] |= {(obj, float(x), float(y), int(k))
+                    for x, y, k in zip(t["dx_mm"], t["dy_mm"], t["seed"])}
+  return out
 
 
 # ----------------------------------------------------------------------------- the objective
