@@ -28,10 +28,11 @@
 #                                          # (the warm run loads its saved program) and its first
 #                                          # step warm, then the shelf test set on Warp and on C
 #                                          # while time is left; OUT/warp/areas.txt compares them
+#   bash scripts/gpu_bench.sh OUT mjx      # the same without MuJoCo Warp
 #   SWEEP=file.toml and BENCH_ARGS="..." override the sweep file and add bench arguments.
 set -uo pipefail
-out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp}
-part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp}
+out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx}
+part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx}
 sweep=${SWEEP:-sweeps/paper_grid.toml}
 mkdir -p "$out/$part"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
@@ -95,6 +96,19 @@ warp() {
   sweep clutter_warp /tmp/gpu_bench_xla_w clutter sweeps/clutter.toml --engine mjx-warp
   sweep clutter_c /tmp/gpu_bench_xla_c clutter sweeps/clutter.toml --engine c
 }
+# the same without MuJoCo Warp (a host without warp-lang): MJX on JAX's physics cold, warm (its
+# saved program) and its first step warm, the C engine on every host core, MJX with half the slots
+mjx() {
+  rm -rf /tmp/gpu_bench /tmp/gpu_bench_xla*
+  printf '[sweep]\nname = "paper_grid_half_slots"\nextends = "%s"\nslots = 3672\n' \
+    "$PWD/$sweep" > /tmp/paper_grid_half_slots.toml
+  sweep mjx_cold /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
+  sweep mjx_warm /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
+  first first_step_mjx_warm /tmp/gpu_bench_xla_j mjx
+  sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
+  sweep mjx_half_slots /tmp/gpu_bench_xla_j sweep /tmp/paper_grid_half_slots.toml --engine mjx
+  python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"
+}
 case "$part" in
   golden) KERNELS=--deterministic bench --engine mjx --batch-sizes 1024 --sweep --sweep-engines mjx ;;
   det) KERNELS=--deterministic bench --engine mjx,floor,c --batch-sizes 16384 --floor-batch-sizes 16384 \
@@ -103,5 +117,6 @@ case "$part" in
             --batch-sizes 16384,32768 --floor-batch-sizes 16384 --no-sweep --max-run-s 200 ;;
   targets) targets ;;
   warp) warp ;;
-  *) echo "unknown part $part: golden, det, nondet, targets or warp" >&2; exit 2 ;;
+  mjx) mjx ;;
+  *) echo "unknown part $part: golden, det, nondet, targets, warp or mjx" >&2; exit 2 ;;
 esac
