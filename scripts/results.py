@@ -298,6 +298,21 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
   return {"runs": walls, "machine": machine}, None
 
 
+def collect_gpu_physics(run: pathlib.Path) -> dict:
+  """MJX's bare physics of the paper scene on impl "jax" against "warp" (RUN: a folder of the
+  probe's JSON lines, ``*.txt``; one row per impl and batch, its second run timed)."""
+  rows = [json.loads(line) for p in sorted(run.glob("*.txt")) for line in p.read_text().splitlines()
+          if line.startswith("{")]
+  keep = ("impl", "n", "steps", "init_s", "compile_s", "run2_s", "env_steps_per_s", "finite")
+  # the run's own versions, as its README records them ("... JAX 0.11.2 ...")
+  import re
+  notes = (run / "README.md").read_text() if (run / "README.md").is_file() else ""
+  versions = {k: m.group(1) for k, pat in (("jax", r"JAX (\d[\w.]*)"),
+                                             ("mujoco", r"MuJoCo (\d[\w.]*)"))
+              if (m := re.search(pat, notes))}
+  return {f"{r['impl']}_{r['n']}": {k: r[k] for k in keep} for r in rows}, versions
+
+
 SCHEDULE_SLOTS = [7344, 3672, 1836, 1024, 256]
 
 
@@ -368,6 +383,9 @@ COLLECTORS = {
                       "sweep's rollouts, from their lengths in a C-engine run",
                       "mjx-reflex sweep sweeps/paper_grid.toml --engine c, then python "
                       "scripts/slot_schedule.py RUN/results.parquet"),
+    "gpu_physics": (collect_gpu_physics, "MJX's bare physics of the paper scene (8,192 to 32,768 "
+                    "worlds x 1,000 steps, no sensors or controller) on impl jax and warp",
+                    "python warp_probe.py IMPL N 1000 (the probe beside the run's lines)"),
     "gpu_engines": (collect_gpu_engines, "the paper sweep on MJX on MuJoCo Warp, on MJX and on "
                     "the C engine of the host's cores, each in a fresh process",
                     "LIMIT_S=530 bash scripts/gpu_bench.sh OUT warp"),
