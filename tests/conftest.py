@@ -19,6 +19,11 @@ import pytest
 os.environ.setdefault("MJX_REFLEX_RATES", str(pathlib.Path(__file__).resolve().parents[1]
                                               / ".pytest_cache" / "engine_rates.json"))
 
+# NVIDIA Warp's kernels (--engine mjx-warp's tests) are built into the run's cache too: a fresh
+# clone builds them as CI does, a rerun loads them
+os.environ.setdefault("WARP_CACHE_PATH", str(pathlib.Path(__file__).resolve().parents[1]
+                                             / ".pytest_cache" / "warp"))
+
 if os.environ.get("MJX_REFLEX_TEST_CACHE", "1") != "0":
   _dir = pathlib.Path(__file__).resolve().parents[1] / ".pytest_cache" / "xla"
   jax.config.update("jax_compilation_cache_dir", str(_dir))
@@ -29,8 +34,9 @@ if os.environ.get("MJX_REFLEX_TEST_CACHE", "1") != "0":
 
 # The files that take longest run first (each file runs on one worker: make test's
 # --dist loadfile), so that no worker is left with a long file once the others are done.
-_LONG_FIRST = ("test_rollout.py", "test_regression.py", "test_engine_c.py", "test_bandwidth.py",
-               "test_study.py", "test_sensors.py")
+_LONG_FIRST = ("test_engine_warp.py", "test_rollout.py", "test_jobs.py", "test_shelf_targets.py",
+               "test_regression.py", "test_engine_c.py", "test_bandwidth.py", "test_study.py",
+               "test_sensors.py")
 
 
 def pytest_collection_modifyitems(config, items):
