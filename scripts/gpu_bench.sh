@@ -79,32 +79,35 @@ first() {
     > "$out/$part/$name.txt" 2> "$out/$part/$name.log"
   tail -1 "$out/$part/$name.txt" >> "$out/$part/times.txt"
 }
-warp() {
+# a clean start, and the sweep file with half the paper sweep's 7,344 rollouts as slots
+fresh() {
   rm -rf /tmp/gpu_bench /tmp/gpu_bench_xla* /tmp/gpu_bench_warp_kernels
-  export WARP_CACHE_PATH=/tmp/gpu_bench_warp_kernels  # the kernels built anew: a cold start
   printf '[sweep]\nname = "paper_grid_half_slots"\nextends = "%s"\nslots = 3672\n' \
     "$PWD/$sweep" > /tmp/paper_grid_half_slots.toml
+}
+# MJX on JAX's physics, cold then warm (the warm run loads its saved program), its first step
+mjx_jax() {
+  sweep mjx_cold /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
+  sweep mjx_warm /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
+  first first_step_mjx_warm /tmp/gpu_bench_xla_j mjx
+}
+warp() {
+  fresh
+  export WARP_CACHE_PATH=/tmp/gpu_bench_warp_kernels  # the kernels built anew: a cold start
   sweep mjx_warp_cold /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
   sweep mjx_warp_warm /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
   first first_step_warp_warm /tmp/gpu_bench_xla_w mjx-warp
   sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
   sweep mjx_warp_half_slots /tmp/gpu_bench_xla_w sweep /tmp/paper_grid_half_slots.toml --engine mjx-warp
-  sweep mjx_cold /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
-  sweep mjx_warm /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
-  first first_step_mjx_warm /tmp/gpu_bench_xla_j mjx
+  mjx_jax
   python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"
   sweep clutter_warp /tmp/gpu_bench_xla_w clutter sweeps/clutter.toml --engine mjx-warp
   sweep clutter_c /tmp/gpu_bench_xla_c clutter sweeps/clutter.toml --engine c
 }
-# the same without MuJoCo Warp (a host without warp-lang): MJX on JAX's physics cold, warm (its
-# saved program) and its first step warm, the C engine on every host core, MJX with half the slots
+# the same without MuJoCo Warp (a host without warp-lang)
 mjx() {
-  rm -rf /tmp/gpu_bench /tmp/gpu_bench_xla*
-  printf '[sweep]\nname = "paper_grid_half_slots"\nextends = "%s"\nslots = 3672\n' \
-    "$PWD/$sweep" > /tmp/paper_grid_half_slots.toml
-  sweep mjx_cold /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
-  sweep mjx_warm /tmp/gpu_bench_xla_j sweep "$sweep" --engine mjx
-  first first_step_mjx_warm /tmp/gpu_bench_xla_j mjx
+  fresh
+  mjx_jax
   sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
   sweep mjx_half_slots /tmp/gpu_bench_xla_j sweep /tmp/paper_grid_half_slots.toml --engine mjx
   python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"

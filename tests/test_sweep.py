@@ -1052,3 +1052,64 @@ def test_process_0_gives_up_on_batches_still_missing_and_names_them(tmp_path, mo
                           f"{tmp_path}: 7 batches missing (e.g. [0, 1, 2, 3, 4]); rerun the sweep "
                           "to run them")
   assert b.ran == [] and b.checked == []
+
+
+def test_auto_batch_takes_the_whole_sweep_where_its_own_program_fits(tmp_path, monkeypatch):
+  import jax
+
+  class WholeEngine(FakeEngine):
+    name = "mjx"
+    whole_program = True
+    devices = jax.devices()[:1]
+    asked: list = []
+
+    def memory_of(self, n):
+      WholeEngine.asked.append(n)
+      return 2.0 * n
+
+    def memory_per_rollout(self):
+      return 2.0
+
+  install(monkeypatch, WholeEngine)
+  cfg = config.parse_config(TOML.replace("batch_size = 7", 'batch_size = "auto"'))
+  monkeypatch.setattr(sweep, "free_device_bytes", lambda devices: 2.0 * cfg.n_rollouts / 0.8)
+  sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  meta = json.loads((tmp_path / "sweep.json").read_text())
+  assert WholeEngine.asked == [cfg.n_rollouts]  # its own program, no 64-rollout probe
+  assert meta["batch_size"] == cfg.n_rollouts
+  assert meta["batch_size_auto"]["rule"] == "device memory: the whole sweep fits"
+  # a device that cannot hold it: the probe's per-rollout size decides, as before
+  monkeypatch.setattr(sweep, "free_device_bytes", lambda devices: 2.0 * 20 / 0.8)
+  sweep.run_sweep(cfg, tmp_path / "small", engine="mjx", quiet=True, figures=False)
+  meta = json.loads((tmp_path / "small" / "sweep.json").read_text())
+  assert meta["batch_size"] == 16 and meta["batch_size_auto"]["rule"] == "device memory"
+
+
+def test_the_physics_steps_an_engine_reports_are_summed_over_batches_and_kept(tmp_path,
+                                                                             monkeypatch):
+  class Stepping(FakeEngine):
+    def run(self, batch, cparams=None, sparams=None):
+      self.steps = {"slots": 30 * len(batch), "rollouts": 10 * len(batch)}
+      return super().run(batch, cparams, sparams)
+
+  install(monkeypatch, Stepping)
+  cfg = config.parse_config(TOML)
+  summary = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  want = {"slots": 30 * cfg.n_rollouts, "rollouts": 10 * cfg.n_rollouts}
+  assert summary["provenance"]["physics_steps"] == want
+  (tmp_path / "chunks" / "chunk_00001.csv").unlink()  # a resume reruns one batch, sums all
+  again = sweep.run_sweep(cfg, tmp_path, engine="mjx", quiet=True, figures=False)
+  assert again["provenance"]["physics_steps"] == want
+
+
+def test_slots_go_to_the_mjx_engines_only_and_bad_slots_are_refused():
+  from mjx_reflex.engines.c_mujoco import CEngine
+  from mjx_reflex.engines.mjx import MJXEngine, MJXWarpEngine
+  cfg = config.parse_config(TOML.replace("[sweep]", "[sweep]\nslots = 8", 1))
+  assert cfg.slots == 8
+  assert cfg.engine_options(MJXEngine) == cfg.engine_options(MJXWarpEngine) == {"slots": 8}
+  assert cfg.engine_options(CEngine) == {}
+  assert config.parse_config(TOML).engine_options(MJXEngine) == {}  # "all": the default
+  for bad in ("0", '"many"', "true", "2.5"):
+    with pytest.raises(config.ConfigError, match="slots must be a positive integer"):
+      config.parse_config(TOML.replace("[sweep]", f"[sweep]\nslots = {bad}", 1))

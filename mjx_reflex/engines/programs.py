@@ -74,16 +74,27 @@ def scene_digest(scene) -> str:
   return h.hexdigest()
 
 
-def program_key(scene, static: dict, args: tuple) -> str:
-  """The key of the program an engine with settings ``static`` traces for ``scene`` and
-  ``args`` (arrays, or the shape structs ``jax.ShapeDtypeStruct``)."""
+def signature(args: tuple) -> tuple:
+  """What of ``args`` (arrays, or ``jax.ShapeDtypeStruct``) shapes a program: their tree (a
+  parameter set's static fields are in it) and each leaf's shape and dtype."""
   leaves, tree = jax.tree.flatten(args)
-  shapes = [(tuple(np.shape(x)), str(np.asarray(x).dtype) if not hasattr(x, "dtype")
-             else str(x.dtype)) for x in leaves]
+  dtype = lambda x: x.dtype if hasattr(x, "dtype") else np.asarray(x).dtype
+  return str(tree), tuple((tuple(np.shape(x)), str(dtype(x))) for x in leaves)
+
+
+def program_key(scene, static: dict, args: tuple, fixed: str | None = None) -> str:
+  """The key of the program an engine with settings ``static`` traces for ``scene`` and
+  ``args``; ``fixed``: ``fixed_part(scene, static)``, where the caller keeps it."""
+  fixed = fixed or fixed_part(scene, static)
+  return hashlib.sha256(f"{fixed}\n{signature(args)!r}".encode()).hexdigest()[:32]
+
+
+def fixed_part(scene, static: dict) -> str:
+  """The part of a program's key that its arguments do not change: the sources, the scene, the
+  engine's settings, the versions and the platform."""
   versions = {d: importlib.metadata.version(d) for d in _VERSIONS}
-  parts = [sources_digest(), scene_digest(scene), repr(sorted(static.items())), str(tree),
-           repr(shapes), repr(sorted(versions.items())), jax.default_backend()]
-  return hashlib.sha256("\n".join(parts).encode()).hexdigest()[:32]
+  return "\n".join([sources_digest(), scene_digest(scene), repr(sorted(static.items())),
+                    repr(sorted(versions.items())), jax.default_backend()])
 
 
 class Saved:
@@ -102,11 +113,14 @@ class Saved:
   def __init__(self, fn, scene, static: dict, name: str):
     self.fn, self.scene, self.static, self.name = fn, scene, static, name
     self.loaded = self.exported = 0
-    self._calls: dict = {}  # key -> (the jitted call of the exported program, output tree)
+    self._fixed: str | None = None  # fixed_part, made at the first call
+    self._calls: dict = {}  # signature -> (the jitted call of the exported program, output tree)
 
   def _program(self, args):
-    key = program_key(self.scene, self.static, args)
-    if key not in self._calls:
+    sig = signature(args)
+    if sig not in self._calls:
+      self._fixed = self._fixed or fixed_part(self.scene, self.static)
+      key = program_key(self.scene, self.static, args, self._fixed)
       where = folder()
       path = where / f"{self.name}-{key}.jax" if where else None
       got = _read(path)
@@ -118,8 +132,8 @@ class Saved:
         if path is not None:
           _write(path, pickle.dumps({"exported": bytes(got[0].serialize()), "out_tree": got[1]}))
       exp, out_tree = got
-      self._calls[key] = (jax.jit(exp.call), out_tree)
-    return self._calls[key]
+      self._calls[sig] = (jax.jit(exp.call), out_tree)
+    return self._calls[sig]
 
   def _export(self, args):
     """(the export of ``fn`` on ``args``' leaves, its output's tree): the one trace."""

@@ -608,21 +608,23 @@ class _Batches:
   def size(self, i: int) -> int:
     return self.slice(i).stop - self.slice(i).start
 
-  def physics_steps(self) -> dict:
-    """The physics steps of the engine's slots over every batch that recorded them (MJX:
-    ``MJXEngine.steps``), summed per kind; {} when none did."""
+  def stamps(self) -> list[dict]:
+    """Every chunk's stamp ({} where one cannot be read), whichever run wrote it."""
+    return [read_stamp(self.path(i).with_suffix(".json"))[0] or {} for i in range(self.n_chunks)]
+
+  def physics_steps(self, stamps: list[dict]) -> dict:
+    """The physics steps the engine's slots took (MJX: ``MJXEngine.steps``) over every batch of
+    ``stamps`` that recorded them, summed per kind; {} when none did."""
     total: dict = {}
-    for i in range(self.n_chunks):
-      st = read_stamp(self.path(i).with_suffix(".json"))[0] or {}
+    for st in stamps:
       for k, v in (st.get("physics_steps") or {}).items():
         total[k] = total.get(k, 0) + int(v)
     return total
 
-  def nan_reruns(self) -> int:
+  def nan_reruns(self, stamps: list[dict]) -> int:
     """Rollouts that gave NaN/inf under fast GPU kernels and were run again (``rerun_nan``),
-    over every batch, whichever run made it (from the chunks' stamps)."""
-    stamps = (read_stamp(self.path(i).with_suffix(".json"))[0] for i in range(self.n_chunks))
-    return sum(int((st or {}).get("nan_reruns", 0)) for st in stamps)
+    over every batch of ``stamps``."""
+    return sum(int(st.get("nan_reruns", 0)) for st in stamps)
 
   def reuse(self, i: int, whose: str = "", who_runs: str = "running it again") -> bool:
     """Whether chunk i holds what batch i was to hold (its table then kept in ``frames``)."""
@@ -710,9 +712,10 @@ def _finish(cfg: SweepConfig, out: pathlib.Path, df, batches: _Batches, engine_n
   # (batches made before their times were kept count as unknown)
   times = [t for i in range(batches.n_chunks)
            if (t := _batch_seconds(batches.path(i).with_suffix(".s"))) is not None]
+  stamps = batches.stamps()
   prov.update(batch_size=batches.bs, processes=n_proc, batches_s=round(sum(times), 2),
-              batches_timed=len(times), nan_reruns=batches.nan_reruns())
-  if steps := batches.physics_steps():
+              batches_timed=len(times), nan_reruns=batches.nan_reruns(stamps))
+  if steps := batches.physics_steps(stamps):
     prov["physics_steps"] = steps
   # what the engine records of how it ran (MJX: its start mode), and what of that changes the
   # last bits of its outcomes; so does the batch shape, on either engine (the C engine's
