@@ -188,8 +188,52 @@ def _log(path) -> list[dict]:
   return [json.loads(line) for line in path.read_text().splitlines()]
 
 
-def test_two_workers_share_one_study_no_trial_lost_or_run_twice(tmp_path):
-  url = f"sqlite:///{tmp_path / 'study.db'}"
+def _postgres():
+  """A PostgreSQL server in a fresh folder, for the length of a test: its URL, then it stops.
+  Skipped, saying why, where PostgreSQL or its Python driver is not installed."""
+  import shutil
+  import socket
+  import tempfile
+  tools = [shutil.which(t) for t in ("initdb", "pg_ctl")]
+  if not all(tools):
+    pytest.skip("PostgreSQL's initdb and pg_ctl are not on PATH")
+  pytest.importorskip("psycopg", reason="the PostgreSQL driver psycopg is not installed")
+  # PostgreSQL will not run as root: there it runs as the postgres user, in a folder it owns
+  as_user = []
+  if os.geteuid() == 0:
+    if not shutil.which("runuser"):
+      pytest.skip("running as root without runuser to start PostgreSQL as its own user")
+    as_user = ["runuser", "-u", "postgres", "--"]
+  top = pathlib.Path(tempfile.mkdtemp(prefix="mjx_reflex_pg_"))
+  top.chmod(0o755)
+  if as_user:
+    shutil.chown(top, "postgres")
+  with socket.socket() as s:
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+  run = lambda *cmd: subprocess.run([*as_user, *cmd], check=True, capture_output=True, timeout=120)
+  run(tools[0], "-D", str(top / "data"), "-U", "postgres", "--auth=trust", "-E", "UTF8")
+  run(tools[1], "-D", str(top / "data"), "-l", str(top / "log"), "-w", "-o",
+      f"-p {port} -k {top} -c listen_addresses=127.0.0.1", "start")
+  try:
+    yield f"postgresql+psycopg://postgres@127.0.0.1:{port}/postgres"
+  finally:
+    run(tools[1], "-D", str(top / "data"), "-m", "immediate", "stop")
+    shutil.rmtree(top, ignore_errors=True)
+
+
+@pytest.fixture(params=["sqlite", "postgresql"])
+def storage(request, tmp_path):
+  """The study's database: an SQLite file, and a real PostgreSQL server (many hosts' workers
+  share one such server: README, docs/tuning.md)."""
+  if request.param == "sqlite":
+    yield f"sqlite:///{tmp_path / 'study.db'}"
+  else:
+    yield from _postgres()
+
+
+def test_two_workers_share_one_study_no_trial_lost_or_run_twice(tmp_path, storage):
+  url = storage
   _study(url)
   log = tmp_path / "log.jsonl"
   procs = [_worker(url, log, 12) for _ in range(2)]
@@ -204,8 +248,8 @@ def test_two_workers_share_one_study_no_trial_lost_or_run_twice(tmp_path):
   assert not [t for t in trials if t.state == optuna.trial.TrialState.RUNNING]
 
 
-def test_a_killed_worker_loses_no_trial_the_rerun_runs_it_again(tmp_path):
-  url = f"sqlite:///{tmp_path / 'study.db'}"
+def test_a_killed_worker_loses_no_trial_the_rerun_runs_it_again(tmp_path, storage):
+  url = storage
   _study(url)
   log = tmp_path / "log.jsonl"
   p = _worker(url, log, 5, slow=2)
