@@ -13,7 +13,6 @@ program and the reruns of the batch are in make test-all.
 """
 
 import hashlib
-import importlib.metadata
 import json
 import os
 import pathlib
@@ -27,6 +26,7 @@ import pytest
 
 from mjx_reflex.control import controllers as ctl
 from mjx_reflex.engines import episode as ep
+from mjx_reflex.engines import programs
 from mjx_reflex.engines.c_mujoco import CEngine
 from mjx_reflex.engines.mjx import MJXEngine, resolve_start
 from mjx_reflex.experiments import config
@@ -44,16 +44,14 @@ WRITE_CACHE = "MJX_REFLEX_WRITE_AGREEMENT_CACHE"  # set: a live batch writes CAC
 
 
 def cache_key() -> str:
-  """A hash of everything the MJX batch's outcomes follow from."""
-  h = hashlib.sha256()
-  pkg = ROOT / "mjx_reflex"
-  files = sorted(p for layer in ("sim", "control", "engines") for p in (pkg / layer).rglob("*")
-                 if p.suffix in (".py", ".xml"))
-  for p in [*files, ROOT / "sweeps" / "paper_grid.toml", ROOT / "tests" / "agreement_cases.csv"]:
+  """A hash of everything the MJX batch's outcomes follow from: the sources of sim/, control/
+  and engines/ and the libraries' versions (as the saved programs' keys take them), the sweep
+  file and the cases."""
+  h = hashlib.sha256(programs.sources_digest().encode())
+  for p in [ROOT / "sweeps" / "paper_grid.toml", ROOT / "tests" / "agreement_cases.csv"]:
     h.update(p.relative_to(ROOT).as_posix().encode())
     h.update(p.read_bytes())
-  versions = {d: importlib.metadata.version(d) for d in ("jax", "jaxlib", "mujoco", "mujoco-mjx")}
-  h.update(json.dumps(versions, sort_keys=True).encode())
+  h.update(json.dumps(programs.versions(), sort_keys=True).encode())
   return h.hexdigest()[:20]
 
 

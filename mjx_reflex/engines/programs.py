@@ -63,6 +63,11 @@ def sources_digest() -> str:
   return _sources_digest
 
 
+def versions() -> dict:
+  """The versions of the libraries a rollout's last bits depend on: JAX, jaxlib, MuJoCo, MJX."""
+  return {d: importlib.metadata.version(d) for d in _VERSIONS}
+
+
 def scene_digest(scene) -> str:
   """A hash of a compiled scene: its MuJoCo model's bytes and every other field's value."""
   h = hashlib.sha256()
@@ -92,9 +97,8 @@ def program_key(scene, static: dict, args: tuple, fixed: str | None = None) -> s
 def fixed_part(scene, static: dict) -> str:
   """The part of a program's key that its arguments do not change: the sources, the scene, the
   engine's settings, the versions and the platform."""
-  versions = {d: importlib.metadata.version(d) for d in _VERSIONS}
   return "\n".join([sources_digest(), scene_digest(scene), repr(sorted(static.items())),
-                    repr(sorted(versions.items())), jax.default_backend()])
+                    repr(sorted(versions().items())), jax.default_backend()])
 
 
 class Saved:
