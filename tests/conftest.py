@@ -34,7 +34,7 @@ if os.environ.get("MJX_REFLEX_TEST_CACHE", "1") != "0":
 
 # The files that take longest run first (each file runs on one worker: make test's
 # --dist loadfile), so that no worker is left with a long file once the others are done.
-_LONG_FIRST = ("test_engine_warp.py", "test_rollout.py", "test_jobs.py", "test_shelf_targets.py",
+_LONG_FIRST = ("test_rollout.py", "test_engine_warp.py", "test_jobs.py", "test_shelf_targets.py",
                "test_regression.py", "test_engine_c.py", "test_bandwidth.py", "test_study.py",
                "test_sensors.py")
 

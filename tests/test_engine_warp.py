@@ -6,6 +6,11 @@ refilled. The two engines' physics differ (float32 Warp kernels against float64 
 different solvers' stopping rules), so the check is of what a rollout does, not of its bits:
 the same outcome and phase, the object's end pose within millimetres. The paper sweep's areas on
 MuJoCo Warp are checked against the goldens on a GPU (BENCHMARKS.md).
+
+The rollout tests are in make test-all, not make test: NVIDIA Warp builds its CPU kernels on
+first use, about 140 s of one of a fresh 2-core clone's workers (the most of any file, more than
+the whole C-engine file), and nothing else in the default run needs them. The refusals below
+build no kernels and stay in the default run.
 """
 
 import pathlib
@@ -45,6 +50,7 @@ def both(scene):
   return got, want, warp.steps
 
 
+@pytest.mark.slow
 def test_warp_rollouts_do_what_the_c_engines_do(both):
   got, want, _ = both
   np.testing.assert_array_equal(got.reason, want.reason)
@@ -54,6 +60,7 @@ def test_warp_rollouts_do_what_the_c_engines_do(both):
   assert np.isfinite(got.t_trigger).any()  # a reflex fired: the contact physics ran
 
 
+@pytest.mark.slow
 def test_two_slots_ran_three_rollouts(both, scene):
   _, _, steps = both
   per_chunk = ep.DECIDE_TICKS * scene.timing.control_substeps
