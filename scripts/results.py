@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import pathlib
 import sys
 
@@ -285,8 +286,16 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
       fields = dict(f.split("=") for f in rest.split())
       walls[name] = {"rc": int(fields["rc"]), "process_wall_s": float(fields["wall_s"])}
   for name, row in walls.items():
-    path = run / f"{name}.json"
-    if not name.startswith("first_step") and path.is_file():
+    path, log = run / f"{name}.json", run / f"{name}.log"
+    if log.is_file():  # NVIDIA Warp's kernel builds, from its log lines
+      built = [float(m) for m in re.findall(r"took ([0-9.]+) ms\s+\(compiled\)", log.read_text())]
+      row["warp_kernels_built"] = {"modules": len(built), "s": round(sum(built) / 1e3, 1)}
+    if name.startswith("clutter") and path.is_file():
+      summary = json.loads(path.read_text())
+      row.update(rounds_s=summary["run_s"], scenes=summary["scenes"], controllers={
+          c: {k: v[k] for k in ("trials", "successes", "rate", "rate_95")}
+          for c, v in summary["objects"]["all"]["controllers"].items()})
+    elif not name.startswith("first_step") and path.is_file():
       summary = json.loads(path.read_text())
       prov = summary.get("provenance", {})
       row.update(sweep_wall_s=prov.get("wall_s"), batch_size=prov.get("batch_size"),
@@ -294,8 +303,13 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
                  nan_reruns=prov.get("nan_reruns"))
       if "controllers" in summary:
         row["cells"] = {c: v["cells"] for c, v in summary["controllers"].items()}
+        row["area_mm2"] = {c: v["area_mm2"] for c, v in summary["controllers"].items()}
+        row["area_95_mm2"] = {c: v["area_ci_mm2"] for c, v in summary["controllers"].items()}
   machine = (run / "machine.txt").read_text().splitlines()
-  return {"runs": walls, "machine": machine}, None
+  # the run's own versions, as its machine.txt records them ("jax 0.11.2 mujoco 4.0.1 ...")
+  versions = {k: m.group(1) for k in ("jax", "mujoco")
+              if (m := re.search(rf"\b{k} (\d[\w.]*)", " ".join(machine)))}
+  return {"runs": walls, "machine": machine}, versions
 
 
 def collect_gpu_physics(run: pathlib.Path) -> dict:
@@ -305,7 +319,6 @@ def collect_gpu_physics(run: pathlib.Path) -> dict:
           if line.startswith("{")]
   keep = ("impl", "n", "steps", "init_s", "compile_s", "run2_s", "env_steps_per_s", "finite")
   # the run's own versions, as its README records them ("... JAX 0.11.2 ...")
-  import re
   notes = (run / "README.md").read_text() if (run / "README.md").is_file() else ""
   versions = {k: m.group(1) for k, pat in (("jax", r"JAX (\d[\w.]*)"),
                                              ("mujoco", r"MuJoCo (\d[\w.]*)"))
@@ -387,8 +400,11 @@ COLLECTORS = {
                     "worlds x 1,000 steps, no sensors or controller) on impl jax and warp",
                     "python warp_probe.py IMPL N 1000 (the probe beside the run's lines)"),
     "gpu_engines": (collect_gpu_engines, "the paper sweep on MJX on MuJoCo Warp, on MJX and on "
-                    "the C engine of the host's cores, each in a fresh process",
-                    "LIMIT_S=530 bash scripts/gpu_bench.sh OUT warp"),
+                    "the C engine of the host's cores, each in a fresh process; then the shelf "
+                    "test set on Warp and on C (a second command on the same machine, Warp's "
+                    "kernel cache kept)",
+                    "LIMIT_S=530 bash scripts/gpu_bench.sh OUT warp, then mjx-reflex clutter "
+                    "sweeps/clutter.toml --engine mjx-warp and --engine c"),
 }
 
 

@@ -21,11 +21,11 @@ def test_without_a_gpu_auto_is_the_c_engine_whatever_was_measured():
 
 @pytest.mark.parametrize("cores, want", [(16, "c"), (4, "mjx")])
 def test_before_any_measurement_the_priors_decide_by_the_hosts_cores(cores, want):
-  """The C engine's prior is per core (11.2 rollouts/s), MJX's a whole GPU's (52.1): a 16-core
+  """The C engine's prior is per core (11.2 rollouts/s), MJX's a whole GPU's (166.3): a 16-core
   host's cores outrun the GPU's prior, four cores do not."""
   engine, why = choice.decide(True, H, cores, {})
   assert engine == want
-  assert f"c {11.2 * cores:.1f} rollouts/s (prior)" in why and "mjx 52.1 rollouts/s (prior)" in why
+  assert f"c {11.2 * cores:.1f} rollouts/s (prior)" in why and "mjx 166.3 rollouts/s (prior)" in why
 
 
 def test_a_measured_rate_on_this_host_replaces_the_prior():
@@ -103,3 +103,5 @@ def test_mujoco_warp_is_a_candidate_only_where_warp_is_installed_and_rated():
   # without a rate of its own on this host, Warp's prior stands in (none: not a candidate)
   exp = choice.expected_rates(H, 16, {}, warp=True)
   assert ("mjx-warp" in exp) == (choice.PRIOR_MJX_WARP is not None)
+  # its prior, a warm sweep, outruns a fresh 16-core host's C engine and MJX
+  assert choice.decide(True, H, 16, {}, warp=True)[0] == "mjx-warp"

@@ -12,6 +12,7 @@ a file that exists and, with an anchor, at a heading of that page.
 
 from __future__ import annotations
 
+import json
 import pathlib
 import re
 
@@ -235,3 +236,8 @@ def test_the_readme_quotes_the_engine_priors_the_code_uses():
   assert "16 sweeps of 1,836 rollouts ran as 16 one-core processes" in text
   assert "in 164 s on a 16-core Intel Xeon host" in text
   assert round(16 * 1836 / 164 / 16, 1) == choice.PRIOR_C_PER_CORE
+  # MJX's and MuJoCo Warp's are their warm paper sweeps on one H200, each run as one batch
+  runs = json.loads((ROOT / "results" / "gpu_engines.json").read_text())["result"]["runs"]
+  for run, prior in (("mjx_warm", choice.PRIOR_MJX), ("mjx_warp_warm", choice.PRIOR_MJX_WARP)):
+    assert round(runs[run]["batch_size"] / runs[run]["sweep_wall_s"], 1) == prior
+  assert f"{choice.PRIOR_MJX_WARP:g} for MJX on MuJoCo Warp (one NVIDIA H200, 16 host cores" in text

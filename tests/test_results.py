@@ -106,3 +106,15 @@ def test_the_paper_grid_result_is_the_golden_runs():
 ])
 def test_formats(value, fmt, want):
   assert results.formatted(value, fmt) == want
+
+
+def test_every_gpu_engines_area_lies_inside_the_c_engines_interval_of_its_run():
+  """BENCHMARKS ("MuJoCo Warp"): every MJX and MuJoCo Warp sweep of the GPU run has each
+  controller's area inside the 95 % interval of the C engine's sweep on the same host."""
+  runs = json.loads((results.RESULTS / "gpu_engines.json").read_text())["result"]["runs"]
+  ref = runs["c"]["area_95_mm2"]
+  sweeps = [k for k, v in runs.items() if "area_mm2" in v and k != "c"]
+  assert {"mjx_warp_cold", "mjx_warp_warm", "mjx_cold", "mjx_warm"} <= set(sweeps)
+  for k in sweeps:
+    for c, area in runs[k]["area_mm2"].items():
+      assert ref[c][0] <= area <= ref[c][1], (k, c, area, ref[c])

@@ -28,13 +28,16 @@ import pathlib
 MIN_ROLLOUTS = 1000
 # Rollouts per second of the calibrated paper scene's sweeps before a host has measured its own:
 # the C engine, per core, from 16 one-core sweeps of 1,836 rollouts in 164 s on a 16-core Intel
-# Xeon host; MJX, 7,344 rollouts in 141 s on one NVIDIA H200 (warm XLA cache, deterministic
-# kernels, the model before the grid calibration: the only MJX sweep timed on a GPU alone)
+# Xeon host; MJX, the paper sweep's 7,344 rollouts in 44.16 s on one NVIDIA H200 with 16 host
+# cores (warm: its saved program loaded; fast kernels; results/gpu_engines.json)
 PRIOR_C_PER_CORE = 11.2
-PRIOR_MJX = 52.1
-# MuJoCo Warp's engine (--engine mjx-warp): no prior until it has been timed on a GPU; a host
-# that ran one of its sweeps has its own rate
-PRIOR_MJX_WARP = None
+PRIOR_MJX = 166.3
+# MJX on MuJoCo Warp (--engine mjx-warp): the paper sweep's 7,344 rollouts in 12.41 s, warm (its
+# kernels and the XLA cache built by an earlier run), one NVIDIA H200 with 16 host cores, where
+# the C engine on those cores took 69.3 s (results/gpu_engines.json). Its first, cold run is
+# slower than the C engine's (116 s of process against 72 s there: Warp builds its kernels),
+# every later one faster; a host that ran one has its own rate
+PRIOR_MJX_WARP = 591.8
 
 
 def rates_path() -> pathlib.Path:
