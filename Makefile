@@ -95,9 +95,10 @@ shelves: $(STAMP)
 shelf-camera: $(STAMP)
 	$(PY) -m mjx_reflex.cli shelf-study sweeps/studies/shelf_camera.toml --out runs/shelf_camera --engine $(if $(filter auto,$(ENGINE)),c,$(ENGINE))
 
-## the full-reflex controller tuned by the benchmark: an Optuna study on training grids and
-## shelves, checked on fresh seeds, reported on a held-out object and shelves (docs/tuning.md;
-## the C engine with one worker a core, or MJX alone on a GPU; rerun to resume)
+## the full-reflex controller tuned by the benchmark: an Optuna study of two goals (training
+## grids and shelves; 300 trials, a many-core run), its front's knee and shelf end checked on
+## fresh seeds, reported on a held-out object and shelves (docs/tuning.md; the C engine with one
+## worker a core, or MJX alone on a GPU; rerun to resume)
 tune: $(STAMP)
 	$(PY) -m mjx_reflex.cli tune sweeps/tune/full_reflex.toml --out runs/tune --engine $(ENGINE) --figures figures/tune
 

@@ -81,9 +81,13 @@ TUNE_DOC = {
         "shelf": ('"../clutter.toml"', "the clutter file the training and held-out shelves "
                   "follow"),
         "controller": ('"full"', "the reflex controller tuned (partial or full)"),
+        "goal": ('"weighted"', "pareto: grid and shelf success as two goals (the front's knee "
+                 "and shelf end checked and reported); weighted: one score, grid_weight"),
         "trials": ("24", "trials of the study, the base's own included (2 or more)"),
-        "sampler": ('"cmaes"', "the numbers' sampler: cmaes, tpe or random"),
-        "categorical_sampler": ('"tpe"', "the readings' sampler: tpe or random"),
+        "sampler": ('"cmaes" (pareto: "nsga2")', "weighted: cmaes (the numbers), tpe or random; "
+                    "pareto: nsga2, tpe or random"),
+        "categorical_sampler": ('"tpe"', "with cmaes, the readings' sampler: tpe or random"),
+        "population": ("24", "with nsga2, the trials of a generation (2 or more)"),
         "seed": ("0", "the samplers' seed (an integer >= 0; each worker its own stream)"),
         "storage": ("sqlite:///OUT/study.db", "an Optuna storage URL every worker shares "
                     "(postgresql://... for workers on several hosts)"),
@@ -104,10 +108,12 @@ TUNE_DOC = {
         "shelves": ("0", "training shelves per trial (0: the grid alone)"),
         "shelf_objects": ("the shelf file's", "the objects the training shelves hold"),
         "shelf_seed": ("(required with shelves)", "the training shelves' layout seed"),
-        "grid_weight": ("0.5", "the grid's share of the objective; the shelves' is the rest"),
+        "grid_weight": ("0.5", "weighted only: the grid's share of the score; the shelves' is "
+                        "the rest"),
     },
     "check": {
-        "top": ("3", "the best trials checked again on fresh seeds, beside the base"),
+        "top": ("3", "weighted only: the best trials checked again on fresh seeds, beside the "
+                "base (a Pareto study checks its front's knee and shelf end)"),
         "seeds": ("[1]", "the check's grid seeds (none of [train]'s)"),
         "shelf_seed": ("(required with shelves)", "the check shelves' layout seed"),
     },

@@ -396,6 +396,12 @@ COLLECTORS = {
                       "sweep's rollouts, from their lengths in a C-engine run",
                       "mjx-reflex sweep sweeps/paper_grid.toml --engine c, then python "
                       "scripts/slot_schedule.py RUN/results.parquet"),
+    "tune_trial": (lambda run: (json.loads((run / "trial.json").read_text()), None),
+                   "one trial of the shipped tune file: Table II and the earlier study's tuned "
+                   "set on its training set (the grid window, 96 shelves), each set's time, reach "
+                   "and intervals", "python scripts/tune_trial.py sweeps/tune/full_reflex.toml "
+                   "--out runs/tune_trial --set older_tuned=sweeps/tune/full_reflex_tuned.toml "
+                   "--engine c"),
     "gpu_physics": (collect_gpu_physics, "MJX's bare physics of the paper scene (8,192 to 32,768 "
                     "worlds x 1,000 steps, no sensors or controller) on impl jax and warp",
                     "python warp_probe.py IMPL N 1000 (the probe beside the run's lines)"),

@@ -63,6 +63,16 @@ def _load(tmp_path, text=SMALL, name="small.toml") -> tune.TuneConfig:
 
 def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
   tc = tune.load(ROOT / "sweeps" / "tune" / "full_reflex.toml")
+  assert tc.pareto and tc.sampler == "nsga2" and tc.trials >= 300
+  # enough evidence per trial: the shelves' cleared fraction to +-0.05 at any rate, and a grid
+  # window twice the paper's ahead and to the sides (docs/tuning.md, "Enough evidence"); toward
+  # the palm the paper's own bound, its finger bases
+  per_shelf = len(tc.train_shelves.objects)
+  assert tc.train_shelves.scenes >= tune.shelves_for(0.05, per_shelf) == 96
+  assert tc.train_grid["x_mm"] == [-100.0, 200.0] and tc.train_grid["y_mm"] == [-200.0, 200.0]
+  names = {r.name: r for r in tc.space}
+  assert names["controller.empty_close"].choices == ("regrasp", "reapproach", "palm")
+  assert "controller.trigger" in names  # the structural readings beside the numbers
   base = tc.base_values()
   assert base["reflex.k_in"] == 12.0 and base["reflex.t_fail"] == 3.0
   assert base["controller.open_spread"] == 0.02  # the reading chosen on the grid
@@ -102,6 +112,11 @@ def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
     (("trials = 4", "trials = 1"), "trials = 1"),
     (('name = "small"', 'name = "small"\nstorage = 5'), "storage must be a database URL"),
     (('name = "small"', 'name = 3'), "name must be a string"),
+    # a Pareto study: two goals, both run, its own samplers and check
+    (('name = "small"', 'name = "small"\ngoal = "both"'), "goal must be one of"),
+    (('name = "small"', 'name = "small"\ngoal = "pareto"'), "top picks the best of one score"),
+    (('name = "small"', 'name = "small"\ngoal = "pareto"\nsampler = "cmaes"'),
+     "with goal = 'pareto', got 'cmaes'"),
 ])
 def test_a_bad_tune_file_is_refused_saying_what_to_fix(tmp_path, edit, says):
   old, new = edit
@@ -347,7 +362,7 @@ def test_the_check_may_choose_table_ii():
 def test_no_held_out_grid_rollout_repeats_a_training_or_check_rollout(tmp_path):
   """A rollout's start and noise follow from its cell and seed: the held-out report's seeds are
   fresh, so none of its grid rollouts is one that training or the check ran, though its grid
-  (the cup on the paper's 12.5 mm grid) holds every cell of training's 25 mm grid."""
+  (the cup on the paper's 12.5 mm grid) shares many cells with training's 25 mm grid."""
   for tc in (tune.load(ROOT / "sweeps" / "tune" / "full_reflex.toml"), _load(tmp_path)):
     sets = tune.grid_rollouts(tc)
     assert all(sets.values())
@@ -355,7 +370,8 @@ def test_no_held_out_grid_rollout_repeats_a_training_or_check_rollout(tmp_path):
     assert not sets["train"] & sets["check"]
     cells = lambda part: {r[:3] for r in sets[part]}
     cup = {c for c in cells("train") if c[0] == "cup"}
-    assert cup and cup <= cells("heldout")  # the cup's training cells, other rollouts
+    shared = cup & cells("heldout")  # cells of both grids: other rollouts on them
+    assert len(shared) >= 25 and all(c[0] == "cup" for c in shared)
   assert tc.heldout_seeds == (2, 3)  # the defaults: after [train]'s [0] and [check]'s [1]
 
 
@@ -448,3 +464,158 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   again = tune_report.run(path, out, engine="c", workers=1, quiet=True)
   assert fakes.FakeEngine.calls == calls  # every trial, check and held-out sweep was kept
   assert again["tuned"] == summary["tuned"] and again["heldout"] == summary["heldout"]
+
+
+PARETO = SMALL.replace('name = "small"', 'name = "small"\ngoal = "pareto"\npopulation = 4').replace(
+    "top = 2\n", "")
+
+
+@pytest.mark.parametrize("edit, says", [
+    (("[train]", "[train]\ngrid_weight = 0.5"), "grid_weight weighs one score"),
+    (("shelves = 2\n", "shelves = 0\n"), "needs both goals"),
+    (('objects = ["cup", "can"]', "objects = []"), "needs both goals"),
+    (("population = 4", "population = 1"), "population must be 2 or more"),
+    (("[check]", "[check]\ntop = 2"), "top picks the best of one score"),
+])
+def test_a_bad_pareto_tune_file_is_refused_saying_what_to_fix(tmp_path, edit, says):
+  old, new = edit
+  assert old in PARETO
+  with pytest.raises(ConfigError, match=says):
+    _load(tmp_path, PARETO.replace(old, new, 1))
+
+
+def test_a_pareto_file_is_a_study_of_two_goals_from_the_base(tmp_path):
+  tc = _load(tmp_path, PARETO)
+  assert tc.pareto and tc.sampler == "nsga2" and tc.population == 4
+  assert tc.runs_grid and tc.runs_shelves
+  assert tc.digest() != _load(tmp_path, SMALL).digest()  # another goal, another study
+  study = tune.open_study(tc, f"sqlite:///{tmp_path / 'study.db'}", create=True)
+  assert len(study.directions) == 2 and study.metric_names == list(tune.GOAL_NAMES)
+  assert isinstance(study.sampler, optuna.samplers.NSGAIISampler)
+  assert study.get_trials()[0].system_attrs["fixed_params"] == tc.base_values()
+
+
+def test_the_front_its_knee_and_its_shelf_end():
+  from mjx_reflex.experiments.tuning import front
+  # (grid, shelf): 1, 2 and 4 on the front; 0 dominated by 1; 3 by 2; 5 equal to 4
+  pts = [(0.3, 0.5), (0.4, 0.5), (0.6, 0.45), (0.55, 0.44), (0.9, 0.2), (0.9, 0.2)]
+  assert front.on_front(pts).tolist() == [False, True, True, False, True, True]
+  assert front.shelf_end(pts) == 1  # the highest shelf success (0 ties it, with less grid)
+  # scaled to the front (grid 0.4..0.9, shelf 0.2..0.5), 2 lies nearest the ideal (0.9, 0.5):
+  # (0.6, 0.167) against 1's (1, 0) and 4's (0, 1)
+  assert front.knee(pts) == 2 and front.roles(pts) == {"knee": 2, "shelf_end": 1}
+  assert front.knee([(0.5, 0.5)]) == 0 == front.shelf_end([(0.5, 0.5)])
+  assert front.knee([(0.5, 0.1), (0.5, 0.3)]) == 1  # one goal unspread: the other decides
+  assert front.dominates((0.5, 0.5), (0.5, 0.4)) and not front.dominates((0.5, 0.5), (0.5, 0.5))
+  # the check: the shelf end must clear more than Table II; the knee must be a trade it does
+  # not match
+  assert front.kept("shelf_end", (0.1, 0.61), (0.5, 0.6))
+  assert not front.kept("shelf_end", (0.9, 0.6), (0.5, 0.6))
+  assert front.kept("knee", (0.6, 0.5), (0.5, 0.6))  # more grid for less shelf: a trade
+  assert not front.kept("knee", (0.5, 0.5), (0.5, 0.6))  # dominated by Table II
+  assert not front.kept("knee", (0.5, 0.6), (0.5, 0.6))  # Table II's own values
+
+
+def _front_row(number, train, check, roles=(), base=False):
+  return {"number": number, "train": list(train), "check": list(check), "base": base,
+          "roles": list(roles), "params": {"reflex.k_in": float(number)}}
+
+
+def test_the_check_keeps_a_front_point_only_where_it_earns_its_role_on_fresh_seeds(tmp_path):
+  base = _front_row(0, (0.5, 0.5), (0.5, 0.6), base=True)
+  rows = [base, _front_row(4, (0.7, 0.6), (0.6, 0.55), ["knee"]),
+          _front_row(9, (0.4, 0.8), (0.45, 0.6), ["shelf_end"])]
+  got = tune_report.pick_front(rows)
+  assert got["knee"]["number"] == 4 and "scored grid 0.6000, shelf 0.5500" in got["knee"]["why"]
+  assert got["shelf_end"]["base"]  # 0.6 on the shelves is Table II's 0.6: no gain
+  assert "clears no more of the shelves than Table II" in got["shelf_end"]["why"]
+  tc = _load(tmp_path, PARETO)
+  assert tune_report.tuned_sets(tc, got) == [("knee", {"reflex.k_in": 4.0})]
+  both = tune_report.pick_front([base, _front_row(4, (0.7, 0.9), (0.6, 0.7), ["knee",
+                                                                             "shelf_end"])])
+  assert tune_report.tuned_sets(tc, both) == [("knee_shelf_end", {"reflex.k_in": 4.0})]
+  on_base = tune_report.pick_front([{**base, "roles": ["knee", "shelf_end"]}])
+  assert all(r["base"] and "Table II itself" in r["why"] for r in on_base.values())
+  assert tune_report.tuned_sets(tc, on_base) == []
+
+
+def test_the_shelf_evidence_counts_objects_and_resamples_shelves():
+  picked = np.array([[True, True, False], [True, False, False]])
+  on = np.array([[True, True, True], [True, True, False]])  # the second shelf held two
+  ev = tune.shelf_evidence(picked, on)
+  assert ev["objects"] == 5 and ev["picked"] == 3 and ev["cleared"] == 0.6
+  lo, hi = ev["cleared_95"]
+  assert lo < 0.6 < hi and hi - lo > 0.5  # five objects say little
+  blo, bhi = ev["cleared_95_shelves"]
+  assert 0.5 <= blo <= bhi <= round(2 / 3, 4)  # the two shelves' own fractions bound it
+  assert tune.shelves_for(0.05, 4) == 96 and tune.shelves_for(0.05, 4, p=0.9) < 96
+  assert tune.shelves_for(0.1, 5) == 19  # 93 objects: +-0.1
+
+
+class _Trade(fakes.FakeEngine):
+  """A fake whose full controller trades the grid for the shelves: the stiffer the inward field
+  (k_in), the further it reaches on the grid and the shorter on a shelf (a shelf's batch
+  carries its objects' poses, a grid's none)."""
+
+  def run(self, batch, cparams=None, sparams=None):
+    fakes.FakeEngine.calls += 1
+    fakes.FakeEngine.rollouts += len(batch)
+    out = fakes.fake.outcome(batch)
+    k = cparams.reflex.k_in
+    reach = 0.004 * k if batch.poses is None else 0.0004 * (35.0 - k)
+    success = np.where(batch.variant == 0, out.success, np.hypot(batch.dx, batch.dy) < reach)
+    return out._replace(success=success, reason=np.where(success, 0, 1).astype(np.int32),
+                        carried=success, pinched=success), None
+
+
+def test_a_whole_pareto_run_checks_and_reports_its_knee_and_shelf_end(tmp_path, monkeypatch):
+  path = tmp_path / "pareto.toml"
+  path.write_text(PARETO.replace("trials = 4", "trials = 8").replace(
+      "[heldout]", "[heldout]\nreplicas = 1\npitch_mm = 25.0\nx_mm = [-50.0, 50.0]\n"
+      "y_mm = [-50.0, 50.0]"))
+  fakes.install(monkeypatch, _Trade)
+  out = tmp_path / "run"
+  summary = tune_report.run(path, out, engine="c", workers=1, quiet=True)
+  assert summary["goal"] == "pareto" and summary["trials"]["complete"] == 8
+  study = tune.open_study(tune.load(path), tune.storage_url(tune.load(path), out))
+  trials = [t for t in study.trials if t.values]
+  # each trial's two values are its grid and shelf success, as its result records them
+  for t in trials:
+    res = t.user_attrs["result"]
+    assert t.values == [res["grid_rate"], res["shelf"]["cleared"]] == res["values"]
+  roles = tune_report.front_roles(study)
+  ends = [n for n, r in roles.items() if "shelf_end" in r]
+  assert max(t.values[1] for t in trials) == study.trials[ends[0]].values[1]
+  # the check ran Table II and the front's two points; the summary keeps its choice per role
+  assert summary["check"][0]["base"] and {tuple(r["roles"]) for r in summary["check"][1:]} <= {
+      ("knee",), ("shelf_end",), ("knee", "shelf_end")}
+  assert set(summary["tuned"]) == {"knee", "shelf_end"}
+  labels = {r["params"] for r in summary["heldout"]}
+  assert labels == {"baseline", "table_ii"} | {lab for lab, _ in tune_report.tuned_sets(
+      tune.load(path), summary["tuned"])}
+  for role in ("knee", "shelf_end"):
+    text = (out / f"tuned_{role}.toml").read_text()
+    assert text.startswith("# TABLE II" if summary["tuned"][role]["base"] else "# TUNED")
+  for name in ("tune_pareto", "tune_history_grid", "tune_history_shelf", "tune_parallel_grid",
+               "tune_parallel_shelf", "tune_parameters_knee", "tune_parameters_shelf_end"):
+    assert (out / f"{name}.png").stat().st_size > 0, name
+  assert "the check chose (shelf end)" in tune_report.format_report(summary)
+  calls = fakes.FakeEngine.calls
+  again = tune_report.run(path, out, engine="c", workers=1, quiet=True)
+  assert fakes.FakeEngine.calls == calls and again["tuned"] == summary["tuned"]
+
+
+def test_the_trial_script_counts_the_windows_edges_but_not_the_palm_side(tmp_path):
+  """scripts/tune_trial.py, which docs/tuning.md's window statement comes from: a success on the
+  far edge or a side is on the edge; one on the palm side (the paper's own bound) is not."""
+  import pandas as pd
+  sys.path.insert(0, str(ROOT / "scripts"))
+  import tune_trial
+  df = pd.DataFrame({"controller": ["full"] * 5 + ["baseline"],
+                     "dx_mm": [-100.0, 0.0, 200.0, 25.0, 50.0, 200.0],
+                     "dy_mm": [0.0, 0.0, 0.0, -200.0, 25.0, 0.0],
+                     "success": [True, True, True, True, False, True]})
+  df.to_parquet(tmp_path / "r.parquet")
+  got = tune_trial.reach(tmp_path / "r.parquet", "full", [-100.0, 200.0], [-200.0, 200.0])
+  assert got == {"rollouts": 5, "successes": 4, "rate": 0.8, "max_dx_mm": 200.0,
+                 "max_abs_dy_mm": 200.0, "on_edge": 2}  # the far edge and a side, not the palm

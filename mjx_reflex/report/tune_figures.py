@@ -1,5 +1,8 @@
-"""The figures of a tuning run (``mjx-reflex tune``): its history, the parameters' importances,
-and the tuned parameters against the base's (Table II) within their ranges."""
+"""The figures of a tuning run (``mjx-reflex tune``). Optuna's own (``optuna.visualization.
+matplotlib``) for what it draws: each goal's history, the parameters' importances (PED-ANOVA)
+and parallel coordinates, and a Pareto study's front with the knee, the shelf end and Table II
+marked; this module's for what it does not: the chosen sets against Table II within each
+parameter's range."""
 
 from __future__ import annotations
 
@@ -7,26 +10,6 @@ import pathlib
 import shutil
 
 import numpy as np
-
-
-def history(ax, trials, base_value: float) -> None:
-  """Each complete trial's training score in order, the best so far, and the base's."""
-  n = [t.number for t in trials]
-  v = np.array([t.value for t in trials])
-  ax.plot(n, v, "o", ms=4, color="0.55", label="trial")
-  ax.step(n, np.maximum.accumulate(v), where="post", color="C3", label="best so far")
-  ax.axhline(base_value, color="C0", ls="--", label="Table II (the first trial)")
-  ax.set_xlabel("trial")
-  ax.set_ylabel("training score (success)")
-  ax.legend(loc="lower right", fontsize=8)
-
-
-def importances(ax, imp: dict) -> None:
-  """Each parameter's importance (PED-ANOVA, normalised), largest on top."""
-  names = list(imp)[::-1]
-  ax.barh(names, [imp[k] for k in names], color="C2")
-  ax.set_xlabel("importance to the score (PED-ANOVA, sums to 1)")
-  ax.tick_params(axis="y", labelsize=7)
 
 
 def parameters(ax, space, base: dict, tuned: dict) -> None:
@@ -50,30 +33,92 @@ def parameters(ax, space, base: dict, tuned: dict) -> None:
   ax.legend(loc="lower left", fontsize=7)
 
 
+def _targets(tc, study):
+  """(file suffix, goal name, target) per goal: one for a weighted study, two for a Pareto
+  study (its goals' names as the study keeps them: "grid success", "shelf success")."""
+  if not tc.pareto:
+    return [("", "training score (success)", None)]
+  return [(f"_{name.split()[0]}", f"training {name}", (lambda t, i=i: t.values[i]))
+          for i, name in enumerate(study.metric_names)]
+
+
+def _mark_front(ax, summary: dict) -> None:
+  """Table II and the check's chosen knee and shelf end on the Pareto front's axes."""
+  base = summary["check"][0]
+  ax.plot(*base["train"], "s", color="C0", ms=8, mfc="none", mew=1.5, label="Table II")
+  for role, mark in (("knee", "D"), ("shelf_end", "^")):
+    row = next((r for r in summary["check"] if role in r.get("roles", ())), None)
+    if row is not None:
+      ax.plot(*row["train"], mark, color="C3", ms=8, mfc="none", mew=1.5,
+              label=f"{role.replace('_', ' ')} (trial {row['number']})")
+  ax.legend(loc="lower left", fontsize=7)
+
+
+def _figures(tc, study, summary: dict) -> list:
+  """(name, draw) per figure; ``draw()`` returns the Axes it drew on."""
+  import optuna.importance
+  from optuna.visualization import matplotlib as ov
+  figs = []
+  for suffix, name, target in _targets(tc, study):
+    figs.append((f"tune_history{suffix}", lambda target=target, name=name:
+                 ov.plot_optimization_history(study, target=target, target_name=name)))
+    imp = summary["importances"].get(name.split(" ", 1)[1], {}) if tc.pareto else summary[
+        "importances"]
+    if imp:  # the trials were enough to tell (report.importances)
+      # with a target PED-ANOVA ranks what makes it low: the goals are to be high
+      low = None if target is None else (lambda t, target=target: -target(t))
+      figs.append((f"tune_importances{suffix}", lambda low=low, name=name:
+                   ov.plot_param_importances(
+                       study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
+                       target=low, target_name=name)))
+    figs.append((f"tune_parallel{suffix}", lambda target=target, name=name:
+                 ov.plot_parallel_coordinate(study, target=target, target_name=name)))
+  if tc.pareto:
+    def pareto():
+      ax = ov.plot_pareto_front(study, target_names=[f"training {n}" for n in
+                                                      study.metric_names])
+      _mark_front(ax, summary)
+      return ax
+    figs.append(("tune_pareto", pareto))
+  return figs
+
+
+def _chosen(tc, summary: dict) -> dict:
+  """{label: params} of the check's choice (Table II's own where it chose Table II)."""
+  if not tc.pareto:
+    return {"tuned": summary["tuned"]["params"]}
+  return {role.replace("_", " "): row["params"] for role, row in summary["tuned"].items()}
+
+
 def write(tc, study, summary: dict, out, copy_to=None) -> list[pathlib.Path]:
-  """The three figures of the tune file ``tc``'s finished ``study`` (an Optuna study) and its
+  """The figures of the tune file ``tc``'s finished ``study`` (an Optuna study) and its
   ``summary`` (tune.json) in ``out``, and copied to ``copy_to``; returns their paths."""
+  import warnings
   import matplotlib
   matplotlib.use("Agg")
   import matplotlib.pyplot as plt
-  from optuna.trial import TrialState
+  import optuna
   out = pathlib.Path(out)
-  trials = sorted(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)),
-                  key=lambda t: t.number)
-  base = summary["check"][0]
   paths = []
-  for name, draw, size in (
-      ("tune_history", lambda ax: history(ax, trials, base["train"]), (6, 3.5)),
-      ("tune_importances", lambda ax: importances(ax, summary["importances"]), (6, 4)),
-      ("tune_parameters", lambda ax: parameters(ax, tc.space, base["params"],
-                                                summary["tuned"]["params"]), (6.5, 4.5))):
-    if name == "tune_importances" and not summary["importances"]:
-      continue
-    fig, ax = plt.subplots(figsize=size, constrained_layout=True)
-    draw(ax)
-    ax.set_title(f"{tc.name}: {name.split('_')[1]}", fontsize=9)
+  base = summary["check"][0]["params"]
+  figs = _figures(tc, study, summary)
+  for label, params in _chosen(tc, summary).items():
+    def draw(params=params, label=label):
+      fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+      parameters(ax, tc.space, base, params)
+      ax.set_title(f"{tc.name}: {label} against Table II", fontsize=9)
+      return ax
+    figs.append((f"tune_parameters{'' if label == 'tuned' else '_' + label.replace(' ', '_')}",
+                 draw))
+  for name, draw in figs:
+    with warnings.catch_warnings():  # Optuna marks its matplotlib plots experimental
+      warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
+      warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
+      ax = draw()
+    fig = ax.figure
+    fig.set_size_inches(max(fig.get_size_inches()[0], 6.5), max(fig.get_size_inches()[1], 4.5))
     path = out / f"{name}.png"
-    fig.savefig(path, dpi=150)
+    fig.savefig(path, dpi=150, bbox_inches="tight")
     plt.close(fig)
     paths.append(path)
   if copy_to is not None:

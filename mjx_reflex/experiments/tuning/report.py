@@ -1,8 +1,10 @@
 """What a finished tuning study is worth: the check on fresh seeds, the held-out report, the
 tuned sweep file and the figures (``mjx-reflex tune``'s last step).
 
-* ``check``: the base (Table II) and the ``[check] top`` best trials run again on fresh seeds;
-  the tuned set is the best of those trials there, which guards against a winner whose
+* ``check``: the base (Table II) and the ``[check] top`` best trials (a Pareto study: its
+  training front's knee and shelf end, ``front.py``) run again on fresh seeds; the tuned set is
+  the best of those trials there (``pick``; a Pareto study's each point kept only where it still
+  earns its role against Table II there, ``pick_front``), which guards against a winner whose
   training score was luck.
 * ``write_tuned``: the tuned set as a sweep file over the base (``tuned.toml``), labelled as
   tuned; ``mjx-reflex sweep`` runs it unchanged.
@@ -19,8 +21,9 @@ import json
 import os
 import pathlib
 import sys
+import warnings
 
-from mjx_reflex.experiments.tuning import search
+from mjx_reflex.experiments.tuning import front, search
 from mjx_reflex.experiments.config import ConfigError
 
 
@@ -32,6 +35,29 @@ def _complete(study):
 def ranked(study) -> list:
   """The complete trials, best first (ties: the earlier first)."""
   return sorted(_complete(study), key=lambda t: (-t.value, t.number))
+
+
+def front_roles(study) -> dict:
+  """A Pareto study's training front: {trial number: the roles it plays (knee, shelf end)}."""
+  trials = sorted(_complete(study), key=lambda t: t.number)
+  where = front.roles([t.values for t in trials])
+  out: dict = {}
+  for role, i in where.items():
+    out.setdefault(trials[i].number, []).append(role)
+  return out
+
+
+def _candidates(tc, study) -> list:
+  """The trials the check runs besides the base: (trial, roles)."""
+  base = base_trial(study)
+  if tc.pareto:
+    roles = front_roles(study)
+    return [(t, roles[t.number]) for t in _complete(study) if t.number in roles]
+  return [(t, []) for t in ranked(study) if t.number != base.number][:tc.check_top]
+
+
+def _value(t):
+  return list(t.values) if len(t.values) > 1 else t.value
 
 
 def base_trial(study):
@@ -54,17 +80,20 @@ def check(tc: search.TuneConfig, study, out: pathlib.Path, engine_name: str, cac
   path = out / "check.json"
   done = json.loads(path.read_text()) if path.exists() else {}
   base = base_trial(study)
-  top = [t for t in ranked(study) if t.number != base.number][:tc.check_top]
-  for t in [base, *top]:
+  todo = [(base, [])] + [(t, r) for t, r in _candidates(tc, study) if t.number != base.number]
+  if tc.pareto and base.number in front_roles(study):
+    todo[0] = (base, front_roles(study)[base.number])
+  for t, roles in todo:
     if str(t.number) in done:
       continue
-    say(f"check: trial {t.number} (training score {t.value:.3f}) on fresh seeds")
+    say(f"check: trial {t.number} (training {_value(t)}) on fresh seeds")
     res = search.evaluate(tc, t.params, tc.check_seeds, tc.check_shelves,
                         out / "check" / f"{t.number:04d}", engine_name, cache)
-    done[str(t.number)] = {"number": t.number, "params": t.params, "train": t.value,
-                           "check": res["score"], "result": res, "base": t is base}
+    done[str(t.number)] = {"number": t.number, "params": t.params, "train": _value(t),
+                           "check": res["values"] if tc.pareto else res["score"],
+                           "result": res, "base": t is base, "roles": roles}
     _write_json(path, done)
-  return [done[str(t.number)] for t in [base, *top]]
+  return [done[str(t.number)] for t, _ in todo]
 
 
 def pick(rows: list[dict]) -> dict:
@@ -86,6 +115,39 @@ def pick(rows: list[dict]) -> dict:
   return {**best, "why": why}
 
 
+def pick_front(rows: list[dict]) -> dict[str, dict]:
+  """A Pareto study's check: for the knee and the shelf end, the trial that holds the role on
+  the training front where its fresh-seed (grid, shelf) success still earns it against Table
+  II's (``front.kept``), else Table II. Returns {role: its row with ``why``}."""
+  base = next(r for r in rows if r["base"])
+  fmt = lambda v: f"grid {v[0]:.4f}, shelf {v[1]:.4f}"
+  out = {}
+  for role in front.ROLES:
+    cand = next((r for r in rows if role in r.get("roles", ())), None)
+    if cand is None:
+      raise ConfigError("no trial of the training front is complete: run mjx-reflex tune again")
+    what = role.replace("_", " ")
+    if not cand["base"] and front.kept(role, cand["check"], base["check"]):
+      why = (f"the {what}, trial {cand['number']}, scored {fmt(cand['check'])} on the fresh "
+             f"seeds against Table II's {fmt(base['check'])}")
+      out[role] = {**cand, "why": why}
+    elif cand["base"]:
+      why = f"the {what} of the training front is Table II itself: nothing is tuned for it"
+      out[role] = {**base, "why": why}
+    else:
+      earns = ("clears no more of the shelves than Table II" if role == front.SHELF_END
+               else "makes no trade that Table II does not match or beat")
+      why = (f"the {what}, trial {cand['number']}, scored {fmt(cand['check'])} on the fresh "
+             f"seeds against Table II's {fmt(base['check'])}: it {earns} there, so Table II "
+             "stays")
+      out[role] = {**base, "why": why}
+  return out
+
+
+def _fmt_value(v) -> str:
+  return ", ".join(f"{x:.4f}" for x in v) if isinstance(v, list) else f"{v:.4f}"
+
+
 def write_tuned(tc: search.TuneConfig, params: dict, path: pathlib.Path, row: dict) -> None:
   """The tuned parameters as a sweep file over the base, which ``mjx-reflex sweep`` runs."""
   from mjx_reflex.experiments.config import to_toml
@@ -97,8 +159,8 @@ def write_tuned(tc: search.TuneConfig, params: dict, path: pathlib.Path, row: di
   what = ("TABLE II, as the check chose (no tuned set beat it on fresh seeds)" if row["base"]
           else "TUNED parameters, not the paper's Table II")
   head = (f"# {what}: made by mjx-reflex tune {tc.source}\n"
-          f"# (trial {row['number']}: training score {row['train']:.4f}, on fresh seeds "
-          f"{row['check']:.4f}). Everything else is the base sweep's.\n")
+          f"# (trial {row['number']}: training {_fmt_value(row['train'])}, on fresh seeds "
+          f"{_fmt_value(row['check'])}). Everything else is the base sweep's.\n")
   body = to_toml({"sweep": {"name": f"{tc.base_cfg.name}_tuned", "extends": base},
                   **sections})
   path.write_text(head + body)
@@ -143,15 +205,27 @@ def _shelf_rows(tc, label: str, values: dict, out, engine_name):
   return rows
 
 
-def heldout(tc: search.TuneConfig, tuned: dict | None, out: pathlib.Path, engine_name: str,
-            cache: dict, say=print) -> list[dict]:
-  """Table II, the tuned set (None: the check chose Table II, so there is none) and the
+def tuned_sets(tc: search.TuneConfig, chosen: dict) -> list[tuple[str, dict]]:
+  """The tuned parameter sets the held-out report runs, (label, params): the check's choice
+  (``tuned``), or a Pareto study's chosen knee and shelf end (one set where they are one
+  trial); none that is Table II."""
+  if not tc.pareto:
+    return [] if chosen["base"] else [("tuned", chosen["params"])]
+  by_trial: dict = {}
+  for role in front.ROLES:
+    if not chosen[role]["base"]:
+      by_trial.setdefault(chosen[role]["number"], ([], chosen[role]["params"]))[0].append(role)
+  return [("_".join(roles), params) for roles, params in by_trial.values()]
+
+
+def heldout(tc: search.TuneConfig, tuned: list[tuple[str, dict]], out: pathlib.Path,
+            engine_name: str, cache: dict, say=print) -> list[dict]:
+  """Table II, the tuned sets (``tuned_sets``: none where the check chose Table II) and the
   baseline on what tuning never saw; one row per set, parameters and controller."""
   rows = []
   objects = list(tc.heldout_objects) + ([tc.base_cfg.object.name] if tc.paper_grid else [])
   sets = [("table_ii", {}, ["baseline", tc.controller])]
-  if tuned is not None:
-    sets.append(("tuned", tuned, [tc.controller]))
+  sets += [(label, values, [tc.controller]) for label, values in tuned]
   for obj in objects:
     for label, values, controllers in sets:
       say(f"held out: the paper's grid, {obj}, {label}")
@@ -164,17 +238,29 @@ def heldout(tc: search.TuneConfig, tuned: dict | None, out: pathlib.Path, engine
   return rows
 
 
-def importances(study) -> dict:
-  """Each tuned parameter's importance to the objective (Optuna's PED-ANOVA: how much the best
-  trials' values of it differ from all trials'; it needs no other library, where fANOVA needs
-  scikit-learn), normalised to sum to 1; empty where the trials are too few to tell."""
+def importances(study, index: int | None = None) -> dict:
+  """Each tuned parameter's importance to the objective (its value ``index`` of a Pareto
+  study's; Optuna's PED-ANOVA: how much the best trials' values of it differ from all trials';
+  it needs no other library, where fANOVA needs scikit-learn), normalised to sum to 1; empty
+  where the trials are too few to tell."""
   import optuna
+  # with a target PED-ANOVA ranks what makes it low: the goals are to be high
+  target = None if index is None else (lambda t: -t.values[index])
   try:
-    return {k: round(float(v), 4) for k, v in optuna.importance.get_param_importances(
-        study, evaluator=optuna.importance.PedAnovaImportanceEvaluator()).items()}
+    with warnings.catch_warnings():  # its note that a target is read low-is-good: negated above
+      warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
+      return {k: round(float(v), 4) for k, v in optuna.importance.get_param_importances(
+          study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
+          target=target).items()}
   except (RuntimeError, ValueError) as e:
     print(f"tune: no parameter importances ({e})", file=sys.stderr)
     return {}
+
+
+def _importances(tc, study) -> dict:
+  if not tc.pareto:
+    return importances(study)
+  return {name: importances(study, i) for i, name in enumerate(search.GOAL_NAMES)}
 
 
 def run(path, out, engine: str | None = None, workers: int | None = None,
@@ -204,20 +290,28 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   study = search.open_study(tc, url)
   cache: dict = {}
   rows = check(tc, study, out, engine_name, cache, say)
-  best = pick(rows)
-  write_tuned(tc, best["params"], out / search.TUNED, best)
-  say(f"the check's choice: {best['why']}; its file: {out / search.TUNED}")
-  summary = {"name": tc.name, "file": tc.source, "engine": engine_name,
+  best = pick_front(rows) if tc.pareto else pick(rows)
+  for name, row in tuned_files(tc, best).items():
+    write_tuned(tc, row["params"], out / name, row)
+    say(f"the check's choice: {row['why']}; its file: {out / name}")
+  summary = {"name": tc.name, "file": tc.source, "engine": engine_name, "goal": tc.goal,
              "trials": _trial_counts(study), "check": rows, "tuned": best,
-             "importances": importances(study),
-             "heldout": heldout(tc, None if best["base"] else best["params"], out, engine_name,
-                                cache, say)}
+             "importances": _importances(tc, study),
+             "heldout": heldout(tc, tuned_sets(tc, best), out, engine_name, cache, say)}
   _write_json(out / search.SUMMARY, summary)
   from mjx_reflex.report import tune_figures
   tune_figures.write(tc, study, summary, out, copy_to=figures_dir)
   if not quiet:
     print(format_report(summary))
   return summary
+
+
+def tuned_files(tc: search.TuneConfig, chosen: dict) -> dict[str, dict]:
+  """The sweep files of the check's choice, {file name: its row}: ``tuned.toml``, or a Pareto
+  study's ``tuned_knee.toml`` and ``tuned_shelf_end.toml``."""
+  if not tc.pareto:
+    return {search.TUNED: chosen}
+  return {f"tuned_{role}.toml": chosen[role] for role in front.ROLES}
 
 
 def _trial_counts(study) -> dict:
@@ -239,8 +333,11 @@ def format_report(summary: dict) -> str:
       what = f"{r['successes']:>3}/{r['trials']:<3} = {r['rate']:.2f} [{lo:.2f}, {hi:.2f}]"
     lines.append(f"{r['set']:<22} {r['params']:<10} {r['controller']:<9} {what:>30}")
   c = summary["check"]
-  lines.append(f"the check chose: {summary['tuned'].get('why', '')}")
-  lines.append(f"training score: Table II {c[0]['train']:.3f}, tuned {summary['tuned']['train']:.3f}"
-               f"; on fresh seeds: Table II {c[0]['check']:.3f}, tuned "
-               f"{summary['tuned']['check']:.3f}")
+  chosen = summary["tuned"]
+  for role, row in (chosen.items() if summary.get("goal") == search.PARETO
+                    else [("tuned", chosen)]):
+    lines.append(f"the check chose ({role.replace('_', ' ')}): {row.get('why', '')}")
+    lines.append(f"  training: Table II {_fmt_value(c[0]['train'])}, chosen "
+                 f"{_fmt_value(row['train'])}; on fresh seeds: Table II "
+                 f"{_fmt_value(c[0]['check'])}, chosen {_fmt_value(row['check'])}")
   return "\n".join(lines)

@@ -8,9 +8,11 @@ Here an Optuna study searches them with the benchmark as the judge:
   (``[reflex]``, Table II, and ``[controller]``), each with a range declared in the tune file.
   The base sweep file's values (Table II and the readings chosen on the grid) must lie in every
   range: they are the study's first trial, and CMA-ES starts from them.
-* **The objective** (``[train]``): the tuned controller's success on a training set, the
-  fraction of its rollouts that succeed on the grid cells of some objects, and the fraction of
-  the objects it clears from some random shelves (shelf seeds of their own), weighted.
+* **The goals** (``[train]``): the tuned controller's success on a training set, the fraction
+  of its rollouts that succeed on the grid cells of some objects, and the fraction of the
+  objects it clears from some random shelves (shelf seeds of their own): two goals of a
+  Pareto study (``[tune] goal = "pareto"``, NSGA-II by default; ``front.py``), or one weighted
+  score (``goal = "weighted"``, CMA-ES by default).
 * **Winner's luck** (``[check]``): the best trials run again on fresh seeds (other
   perturbations of the cells, other shelves); the tuned set is the best of them there.
 * **The report** (``[heldout]``): on what tuning never saw, the paper's grid for held-out
@@ -41,12 +43,17 @@ from mjx_reflex.experiments import config
 from mjx_reflex.experiments.config import ConfigError
 
 TUNABLE = ("reflex", "controller")  # the controller's parameters; the hand and object are the model
-SAMPLERS = ("cmaes", "tpe", "random")  # for the numbers
+WEIGHTED, PARETO = "weighted", "pareto"
+GOALS = (PARETO, WEIGHTED)
+# the samplers each goal may use, its default first: CMA-ES takes one objective only; NSGA-II and
+# TPE take two (and readings, which CMA-ES cannot sample)
+SAMPLERS = {WEIGHTED: ("cmaes", "tpe", "random"), PARETO: ("nsga2", "tpe", "random")}
 CATEGORICAL_SAMPLERS = ("tpe", "random")  # for the readings (CMA-ES samples numbers only)
+GOAL_NAMES = ("grid success", "shelf success")  # a Pareto study's two values, in this order
 TABLE_II = "table_ii"  # the user attribute that marks the base's own trial
 SUMMARY, TUNED = "tune.json", "tuned.toml"
-SECTIONS = {"tune": ("name", "base", "shelf", "controller", "trials", "sampler",
-                     "categorical_sampler", "seed", "storage", "heartbeat_s"),
+SECTIONS = {"tune": ("name", "base", "shelf", "controller", "goal", "trials", "sampler",
+                     "categorical_sampler", "population", "seed", "storage", "heartbeat_s"),
             "space": None,
             "train": ("objects", "pitch_mm", "x_mm", "y_mm", "seeds", "shelves",
                       "shelf_objects", "shelf_seed", "grid_weight"),
@@ -106,9 +113,11 @@ class TuneConfig:
   base: pathlib.Path  # the sweep file of the model and the parameters tuning starts from
   shelf: pathlib.Path  # the clutter file the shelves are drawn from
   controller: str
+  goal: str  # PARETO: grid and shelf success, two values; WEIGHTED: one score
   trials: int
   sampler: str
   categorical_sampler: str
+  population: int  # NSGA-II's generation size (trials)
   seed: int
   storage: str | None
   heartbeat_s: float
@@ -129,6 +138,18 @@ class TuneConfig:
   base_cfg: config.SweepConfig
   raw: dict
 
+  @property
+  def pareto(self) -> bool:
+    return self.goal == PARETO
+
+  @property
+  def runs_grid(self) -> bool:
+    return bool(self.train_objects) and (self.pareto or self.grid_weight > 0)
+
+  @property
+  def runs_shelves(self) -> bool:
+    return self.train_shelves is not None and (self.pareto or self.grid_weight < 1)
+
   def base_values(self) -> dict:
     """Each tuned parameter's value in the base sweep file (Table II, the chosen readings)."""
     return {r.name: config.base_value(self.base_cfg, r.name) for r in self.space}
@@ -138,6 +159,8 @@ class TuneConfig:
     keep = {k: self.raw.get(k) for k in ("space", "train")}
     keep["base"] = self.base_cfg.digest()
     keep["tune"] = {k: self.raw["tune"].get(k) for k in ("controller",)}
+    if self.pareto:  # a weighted file's digest is what it was before goals had a name
+      keep["tune"]["goal"] = self.goal
     return config.digest(keep)
 
 
@@ -253,6 +276,14 @@ def load(path) -> TuneConfig:
   return _from_raw(raw, where, path.parent)
 
 
+def _sampler_name(tune: dict, goal: str, where: str) -> str:
+  name = tune.get("sampler", SAMPLERS[goal][0])
+  if name not in SAMPLERS[goal]:
+    raise ConfigError(f"{where}: [tune] sampler must be one of {list(SAMPLERS[goal])} with goal "
+                      f"= {goal!r}, got {name!r}")
+  return name
+
+
 def _seed(tune: dict, where: str) -> int:
   seed = config.number(f"{where}: [tune] seed", tune.get("seed", 0), integer=True)
   if seed < 0:
@@ -284,6 +315,10 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
     raise ConfigError(f"{where}: [space] names no parameter to tune")
   pitch, x_mm, y_mm, _ = config.parse_grid({k: train[k] for k in ("pitch_mm", "x_mm", "y_mm")
                                        if k in train}, f"{where} [train]")
+  goal = config.choice(f"{where}: [tune] goal", tune.get("goal", WEIGHTED), GOALS)
+  if goal == PARETO and "grid_weight" in train:
+    raise ConfigError(f"{where}: [train] grid_weight weighs one score (goal = \"weighted\"); "
+                      "a Pareto study keeps the grid and the shelves as two goals: drop it")
   grid_weight = config.number(f"{where}: [train] grid_weight", train.get("grid_weight", 0.5))
   shelf_file = shelf_config.load(shelf)
   shelf_objects = _names(train, "shelf_objects", f"{where}: [train]", shelf_file.shelf.objects)
@@ -293,12 +328,14 @@ def _from_raw(raw: dict, where: str, base_dir: pathlib.Path) -> TuneConfig:
   tc = TuneConfig(
       name=config.text(f"{where}: [tune] name", tune.get("name", pathlib.Path(where).stem)),
       source=where, base=base, shelf=shelf,
-      controller=controller,
+      controller=controller, goal=goal,
       trials=config.positive_int(f"{where}: [tune] trials", tune.get("trials", 24)),
-      sampler=config.choice(f"{where}: [tune] sampler", tune.get("sampler", "cmaes"), SAMPLERS),
+      sampler=_sampler_name(tune, goal, where),
       categorical_sampler=config.choice(f"{where}: [tune] categorical_sampler",
                                          tune.get("categorical_sampler", "tpe"),
                                          CATEGORICAL_SAMPLERS),
+      population=config.positive_int(f"{where}: [tune] population",
+                                     tune.get("population", 24)),
       seed=_seed(tune, where),
       storage=_storage_url(tune, where),
       heartbeat_s=config.positive(f"{where}: [tune] heartbeat_s", tune.get("heartbeat_s", 20.0)),
@@ -353,7 +390,15 @@ def _check(tc: TuneConfig, shelf_file, where: str) -> None:
                         "range; widen it (the base is the study's first trial)")
   if not 0 <= tc.grid_weight <= 1:
     raise ConfigError(f"{where}: [train] grid_weight must lie in [0, 1]")
-  if (tc.grid_weight < 1) != (tc.train_shelves is not None):
+  if tc.pareto and not (tc.train_objects and tc.train_shelves):
+    raise ConfigError(f"{where}: goal = \"pareto\" needs both goals: [train] objects (the "
+                      "grid) and shelves > 0")
+  if tc.pareto and "top" in tc.raw.get("check", {}):
+    raise ConfigError(f"{where}: [check] top picks the best of one score; a Pareto study checks "
+                      "its front's knee and shelf end: drop it")
+  if tc.pareto and tc.population < 2:
+    raise ConfigError(f"{where}: [tune] population must be 2 or more (NSGA-II breeds pairs)")
+  if not tc.pareto and (tc.grid_weight < 1) != (tc.train_shelves is not None):
     raise ConfigError(f"{where}: [train] grid_weight {tc.grid_weight} weighs the shelves "
                       f"{1 - tc.grid_weight:g}: give shelves > 0 with it below 1, or 1 without")
   if not tc.train_objects and tc.grid_weight > 0:
@@ -437,16 +482,49 @@ def _clutter_config(raw: dict, where: str):
     raise ConfigError(f"{where}: {e}") from None
 
 
+SHELF_BOOT, SHELF_BOOT_SEED = 2000, 0  # the shelves' bootstrap: draws, and their seed
+
+
+def shelf_evidence(picked: np.ndarray, on: np.ndarray) -> dict:
+  """How well ``picked`` (scenes, objects) bool, the objects cleared of the shelves' ``on``
+  objects, measures the cleared fraction: the fraction, its 95 % Wilson interval over the
+  objects, and its 95 % bootstrap interval over the shelves (objects of one shelf are not
+  independent: the shelf is carried from trial to trial)."""
+  from mjx_reflex.report.areas import wilson
+  k, n = int((picked & on).sum()), int(on.sum())
+  lo, hi = wilson(k, n)
+  rng = np.random.default_rng(SHELF_BOOT_SEED)
+  draw = rng.integers(0, len(on), size=(SHELF_BOOT, len(on)))
+  boot = (picked & on)[draw].sum((1, 2)) / np.maximum(on[draw].sum((1, 2)), 1)
+  return {"cleared": k / max(n, 1), "objects": n, "picked": k,
+          "cleared_95": [round(float(lo), 4), round(float(hi), 4)],
+          "cleared_95_shelves": [round(float(v), 4) for v in np.quantile(boot, [0.025, 0.975])]}
+
+
+def shelves_for(half: float, objects_per_shelf: int, p: float = 0.5) -> int:
+  """The fewest shelves of ``objects_per_shelf`` objects whose cleared fraction's 95 % Wilson
+  interval is at most +-``half`` wide at the rate ``p`` (0.5, the widest, by default: then at any
+  rate)."""
+  from mjx_reflex.report.areas import wilson
+  n = 1
+  while True:
+    lo, hi = wilson(round(p * n), n)
+    if (hi - lo) / 2 <= half:
+      return -(-n // objects_per_shelf)
+    n += 1
+
+
 def evaluate(tc: TuneConfig, values: dict, seeds, shelves: Shelves | None, out: pathlib.Path,
              engine_name: str, cache: dict) -> dict:
-  """The objective's parts for the parameter set ``values`` (dotted name -> value) on grid
-  seeds ``seeds`` and ``shelves``: per object its grid success rate, the shelves' cleared
-  fraction, and the weighted score. ``cache`` keeps compiled engines between calls."""
+  """The goals' parts for the parameter set ``values`` (dotted name -> value) on grid seeds
+  ``seeds`` and ``shelves``: per object its grid success rate, the shelves' cleared fraction
+  with its intervals (``shelf_evidence``), the weighted score, and with a Pareto goal
+  ``values``, (grid, shelf). ``cache`` keeps compiled engines between calls."""
   from mjx_reflex.experiments.shelf import config as shelf_config, rounds
   from mjx_reflex.experiments.grid.sweep import run_sweep
   t0 = time.perf_counter()
   res = {"grid": {}, "score": 0.0}
-  for obj in tc.train_objects if tc.grid_weight > 0 else ():
+  for obj in tc.train_objects if tc.runs_grid else ():
     cfg = grid_config(tc, values, obj, [tc.controller], seeds)
     s = run_sweep(cfg, out / f"grid_{obj}", engine=engine_name, quiet=True, figures=False,
                   engines=cache.setdefault("grid", {}), progress_bar=False)
@@ -454,15 +532,18 @@ def evaluate(tc: TuneConfig, values: dict, seeds, shelves: Shelves | None, out: 
   grid_rate = float(np.mean(list(res["grid"].values()))) if res["grid"] else 0.0
   res["grid_rate"] = grid_rate
   shelf_rate = 0.0
-  if shelves is not None and tc.grid_weight < 1:
+  if shelves is not None and tc.runs_shelves:
     cc = _clutter_config(shelf_raw(tc, values, shelves, [tc.controller]), tc.source)
     key = (cc.sweep.scene_key(), cc.shelf.objects)
     rows, st = rounds.clear(cc, cache.setdefault(("shelf", key), {}), engine_name)
-    on = st.status != shelf_config.ABSENT
-    shelf_rate = float((st.status == shelf_config.PICKED).sum() / on.sum())
-    res["shelf"] = {"cleared": shelf_rate, "trials": 0 if rows is None else len(rows),
+    res["shelf"] = {**shelf_evidence(np.asarray(st.status) == shelf_config.PICKED,
+                                     np.asarray(st.status) != shelf_config.ABSENT),
+                    "trials": 0 if rows is None else len(rows),
                     "successes": 0 if rows is None else int(rows.success.sum())}
+    shelf_rate = res["shelf"]["cleared"]
   res["score"] = tc.grid_weight * grid_rate + (1 - tc.grid_weight) * shelf_rate
+  if tc.pareto:
+    res["values"] = [grid_rate, shelf_rate]
   res["seconds"] = round(time.perf_counter() - t0, 1)
   return res
 
@@ -502,6 +583,8 @@ def _sampler(tc: TuneConfig, worker: int):
       warnings.simplefilter("ignore", FutureWarning)
       return optuna.samplers.CmaEsSampler(x0=x0, seed=seed, independent_sampler=cat,
                                           warn_independent_sampling=False)
+  if tc.sampler == "nsga2":  # numbers and readings alike
+    return optuna.samplers.NSGAIISampler(population_size=tc.population, seed=seed)
   if tc.sampler == "tpe":
     return optuna.samplers.TPESampler(seed=seed)
   return optuna.samplers.RandomSampler(seed=seed)
@@ -517,8 +600,11 @@ def open_study(tc: TuneConfig, url: str, worker: int = 0, create: bool = False):
   if tc.name not in names and not create:
     raise ConfigError(f"{url} holds no study {tc.name!r}: start it with mjx-reflex tune "
                       f"{tc.source} (without --worker) first")
-  study = optuna.create_study(study_name=tc.name, storage=storage, direction="maximize",
+  directions = ["maximize"] * (len(GOAL_NAMES) if tc.pareto else 1)
+  study = optuna.create_study(study_name=tc.name, storage=storage, directions=directions,
                               sampler=_sampler(tc, worker), load_if_exists=True)
+  if tc.pareto:
+    study.set_metric_names(list(GOAL_NAMES))
   digest = study.user_attrs.get("digest")
   if digest is None and create:
     study.set_user_attr("digest", tc.digest())
@@ -576,7 +662,8 @@ def work(study, n_trials: int, objective, poll_s: float = 1.0, on_trial=None) ->
 
 
 class Objective:
-  """The benchmark as an Optuna objective: a trial's parameters on the training set."""
+  """The benchmark as an Optuna objective: a trial's parameters on the training set; its value
+  the weighted score, or with a Pareto goal (grid, shelf) success."""
 
   def __init__(self, tc: TuneConfig, out: pathlib.Path, engine_name: str):
     self.tc, self.out, self.engine_name, self.cache = tc, out, engine_name, {}
@@ -586,7 +673,7 @@ class Objective:
     res = evaluate(self.tc, values, self.tc.train_seeds, self.tc.train_shelves,
                    self.out / "trials" / f"{trial.number:04d}", self.engine_name, self.cache)
     trial.set_user_attr("result", res)
-    return res["score"]
+    return tuple(res["values"]) if self.tc.pareto else res["score"]
 
 
 def _worker(job) -> int:
@@ -608,11 +695,14 @@ def _progress(study, n: int, t0: float, done0: int, bar) -> None:
   done = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
   if not done:
     return
-  best = max(t.value for t in done)
+  if len(done[0].values) > 1:
+    from mjx_reflex.experiments.tuning import front
+    best = f"front {int(front.on_front([t.values for t in done]).sum())}"
+  else:
+    best = f"best {max(t.value for t in done):.3f}"
   rate = (time.perf_counter() - t0) / max(1, len(done) - done0)
   bar.n = len(done)
-  bar.set_postfix_str(f"best {best:.3f}, about {rate * max(0, n - len(done)) / 60:.0f} min "
-                      "left")
+  bar.set_postfix_str(f"{best}, about {rate * max(0, n - len(done)) / 60:.0f} min left")
   bar.refresh()
 
 
