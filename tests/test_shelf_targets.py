@@ -158,9 +158,12 @@ def _trials(view, j):
 def test_a_trial_of_any_target_in_the_one_scene_is_its_trial_in_its_own_scene(view, own):
   """C engine, both controllers, the other targets: the one scene with ``target = j`` and the scene
   built with j first (the same bodies in another order, so the contact rows come in another
-  order and the last bits may differ) give the same outcome."""
+  order and the last bits may differ) give the same outcome. The last object is the target:
+  its own scene puts it first and moves every other body (target 0 is the view scene's own first
+  object; target 1, which swaps two, was the same check again at a third engine's build, 15 s
+  of the default run)."""
   engine = CEngine(view)
-  for j in (1, 2):  # target 0 is the view scene's own first object
+  for j in (2,):
     sc = own[j]
     b = _trials(view, j)
     got, _ = engine.run(dataclasses.replace(b, target=np.array([j, j], np.int32)))

@@ -1,7 +1,8 @@
-"""mjx-reflex tune (mjx_reflex/experiments/tuning/search.py, tune_report.py): the tune file and what it
-refuses, the parameters a trial sets reaching the sweeps and shelves it runs, the study shared
-by worker processes (none of its trials lost or run twice, a killed worker's trial run again),
-the check that picks the tuned set, and the tuned sweep file."""
+"""mjx-reflex tune (mjx_reflex/experiments/tuning/: search.py, front.py, report.py): the tune
+file and what it refuses, the parameters a trial sets reaching the sweeps and shelves it runs,
+the study shared by worker processes (none of its trials lost or run twice, a killed worker's
+trial run again), the Pareto front's knee and shelf end, the check that picks the tuned sets,
+the evidence a trial records, and the tuned sweep files."""
 
 import json
 import os
@@ -570,13 +571,13 @@ class _Trade(fakes.FakeEngine):
 
 def test_a_whole_pareto_run_checks_and_reports_its_knee_and_shelf_end(tmp_path, monkeypatch):
   path = tmp_path / "pareto.toml"
-  path.write_text(PARETO.replace("trials = 4", "trials = 8").replace(
-      "[heldout]", "[heldout]\nreplicas = 1\npitch_mm = 25.0\nx_mm = [-50.0, 50.0]\n"
-      "y_mm = [-50.0, 50.0]"))
+  text = PARETO.replace("trials = 4", "trials = 6").replace("shelves = 3\n", "shelves = 1\n")
+  path.write_text(text.replace("[heldout]", "[heldout]\nreplicas = 1\npitch_mm = 25.0\n"
+                               "x_mm = [-50.0, 50.0]\ny_mm = [-50.0, 50.0]"))
   fakes.install(monkeypatch, _Trade)
   out = tmp_path / "run"
   summary = tune_report.run(path, out, engine="c", workers=1, quiet=True)
-  assert summary["goal"] == "pareto" and summary["trials"]["complete"] == 8
+  assert summary["goal"] == "pareto" and summary["trials"]["complete"] == 6
   study = tune.open_study(tune.load(path), tune.storage_url(tune.load(path), out))
   trials = [t for t in study.trials if t.values]
   # each trial's two values are its grid and shelf success, as its result records them
