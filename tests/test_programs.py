@@ -85,3 +85,22 @@ def test_an_empty_folder_setting_saves_nothing(tmp_path, monkeypatch):
   saved = programs.Saved(_fn, _scene(), {}, "t")
   saved(*ARGS)
   assert saved.exported == 1 and not list(tmp_path.iterdir())
+
+
+def test_the_sources_key_follows_the_engines_code_but_not_autos_choice(tmp_path, monkeypatch):
+  """A program's (and the agreement cache's) sources key changes with any file a rollout follows
+  from, and not with engines/choice.py, whose measured priors change with each GPU run."""
+  import shutil
+  for layer in programs._LAYERS:
+    shutil.copytree(programs._PACKAGE / layer, tmp_path / layer)
+  monkeypatch.setattr(programs, "_PACKAGE", tmp_path)
+
+  def digest():
+    monkeypatch.setattr(programs, "_sources_digest", None)
+    return programs.sources_digest()
+  first = digest()
+  (tmp_path / "engines" / "choice.py").write_text("PRIOR_MJX = 1.0\n")
+  assert digest() == first
+  with open(tmp_path / "engines" / "slots.py", "a") as f:
+    f.write("# another line\n")
+  assert digest() != first

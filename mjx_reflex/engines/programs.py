@@ -50,13 +50,19 @@ def folder() -> pathlib.Path | None:
   return pathlib.Path.home() / ".cache" / "mjx_reflex" / "programs"
 
 
+# sources of the layers that no program or outcome follows from: auto's choice of an engine (its
+# measured priors change with every GPU run)
+_NOT_IN_PROGRAMS = ("engines/choice.py",)
+
+
 def sources_digest() -> str:
   """A hash of the package layers' sources (computed once a process)."""
   global _sources_digest
   if _sources_digest is None:
     h = hashlib.sha256()
     for p in sorted(q for layer in _LAYERS for q in (_PACKAGE / layer).rglob("*")
-                    if q.suffix in (".py", ".xml")):
+                    if q.suffix in (".py", ".xml")
+                    and q.relative_to(_PACKAGE).as_posix() not in _NOT_IN_PROGRAMS):
       h.update(p.relative_to(_PACKAGE).as_posix().encode())
       h.update(p.read_bytes())
     _sources_digest = h.hexdigest()
