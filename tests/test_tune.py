@@ -620,3 +620,27 @@ def test_the_trial_script_counts_the_windows_edges_but_not_the_palm_side(tmp_pat
   got = tune_trial.reach(tmp_path / "r.parquet", "full", [-100.0, 200.0], [-200.0, 200.0])
   assert got == {"rollouts": 5, "successes": 4, "rate": 0.8, "max_dx_mm": 200.0,
                  "max_abs_dy_mm": 200.0, "on_edge": 2}  # the far edge and a side, not the palm
+
+
+def test_a_set_proposed_again_is_not_run_again(tmp_path, monkeypatch):
+  """Every trial sees the same training set, so a trial of parameters a complete trial ran takes
+  that trial's result (marked as a copy, no time of its own) instead of running it again."""
+  tc = _load(tmp_path, PARETO)
+  study = tune.open_study(tc, f"sqlite:///{tmp_path / 'study.db'}", create=True)
+  ran = []
+
+  def evaluate(tc, values, seeds, shelves, out, engine, cache):
+    ran.append(values)
+    return {"grid": {}, "grid_rate": 0.5, "score": 0.5, "values": [0.5, 0.25], "seconds": 9.0}
+  monkeypatch.setattr(tune, "evaluate", evaluate)
+  base = tc.base_values()
+  study.enqueue_trial(base)  # the base again, as a sampler might propose it
+  other = {**base, "reflex.k_in": 20.0}
+  study.enqueue_trial(other)
+  study.optimize(tune.Objective(tc, tmp_path, "c"), n_trials=3)
+  assert ran == [base, other]  # the repeat of the base ran nothing
+  first, again, _ = study.trials
+  assert again.values == first.values == [0.5, 0.25]
+  assert again.user_attrs["result"]["copied_from"] == first.number
+  counts = tune_report._trial_counts(study)
+  assert counts["copies"] == 1 and counts["objective_s_mean"] == 9.0

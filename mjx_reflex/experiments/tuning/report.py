@@ -318,8 +318,10 @@ def _trial_counts(study) -> dict:
   from collections import Counter
   states = Counter(t.state.name.lower() for t in study.get_trials(deepcopy=False))
   done = _complete(study)
-  seconds = [t.user_attrs["result"]["seconds"] for t in done if "result" in t.user_attrs]
-  return {**states, "objective_s_mean": round(sum(seconds) / max(1, len(seconds)), 1)}
+  ran = [t.user_attrs["result"] for t in done if "result" in t.user_attrs]
+  seconds = [r["seconds"] for r in ran if "copied_from" not in r]
+  return {**states, "objective_s_mean": round(sum(seconds) / max(1, len(seconds)), 1),
+          "copies": len(ran) - len(seconds)}
 
 
 def format_report(summary: dict) -> str:

@@ -670,10 +670,25 @@ class Objective:
 
   def __call__(self, trial) -> float:
     values = {r.name: r.suggest(trial) for r in self.tc.space}
-    res = evaluate(self.tc, values, self.tc.train_seeds, self.tc.train_shelves,
-                   self.out / "trials" / f"{trial.number:04d}", self.engine_name, self.cache)
+    same = _done_with(trial.study, values)
+    if same is not None:  # every trial sees the same cells and shelves: the same answer
+      res = {**same.user_attrs["result"], "copied_from": same.number, "seconds": 0.0}
+    else:
+      res = evaluate(self.tc, values, self.tc.train_seeds, self.tc.train_shelves,
+                     self.out / "trials" / f"{trial.number:04d}", self.engine_name, self.cache)
     trial.set_user_attr("result", res)
     return tuple(res["values"]) if self.tc.pareto else res["score"]
+
+
+def _done_with(study, values: dict):
+  """A complete trial of ``study`` that ran exactly ``values`` (its own result, not a copy), or
+  None. Samplers propose a set again (NSGA-II breeding an individual with itself, a step or
+  reading grid); the training set is fixed, so it would score what it scored."""
+  from optuna.trial import TrialState
+  for t in study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,)):
+    if t.params == values and "copied_from" not in t.user_attrs.get("result", {}):
+      return t
+  return None
 
 
 def _worker(job) -> int:
