@@ -241,3 +241,25 @@ def test_the_readme_quotes_the_engine_priors_the_code_uses():
   for run, prior in (("mjx_warm", choice.PRIOR_MJX), ("mjx_warp_warm", choice.PRIOR_MJX_WARP)):
     assert round(runs[run]["batch_size"] / runs[run]["sweep_wall_s"], 1) == prior
   assert f"{choice.PRIOR_MJX_WARP:g} for MJX on MuJoCo Warp (one NVIDIA H200, 16 host cores" in text
+
+
+def test_the_readmes_settings_are_the_files_and_the_codes():
+  """The README's numbers that are settings, not results: each as the sweep, shelf and tune
+  files and the code have it."""
+  from mjx_reflex.engines import choice
+  from mjx_reflex.experiments import config, shelf
+  from mjx_reflex.experiments.grid import sweep
+  from mjx_reflex.experiments.tuning import search
+  text = _flat((ROOT / "README.md").read_text())
+  cfg = config.load_config(ROOT / "sweeps" / "paper_grid.toml")
+  assert (f"{len(cfg.xs_mm)} x {len(cfg.ys_mm)} cells, {cfg.replicas} replicas a cell" in text)
+  assert f"jittered by up to {cfg.perturb.position * 1000:g} mm" in text
+  assert f"{cfg.pitch_mm:g} mm grid" in text
+  assert cfg.cparams.open_spread == 0.02 and "2 cm wider a side" in text
+  assert f"a friction of {cfg.hand.tip_friction:g}" in text
+  shelves = shelf.load(ROOT / "sweeps" / "clutter.toml").shelf.scenes
+  assert f"{shelves} shelves of the paper's" in text
+  tc = search.load(ROOT / "sweeps" / "tune" / "full_reflex.toml")
+  assert f"({tc.sampler.upper().replace('NSGA2', 'NSGA-II')}, {tc.trials} trials)" in text
+  assert f"every whole sweep of {choice.MIN_ROLLOUTS:,} rollouts or more" in text
+  assert text.count(f"host of {sweep.AUTO_JOBS_MIN_CORES} cores or more") == 2
