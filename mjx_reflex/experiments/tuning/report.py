@@ -86,7 +86,7 @@ def check(tc: search.TuneConfig, study, out: pathlib.Path, engine_name: str, cac
   for t, roles in todo:
     if str(t.number) in done:
       continue
-    say(f"check: trial {t.number} (training {_value(t)}) on fresh seeds")
+    say(f"check: trial {t.number} (training {_fmt_value(_value(t))}) on fresh seeds")
     res = search.evaluate(tc, t.params, tc.check_seeds, tc.check_shelves,
                         out / "check" / f"{t.number:04d}", engine_name, cache)
     done[str(t.number)] = {"number": t.number, "params": t.params, "train": _value(t),
