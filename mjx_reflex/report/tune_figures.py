@@ -45,13 +45,24 @@ def _targets(tc, study):
 def _mark_front(ax, summary: dict) -> None:
   """Table II and the check's chosen knee and shelf end on the Pareto front's axes."""
   base = summary["check"][0]
-  ax.plot(*base["train"], "s", color="C0", ms=8, mfc="none", mew=1.5, label="Table II")
+  # named colours: Optuna draws in its own style, whose C0 is its trials' red
+  ax.plot(*base["train"], "s", color="tab:blue", ms=9, mfc="none", mew=1.8, label="Table II")
   for role, mark in (("knee", "D"), ("shelf_end", "^")):
     row = next((r for r in summary["check"] if role in r.get("roles", ())), None)
     if row is not None:
-      ax.plot(*row["train"], mark, color="C3", ms=8, mfc="none", mew=1.5,
+      ax.plot(*row["train"], mark, color="black", ms=9, mfc="none", mew=1.8,
               label=f"{role.replace('_', ' ')} (trial {row['number']})")
   ax.legend(loc="lower left", fontsize=7)
+
+
+PARALLEL_AXES = 8  # parameters on the parallel-coordinates figure, the most important first
+
+
+def _wide(ax):
+  """A parallel-coordinates figure an inch and a quarter an axis wide."""
+  n = len(ax.figure.axes)  # Optuna draws each axis beyond the first as a twin, and a colour bar
+  ax.figure.set_size_inches(max(6.5, 1.25 * n + 2.0), 5.0)
+  return ax
 
 
 def _figures(tc, study, summary: dict) -> list:
@@ -71,8 +82,11 @@ def _figures(tc, study, summary: dict) -> list:
                    ov.plot_param_importances(
                        study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
                        target=low, target_name=name)))
-    figs.append((f"tune_parallel{suffix}", lambda target=target, name=name:
-                 ov.plot_parallel_coordinate(study, target=target, target_name=name)))
+    # the most important parameters only (all of them: unreadable beyond about eight axes)
+    keep = list(imp)[:PARALLEL_AXES] if imp else None
+    figs.append((f"tune_parallel{suffix}", lambda target=target, name=name, keep=keep:
+                 _wide(ov.plot_parallel_coordinate(study, params=keep, target=target,
+                                                   target_name=name))))
   if tc.pareto:
     def pareto():
       ax = ov.plot_pareto_front(study, target_names=[f"training {n}" for n in
@@ -115,6 +129,8 @@ def write(tc, study, summary: dict, out, copy_to=None) -> list[pathlib.Path]:
       warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
       warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
       ax = draw()
+    if not name.startswith("tune_parameters"):  # Optuna's own title names no study
+      ax.set_title(f"{tc.name}: {ax.get_title().lower()}", fontsize=9)
     fig = ax.figure
     fig.set_size_inches(max(fig.get_size_inches()[0], 6.5), max(fig.get_size_inches()[1], 4.5))
     path = out / f"{name}.png"
