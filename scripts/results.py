@@ -312,6 +312,26 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
   return {"runs": walls, "machine": machine}, versions
 
 
+def collect_tune(run: pathlib.Path) -> dict:
+  """A tuning run's report (``tune.json``): its trials, the check's rows and choice with its
+  reasons, and the held-out table by part and set (``heldout.grid_cup.knee``,
+  ``heldout.shelves.baseline_beside_knee``); the trials' parameters are left in its study."""
+  doc = json.loads((run / "tune.json").read_text())
+  check = [{k: r[k] for k in ("number", "train", "check", "base", "roles")} for r in doc["check"]]
+  chosen = doc["tuned"] if doc.get("goal") == "pareto" else {"tuned": doc["tuned"]}
+  held: dict = {}
+  for r in doc["heldout"]:
+    part = "shelves" if "run" in r else r["set"].replace("grid: ", "grid_")
+    name = f"baseline_beside_{r['run']}" if part == "shelves" and r["params"] == "baseline" \
+        else r["params"]  # the baseline runs beside each lead on the shelves its lead shapes
+    held.setdefault(part, {})[name] = {k: r[k] for k in (
+        "cells", "area_mm2", "area_95_mm2", "successes", "trials", "rate", "rate_95", "cleared")
+        if k in r}
+  return {"goal": doc.get("goal", "weighted"), "trials": doc["trials"], "check": check,
+          "chosen": {role: {"number": r["number"], "base": r["base"], "why": r["why"]}
+                     for role, r in chosen.items()}, "heldout": held}, None
+
+
 def collect_gpu_physics(run: pathlib.Path) -> dict:
   """MJX's bare physics of the paper scene on impl "jax" against "warp" (RUN: a folder of the
   probe's JSON lines, ``*.txt``; one row per impl and batch, its second run timed)."""
@@ -402,6 +422,10 @@ COLLECTORS = {
                    "and intervals", "python scripts/tune_trial.py sweeps/tune/full_reflex.toml "
                    "--out runs/tune_trial --set older_tuned=sweeps/tune/full_reflex_tuned.toml "
                    "--engine c"),
+    "tune_small": (collect_tune, "a first look at the two-goal tuning study: 8 trials, 12 "
+                   "training shelves, 10 held out", "mjx-reflex tune "
+                   "sweeps/tune/full_reflex_small.toml --out runs/tune_small --engine c "
+                   "--workers 1"),
     "gpu_physics": (collect_gpu_physics, "MJX's bare physics of the paper scene (8,192 to 32,768 "
                     "worlds x 1,000 steps, no sensors or controller) on impl jax and warp",
                     "python warp_probe.py IMPL N 1000 (the probe beside the run's lines)"),

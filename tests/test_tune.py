@@ -644,3 +644,19 @@ def test_a_set_proposed_again_is_not_run_again(tmp_path, monkeypatch):
   assert again.user_attrs["result"]["copied_from"] == first.number
   counts = tune_report._trial_counts(study)
   assert counts["copies"] == 1 and counts["objective_s_mean"] == 9.0
+
+
+def test_the_small_tune_file_is_the_shipped_study_with_fewer_trials_and_shelves():
+  """sweeps/tune/full_reflex_small.toml (docs/tuning.md, "A first look: a small run"): the same
+  space, goals, grid, seeds and base as the shipped study; only its budget and shelves fewer."""
+  big = tune.load(ROOT / "sweeps" / "tune" / "full_reflex.toml")
+  small = tune.load(ROOT / "sweeps" / "tune" / "full_reflex_small.toml")
+  assert (small.trials, small.population) == (8, 4)
+  assert (small.train_shelves.scenes, small.heldout_shelves.scenes) == (12, 10)
+  same = ("goal", "sampler", "controller", "seed", "space", "train_objects", "train_grid",
+          "train_seeds", "check_seeds", "heldout_objects", "heldout_seeds", "heldout_grid",
+          "paper_grid", "base", "shelf")
+  assert all(getattr(small, k) == getattr(big, k) for k in same)
+  for part in ("train_shelves", "check_shelves", "heldout_shelves"):
+    a, b = getattr(small, part), getattr(big, part)
+    assert (a.seed, a.objects) == (b.seed, b.objects), part
