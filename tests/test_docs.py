@@ -263,3 +263,10 @@ def test_the_readmes_settings_are_the_files_and_the_codes():
   assert f"({tc.sampler.upper().replace('NSGA2', 'NSGA-II')}, {tc.trials} trials)" in text
   assert f"every whole sweep of {choice.MIN_ROLLOUTS:,} rollouts or more" in text
   assert text.count(f"host of {sweep.AUTO_JOBS_MIN_CORES} cores or more") == 2
+  studies = ROOT / "sweeps" / "studies"
+  for name, what in (("shelf_camera", "runs of {} shelves"), ("shelf_density", "densities, {} "
+                                                                             "shelves each")):
+    raw, _ = config.load(studies / f"{name}.toml", "clutter")
+    assert what.format(raw["shelf"]["scenes"]) in text, name
+  levers = config.variants(config.load_config(studies / "physics_levers.toml"))
+  assert f"do to the areas, {len(levers)} sweeps" in text

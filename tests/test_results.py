@@ -102,7 +102,8 @@ def test_the_paper_grid_result_is_the_golden_runs():
 @pytest.mark.parametrize("value, fmt, want", [
     (0.823, "pct", "82 %"), (0.0254, "mm1", "25.4"), (0.0254, "mm0", "25"),
     (0.091, "cm1", "9.1"), (22187.5, ",.0f", "22,188"), (0.5, ".2f", "0.50"), (142, "d", "142"),
-    (301.8, "min", "5 min 2 s"), (42.4, "min", "42 s"),
+    (301.8, "min", "5 min 2 s"), (42.4, "min", "42 s"), (["a", "b", "c"], "len", "3"),
+    ({"x": 1}, "len", "1"), (list(range(1200)), "len", "1,200"),
 ])
 def test_formats(value, fmt, want):
   assert results.formatted(value, fmt) == want

@@ -119,12 +119,15 @@ def lookup(name: str, path: str, folder: pathlib.Path = RESULTS):
 
 
 def formatted(value, fmt: str) -> str:
-  """A quoted number as the docs write it: ``pct``, a fraction as a whole percentage; ``min``,
+  """A quoted number as the docs write it: ``pct``, a fraction as a whole percentage; ``len``,
+  how many items a list or table holds; ``min``,
   seconds as minutes and seconds; ``mmN``
   and ``cmN``, metres as millimetres or centimetres to N decimals; else a Python format spec
   (``,`` thousands separators included)."""
   if fmt == "pct":
     return f"{100 * value:.0f} %"
+  if fmt == "len":  # how many a list or table holds
+    return f"{len(value):,}"
   if fmt == "min":  # seconds as minutes and seconds
     minutes, seconds = divmod(round(value), 60)
     return f"{minutes} min {seconds} s" if minutes else f"{seconds} s"
