@@ -254,6 +254,8 @@ def test_the_readmes_settings_are_the_files_and_the_codes():
   cfg = config.load_config(ROOT / "sweeps" / "paper_grid.toml")
   assert (f"{len(cfg.xs_mm)} x {len(cfg.ys_mm)} cells, {cfg.replicas} replicas a cell" in text)
   assert f"jittered by up to {cfg.perturb.position * 1000:g} mm" in text
+  rollouts = len(cfg.xs_mm) * len(cfg.ys_mm) * len(cfg.controllers) * cfg.replicas
+  assert text.count(f"{rollouts:,} rollouts") >= 2
   assert f"{cfg.pitch_mm:g} mm grid" in text
   assert cfg.cparams.open_spread == 0.02 and "2 cm wider a side" in text
   assert f"a friction of {cfg.hand.tip_friction:g}" in text
