@@ -270,5 +270,7 @@ def test_the_readmes_settings_are_the_files_and_the_codes():
                                                                              "shelves each")):
     raw, _ = config.load(studies / f"{name}.toml", "clutter")
     assert what.format(raw["shelf"]["scenes"]) in text, name
+  frame = re.search(r"displaced (\d+) mm ahead of.*?--cell (\d+),0 ", text)
+  assert frame and frame.group(1) == frame.group(2)  # the frame's caption is its command's cell
   levers = config.variants(config.load_config(studies / "physics_levers.toml"))
   assert f"do to the areas, {len(levers)} sweeps" in text
