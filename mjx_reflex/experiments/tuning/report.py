@@ -47,13 +47,17 @@ def front_roles(study) -> dict:
   return out
 
 
-def _candidates(tc, study) -> list:
-  """The trials the check runs besides the base: (trial, roles)."""
+def _to_check(tc, study) -> list:
+  """The trials the check runs, (trial, the front's roles it plays), the base first: then a
+  Pareto study's knee and shelf end, or a weighted study's ``top`` best."""
   base = base_trial(study)
   if tc.pareto:
     roles = front_roles(study)
-    return [(t, roles[t.number]) for t in _complete(study) if t.number in roles]
-  return [(t, []) for t in ranked(study) if t.number != base.number][:tc.check_top]
+    return [(base, roles.get(base.number, []))] + [
+        (t, roles[t.number]) for t in _complete(study)
+        if t.number in roles and t.number != base.number]
+  return [(base, [])] + [(t, []) for t in ranked(study) if t.number != base.number][
+      :tc.check_top]
 
 
 def _value(t):
@@ -79,10 +83,8 @@ def check(tc: search.TuneConfig, study, out: pathlib.Path, engine_name: str, cac
   keeps each as it is done); returns their rows, the base first."""
   path = out / "check.json"
   done = json.loads(path.read_text()) if path.exists() else {}
-  base = base_trial(study)
-  todo = [(base, [])] + [(t, r) for t, r in _candidates(tc, study) if t.number != base.number]
-  if tc.pareto and base.number in front_roles(study):
-    todo[0] = (base, front_roles(study)[base.number])
+  todo = _to_check(tc, study)
+  base = todo[0][0]
   for t, roles in todo:
     if str(t.number) in done:
       continue
