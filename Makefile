@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 OUT ?= runs/paper_grid
 ENGINE ?= auto
 
-.PHONY: sweep figures test test-all agreement-cache bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves shelf-camera tune mutants clean
+.PHONY: sweep figures test test-all agreement-cache bench study readings calibrate calibrate-grid bandwidth objects targets clutter shelves shelf-camera tune tune-small mutants clean
 
 # uv installs the wheels in parallel and byte-compiles them on every core: under a minute of a
 # fresh clone's set-up on 2 cores, against two with pip (pip stays the fallback where uv cannot
@@ -101,6 +101,11 @@ shelf-camera: $(STAMP)
 ## worker a core, or MJX alone on a GPU; rerun to resume)
 tune: $(STAMP)
 	$(PY) -m mjx_reflex.cli tune sweeps/tune/full_reflex.toml --out runs/tune --engine $(ENGINE) --figures figures/tune
+
+## a first look at the same study: 8 trials, 12 training and 10 held-out shelves, under half an
+## hour on 2 cores (docs/tuning.md, "A first look: a small run"; results/tune_small.json)
+tune-small: $(STAMP)
+	$(PY) -m mjx_reflex.cli tune sweeps/tune/full_reflex_small.toml --out runs/tune_small --engine c --workers 1
 
 ## mutation testing of the controller, the reflexes, the shelf loop and the sweep runner against
 ## the default tests: the kill rate and every survivor (docs/testing.md); resumes where it stopped
