@@ -83,7 +83,10 @@ def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
               TEST_SET_SEED}) == 4
 
 
-@pytest.mark.parametrize("edit, says", [
+PARETO = SMALL.replace('name = "small"', 'name = "small"\ngoal = "pareto"\npopulation = 4').replace(
+    "top = 2\n", "")
+
+BAD_SMALL = [
     (("[space]", '[space]\n"hand.tip_friction" = [1.0, 2.0]'), "not a controller parameter"),
     (("[space]", '[space]\n"reflex.nope" = [1.0, 2.0]'), "not a controller parameter"),
     (("[space]", '[space]\n"controller.stage_time" = [0.1, 0.2]'), "list of values"),
@@ -118,12 +121,24 @@ def test_the_shipped_tune_file_loads_with_table_ii_inside_every_range():
     (('name = "small"', 'name = "small"\ngoal = "pareto"'), "top picks the best of one score"),
     (('name = "small"', 'name = "small"\ngoal = "pareto"\nsampler = "cmaes"'),
      "with goal = 'pareto', got 'cmaes'"),
-])
-def test_a_bad_tune_file_is_refused_saying_what_to_fix(tmp_path, edit, says):
+]
+# a Pareto study: two goals, both run, its own check and generation
+BAD_PARETO = [
+    (("[train]", "[train]\ngrid_weight = 0.5"), "grid_weight weighs one score"),
+    (("shelves = 2\n", "shelves = 0\n"), "needs both goals"),
+    (('objects = ["cup", "can"]', "objects = []"), "needs both goals"),
+    (("population = 4", "population = 1"), "population must be 2 or more"),
+    (("[check]", "[check]\ntop = 2"), "top picks the best of one score"),
+]
+
+
+@pytest.mark.parametrize("text, edit, says", [(SMALL, *c) for c in BAD_SMALL] +
+                         [(PARETO, *c) for c in BAD_PARETO])
+def test_a_bad_tune_file_is_refused_saying_what_to_fix(tmp_path, text, edit, says):
   old, new = edit
-  assert old in SMALL
+  assert old in text
   with pytest.raises(ConfigError, match=says.replace("[", r"\[").replace("]", r"\]")):
-    _load(tmp_path, SMALL.replace(old, new, 1))
+    _load(tmp_path, text.replace(old, new, 1))
 
 
 def test_a_range_suggests_and_contains_what_its_file_says(tmp_path):
@@ -465,24 +480,6 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   again = tune_report.run(path, out, engine="c", workers=1, quiet=True)
   assert fakes.FakeEngine.calls == calls  # every trial, check and held-out sweep was kept
   assert again["tuned"] == summary["tuned"] and again["heldout"] == summary["heldout"]
-
-
-PARETO = SMALL.replace('name = "small"', 'name = "small"\ngoal = "pareto"\npopulation = 4').replace(
-    "top = 2\n", "")
-
-
-@pytest.mark.parametrize("edit, says", [
-    (("[train]", "[train]\ngrid_weight = 0.5"), "grid_weight weighs one score"),
-    (("shelves = 2\n", "shelves = 0\n"), "needs both goals"),
-    (('objects = ["cup", "can"]', "objects = []"), "needs both goals"),
-    (("population = 4", "population = 1"), "population must be 2 or more"),
-    (("[check]", "[check]\ntop = 2"), "top picks the best of one score"),
-])
-def test_a_bad_pareto_tune_file_is_refused_saying_what_to_fix(tmp_path, edit, says):
-  old, new = edit
-  assert old in PARETO
-  with pytest.raises(ConfigError, match=says):
-    _load(tmp_path, PARETO.replace(old, new, 1))
 
 
 def test_a_pareto_file_is_a_study_of_two_goals_from_the_base(tmp_path):

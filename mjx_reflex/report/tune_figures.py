@@ -55,6 +55,16 @@ def _mark_front(ax, summary: dict) -> None:
   ax.legend(loc="lower left", fontsize=7)
 
 
+# PED-ANOVA's note, on every call with a target, that it ranks what makes the target low
+PED_ANOVA_NOTE = "PedAnovaImportanceEvaluator computes"
+
+
+def high_is_good(target):
+  """``target`` as PED-ANOVA wants it: it ranks what makes a target low, the goals are to be
+  high."""
+  return lambda t: -target(t)
+
+
 PARALLEL_AXES = 8  # parameters on the parallel-coordinates figure, the most important first
 
 
@@ -76,8 +86,7 @@ def _figures(tc, study, summary: dict) -> list:
     imp = summary["importances"].get(name.split(" ", 1)[1], {}) if tc.pareto else summary[
         "importances"]
     if imp:  # the trials were enough to tell (report.importances)
-      # with a target PED-ANOVA ranks what makes it low: the goals are to be high
-      low = None if target is None else (lambda t, target=target: -target(t))
+      low = None if target is None else high_is_good(target)
       figs.append((f"tune_importances{suffix}", lambda low=low, name=name:
                    ov.plot_param_importances(
                        study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
@@ -127,7 +136,7 @@ def write(tc, study, summary: dict, out, copy_to=None) -> list[pathlib.Path]:
   for name, draw in figs:
     with warnings.catch_warnings():  # Optuna marks its matplotlib plots experimental
       warnings.simplefilter("ignore", optuna.exceptions.ExperimentalWarning)
-      warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
+      warnings.filterwarnings("ignore", message=PED_ANOVA_NOTE)
       ax = draw()
     if not name.startswith("tune_parameters"):  # Optuna's own title names no study
       ax.set_title(f"{tc.name}: {ax.get_title().lower()}", fontsize=9)

@@ -246,11 +246,11 @@ def importances(study, index: int | None = None) -> dict:
   it needs no other library, where fANOVA needs scikit-learn), normalised to sum to 1; empty
   where the trials are too few to tell."""
   import optuna
-  # with a target PED-ANOVA ranks what makes it low: the goals are to be high
-  target = None if index is None else (lambda t: -t.values[index])
+  from mjx_reflex.report import tune_figures
+  target = None if index is None else tune_figures.high_is_good(lambda t: t.values[index])
   try:
-    with warnings.catch_warnings():  # its note that a target is read low-is-good: negated above
-      warnings.filterwarnings("ignore", message="PedAnovaImportanceEvaluator computes")
+    with warnings.catch_warnings():
+      warnings.filterwarnings("ignore", message=tune_figures.PED_ANOVA_NOTE)
       return {k: round(float(v), 4) for k, v in optuna.importance.get_param_importances(
           study, evaluator=optuna.importance.PedAnovaImportanceEvaluator(),
           target=target).items()}
