@@ -75,10 +75,12 @@ def test_the_planners_grasp_height_and_width_reach_the_hand(scene):
   assert gap(b, 1) == pytest.approx(gap(a, 1), abs=1e-4)  # the reflex hand keeps its open pose
 
 
-def test_stopping_when_decided_changes_no_outcome(scene, result):
+def test_stopping_when_decided_or_keeping_whole_data_changes_no_outcome(scene, result):
   """The engine stops each rollout once it is decided; with a log it runs the whole horizon:
-  every outcome field agrees, bit for bit, and the decided rollouts ended early."""
-  early, _ = CEngine(scene).run(_batch(CASES))
+  every outcome field agrees, bit for bit, and the decided rollouts ended early. The early run
+  keeps each simulation's whole MjData, the logged one states only: that changes no bit
+  either."""
+  early, _ = CEngine(scene).run(_batch(CASES), whole_data=True)
   full, _ = result
   for name in ("success", "reason", "regrasps", "t_trigger", "t_success", "t_end", "peak_force",
                "final_phase", "motion", "max_shift", "max_rise", "max_tilt"):
@@ -279,7 +281,8 @@ def test_the_video_fallback_outlines_a_mesh_object():
   assert world[:, 2].min() == pytest.approx(0.0, abs=1e-6)
 
 
-def test_a_state_c_mujoco_resets_is_a_non_finite_rollout():
+@pytest.mark.parametrize("whole_data", [True, False])
+def test_a_state_c_mujoco_resets_is_a_non_finite_rollout(whole_data):
   """C MuJoCo resets a simulation whose velocities or accelerations blow up and steps on, every
   number finite: the engine must still report that rollout as non-finite (so the sweep refuses
   it), and leave the others of the batch as they were."""
@@ -295,7 +298,7 @@ def test_a_state_c_mujoco_resets_is_a_non_finite_rollout():
 
   with warnings.catch_warnings():
     warnings.simplefilter("ignore")
-    out, _ = CEngine(sc).run(b, ticks=60, on_tick=blow_up)
+    out, _ = CEngine(sc).run(b, ticks=60, on_tick=blow_up, whole_data=whole_data)
   assert list(out.nan) == [False, True] and not out.success[1]
   assert out.reason[1] == ep.UNSTABLE
   for f in ("nan", "reason", "t_end", "peak_force"):

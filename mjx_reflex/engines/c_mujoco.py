@@ -87,41 +87,52 @@ class CEngine(Engine):
     self._frame = batched(frame, (0, 0, 0, 0))
     self._finish = batched(finish, (0, 0, 0))
 
-  def _kinematics(self, b) -> sn.Kinematics:
+  # the MjData fields the kinematics read; a batch that keeps states only copies an output
+  # field out after each call from when it is first bound, so all are bound before the first
+  KIN_FIELDS = ("time", "qpos", "qvel", "site_xpos", "site_xmat", "xpos", "xmat", "sensordata")
+
+  def _kinematics(self, f: dict) -> sn.Kinematics:
+    """The batch's kinematics from its bound fields ``f`` (KIN_FIELDS), as float32 arrays."""
     g = self.scene.object_body  # its frame, not the geom's: a mesh's geom frame is turned
     nb = self.scene.neighbour_body
     # numpy's rounding to float32, handed to the jitted steps as host arrays: a jnp conversion
     # per field costs a dispatch each, which dominates a tick of a small batch
     f32 = lambda a: np.asarray(a, np.float32)
-    xpos, xmat = b.bind("xpos"), b.bind("xmat")
+    xpos, xmat = f["xpos"], f["xmat"]
     return sn.Kinematics(
-        time=f32(b.bind("time")), qpos=f32(b.bind("qpos")), qvel=f32(b.bind("qvel")),
-        site_xpos=f32(b.bind("site_xpos")), site_xmat=f32(b.bind("site_xmat")),
+        time=f32(f["time"]), qpos=f32(f["qpos"]), qvel=f32(f["qvel"]),
+        site_xpos=f32(f["site_xpos"]), site_xmat=f32(f["site_xmat"]),
         obj_pos=f32(xpos[:, g]), obj_mat=f32(xmat[:, g]),
-        sensordata=f32(b.bind("sensordata")), nb_pos=f32(xpos[:, nb]).reshape(len(xpos), -1, 3),
+        sensordata=f32(f["sensordata"]), nb_pos=f32(xpos[:, nb]).reshape(len(xpos), -1, 3),
         nb_mat=f32(xmat[:, nb]).reshape(len(xmat), -1, 9))
 
   def run(self, batch: ep.Batch, cparams: ctl.ControllerParams | None = None,
-          sparams: sn.SensorParams | None = None, ticks: int | None = None, on_tick=None):
+          sparams: sn.SensorParams | None = None, ticks: int | None = None, on_tick=None,
+          whole_data: bool | None = None):
     """Run a batch; returns (Outcome of numpy arrays (n,), LogFrame of (n, frames, ...) or None).
 
     ``ticks`` stops after that many control ticks (bench: compile the jitted steps for a batch
     size without running a whole rollout). ``on_tick(batch, active)``, if given, is called after
     every tick's physics with the ``mujoco.batch.Batch`` and which rollouts were stepped: a
-    window for audits of the physics (``get_data`` gives a simulation's contacts).
+    window for audits of the physics. ``whole_data`` keeps every simulation's whole MjData
+    between steps, so that ``get_data`` gives its contacts and derived fields (default: when
+    ``on_tick`` is given). States and outcomes are the same bit for bit either way; a batch that
+    keeps states only ran 512 of the paper sweep's rollouts 5 to 7 % faster on 2 cores.
     """
     self.check_start(batch)
     # the controller runs on the host's CPU even where JAX also sees a GPU: the physics is on
     # the CPU, and a round trip to a GPU every tick would only add latency
     with jax.default_device(jax.local_devices(backend="cpu")[0]):
-      return self._run(batch, cparams, sparams, ticks, on_tick)
+      return self._run(batch, cparams, sparams, ticks, on_tick,
+                       on_tick is not None if whole_data is None else whole_data)
 
-  def _run(self, batch, cparams, sparams, ticks, on_tick):
+  def _run(self, batch, cparams, sparams, ticks, on_tick, whole_data):
     cparams = cparams or ctl.ControllerParams()
     sparams = sparams or sn.SensorParams()
     scene = self.scene
     n = len(batch)
-    b = mujoco.batch.Batch(self.model, n, nthread=self.nthread, persistent=True)
+    b = mujoco.batch.Batch(self.model, n, nthread=self.nthread, persistent=whole_data)
+    fields = {name: b.bind(name) for name in self.KIN_FIELDS}
     b.reset()
     qpos = np.repeat(initial_qpos(scene, 0.0, 0.0)[None], n, 0)
     oq = scene.object_qpos
@@ -139,7 +150,7 @@ class CEngine(Engine):
     qpos[:, scene.wrist_qpos[2]] += aim[:, 0]  # the hand raised to the planner's grasp height
     b.bind("qpos")[:] = qpos
     b.forward()
-    kin = self._kinematics(b)
+    kin = self._kinematics(fields)
     cs, ss, tr, key = self._start(cparams, sparams, jnp.asarray(batch.variant),
                                   jnp.asarray(batch.key), kin, jnp.asarray(aim), target)
     ctrl = b.bind("ctrl")
@@ -152,7 +163,7 @@ class CEngine(Engine):
       n_ticks = min(n_ticks, ticks)
     frames = []
     active = np.ones(n, bool)
-    clock = b.bind("time")
+    clock = fields["time"]
     reset = np.zeros(n, bool)  # C MuJoCo reset the simulation: its state went non-finite
     for k in range(n_ticks):
       # the decided rollouts stop at the same ticks as on MJX (no early stop with a log)
@@ -168,7 +179,7 @@ class CEngine(Engine):
       reset |= active & (clock <= before)
       if on_tick is not None:
         on_tick(b, active)
-      kin = self._kinematics(b)
+      kin = self._kinematics(fields)
       tr = self._track(tr, kin, cs, ss, on, target)
       if every and (k + 1) % every == 0:
         frames.append(self._frame(kin, cs, ss, target))
