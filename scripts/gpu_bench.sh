@@ -29,10 +29,17 @@
 #                                          # step warm, then the shelf test set on Warp and on C
 #                                          # while time is left; OUT/warp/areas.txt compares them
 #   bash scripts/gpu_bench.sh OUT mjx      # the same without MuJoCo Warp
+#   bash scripts/gpu_bench.sh OUT host     # the C engine on every host core: the paper sweep,
+#                                          # then the shelf test set
+#   bash scripts/gpu_bench.sh OUT shelf    # MuJoCo Warp's shelf test set with an empty kernel
+#                                          # cache, then again on the kernels it built, then the
+#                                          # paper sweep twice (its own kernels built, then kept);
+#                                          # host and shelf, in that order on one machine, give
+#                                          # the shelf on both engines
 #   SWEEP=file.toml and BENCH_ARGS="..." override the sweep file and add bench arguments.
 set -uo pipefail
-out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx}
-part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx}
+out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx|host|shelf}
+part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx|host|shelf}
 sweep=${SWEEP:-sweeps/paper_grid.toml}
 mkdir -p "$out/$part"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
@@ -47,6 +54,8 @@ t0=$(date +%s)
 sweep() {
   local name=$1 cache=$2; shift 2
   local left=$(( ${LIMIT_S:-570} - ($(date +%s) - t0) - 10 ))
+  # CAP: this run's own limit, where a later run must keep its time
+  [ -n "${CAP:-}" ] && [ "$CAP" -lt "$left" ] && left=$CAP
   [ "$left" -lt 30 ] && { echo "$name: skipped, ${left} s left" | tee -a "$out/$part/times.txt"; return; }
   local s=$(date +%s%N)
   local flags=(--quiet); [ "$1" = sweep ] && flags+=(--no-figures)
@@ -112,6 +121,19 @@ mjx() {
   sweep mjx_half_slots /tmp/gpu_bench_xla_j sweep /tmp/paper_grid_half_slots.toml --engine mjx
   python3 scripts/gpu_areas.py "$out/$part" | tee "$out/$part/areas.txt"
 }
+host() {
+  rm -rf /tmp/gpu_bench /tmp/gpu_bench_xla_c
+  sweep c /tmp/gpu_bench_xla_c sweep "$sweep" --engine c
+  sweep clutter_c /tmp/gpu_bench_xla_c clutter sweeps/clutter.toml --engine c
+}
+shelf() {
+  fresh
+  export WARP_CACHE_PATH=/tmp/gpu_bench_warp_kernels
+  CAP=250 sweep clutter_warp_cold /tmp/gpu_bench_xla_w clutter sweeps/clutter.toml --engine mjx-warp
+  CAP=160 sweep clutter_warp_warm /tmp/gpu_bench_xla_w clutter sweeps/clutter.toml --engine mjx-warp
+  CAP=130 sweep mjx_warp_cold /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
+  sweep mjx_warp_warm /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
+}
 case "$part" in
   golden) KERNELS=--deterministic bench --engine mjx --batch-sizes 1024 --sweep --sweep-engines mjx ;;
   det) KERNELS=--deterministic bench --engine mjx,floor,c --batch-sizes 16384 --floor-batch-sizes 16384 \
@@ -121,5 +143,7 @@ case "$part" in
   targets) targets ;;
   warp) warp ;;
   mjx) mjx ;;
-  *) echo "unknown part $part: golden, det, nondet, targets, warp or mjx" >&2; exit 2 ;;
+  host) host ;;
+  shelf) shelf ;;
+  *) echo "unknown part $part: golden, det, nondet, targets, warp, mjx, host or shelf" >&2; exit 2 ;;
 esac
