@@ -426,6 +426,17 @@ COLLECTORS = {
                    "training shelves, 10 held out", "mjx-reflex tune "
                    "sweeps/tune/full_reflex_small.toml --out runs/tune_small --engine c "
                    "--workers 1"),
+    "c_engine_split": (lambda run: (json.loads((run / "split.json").read_text()), None),
+                       "where the C engine's time goes: its physics against the controller, the "
+                       "bookkeeping and the kinematics' copies, on the paper sweep's rollouts",
+                       "python scripts/c_engine_split.py sweeps/paper_grid.toml --batch 1836 "
+                       "--out runs/c_engine_split"),
+    "commits_side_by_side": (lambda run: (json.loads((run / "side_by_side.json").read_text()),
+                                          None),
+                             "the paper sweep at 2 replicas (1,836 rollouts) on the C engine at "
+                             "three commits, side by side on one machine, each commit's own "
+                             "model", "python scripts/commits_side_by_side.py --commits d99496e "
+                             "e548af8 7d279a8 --replicas 2"),
     "gpu_physics": (collect_gpu_physics, "MJX's bare physics of the paper scene (8,192 to 32,768 "
                     "worlds x 1,000 steps, no sensors or controller) on impl jax and warp",
                     "python warp_probe.py IMPL N 1000 (the probe beside the run's lines)"),
