@@ -1,10 +1,12 @@
-"""The paper sweep at fewer replicas on the C engine, at several commits, side by side on this
-machine: each commit's own sweep file and model, each run in a fresh process with an empty XLA
-cache, the commits taken in turn (so a machine that speeds up or slows down mid-run touches each
-alike), the table rewritten after every run.
+"""The paper sweep at fewer replicas on the C engine, or ``make test`` on a fresh checkout, at
+several commits, side by side on this machine: each commit's own files and model, each run in a
+fresh process with an empty XLA cache, the commits taken in turn (so a machine that speeds up or
+slows down mid-run touches each alike), the table rewritten after every run.
 
   python scripts/commits_side_by_side.py --commits d99496e e548af8 HEAD --replicas 2 \
       --out runs/commits_side_by_side
+  python scripts/commits_side_by_side.py --commits d99496e HEAD --make-test \
+      --out runs/make_test_side_by_side
 
 Machines of a few cores differ by up to 3x from day to day, so a speed-up is only ever measured
 against the older code in the same run. Each commit is checked out in a temporary git worktree
@@ -63,24 +65,41 @@ def run_one(tree: pathlib.Path, cfg: pathlib.Path, out: pathlib.Path, cache: pat
           "cells": {c: v["cells"] for c, v in summary["controllers"].items()}}
 
 
+def test_one(tree: pathlib.Path) -> dict:
+  """``make test`` in the fresh checkout ``tree``, its virtual environment's set-up included:
+  its wall time and pytest's counts."""
+  env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV")}
+  t0 = time.perf_counter()
+  proc = subprocess.run(["make", "test"], cwd=tree, env=env, capture_output=True, text=True)
+  wall = time.perf_counter() - t0
+  tail = (proc.stdout + proc.stderr)[-2000:]
+  counts = {k: int(m.group(1)) for k in ("passed", "failed", "skipped", "error")
+            if (m := re.search(rf"(\d+) {k}", tail))}
+  return {"wall_s": round(wall, 1), "exit_status": proc.returncode, **counts}
+
+
 def main() -> None:
   ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
   ap.add_argument("--commits", nargs="+", required=True)
   ap.add_argument("--replicas", type=int, default=2)
   ap.add_argument("--rounds", type=int, default=1)
+  ap.add_argument("--make-test", action="store_true", help="time make test instead of a sweep")
   ap.add_argument("--out", type=pathlib.Path, default=ROOT / "runs" / "commits_side_by_side")
   args = ap.parse_args()
   args.out.mkdir(parents=True, exist_ok=True)
   with tempfile.TemporaryDirectory() as tmp:
     tmp = pathlib.Path(tmp)
     trees = {c: worktree(c, tmp) for c in args.commits}
-    files = {c: sweep_file(t, args.replicas) for c, t in trees.items()}
-    table = {"replicas": args.replicas, "engine": "c", "cores": os.cpu_count(), "runs": []}
+    files = {} if args.make_test else {c: sweep_file(t, args.replicas) for c, t in trees.items()}
+    table = {"cores": os.cpu_count(), "runs": [],
+             **({"command": "make test"} if args.make_test else
+                {"replicas": args.replicas, "engine": "c"})}
     try:
       for r in range(args.rounds):
         for c, tree in trees.items():
           name = f"{tree.name}_{r}"
-          row = run_one(tree, files[c], tmp / "runs" / name, tmp / "cache" / name)
+          row = test_one(tree) if args.make_test else run_one(
+              tree, files[c], tmp / "runs" / name, tmp / "cache" / name)
           table["runs"].append({"commit": c, "sha": tree.name, "round": r, **row})
           (args.out / "side_by_side.json").write_text(json.dumps(table, indent=1) + "\n")
           print(json.dumps(table["runs"][-1]), flush=True)

@@ -437,6 +437,12 @@ COLLECTORS = {
                              "three commits, side by side on one machine, each commit's own "
                              "model", "python scripts/commits_side_by_side.py --commits d99496e "
                              "e548af8 7d279a8 --replicas 2"),
+    "make_test_side_by_side": (lambda run: (json.loads((run / "side_by_side.json").read_text()),
+                                            None),
+                               "make test on a fresh checkout of two commits, side by side on "
+                               "one machine, each with its virtual environment's set-up",
+                               "python scripts/commits_side_by_side.py --commits d99496e HEAD "
+                               "--make-test"),
     "gpu_physics": (collect_gpu_physics, "MJX's bare physics of the paper scene (8,192 to 32,768 "
                     "worlds x 1,000 steps, no sensors or controller) on impl jax and warp",
                     "python warp_probe.py IMPL N 1000 (the probe beside the run's lines)"),
