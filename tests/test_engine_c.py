@@ -281,15 +281,23 @@ def test_the_video_fallback_outlines_a_mesh_object():
   assert world[:, 2].min() == pytest.approx(0.0, abs=1e-6)
 
 
+@pytest.fixture(scope="module")
+def pair(scene):
+  """An engine, a batch of two full-reflex rollouts and their first 60 ticks run plainly (one
+  engine for both kinds of batch: its steps compile once)."""
+  eng = CEngine(scene)
+  b = ep.make_batch([ctl.FULL, ctl.FULL], [0.0, 0.0], [0.0, 0.0], [0, 0])
+  return eng, b, eng.run(b, ticks=60)[0]
+
+
 @pytest.mark.parametrize("whole_data", [True, False])
-def test_a_state_c_mujoco_resets_is_a_non_finite_rollout(whole_data):
+def test_a_state_c_mujoco_resets_is_a_non_finite_rollout(pair, whole_data):
   """C MuJoCo resets a simulation whose velocities or accelerations blow up and steps on, every
   number finite: the engine must still report that rollout as non-finite (so the sweep refuses
   it), and leave the others of the batch as they were."""
   import warnings
-  sc = build_scene("cup")
-  b = ep.make_batch([ctl.FULL, ctl.FULL], [0.0, 0.0], [0.0, 0.0], [0, 0])
-  plain, _ = CEngine(sc).run(b, ticks=60)
+  eng, b, plain = pair
+  sc = eng.scene
 
   def blow_up(batch, active):
     qvel = batch.bind("qvel")
@@ -298,7 +306,7 @@ def test_a_state_c_mujoco_resets_is_a_non_finite_rollout(whole_data):
 
   with warnings.catch_warnings():
     warnings.simplefilter("ignore")
-    out, _ = CEngine(sc).run(b, ticks=60, on_tick=blow_up, whole_data=whole_data)
+    out, _ = eng.run(b, ticks=60, on_tick=blow_up, whole_data=whole_data)
   assert list(out.nan) == [False, True] and not out.success[1]
   assert out.reason[1] == ep.UNSTABLE
   for f in ("nan", "reason", "t_end", "peak_force"):
