@@ -422,6 +422,8 @@ COLLECTORS = {
                    "and intervals", "python scripts/tune_trial.py sweeps/tune/full_reflex.toml "
                    "--out runs/tune_trial --set older_tuned=sweeps/tune/full_reflex_tuned.toml "
                    "--engine c"),
+    "tune": (collect_tune, "the two-goal tuning study of the shipped tune file: 300 trials, 96 "
+             "training shelves, 100 held out", "make tune"),
     "tune_small": (collect_tune, "a first look at the two-goal tuning study: 8 trials, 12 "
                    "training shelves, 10 held out", "mjx-reflex tune "
                    "sweeps/tune/full_reflex_small.toml --out runs/tune_small --engine c "
