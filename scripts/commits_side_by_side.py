@@ -24,6 +24,8 @@ import tempfile
 import time
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "scripts"))
+import results  # noqa: E402  (scripts/results.py: pytest's counts, read as make_test.json's)
 
 
 def worktree(commit: str, where: pathlib.Path) -> pathlib.Path:
@@ -72,10 +74,8 @@ def test_one(tree: pathlib.Path) -> dict:
   t0 = time.perf_counter()
   proc = subprocess.run(["make", "test"], cwd=tree, env=env, capture_output=True, text=True)
   wall = time.perf_counter() - t0
-  tail = (proc.stdout + proc.stderr)[-2000:]
-  counts = {k: int(m.group(1)) for k in ("passed", "failed", "skipped", "error")
-            if (m := re.search(rf"(\d+) {k}", tail))}
-  return {"wall_s": round(wall, 1), "exit_status": proc.returncode, **counts}
+  return {"wall_s": round(wall, 1), "exit_status": proc.returncode,
+          **results.pytest_counts((proc.stdout + proc.stderr)[-2000:])}
 
 
 def main() -> None:

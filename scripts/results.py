@@ -457,10 +457,15 @@ COLLECTORS = {
 }
 
 
+def pytest_counts(tail: str) -> dict:
+  """The counts of pytest's last line in ``tail`` (a command's last lines), where it ran one."""
+  return {key: int(m.group(1)) for key in ("passed", "failed", "skipped", "error")
+          if (m := re.search(rf"(\d+) {key}", tail))}
+
+
 def time_command(name: str, what: str, command: list[str]) -> int:
   """Run ``command`` (from the project's root) and write its wall time, exit status and this
   machine to results/NAME.json; returns the command's exit status."""
-  import re
   import subprocess
   import time
   t0 = time.perf_counter()
@@ -472,11 +477,7 @@ def time_command(name: str, what: str, command: list[str]) -> int:
     lines.append(line)
   rc = proc.wait()
   wall = time.perf_counter() - t0
-  result = {"wall_s": round(wall, 1), "exit_status": rc}
-  tail = "".join(lines[-5:])
-  for key in ("passed", "failed", "skipped"):  # pytest's last line, where the command ran one
-    if m := re.search(rf"(\d+) {key}", tail):
-      result[key] = int(m.group(1))
+  result = {"wall_s": round(wall, 1), "exit_status": rc, **pytest_counts("".join(lines[-5:]))}
   print(results.write(name, what, " ".join(command), result))
   return rc
 
