@@ -264,6 +264,13 @@ def collect_shelf_study(run: pathlib.Path) -> dict:
   return {"rows": rows, "targets": targets}, None
 
 
+def collect_c_engine_split(run: pathlib.Path) -> dict:
+  """``scripts/c_engine_split.py --out RUN``: each file's parts, and the physics' share of it."""
+  rows = json.loads((run / "split.json").read_text())["rows"]
+  return {"rows": [{**r, "physics_share": round(r["physics_s"] / r["wall_s"], 3)}
+                   for r in rows]}, None
+
+
 def collect_first_step(run: pathlib.Path) -> dict:
   """The time before the first physics step (``scripts/first_step.py``): the run folder's
   cold.json and warm.json, one line each, made in that order on one cache, and warm_traced.json
@@ -428,7 +435,7 @@ COLLECTORS = {
                    "training shelves, 10 held out", "mjx-reflex tune "
                    "sweeps/tune/full_reflex_small.toml --out runs/tune_small --engine c "
                    "--workers 1"),
-    "c_engine_split": (lambda run: (json.loads((run / "split.json").read_text()), None),
+    "c_engine_split": (collect_c_engine_split,
                        "where the C engine's time goes: its physics against the controller, the "
                        "bookkeeping and the kinematics' copies, on the paper sweep's rollouts",
                        "python scripts/c_engine_split.py sweeps/paper_grid.toml --batch 1836 "
