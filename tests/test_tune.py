@@ -303,6 +303,35 @@ def test_a_killed_worker_loses_no_trial_the_rerun_runs_it_again(tmp_path, storag
   assert optuna.storages.RetryHeartbeatStaleTrialCallback.retried_trial_number(again) == 2
 
 
+def test_supervised_workers_are_replaced_when_they_finish_their_share_or_die(tmp_path):
+  """``optimize``'s workers run a few trials each and a fresh process takes over (a process
+  keeps every program it compiled); one killed in its trial is replaced too, and its trial is
+  run again once: the study completes with no trial lost or run twice."""
+  import tune_worker
+  url = f"sqlite:///{tmp_path / 'study.db'}"
+  study = _study(url)
+  log = tmp_path / "log.jsonl"
+  tune.supervise(tune_worker.supervised, lambda i: (url, "s", 9, str(log), i, 3, 1), 2, study,
+                 9, poll_s=0.2)
+  trials = optuna.load_study(study_name="s", storage=url).get_trials()
+  done = [t for t in trials if t.state == optuna.trial.TrialState.COMPLETE]
+  assert len(done) == 9 and not [t for t in trials if t.state == optuna.trial.TrialState.RUNNING]
+  ran = _log(log)
+  killed = [t for t in trials if t.state == optuna.trial.TrialState.FAIL]
+  assert len(killed) == 1  # worker 1's one trial, failed by the heartbeat
+  again = [t for t in done if t.params["x"] == killed[0].params["x"]]
+  assert len(again) == 1  # ... and run again, once
+  assert sorted(r["number"] for r in ran) == sorted(t.number for t in done + killed)
+  assert len({r["pid"] for r in ran}) >= 4  # at most 3 trials a process: 9 take 3, and the killed
+
+
+def test_workers_that_keep_failing_stop_the_run_with_an_error(tmp_path):
+  import tune_worker
+  study = _study(f"sqlite:///{tmp_path / 'study.db'}")
+  with pytest.raises(RuntimeError, match="4 tuning workers failed with no trial completed"):
+    tune.supervise(tune_worker.failing, lambda i: i, 2, study, 5, poll_s=0.1)
+
+
 def test_a_waiting_retry_is_run_not_waited_for_as_if_under_way(tmp_path):
   # a rerun that starts before the killed worker's trial goes stale runs new trials, then
   # meets its retry queued: waiting, not running, so it must be this worker's to take

@@ -32,6 +32,34 @@ def main(url: str, name: str, n: int, log: str, slow: int = -1) -> None:
   tune.work(study, n, objective, poll_s=0.2)
 
 
+def supervised(job) -> None:
+  """A worker of ``tune.supervise``: ``job`` (url, name, n_trials, log, index, per_worker,
+  doomed). It runs ``per_worker`` trials at most; worker ``doomed`` kills itself with SIGKILL
+  in its first trial, before it returns."""
+  import signal
+  import optuna
+  url, name, n, log, index, per_worker, doomed = job
+  optuna.logging.set_verbosity(optuna.logging.WARNING)
+  study = optuna.load_study(study_name=name, storage=tune._storage(url, heartbeat_s=1.0),
+                            sampler=optuna.samplers.RandomSampler(seed=1000 + index))
+
+  def objective(trial):
+    x = trial.suggest_float("x", 0.0, 1.0)
+    with open(log, "a") as f:
+      f.write(json.dumps({"number": trial.number, "x": x, "pid": os.getpid()}) + "\n")
+    if index == doomed:
+      os.kill(os.getpid(), signal.SIGKILL)
+    time.sleep(0.2)
+    return x
+
+  tune.work(study, n, objective, poll_s=0.2, max_trials=per_worker)
+
+
+def failing(job) -> None:
+  """A worker of ``tune.supervise`` that fails at once, as one given a broken file would."""
+  raise ValueError("a worker that cannot start")
+
+
 if __name__ == "__main__":
   main(sys.argv[1], sys.argv[2], int(sys.argv[3]), sys.argv[4],
        int(sys.argv[5]) if len(sys.argv) > 5 else -1)

@@ -632,13 +632,15 @@ def _surplus(study, trial, n: int) -> bool:
   return sum(t.number < trial.number for t in ahead) >= n
 
 
-def work(study, n_trials: int, objective, poll_s: float = 1.0, on_trial=None) -> int:
+def work(study, n_trials: int, objective, poll_s: float = 1.0, on_trial=None,
+         max_trials: int | None = None) -> int:
   """Run trials of ``study`` until it holds ``n_trials`` complete ones, sharing it with any
-  other worker; returns how many this worker completed. ``objective(trial) -> float``;
-  ``on_trial()``, if given, is called after each trial (the progress line)."""
+  other worker, or until this worker has run ``max_trials``; returns how many this worker
+  completed. ``objective(trial) -> float``; ``on_trial()``, if given, is called after each trial
+  (the progress line)."""
   import optuna
   from optuna.trial import TrialState
-  mine = 0
+  mine = ran = 0
 
   def guarded(trial):
     if _surplus(study, trial, n_trials):
@@ -657,8 +659,11 @@ def work(study, n_trials: int, objective, poll_s: float = 1.0, on_trial=None) ->
     study.optimize(guarded, n_trials=1, catch=(ConfigError, RuntimeError))
     last = study.get_trials(deepcopy=False)[-1:]
     mine += sum(t.state == TrialState.COMPLETE for t in last)
+    ran += 1
     if on_trial is not None:
       on_trial()
+    if max_trials is not None and ran >= max_trials:
+      return mine
 
 
 class Objective:
@@ -691,8 +696,16 @@ def _done_with(study, values: dict):
   return None
 
 
+# Trials a worker process of ``optimize`` runs before a fresh process takes its place. Each
+# trial's readings and horizon compile programs of their own, and a process keeps every program
+# it compiled: on 2 cores workers died of "Cannot allocate memory" in XLA's compiler after 14
+# to 16 trials. A fresh process starts from the disk compilation cache.
+WORKER_TRIALS = 8
+
+
 def _worker(job) -> int:
-  """One worker process of ``optimize``: the parent's compilation cache, its share of cores."""
+  """One worker process of ``optimize``: the parent's compilation cache, its share of cores,
+  WORKER_TRIALS trials at most."""
   import jax
   tc_path, out, url, engine_name, index, threads, cache = job
   os.environ["MJX_REFLEX_C_THREADS"] = str(threads)
@@ -701,7 +714,45 @@ def _worker(job) -> int:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 5.0)
   tc = load(tc_path)
   study = open_study(tc, url, worker=index)
-  return work(study, tc.trials, Objective(tc, pathlib.Path(out), engine_name))
+  return work(study, tc.trials, Objective(tc, pathlib.Path(out), engine_name),
+              max_trials=WORKER_TRIALS)
+
+
+def supervise(target, job, workers: int, study, n_trials: int, progress=None,
+              poll_s: float = 5.0) -> None:
+  """Keep ``workers`` processes of ``target(job(i))`` (the i-th started) on ``study`` until it
+  holds ``n_trials`` complete trials. A worker that returns is replaced by a fresh one while
+  trials are left; so is one that dies (a crash, a kill: the heartbeat fails its trial and
+  queues it again). Workers that fail ``workers + 2`` times with no trial completed in between
+  stop the run with an error (their own is printed above it)."""
+  import multiprocessing as mp
+  ctx = mp.get_context("spawn")  # spawn, not fork: JAX is not fork-safe once it has run
+  procs, started, failures, done_then = [], 0, 0, -1
+  try:
+    while True:
+      done = _counts(study)[0]
+      for p in [p for p in procs if not p.is_alive()]:
+        p.join()
+        procs.remove(p)
+        if p.exitcode != 0:
+          failures, done_then = (failures + 1 if done == done_then else 1), done
+          print(f"tune: worker {p.name} ended with exit code {p.exitcode}, its trial is run "
+                f"again", file=sys.stderr)
+          if failures >= workers + 2:
+            raise RuntimeError(f"{failures} tuning workers failed with no trial completed in "
+                               f"between: see the first worker's error above")
+      if done >= n_trials and not procs:
+        return
+      while done < n_trials and len(procs) < workers:
+        procs.append(ctx.Process(target=target, args=(job(started),), name=str(started)))
+        procs[-1].start()
+        started += 1
+      if progress is not None:
+        progress()
+      time.sleep(poll_s)
+  finally:
+    for p in procs:
+      p.terminate()
 
 
 def _progress(study, n: int, t0: float, done0: int, bar) -> None:
@@ -724,8 +775,7 @@ def _progress(study, n: int, t0: float, done0: int, bar) -> None:
 def optimize(tc: TuneConfig, out: pathlib.Path, url: str, engine_name: str, workers: int,
              quiet: bool = False) -> None:
   """The study's trials in ``workers`` processes on this host (each an equal share of its
-  cores), with a progress line; resumes a study already in ``url``."""
-  import multiprocessing as mp
+  cores, ``supervise``), with a progress line; resumes a study already in ``url``."""
   import jax
   from tqdm import tqdm
   study = open_study(tc, url, create=True)
@@ -738,13 +788,7 @@ def optimize(tc: TuneConfig, out: pathlib.Path, url: str, engine_name: str, work
     return bar.close()
   threads = max(1, (os.cpu_count() or 1) // workers)
   cache = jax.config.jax_compilation_cache_dir
-  jobs = [(tc.source, str(out), url, engine_name, i, threads, cache) for i in range(workers)]
-  # spawn, not fork: JAX is not fork-safe once it has run
-  with mp.get_context("spawn").Pool(workers) as pool:
-    pending = pool.map_async(_worker, jobs)
-    while not pending.ready():
-      _progress(study, tc.trials, t0, done0, bar)
-      pending.wait(5.0)
-    pending.get()  # a worker's error, raised here
+  supervise(_worker, lambda i: (tc.source, str(out), url, engine_name, i, threads, cache),
+            workers, study, tc.trials, lambda: _progress(study, tc.trials, t0, done0, bar))
   _progress(study, tc.trials, t0, done0, bar)
   bar.close()
