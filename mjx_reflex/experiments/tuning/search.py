@@ -698,8 +698,8 @@ def _done_with(study, values: dict):
 
 # Trials a worker process of ``optimize`` runs before a fresh process takes its place. Each
 # trial's readings and horizon compile programs of their own, and a process keeps every program
-# it compiled: on 2 cores workers died of "Cannot allocate memory" in XLA's compiler after 14
-# to 16 trials. A fresh process starts from the disk compilation cache.
+# it compiled: on 2 cores workers died of "Cannot allocate memory" in XLA's compiler after
+# about 15 trials each. A fresh process starts from the disk compilation cache.
 WORKER_TRIALS = 8
 
 
