@@ -454,6 +454,18 @@ def test_workers_run_on_the_c_engine_only(tmp_path):
     tune_report.run(path, tmp_path / "out", engine="mjx", workers=2)
 
 
+def test_another_hosts_workers_need_the_study_started_first(tmp_path):
+  """``--worker`` joins a study with this host's workers; a storage without it is refused
+  before any worker starts, saying how to start it, and no study is made."""
+  path = tmp_path / "small.toml"
+  path.write_text(SMALL)
+  url = f"sqlite:///{tmp_path / 'study.db'}"
+  with pytest.raises(ConfigError, match="holds no study 'small': start it with mjx-reflex tune"):
+    tune_report.run(path, tmp_path / "out", engine="c", workers=2, storage=url,
+                    worker_only=True)
+  assert optuna.study.get_all_study_names(url) == []
+
+
 class _Stiffer(fakes.FakeEngine):
   """A fake whose reflex controllers reach further the stiffer the inward field (k_in)."""
 

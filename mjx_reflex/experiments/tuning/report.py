@@ -270,8 +270,8 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
         worker_only: bool = False, quiet: bool = False, figures_dir=None) -> dict | None:
   """``mjx-reflex tune``: the study (resumed where it stopped), then the check, the tuned file,
   the held-out report and the figures. ``path``: the tune file, or its ``TuneConfig`` read
-  already. ``worker_only``: join the study's optimisation alone (another host's worker) and
-  return None."""
+  already. ``worker_only``: join the study's optimisation with this host's ``workers`` (another
+  host's workers) and return None."""
   from mjx_reflex.experiments.config import pick_engine
   tc = path if isinstance(path, search.TuneConfig) else search.load(path)
   out = pathlib.Path(out)
@@ -284,9 +284,9 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
                       "MJX runs one batch at a time on its device")
   url = search.storage_url(tc, out, storage)
   say = (lambda m: None) if quiet else (lambda m: print(f"tune: {m}", file=sys.stderr))
-  if worker_only:
-    study = search.open_study(tc, url, worker=os.getpid())
-    search.work(study, tc.trials, search.Objective(tc, out, engine_name))
+  if worker_only:  # its workers as this host's first command's: supervised, recycled
+    search.open_study(tc, url)  # refuses a storage that holds no such study, saying how to start it
+    search.optimize(tc, out, url, engine_name, workers, quiet=quiet, create=False)
     return None
   search.optimize(tc, out, url, engine_name, workers, quiet=quiet)
   study = search.open_study(tc, url)

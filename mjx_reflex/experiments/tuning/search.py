@@ -773,12 +773,13 @@ def _progress(study, n: int, t0: float, done0: int, bar) -> None:
 
 
 def optimize(tc: TuneConfig, out: pathlib.Path, url: str, engine_name: str, workers: int,
-             quiet: bool = False) -> None:
+             quiet: bool = False, create: bool = True) -> None:
   """The study's trials in ``workers`` processes on this host (each an equal share of its
-  cores, ``supervise``), with a progress line; resumes a study already in ``url``."""
+  cores, ``supervise``), with a progress line; resumes a study already in ``url``, and
+  ``create`` makes it where there is none."""
   import jax
   from tqdm import tqdm
-  study = open_study(tc, url, create=True)
+  study = open_study(tc, url, create=create)
   bar = tqdm(total=tc.trials, desc=f"tune {tc.name}", unit="trial", disable=quiet,
              file=sys.stderr)
   t0, done0 = time.perf_counter(), _counts(study)[0]
