@@ -286,7 +286,8 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   say = (lambda m: None) if quiet else (lambda m: print(f"tune: {m}", file=sys.stderr))
   if worker_only:  # its workers as this host's first command's: supervised, recycled
     search.open_study(tc, url)  # refuses a storage that holds no such study, saying how to start it
-    search.optimize(tc, out, url, engine_name, workers, quiet=quiet, create=False)
+    search.optimize(tc, out, url, engine_name, workers, quiet=quiet, create=False,
+                    first_worker=1000 * os.getpid())  # other sampler streams than host 1's
     return None
   search.optimize(tc, out, url, engine_name, workers, quiet=quiet)
   study = search.open_study(tc, url)

@@ -773,13 +773,14 @@ def _progress(study, n: int, t0: float, done0: int, bar) -> None:
 
 
 def optimize(tc: TuneConfig, out: pathlib.Path, url: str, engine_name: str, workers: int,
-             quiet: bool = False, create: bool = True) -> None:
+             quiet: bool = False, create: bool = True, first_worker: int = 0) -> None:
   """The study's trials in ``workers`` processes on this host (each an equal share of its
   cores, ``supervise``), with a progress line; resumes a study already in ``url``, and
-  ``create`` makes it where there is none."""
+  ``create`` makes it where there is none. Workers are numbered from ``first_worker`` (each
+  number its own sampler stream: another host's workers start elsewhere)."""
   import jax
   from tqdm import tqdm
-  study = open_study(tc, url, create=create)
+  study = open_study(tc, url, worker=first_worker, create=create)
   bar = tqdm(total=tc.trials, desc=f"tune {tc.name}", unit="trial", disable=quiet,
              file=sys.stderr)
   t0, done0 = time.perf_counter(), _counts(study)[0]
@@ -789,7 +790,8 @@ def optimize(tc: TuneConfig, out: pathlib.Path, url: str, engine_name: str, work
     return bar.close()
   threads = max(1, (os.cpu_count() or 1) // workers)
   cache = jax.config.jax_compilation_cache_dir
-  supervise(_worker, lambda i: (tc.source, str(out), url, engine_name, i, threads, cache),
+  supervise(_worker, lambda i: (tc.source, str(out), url, engine_name, first_worker + i,
+                                threads, cache),
             workers, study, tc.trials, lambda: _progress(study, tc.trials, t0, done0, bar))
   _progress(study, tc.trials, t0, done0, bar)
   bar.close()
