@@ -16,20 +16,27 @@ import time
 from mjx_reflex.experiments.tuning import search as tune
 
 
-def main(url: str, name: str, n: int, log: str, slow: int = -1) -> None:
+def _study(url: str, name: str, seed: int):
   import optuna
   optuna.logging.set_verbosity(optuna.logging.WARNING)
-  study = optuna.load_study(study_name=name, storage=tune._storage(url, heartbeat_s=1.0),
-                            sampler=optuna.samplers.RandomSampler(seed=os.getpid()))
+  return optuna.load_study(study_name=name, storage=tune._storage(url, heartbeat_s=1.0),
+                           sampler=optuna.samplers.RandomSampler(seed=seed))
 
+
+def _objective(log: str, pause):
+  """The stand-in objective: logs its trial, then ``pause(trial)`` (sleeps, or kills)."""
   def objective(trial):
     x = trial.suggest_float("x", 0.0, 1.0)
     with open(log, "a") as f:
       f.write(json.dumps({"number": trial.number, "x": x, "pid": os.getpid()}) + "\n")
-    time.sleep(60.0 if trial.number == slow else 0.2)
+    pause(trial)
     return x
+  return objective
 
-  tune.work(study, n, objective, poll_s=0.2)
+
+def main(url: str, name: str, n: int, log: str, slow: int = -1) -> None:
+  pause = lambda trial: time.sleep(60.0 if trial.number == slow else 0.2)
+  tune.work(_study(url, name, os.getpid()), n, _objective(log, pause), poll_s=0.2)
 
 
 def supervised(job) -> None:
@@ -37,22 +44,11 @@ def supervised(job) -> None:
   doomed). It runs ``per_worker`` trials at most; worker ``doomed`` kills itself with SIGKILL
   in its first trial, before it returns."""
   import signal
-  import optuna
   url, name, n, log, index, per_worker, doomed = job
-  optuna.logging.set_verbosity(optuna.logging.WARNING)
-  study = optuna.load_study(study_name=name, storage=tune._storage(url, heartbeat_s=1.0),
-                            sampler=optuna.samplers.RandomSampler(seed=1000 + index))
-
-  def objective(trial):
-    x = trial.suggest_float("x", 0.0, 1.0)
-    with open(log, "a") as f:
-      f.write(json.dumps({"number": trial.number, "x": x, "pid": os.getpid()}) + "\n")
-    if index == doomed:
-      os.kill(os.getpid(), signal.SIGKILL)
-    time.sleep(0.2)
-    return x
-
-  tune.work(study, n, objective, poll_s=0.2, max_trials=per_worker)
+  pause = (lambda trial: os.kill(os.getpid(), signal.SIGKILL)) if index == doomed else \
+      (lambda trial: time.sleep(0.2))
+  tune.work(_study(url, name, 1000 + index), n, _objective(log, pause), poll_s=0.2,
+            max_trials=per_worker)
 
 
 def failing(job) -> None:
