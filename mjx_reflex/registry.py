@@ -75,6 +75,18 @@ def _positive_int(text: str) -> int:
   return n
 
 
+def _seconds(text: str) -> float:
+  import argparse
+  import math
+  try:
+    x = float(text)
+  except ValueError:
+    x = -1.0
+  if not (math.isfinite(x) and x > 0):
+    raise argparse.ArgumentTypeError(f"{text!r}: a number of seconds above 0")
+  return x
+
+
 def _jobs(text: str):
   return "auto" if text == "auto" else _positive_int(text)
 
@@ -211,10 +223,10 @@ def _run_shelf_study(cfg, out, engine=None, *, quiet=False):
 
 
 def _run_tune(cfg, out, engine=None, *, quiet=False, workers=None, storage=None, worker=False,
-              figures=None):
+              timeout=None, figures=None):
   from mjx_reflex.experiments.tuning import report
   return report.run(cfg, out, engine=engine, workers=workers, storage=storage,
-                    worker_only=worker, quiet=quiet, figures_dir=figures)
+                    worker_only=worker, timeout_s=timeout, quiet=quiet, figures_dir=figures)
 
 
 EXPERIMENTS = {e.name: e for e in (
@@ -280,6 +292,10 @@ EXPERIMENTS = {e.name: e for e in (
                                                 "worker (default sqlite:///OUT/study.db)"}),
                         Option(("--worker",), {"action": "store_true",
                                                "help": "only join the study's trials and exit"}),
+                        Option(("--timeout",), {"type": _seconds, "metavar": "SECONDS",
+                                                "help": "start no trial after this many seconds "
+                                                "(those under way finish), then exit; rerun to "
+                                                "resume (a batch job's time limit)"}),
                         FIGURES), result="tune.json"),
 )}
 

@@ -128,3 +128,14 @@ def test_a_bad_file_of_each_kind_is_refused_with_nothing_written(name, tmp_path,
   said = capsys.readouterr().err
   assert said.startswith("error: ") and len(said.splitlines()) == 1, said
   assert not out.exists()
+
+
+@pytest.mark.parametrize("text", ["0", "-5", "nan", "inf", "an hour"])
+def test_a_tune_time_limit_that_is_not_a_positive_number_of_seconds_is_refused(text, capsys):
+  with pytest.raises(SystemExit):
+    cli.parser().parse_args(["tune", "--timeout", text])
+  assert f"{text!r}: a number of seconds above 0" in capsys.readouterr().err
+
+
+def test_a_tune_time_limit_reaches_the_run_in_seconds():
+  assert cli.parser().parse_args(["tune", "--timeout", "3600"]).timeout == 3600.0

@@ -325,6 +325,44 @@ def test_supervised_workers_are_replaced_when_they_finish_their_share_or_die(tmp
   assert len({r["pid"] for r in ran}) >= 4  # at most 3 trials a process: 9 take 3, and the killed
 
 
+def test_a_worker_starts_no_trial_after_its_deadline(tmp_path):
+  """A batch job's time limit (``tune --timeout``): a worker checks the deadline before each
+  trial, so the trials it began finish and none is left running."""
+  import time
+  import tune_worker
+  url = f"sqlite:///{tmp_path / 'study.db'}"
+  _study(url)
+  log = tmp_path / "log.jsonl"
+  deadline = time.time() + 1.5
+  n = tune.work(tune_worker._study(url, "s", 0), 500,
+                tune_worker._objective(str(log), lambda trial: time.sleep(0.2)), poll_s=0.1,
+                deadline=deadline)
+  trials = optuna.load_study(study_name="s", storage=url).get_trials()
+  assert 0 < n == len(trials) < 500
+  assert {t.state for t in trials} == {optuna.trial.TrialState.COMPLETE}
+  ran = _log(log)
+  assert len(ran) == n and max(r["time"] for r in ran) < deadline < time.time()
+  assert time.time() - deadline < 1.0  # it stopped at the first check after the deadline
+
+
+def test_supervised_workers_end_their_trials_after_the_deadline_and_none_starts(tmp_path):
+  import time
+  import tune_worker
+  study = _study(f"sqlite:///{tmp_path / 'study.db'}")
+  marks = tmp_path / "marks"
+  marks.mkdir()
+  t0 = time.time()
+  # started before the deadline, each "trial" outlasts it: waited for, not cut short
+  tune.supervise(tune_worker.sleeper, lambda i: (str(marks / str(i)), 3.0), 2, study, 5,
+                 poll_s=0.1, deadline=t0 + 0.5)
+  assert sorted(p.name for p in marks.iterdir()) == ["0", "1"]  # both ended; no fresh one
+  assert time.time() - t0 >= 3.0
+  # a deadline passed already: no worker starts
+  tune.supervise(tune_worker.sleeper, lambda i: (str(marks / f"late{i}"), 0.0), 2, study, 5,
+                 poll_s=0.1, deadline=time.time())
+  assert sorted(p.name for p in marks.iterdir()) == ["0", "1"]
+
+
 def test_workers_that_keep_failing_stop_the_run_with_an_error(tmp_path):
   import tune_worker
   study = _study(f"sqlite:///{tmp_path / 'study.db'}")
@@ -521,6 +559,20 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   again = tune_report.run(path, out, engine="c", workers=1, quiet=True)
   assert fakes.FakeEngine.calls == calls  # every trial, check and held-out sweep was kept
   assert again["tuned"] == summary["tuned"] and again["heldout"] == summary["heldout"]
+
+
+def test_a_tuning_run_stopped_by_its_time_limit_reports_nothing_and_resumes(tmp_path,
+                                                                            monkeypatch, capsys):
+  path = tmp_path / "grid.toml"
+  path.write_text(GRID_ONLY)
+  fakes.install(monkeypatch, _Stiffer)
+  out = tmp_path / "run"
+  assert tune_report.run(path, out, engine="c", workers=1, timeout_s=1e-9) is None
+  assert "stopped after 1e-09 s with 0 of 6 trials complete; rerun to resume" in \
+      capsys.readouterr().err
+  assert not (out / tune.SUMMARY).exists()
+  summary = tune_report.run(path, out, engine="c", workers=1, quiet=True)
+  assert summary["trials"]["complete"] == 6 and "fail" not in summary["trials"]
 
 
 def test_a_pareto_file_is_a_study_of_two_goals_from_the_base(tmp_path):

@@ -28,7 +28,8 @@ def _objective(log: str, pause):
   def objective(trial):
     x = trial.suggest_float("x", 0.0, 1.0)
     with open(log, "a") as f:
-      f.write(json.dumps({"number": trial.number, "x": x, "pid": os.getpid()}) + "\n")
+      f.write(json.dumps({"number": trial.number, "x": x, "pid": os.getpid(),
+                          "time": time.time()}) + "\n")
     pause(trial)
     return x
   return objective
@@ -41,14 +42,22 @@ def main(url: str, name: str, n: int, log: str, slow: int = -1) -> None:
 
 def supervised(job) -> None:
   """A worker of ``tune.supervise``: ``job`` (url, name, n_trials, log, index, per_worker,
-  doomed). It runs ``per_worker`` trials at most; worker ``doomed`` kills itself with SIGKILL
-  in its first trial, before it returns."""
+  doomed[, deadline]). It runs ``per_worker`` trials at most, none after ``deadline``; worker
+  ``doomed`` kills itself with SIGKILL in its first trial, before it returns."""
   import signal
-  url, name, n, log, index, per_worker, doomed = job
+  url, name, n, log, index, per_worker, doomed, *deadline = job
   pause = (lambda trial: os.kill(os.getpid(), signal.SIGKILL)) if index == doomed else \
       (lambda trial: time.sleep(0.2))
   tune.work(_study(url, name, 1000 + index), n, _objective(log, pause), poll_s=0.2,
-            max_trials=per_worker)
+            max_trials=per_worker, deadline=(deadline or [None])[0])
+
+
+def sleeper(job) -> None:
+  """A worker of ``tune.supervise`` that works ``seconds`` and then leaves a file at ``path``."""
+  path, seconds = job
+  time.sleep(seconds)
+  with open(path, "w") as f:
+    f.write("done")
 
 
 def failing(job) -> None:

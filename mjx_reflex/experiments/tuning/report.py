@@ -266,12 +266,13 @@ def _importances(tc, study) -> dict:
 
 
 def run(path, out, engine: str | None = None, workers: int | None = None,
-        storage: str | None = None,
-        worker_only: bool = False, quiet: bool = False, figures_dir=None) -> dict | None:
+        storage: str | None = None, worker_only: bool = False, timeout_s: float | None = None,
+        quiet: bool = False, figures_dir=None) -> dict | None:
   """``mjx-reflex tune``: the study (resumed where it stopped), then the check, the tuned file,
   the held-out report and the figures. ``path``: the tune file, or its ``TuneConfig`` read
   already. ``worker_only``: join the study's optimisation with this host's ``workers`` (another
-  host's workers) and return None."""
+  host's workers) and return None. ``timeout_s``: start no trial after this long (s); a study
+  not complete then returns None, to be resumed."""
   from mjx_reflex.experiments.config import pick_engine
   tc = path if isinstance(path, search.TuneConfig) else search.load(path)
   out = pathlib.Path(out)
@@ -287,9 +288,14 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   if worker_only:  # its workers as this host's first command's: supervised, recycled
     search.open_study(tc, url)  # refuses a storage that holds no such study, saying how to start it
     search.optimize(tc, out, url, engine_name, workers, quiet=quiet, create=False,
-                    first_worker=1000 * os.getpid())  # other sampler streams than host 1's
+                    first_worker=1000 * os.getpid(),  # other sampler streams than host 1's
+                    timeout_s=timeout_s)
     return None
-  search.optimize(tc, out, url, engine_name, workers, quiet=quiet)
+  if not search.optimize(tc, out, url, engine_name, workers, quiet=quiet, timeout_s=timeout_s):
+    done = len(_complete(search.open_study(tc, url)))
+    say(f"stopped after {timeout_s:g} s with {done} of {tc.trials} trials complete; "
+        f"rerun to resume")
+    return None
   study = search.open_study(tc, url)
   cache: dict = {}
   rows = check(tc, study, out, engine_name, cache, say)

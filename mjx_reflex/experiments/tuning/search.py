@@ -633,11 +633,12 @@ def _surplus(study, trial, n: int) -> bool:
 
 
 def work(study, n_trials: int, objective, poll_s: float = 1.0, on_trial=None,
-         max_trials: int | None = None) -> int:
+         max_trials: int | None = None, deadline: float | None = None) -> int:
   """Run trials of ``study`` until it holds ``n_trials`` complete ones, sharing it with any
-  other worker, or until this worker has run ``max_trials``; returns how many this worker
-  completed. ``objective(trial) -> float``; ``on_trial()``, if given, is called after each trial
-  (the progress line)."""
+  other worker, until this worker has run ``max_trials``, or until ``deadline`` (``time.time()``,
+  s) has passed: no trial starts after it; returns how many this worker completed.
+  ``objective(trial) -> float``; ``on_trial()``, if given, is called after each trial (the
+  progress line)."""
   import optuna
   from optuna.trial import TrialState
   mine = ran = 0
@@ -651,7 +652,7 @@ def work(study, n_trials: int, objective, poll_s: float = 1.0, on_trial=None,
   while True:
     optuna.storages.fail_stale_trials(study)  # dead workers' trials: failed, and queued again
     done, busy = _counts(study)
-    if done >= n_trials:
+    if done >= n_trials or _past(deadline):
       return mine
     if done + busy >= n_trials:  # the last ones are under way elsewhere
       time.sleep(poll_s)
@@ -664,6 +665,10 @@ def work(study, n_trials: int, objective, poll_s: float = 1.0, on_trial=None,
       on_trial()
     if max_trials is not None and ran >= max_trials:
       return mine
+
+
+def _past(deadline: float | None) -> bool:
+  return deadline is not None and time.time() >= deadline
 
 
 class Objective:
@@ -707,24 +712,26 @@ def _worker(job) -> int:
   """One worker process of ``optimize``: the parent's compilation cache, its share of cores,
   WORKER_TRIALS trials at most."""
   import jax
-  tc_path, out, url, engine_name, index, threads, cache = job
-  os.environ["MJX_REFLEX_C_THREADS"] = str(threads)
+  tc_path, out, url, engine_name, index, threads, cache, deadline = job
+  jax.config.update("jax_platforms", "cpu")  # the C engine's JAX runs on the host: on a GPU
+  os.environ["MJX_REFLEX_C_THREADS"] = str(threads)  # host, no worker takes the GPU's memory
   if cache:
     jax.config.update("jax_compilation_cache_dir", cache)
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 5.0)
   tc = load(tc_path)
   study = open_study(tc, url, worker=index)
   return work(study, tc.trials, Objective(tc, pathlib.Path(out), engine_name),
-              max_trials=WORKER_TRIALS)
+              max_trials=WORKER_TRIALS, deadline=deadline)
 
 
 def supervise(target, job, workers: int, study, n_trials: int, progress=None,
-              poll_s: float = 5.0) -> None:
+              poll_s: float = 5.0, deadline: float | None = None) -> None:
   """Keep ``workers`` processes of ``target(job(i))`` (the i-th started) on ``study`` until it
-  holds ``n_trials`` complete trials. A worker that returns is replaced by a fresh one while
-  trials are left; so is one that dies (a crash, a kill: the heartbeat fails its trial and
-  queues it again). Workers that fail ``workers + 2`` times with no trial completed in between
-  stop the run with an error (their own is printed above it)."""
+  holds ``n_trials`` complete trials, or, after ``deadline`` (``time.time()``, s), until those
+  running have ended (they start no trial after it either: ``work``). A worker that returns is
+  replaced by a fresh one while trials are left; so is one that dies (a crash, a kill: the
+  heartbeat fails its trial and queues it again). Workers that fail ``workers + 2`` times with
+  no trial completed in between stop the run with an error (their own is printed above it)."""
   import multiprocessing as mp
   ctx = mp.get_context("spawn")  # spawn, not fork: JAX is not fork-safe once it has run
   procs, started, failures, done_then = [], 0, 0, -1
@@ -741,9 +748,9 @@ def supervise(target, job, workers: int, study, n_trials: int, progress=None,
           if failures >= workers + 2:
             raise RuntimeError(f"{failures} tuning workers failed with no trial completed in "
                                f"between: see the first worker's error above")
-      if done >= n_trials and not procs:
+      if (done >= n_trials or _past(deadline)) and not procs:
         return
-      while done < n_trials and len(procs) < workers:
+      while done < n_trials and not _past(deadline) and len(procs) < workers:
         procs.append(ctx.Process(target=target, args=(job(started),), name=str(started)))
         procs[-1].start()
         started += 1
@@ -773,25 +780,30 @@ def _progress(study, n: int, t0: float, done0: int, bar) -> None:
 
 
 def optimize(tc: TuneConfig, out: pathlib.Path, url: str, engine_name: str, workers: int,
-             quiet: bool = False, create: bool = True, first_worker: int = 0) -> None:
+             quiet: bool = False, create: bool = True, first_worker: int = 0,
+             timeout_s: float | None = None) -> bool:
   """The study's trials in ``workers`` processes on this host (each an equal share of its
   cores, ``supervise``), with a progress line; resumes a study already in ``url``, and
   ``create`` makes it where there is none. Workers are numbered from ``first_worker`` (each
-  number its own sampler stream: another host's workers start elsewhere)."""
+  number its own sampler stream: another host's workers start elsewhere). After ``timeout_s``
+  no trial starts; those under way finish. Returns whether the study holds all its trials."""
   import jax
   from tqdm import tqdm
   study = open_study(tc, url, worker=first_worker, create=create)
   bar = tqdm(total=tc.trials, desc=f"tune {tc.name}", unit="trial", disable=quiet,
              file=sys.stderr)
   t0, done0 = time.perf_counter(), _counts(study)[0]
+  deadline = None if timeout_s is None else time.time() + timeout_s
   if workers == 1:  # in this process, on every core
     work(study, tc.trials, Objective(tc, out, engine_name),
-         on_trial=lambda: _progress(study, tc.trials, t0, done0, bar))
-    return bar.close()
-  threads = max(1, (os.cpu_count() or 1) // workers)
-  cache = jax.config.jax_compilation_cache_dir
-  supervise(_worker, lambda i: (tc.source, str(out), url, engine_name, first_worker + i,
-                                threads, cache),
-            workers, study, tc.trials, lambda: _progress(study, tc.trials, t0, done0, bar))
-  _progress(study, tc.trials, t0, done0, bar)
+         on_trial=lambda: _progress(study, tc.trials, t0, done0, bar), deadline=deadline)
+  else:
+    threads = max(1, (os.cpu_count() or 1) // workers)
+    cache = jax.config.jax_compilation_cache_dir
+    supervise(_worker, lambda i: (tc.source, str(out), url, engine_name, first_worker + i,
+                                  threads, cache, deadline),
+              workers, study, tc.trials, lambda: _progress(study, tc.trials, t0, done0, bar),
+              deadline=deadline)
+    _progress(study, tc.trials, t0, done0, bar)
   bar.close()
+  return _counts(study)[0] >= tc.trials
