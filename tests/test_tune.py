@@ -536,6 +536,11 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   out = tmp_path / "run"
   summary = tune_report.run(path, out, engine="c", workers=1, quiet=True)
   assert summary["trials"]["complete"] == 6
+  from mjx_reflex.report.results import machine
+  host, = summary["trials"]["hosts"]  # every trial ran here, on all threads
+  assert (host["machine"], host["threads"]) == (machine(), "all")
+  assert host["trials"] == 6 - summary["trials"]["copies"]
+  assert 0 < host["wall_s"] == summary["trials"]["wall_s"]
   base, *top = summary["check"]
   assert base["base"] and base["params"]["reflex.k_in"] == 12.0 and len(top) == 2
   best = max(top, key=lambda r: r["check"])
@@ -750,3 +755,14 @@ def test_the_small_tune_file_is_the_shipped_study_with_fewer_trials_and_shelves(
   for part in ("train_shelves", "check_shelves", "heldout_shelves"):
     a, b = getattr(small, part), getattr(big, part)
     assert (a.seed, a.objects) == (b.seed, b.objects), part
+
+
+def test_a_studys_busy_time_counts_overlapping_trials_once_and_its_pauses_not_at_all():
+  import datetime
+  import types
+  at = lambda s: datetime.datetime.fromtimestamp(1.8e9 + s)
+  span = lambda a, b: types.SimpleNamespace(datetime_start=at(a), datetime_complete=b and at(b))
+  # two workers' overlapping trials (0-10, 5-12), a pause, one more (100-103), one unfinished
+  trials = [span(5, 12), span(0, 10), span(100, 103), span(200, None)]
+  assert tune_report._busy_s(trials) == 15.0
+  assert tune_report._busy_s([span(0, 10), span(2, 4)]) == 10.0  # one inside another

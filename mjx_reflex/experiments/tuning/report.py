@@ -23,6 +23,8 @@ import pathlib
 import sys
 import warnings
 
+import numpy as np
+
 from mjx_reflex.experiments.tuning import front, search
 from mjx_reflex.experiments.config import ConfigError
 
@@ -324,13 +326,37 @@ def tuned_files(tc: search.TuneConfig, chosen: dict) -> dict[str, dict]:
 
 
 def _trial_counts(study) -> dict:
+  """The trials by state, their objective's mean time (s, copies left out), and the time they
+  took: ``wall_s`` the study's busy time (the union of its trials' spans, so a study stopped
+  and resumed counts only the time it ran), and per host (its machine and each worker's
+  threads) its trials, their median time and its own busy time."""
   from collections import Counter
-  states = Counter(t.state.name.lower() for t in study.get_trials(deepcopy=False))
-  done = _complete(study)
-  ran = [t.user_attrs["result"] for t in done if "result" in t.user_attrs]
-  seconds = [r["seconds"] for r in ran if "copied_from" not in r]
+  trials = study.get_trials(deepcopy=False)
+  states = Counter(t.state.name.lower() for t in trials)
+  done = [t for t in _complete(study) if "result" in t.user_attrs]
+  own = [t for t in done if "copied_from" not in t.user_attrs["result"]]
+  seconds = [t.user_attrs["result"]["seconds"] for t in own]
+  hosts: dict = {}  # in the order of their first trials
+  for t in own:
+    h = t.user_attrs["result"].get("host") or {"machine": "not recorded", "threads": "?"}
+    hosts.setdefault((h["machine"], h["threads"]), []).append(t)
   return {**states, "objective_s_mean": round(sum(seconds) / max(1, len(seconds)), 1),
-          "copies": len(ran) - len(seconds)}
+          "copies": len(done) - len(own), "wall_s": _busy_s(trials),
+          "hosts": [{"machine": m, "threads": th, "trials": len(ts),
+                     "objective_s_median": round(float(np.median(
+                         [t.user_attrs["result"]["seconds"] for t in ts])), 1),
+                     "wall_s": _busy_s(ts)} for (m, th), ts in hosts.items()]}
+
+
+def _busy_s(trials) -> float:
+  """The length of the union of ``trials``' spans from start to end (s); unfinished ones out."""
+  spans = sorted((t.datetime_start.timestamp(), t.datetime_complete.timestamp())
+                 for t in trials if t.datetime_start and t.datetime_complete)
+  total, end = 0.0, float("-inf")
+  for a, b in spans:
+    total += max(0.0, b - max(a, end))
+    end = max(end, b)
+  return round(total, 1)
 
 
 def format_report(summary: dict) -> str:

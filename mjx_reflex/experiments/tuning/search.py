@@ -545,6 +545,9 @@ def evaluate(tc: TuneConfig, values: dict, seeds, shelves: Shelves | None, out: 
   if tc.pareto:
     res["values"] = [grid_rate, shelf_rate]
   res["seconds"] = round(time.perf_counter() - t0, 1)
+  from mjx_reflex.report.results import machine
+  # where those seconds were spent: a study's trials may come from hosts of every kind
+  res["host"] = {"machine": machine(), "threads": os.environ.get("MJX_REFLEX_C_THREADS", "all")}
   return res
 
 
