@@ -766,3 +766,24 @@ def test_a_studys_busy_time_counts_overlapping_trials_once_and_its_pauses_not_at
   trials = [span(5, 12), span(0, 10), span(100, 103), span(200, None)]
   assert tune_report._busy_s(trials) == 15.0
   assert tune_report._busy_s([span(0, 10), span(2, 4)]) == 10.0  # one inside another
+
+
+def test_the_progress_line_gives_the_time_left_only_once_this_run_has_a_pace():
+  import time
+  study = optuna.create_study(direction="maximize")
+  dist = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+  for x in (0.2, 0.4):
+    study.add_trial(optuna.trial.create_trial(params={"x": x}, distributions=dist, value=x))
+
+  class Bar:
+    n, postfix = 0, ""
+    def set_postfix_str(self, text):
+      self.postfix = text
+    def refresh(self):
+      pass
+
+  bar = Bar()
+  tune._progress(study, 10, time.perf_counter() - 60.0, 2, bar)  # resumed: none done since
+  assert (bar.n, bar.postfix) == (2, "best 0.400")
+  tune._progress(study, 10, time.perf_counter() - 60.0, 1, bar)  # one trial in 60 s, 8 left
+  assert bar.postfix == "best 0.400, about 8 min left"

@@ -776,9 +776,11 @@ def _progress(study, n: int, t0: float, done0: int, bar) -> None:
     best = f"front {int(front.on_front([t.values for t in done]).sum())}"
   else:
     best = f"best {max(t.value for t in done):.3f}"
-  rate = (time.perf_counter() - t0) / max(1, len(done) - done0)
   bar.n = len(done)
-  bar.set_postfix_str(f"{best}, about {rate * max(0, n - len(done)) / 60:.0f} min left")
+  if len(done) > done0:  # this run's pace, once it has one (a resumed run: not before)
+    rate = (time.perf_counter() - t0) / (len(done) - done0)
+    best += f", about {rate * max(0, n - len(done)) / 60:.0f} min left"
+  bar.set_postfix_str(best)
   bar.refresh()
 
 
