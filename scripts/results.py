@@ -14,7 +14,7 @@ paper_grid_2ms (sweeps/paper_grid_2ms.toml), clutter (a run of sweeps/clutter.to
 shelf study sweeps/studies/shelf_camera.toml), shelf_density (sweeps/studies/shelf_density.toml),
 objects, targets, forward_rows; first_step (RUN: a folder of scripts/first_step.py's lines),
 slot_schedule (a C-engine sweep of sweeps/paper_grid.toml), gpu_engines (OUT/warp of
-scripts/gpu_bench.sh). The run's command goes with it.
+scripts/gpu_bench.sh), tune and tune_hosts (a tuning run folder). The run's command goes with it.
 """
 
 from __future__ import annotations
@@ -339,6 +339,21 @@ def collect_tune(run: pathlib.Path) -> dict:
                      for role, r in chosen.items()}, "heldout": held}, None
 
 
+def collect_tune_hosts(run: pathlib.Path) -> dict:
+  """The trials of a tuning study so far (RUN: its run folder, ``study.db``), by state, with
+  each host's trials, their median time, its busy time, its workers (the most at once) and the
+  study time per trial it gave (busy time over its trials)."""
+  import optuna
+  from mjx_reflex.experiments.tuning import report
+  optuna.logging.set_verbosity(optuna.logging.WARNING)
+  url = f"sqlite:///{run / 'study.db'}"
+  name, = (s.study_name for s in optuna.get_all_study_summaries(url))
+  counts = report.trial_counts(optuna.load_study(study_name=name, storage=url))
+  for h in counts["hosts"]:
+    h["wall_s_per_trial"] = round(h["wall_s"] / h["trials"], 1)
+  return {"study": name, **counts}, None
+
+
 def collect_gpu_physics(run: pathlib.Path) -> dict:
   """MJX's bare physics of the paper scene on impl "jax" against "warp" (RUN: a folder of the
   probe's JSON lines, ``*.txt``; one row per impl and batch, its second run timed)."""
@@ -431,6 +446,10 @@ COLLECTORS = {
                    "--engine c"),
     "tune": (collect_tune, "the two-goal tuning study of the shipped tune file: 300 trials, 96 "
              "training shelves, 100 held out", "make tune"),
+    "tune_hosts": (collect_tune_hosts, "the shipped tuning study's trials by host while it "
+                   "ran: this 2-core machine's two workers, and a 16-core host's sixteen",
+                   "make tune; mjx-reflex tune --worker --engine c --workers 16 --timeout "
+                   "SECONDS on the 16-core host, its trials added to the study"),
     "tune_small": (collect_tune, "a first look at the two-goal tuning study: 8 trials, 12 "
                    "training shelves, 10 held out", "mjx-reflex tune "
                    "sweeps/tune/full_reflex_small.toml --out runs/tune_small --engine c "

@@ -540,7 +540,7 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   host, = summary["trials"]["hosts"]  # every trial ran here, on all threads
   assert (host["machine"], host["threads"]) == (machine(), "all")
   assert host["trials"] == 6 - summary["trials"]["copies"]
-  assert 0 < host["wall_s"] == summary["trials"]["wall_s"]
+  assert 0 < host["wall_s"] == summary["trials"]["wall_s"] and host["at_once"] == 1
   base, *top = summary["check"]
   assert base["base"] and base["params"]["reflex.k_in"] == 12.0 and len(top) == 2
   best = max(top, key=lambda r: r["check"])
@@ -737,7 +737,7 @@ def test_a_set_proposed_again_is_not_run_again(tmp_path, monkeypatch):
   first, again, _ = study.trials
   assert again.values == first.values == [0.5, 0.25]
   assert again.user_attrs["result"]["copied_from"] == first.number
-  counts = tune_report._trial_counts(study)
+  counts = tune_report.trial_counts(study)
   assert counts["copies"] == 1 and counts["objective_s_mean"] == 9.0
 
 
@@ -766,6 +766,8 @@ def test_a_studys_busy_time_counts_overlapping_trials_once_and_its_pauses_not_at
   trials = [span(5, 12), span(0, 10), span(100, 103), span(200, None)]
   assert tune_report._busy_s(trials) == 15.0
   assert tune_report._busy_s([span(0, 10), span(2, 4)]) == 10.0  # one inside another
+  assert tune_report._most_at_once(trials) == 2
+  assert tune_report._most_at_once([span(0, 10), span(10, 20), span(12, 15)]) == 2  # touching
 
 
 def test_the_progress_line_gives_the_time_left_only_once_this_run_has_a_pace():

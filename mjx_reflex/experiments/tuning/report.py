@@ -306,7 +306,7 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
     write_tuned(tc, row["params"], out / name, row)
     say(f"the check's choice: {row['why']}; its file: {out / name}")
   summary = {"name": tc.name, "file": tc.source, "engine": engine_name, "goal": tc.goal,
-             "trials": _trial_counts(study), "check": rows, "tuned": best,
+             "trials": trial_counts(study), "check": rows, "tuned": best,
              "importances": _importances(tc, study),
              "heldout": heldout(tc, tuned_sets(tc, best), out, engine_name, cache, say)}
   _write_json(out / search.SUMMARY, summary)
@@ -325,11 +325,12 @@ def tuned_files(tc: search.TuneConfig, chosen: dict) -> dict[str, dict]:
   return {f"tuned_{role}.toml": chosen[role] for role in front.ROLES}
 
 
-def _trial_counts(study) -> dict:
+def trial_counts(study) -> dict:
   """The trials by state, their objective's mean time (s, copies left out), and the time they
   took: ``wall_s`` the study's busy time (the union of its trials' spans, so a study stopped
   and resumed counts only the time it ran), and per host (its machine and each worker's
-  threads) its trials, their median time and its own busy time."""
+  threads, in the order of their first trials) its trials, their median time, its own busy
+  time and the most trials it ran at once (its workers)."""
   from collections import Counter
   trials = study.get_trials(deepcopy=False)
   states = Counter(t.state.name.lower() for t in trials)
@@ -345,7 +346,19 @@ def _trial_counts(study) -> dict:
           "hosts": [{"machine": m, "threads": th, "trials": len(ts),
                      "objective_s_median": round(float(np.median(
                          [t.user_attrs["result"]["seconds"] for t in ts])), 1),
-                     "wall_s": _busy_s(ts)} for (m, th), ts in hosts.items()]}
+                     "wall_s": _busy_s(ts), "at_once": _most_at_once(ts)}
+                    for (m, th), ts in hosts.items()]}
+
+
+def _most_at_once(trials) -> int:
+  """The most of ``trials`` under way at one time (finished ones)."""
+  edges = sorted(e for t in trials if t.datetime_start and t.datetime_complete
+                 for e in ((t.datetime_start.timestamp(), 1), (t.datetime_complete.timestamp(), -1)))
+  most = now = 0
+  for _, step in edges:  # at a tie an end sorts before a start: touching spans do not overlap
+    now += step
+    most = max(most, now)
+  return most
 
 
 def _busy_s(trials) -> float:
