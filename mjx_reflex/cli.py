@@ -27,7 +27,8 @@ def cmd_run(args) -> int:
   out = e.out_for(cfg, args.out)
   options = {o.dest: getattr(args, o.dest) for o in e.options}
   e.run(cfg, out, args.engine, quiet=args.quiet, **options)
-  if not (options.get("worker") or options.get("show") or options.get("process_id")):
+  if not (options.get("worker") or options.get("show") or options.get("process_id")
+          or options.get("merge")):
     print(f"{e.name}: results in {out}", file=sys.stderr)
   return 0
 

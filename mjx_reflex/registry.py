@@ -223,10 +223,11 @@ def _run_shelf_study(cfg, out, engine=None, *, quiet=False):
 
 
 def _run_tune(cfg, out, engine=None, *, quiet=False, workers=None, storage=None, worker=False,
-              timeout=None, figures=None):
+              timeout=None, merge=None, figures=None):
   from mjx_reflex.experiments.tuning import report
   return report.run(cfg, out, engine=engine, workers=workers, storage=storage,
-                    worker_only=worker, timeout_s=timeout, quiet=quiet, figures_dir=figures)
+                    worker_only=worker, timeout_s=timeout, merge_from=merge, quiet=quiet,
+                    figures_dir=figures)
 
 
 EXPERIMENTS = {e.name: e for e in (
@@ -296,6 +297,10 @@ EXPERIMENTS = {e.name: e for e in (
                                                 "help": "start no trial after this many seconds "
                                                 "(those under way finish), then exit; rerun to "
                                                 "resume (a batch job's time limit)"}),
+                        Option(("--merge",), {"metavar": "COPY",
+                                              "help": "add the trials that another host ran on "
+                                              "a copy of the study (its SQLite file, or a "
+                                              "URL), then exit"}),
                         FIGURES), result="tune.json"),
 )}
 

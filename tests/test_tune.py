@@ -789,3 +789,48 @@ def test_the_progress_line_gives_the_time_left_only_once_this_run_has_a_pace():
   assert (bar.n, bar.postfix) == (2, "best 0.400")
   tune._progress(study, 10, time.perf_counter() - 60.0, 1, bar)  # one trial in 60 s, 8 left
   assert bar.postfix == "best 0.400, about 8 min left"
+
+
+def _add(study, xs, **attrs):
+  dist = {"x": optuna.distributions.FloatDistribution(0.0, 1.0)}
+  for x in xs:
+    study.add_trial(optuna.trial.create_trial(params={"x": x}, distributions=dist, value=x,
+                                              user_attrs={"result": {"seconds": 1.0}},
+                                              system_attrs=attrs))
+
+
+def test_a_copy_run_on_another_host_adds_its_new_trials_once(tmp_path):
+  """tune --merge: a host that reaches no shared database runs a copy of the study; its new
+  trials come back as they ran, numbered after the study's own, and nothing twice."""
+  import shutil
+  from mjx_reflex.experiments.tuning import merge
+  here, there = tmp_path / "study.db", tmp_path / "copy.db"
+  study = _study(f"sqlite:///{here}")
+  _add(study, (0.1, 0.2, 0.3))
+  shutil.copy(here, there)  # the copy, taken while no trial ran
+  copy = optuna.load_study(study_name="s", storage=f"sqlite:///{there}")
+  _add(copy, (0.7, 0.8), **{"NSGAIISampler:generation": 2})  # run there
+  _add(copy, (0.5,))  # run there and here
+  _add(study, (0.5, 0.6))  # run here meanwhile
+  assert merge.merge(study, copy) == [5, 6]
+  trials = optuna.load_study(study_name="s", storage=f"sqlite:///{here}").get_trials()
+  assert [t.params["x"] for t in trials] == [0.1, 0.2, 0.3, 0.5, 0.6, 0.7, 0.8]
+  assert [t.system_attrs.get("merged_from_number") for t in trials[5:]] == [3, 4]
+  assert trials[6].system_attrs["NSGAIISampler:generation"] == 2
+  assert trials[6].values == [0.8] and trials[6].user_attrs == {"result": {"seconds": 1.0}}
+  assert trials[6].datetime_start == copy.trials[4].datetime_start
+  assert merge.merge(study, copy) == []  # the same copy again adds nothing
+
+
+def test_merge_refuses_a_missing_copy_and_another_tune_files_study(tmp_path):
+  from mjx_reflex.experiments.tuning import merge
+  with pytest.raises(ConfigError, match="no such file; give a copy of the study's SQLite file"):
+    merge.storage_url(str(tmp_path / "nowhere.db"))
+  path = tmp_path / "grid.toml"
+  path.write_text(GRID_ONLY)
+  tc = tune.load(path)
+  tune.open_study(tc, f"sqlite:///{tmp_path / 'a.db'}", create=True)
+  (tmp_path / "b.toml").write_text(GRID_ONLY.replace("[train]", "[train]\nseeds = [5]"))
+  tune.open_study(tune.load(tmp_path / "b.toml"), f"sqlite:///{tmp_path / 'b.db'}", create=True)
+  with pytest.raises(ConfigError, match="of another tune file"):  # another training set
+    merge.run(tc, f"sqlite:///{tmp_path / 'a.db'}", str(tmp_path / "b.db"))

@@ -269,12 +269,13 @@ def _importances(tc, study) -> dict:
 
 def run(path, out, engine: str | None = None, workers: int | None = None,
         storage: str | None = None, worker_only: bool = False, timeout_s: float | None = None,
-        quiet: bool = False, figures_dir=None) -> dict | None:
+        merge_from: str | None = None, quiet: bool = False, figures_dir=None) -> dict | None:
   """``mjx-reflex tune``: the study (resumed where it stopped), then the check, the tuned file,
   the held-out report and the figures. ``path``: the tune file, or its ``TuneConfig`` read
   already. ``worker_only``: join the study's optimisation with this host's ``workers`` (another
   host's workers) and return None. ``timeout_s``: start no trial after this long (s); a study
-  not complete then returns None, to be resumed."""
+  not complete then returns None, to be resumed. ``merge_from``: add the complete trials of a
+  copy of the study that another host ran (``merge``) and return None."""
   from mjx_reflex.experiments.config import pick_engine
   tc = path if isinstance(path, search.TuneConfig) else search.load(path)
   out = pathlib.Path(out)
@@ -287,6 +288,12 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
                       "MJX runs one batch at a time on its device")
   url = search.storage_url(tc, out, storage)
   say = (lambda m: None) if quiet else (lambda m: print(f"tune: {m}", file=sys.stderr))
+  if merge_from is not None:
+    from mjx_reflex.experiments.tuning import merge
+    added = merge.run(tc, url, merge_from)
+    say(f"{len(added)} trials of {merge_from} added"
+        + (f" (numbers {added[0]} to {added[-1]})" if added else ""))
+    return None
   if worker_only:  # its workers as this host's first command's: supervised, recycled
     search.open_study(tc, url)  # refuses a storage that holds no such study, saying how to start it
     search.optimize(tc, out, url, engine_name, workers, quiet=quiet, create=False,
