@@ -335,6 +335,7 @@ def collect_tune(run: pathlib.Path) -> dict:
         "cells", "area_mm2", "area_95_mm2", "successes", "trials", "rate", "rate_95", "cleared")
         if k in r}
   return {"goal": doc.get("goal", "weighted"), "trials": doc["trials"], "check": check,
+          **({"report_s": doc["report_s"]} if "report_s" in doc else {}),
           "chosen": {role: {"number": r["number"], "base": r["base"], "why": r["why"]}
                      for role, r in chosen.items()}, "heldout": held}, None
 

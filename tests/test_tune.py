@@ -541,6 +541,7 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   assert (host["machine"], host["threads"]) == (machine(), "all")
   assert host["trials"] == 6 - summary["trials"]["copies"]
   assert 0 < host["wall_s"] == summary["trials"]["wall_s"] and host["at_once"] == 1
+  assert summary["report_s"]["check"] > 0 and summary["report_s"]["heldout"] > 0
   base, *top = summary["check"]
   assert base["base"] and base["params"]["reflex.k_in"] == 12.0 and len(top) == 2
   best = max(top, key=lambda r: r["check"])

@@ -21,6 +21,7 @@ import json
 import os
 import pathlib
 import sys
+import time
 import warnings
 
 import numpy as np
@@ -307,15 +308,21 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
     return None
   study = search.open_study(tc, url)
   cache: dict = {}
+  t0 = time.perf_counter()
   rows = check(tc, study, out, engine_name, cache, say)
   best = pick_front(rows) if tc.pareto else pick(rows)
   for name, row in tuned_files(tc, best).items():
     write_tuned(tc, row["params"], out / name, row)
     say(f"the check's choice: {row['why']}; its file: {out / name}")
+  t1 = time.perf_counter()
+  held = heldout(tc, tuned_sets(tc, best), out, engine_name, cache, say)
+  from mjx_reflex.report.results import machine
   summary = {"name": tc.name, "file": tc.source, "engine": engine_name, "goal": tc.goal,
              "trials": trial_counts(study), "check": rows, "tuned": best,
-             "importances": _importances(tc, study),
-             "heldout": heldout(tc, tuned_sets(tc, best), out, engine_name, cache, say)}
+             "importances": _importances(tc, study), "heldout": held,
+             # this run's time after the trials (a rerun finds its sweeps done: less)
+             "report_s": {"check": round(t1 - t0, 1), "heldout": round(time.perf_counter() - t1, 1),
+                          "machine": machine()}}
   _write_json(out / search.SUMMARY, summary)
   from mjx_reflex.report import tune_figures
   tune_figures.write(tc, study, summary, out, copy_to=figures_dir)
