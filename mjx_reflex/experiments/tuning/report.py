@@ -281,20 +281,20 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   tc = path if isinstance(path, search.TuneConfig) else search.load(path)
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
+  url = search.storage_url(tc, out, storage)
+  say = (lambda m: None) if quiet else (lambda m: print(f"tune: {m}", file=sys.stderr))
+  if merge_from is not None:  # runs nothing: no engine
+    from mjx_reflex.experiments.tuning import merge
+    added = merge.run(tc, url, merge_from)
+    say(f"{len(added)} trials of {merge_from} added"
+        + (f" (numbers {added[0]} to {added[-1]})" if added else ""))
+    return None
   engine_name = pick_engine(engine or tc.base_cfg.engine)
   if workers is None:
     workers = (os.cpu_count() or 1) if engine_name == "c" else 1
   if workers > 1 and engine_name != "c":
     raise ConfigError("--workers runs trials in processes on the C engine (add --engine c); "
                       "MJX runs one batch at a time on its device")
-  url = search.storage_url(tc, out, storage)
-  say = (lambda m: None) if quiet else (lambda m: print(f"tune: {m}", file=sys.stderr))
-  if merge_from is not None:
-    from mjx_reflex.experiments.tuning import merge
-    added = merge.run(tc, url, merge_from)
-    say(f"{len(added)} trials of {merge_from} added"
-        + (f" (numbers {added[0]} to {added[-1]})" if added else ""))
-    return None
   if worker_only:  # its workers as this host's first command's: supervised, recycled
     search.open_study(tc, url)  # refuses a storage that holds no such study, saying how to start it
     search.optimize(tc, out, url, engine_name, workers, quiet=quiet, create=False,
