@@ -58,5 +58,5 @@ def merge(into, other) -> list[int]:
 def run(tc: search.TuneConfig, url: str, other: str) -> list[int]:
   """``mjx-reflex tune --merge OTHER``: the copy's new trials added to the study in ``url``;
   both must hold this tune file's study (the same digest)."""
-  into = search.open_study(tc, url)
-  return merge(into, search.open_study(tc, storage_url(other)))
+  other_url = storage_url(other)  # a missing copy: refused before the study is opened
+  return merge(search.open_study(tc, url), search.open_study(tc, other_url))

@@ -346,9 +346,10 @@ def trial_counts(study) -> dict:
   threads, in the order of their first trials) its trials, their median time, its own busy
   time and the most trials it ran at once (its workers)."""
   from collections import Counter
+  from optuna.trial import TrialState
   trials = study.get_trials(deepcopy=False)
   states = Counter(t.state.name.lower() for t in trials)
-  done = [t for t in _complete(study) if "result" in t.user_attrs]
+  done = [t for t in trials if t.state == TrialState.COMPLETE and "result" in t.user_attrs]
   own = [t for t in done if "copied_from" not in t.user_attrs["result"]]
   seconds = [t.user_attrs["result"]["seconds"] for t in own]
   hosts: dict = {}  # in the order of their first trials
@@ -364,10 +365,15 @@ def trial_counts(study) -> dict:
                     for (m, th), ts in hosts.items()]}
 
 
+def _spans(trials) -> list[tuple[float, float]]:
+  """The finished ``trials``' (start, end) times (s), in order of their starts."""
+  return sorted((t.datetime_start.timestamp(), t.datetime_complete.timestamp())
+                for t in trials if t.datetime_start and t.datetime_complete)
+
+
 def _most_at_once(trials) -> int:
   """The most of ``trials`` under way at one time (finished ones)."""
-  edges = sorted(e for t in trials if t.datetime_start and t.datetime_complete
-                 for e in ((t.datetime_start.timestamp(), 1), (t.datetime_complete.timestamp(), -1)))
+  edges = sorted(e for a, b in _spans(trials) for e in ((a, 1), (b, -1)))
   most = now = 0
   for _, step in edges:  # at a tie an end sorts before a start: touching spans do not overlap
     now += step
@@ -377,10 +383,8 @@ def _most_at_once(trials) -> int:
 
 def _busy_s(trials) -> float:
   """The length of the union of ``trials``' spans from start to end (s); unfinished ones out."""
-  spans = sorted((t.datetime_start.timestamp(), t.datetime_complete.timestamp())
-                 for t in trials if t.datetime_start and t.datetime_complete)
   total, end = 0.0, float("-inf")
-  for a, b in spans:
+  for a, b in _spans(trials):
     total += max(0.0, b - max(a, end))
     end = max(end, b)
   return round(total, 1)
