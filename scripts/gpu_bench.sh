@@ -36,10 +36,15 @@
 #                                          # paper sweep twice (its own kernels built, then kept);
 #                                          # host and shelf, in that order on one machine, give
 #                                          # the shelf on both engines
+#   bash scripts/gpu_bench.sh OUT trial    # one trial of the tune file (scripts/tune_trial.py:
+#                                          # Table II as a worker's first trial, then again on
+#                                          # the engines kept) on MuJoCo Warp with an empty
+#                                          # kernel cache, then on the C engine with every host
+#                                          # core; OUT/trial/ENGINE/trial.json as each set ends
 #   SWEEP=file.toml and BENCH_ARGS="..." override the sweep file and add bench arguments.
 set -uo pipefail
-out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx|host|shelf}
-part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx|host|shelf}
+out=${1:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx|host|shelf|trial}
+part=${2:?usage: gpu_bench.sh OUT golden|det|nondet|targets|warp|mjx|host|shelf|trial}
 sweep=${SWEEP:-sweeps/paper_grid.toml}
 mkdir -p "$out/$part"
 { nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
@@ -134,6 +139,24 @@ shelf() {
   CAP=130 sweep mjx_warp_cold /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
   sweep mjx_warp_warm /tmp/gpu_bench_xla_w sweep "$sweep" --engine mjx-warp
 }
+# one trial of the tune file on each engine; Warp first (the GPU's number), each in a process
+# of its own with what is left of LIMIT_S
+trial() {
+  rm -rf /tmp/gpu_bench_warp_kernels /tmp/gpu_bench_trial /tmp/gpu_bench_xla_trial
+  export WARP_CACHE_PATH=/tmp/gpu_bench_warp_kernels
+  local e left
+  for e in ${TRIAL_ENGINES:-mjx-warp c}; do
+    left=$(( ${LIMIT_S:-570} - ($(date +%s) - t0) - 10 ))
+    [ "$left" -lt 30 ] && { echo "$e: skipped, ${left} s left" | tee -a "$out/$part/times.txt"; continue; }
+    local s=$(date +%s)
+    MJX_REFLEX_CACHE=/tmp/gpu_bench_xla_trial timeout "$left" python3 scripts/tune_trial.py \
+      sweeps/tune/full_reflex.toml --out "/tmp/gpu_bench_trial/$e" --engine "$e" \
+      > "$out/$part/$e.log" 2>&1
+    echo "$e rc=$? wall_s=$(( $(date +%s) - s ))" | tee -a "$out/$part/times.txt"
+    # the sets it finished (written as each ends), without the runs' own files
+    mkdir -p "$out/$part/$e" && cp "/tmp/gpu_bench_trial/$e/trial.json" "$out/$part/$e/" 2>/dev/null
+  done
+}
 case "$part" in
   golden) KERNELS=--deterministic bench --engine mjx --batch-sizes 1024 --sweep --sweep-engines mjx ;;
   det) KERNELS=--deterministic bench --engine mjx,floor,c --batch-sizes 16384 --floor-batch-sizes 16384 \
@@ -145,5 +168,6 @@ case "$part" in
   mjx) mjx ;;
   host) host ;;
   shelf) shelf ;;
-  *) echo "unknown part $part: golden, det, nondet, targets, warp, mjx, host or shelf" >&2; exit 2 ;;
+  trial) trial ;;
+  *) echo "unknown part $part: golden, det, nondet, targets, warp, mjx, host, shelf or trial" >&2; exit 2 ;;
 esac

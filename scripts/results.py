@@ -319,6 +319,30 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
   return {"runs": walls, "machine": machine}, versions
 
 
+def collect_tune_trial_gpu(run: pathlib.Path) -> tuple[dict, dict]:
+  """``bash scripts/gpu_bench.sh OUT trial``'s OUT/trial: each engine's ``trial.json`` (Table
+  II as a worker's first trial and again on the engines kept), its process's wall time and exit
+  status from ``times.txt``, Warp's kernel builds from its log, and the machine."""
+  engines: dict = {}
+  for line in (run / "times.txt").read_text().splitlines():
+    if " rc=" not in line:
+      continue
+    name, rest = line.split(" ", 1)
+    fields = dict(f.split("=") for f in rest.split())
+    row = {"rc": int(fields["rc"]), "process_wall_s": float(fields["wall_s"])}
+    if (run / name / "trial.json").is_file():
+      row.update(json.loads((run / name / "trial.json").read_text()))
+    log = run / f"{name}.log"
+    built = [float(m) for m in re.findall(r"took ([0-9.]+) ms\s+\(compiled\)",
+                                          log.read_text())] if log.is_file() else []
+    row["warp_kernels_built"] = {"modules": len(built), "s": round(sum(built) / 1e3, 1)}
+    engines[name.replace("-", "_")] = row
+  machine = (run / "machine.txt").read_text().splitlines()
+  versions = {k: m.group(1) for k in ("jax", "mujoco")
+              if (m := re.search(rf"\b{k} (\d[\w.]*)", " ".join(machine)))}
+  return {"engines": engines, "machine": machine}, versions
+
+
 def collect_tune(run: pathlib.Path) -> dict:
   """A tuning run's report (``tune.json``): its trials, the check's rows and choice with its
   reasons, and the held-out table by part and set (``heldout.grid_cup.knee``,
@@ -445,6 +469,10 @@ COLLECTORS = {
                    "and intervals", "python scripts/tune_trial.py sweeps/tune/full_reflex.toml "
                    "--out runs/tune_trial --set older_tuned=sweeps/tune/full_reflex_tuned.toml "
                    "--engine c"),
+    "tune_trial_gpu": (collect_tune_trial_gpu, "one trial of the shipped tune file (Table II, "
+                       "a worker's first trial then again on the engines kept) on MuJoCo Warp "
+                       "with an empty kernel cache, then on the C engine of every host core",
+                       "bash scripts/gpu_bench.sh OUT trial"),
     "tune": (collect_tune, "the two-goal tuning study of the shipped tune file: 300 trials, 96 "
              "training shelves, 100 held out", "make tune"),
     "tune_hosts": (collect_tune_hosts, "the shipped tuning study's trials by host while it "

@@ -119,3 +119,22 @@ def test_every_gpu_engines_area_lies_inside_the_c_engines_interval_of_its_run():
   for k in sweeps:
     for c, area in runs[k]["area_mm2"].items():
       assert ref[c][0] <= area <= ref[c][1], (k, c, area, ref[c])
+
+
+def test_the_gpu_trial_agrees_with_the_c_engines_and_only_c_repeats_itself():
+  """docs/tuning.md ("A trial on a GPU"): each MuJoCo Warp run of Table II's trial clears a
+  fraction of the training shelves inside the C engine's 95 % interval on the same host, its grid
+  successes lie within 5 of C's on each object's 221 cells (measured: 3 at most; float32 against
+  float64 moves a few cells on the success set's edge), and the C engine's two runs of the same
+  set are the same answer while Warp's are not."""
+  eng = json.loads((results.RESULTS / "tune_trial_gpu.json").read_text())["result"]["engines"]
+  c, warp = eng["c"]["sets"], eng["mjx_warp"]["sets"]
+  assert eng["c"]["rc"] == eng["mjx_warp"]["rc"] == 0
+  lo, hi = c["table_ii"]["shelf"]["cleared_95"]
+  for run in ("table_ii", "table_ii_again"):
+    assert lo <= warp[run]["shelf"]["cleared"] <= hi, run
+    for obj, g in warp[run]["grid"].items():
+      assert abs(g["successes"] - c["table_ii"]["grid"][obj]["successes"]) <= 5, (run, obj)
+  assert c["table_ii"]["shelf"] == c["table_ii_again"]["shelf"]
+  assert c["table_ii"]["grid"] == c["table_ii_again"]["grid"]
+  assert warp["table_ii"]["shelf"]["successes"] != warp["table_ii_again"]["shelf"]["successes"]
