@@ -492,6 +492,20 @@ def test_workers_run_on_the_c_engine_only(tmp_path):
     tune_report.run(path, tmp_path / "out", engine="mjx", workers=2)
 
 
+def test_auto_runs_a_study_on_the_c_engine_where_a_sweep_would_take_the_gpu(monkeypatch):
+  """A sweep's "auto" takes the GPU where its rate is the faster; a study's is the C engine,
+  one worker a core (a trial's batches leave a GPU idle: docs/tuning.md, "A trial on a GPU").
+  An engine named is kept, and an unknown name is refused as a sweep refuses it."""
+  from mjx_reflex.engines import choice
+  monkeypatch.setattr(choice, "auto", lambda: ("mjx-warp", "pretend: a GPU host"))
+  assert config.pick_engine("auto") == "mjx-warp"
+  assert tune_report.study_engine("auto") == "c"
+  assert tune_report.study_engine("mjx-warp") == "mjx-warp"
+  assert tune_report.study_engine("mjx") == "mjx"
+  with pytest.raises(ConfigError, match="unknown engine 'gpu'"):
+    tune_report.study_engine("gpu")
+
+
 def test_another_hosts_workers_need_the_study_started_first(tmp_path):
   """``--worker`` joins a study with this host's workers; a storage without it is refused
   before any worker starts, saying how to start it, and no study is made."""

@@ -268,6 +268,16 @@ def _importances(tc, study) -> dict:
   return {name: importances(study, i) for i, name in enumerate(search.GOAL_NAMES)}
 
 
+def study_engine(requested: str) -> str:
+  """The engine a study's trials run on: ``requested``, and for "auto" the C engine on every
+  host, GPU or not. A trial's batches (a few hundred rollouts) leave a GPU mostly idle: one trial
+  of the shipped file took 70 s on MuJoCo Warp (engines kept) and 64 s in one C process on the
+  same host's 16 cores, and sixteen one-core C workers gave the study a trial every 16.7 s
+  (docs/tuning.md, "A trial on a GPU")."""
+  from mjx_reflex.experiments.config import pick_engine
+  return pick_engine("c" if requested == "auto" else requested)
+
+
 def run(path, out, engine: str | None = None, workers: int | None = None,
         storage: str | None = None, worker_only: bool = False, timeout_s: float | None = None,
         merge_from: str | None = None, quiet: bool = False, figures_dir=None) -> dict | None:
@@ -277,7 +287,6 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   host's workers) and return None. ``timeout_s``: start no trial after this long (s); a study
   not complete then returns None, to be resumed. ``merge_from``: add the complete trials of a
   copy of the study that another host ran (``merge``) and return None."""
-  from mjx_reflex.experiments.config import pick_engine
   tc = path if isinstance(path, search.TuneConfig) else search.load(path)
   out = pathlib.Path(out)
   out.mkdir(parents=True, exist_ok=True)
@@ -289,7 +298,7 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
     say(f"{len(added)} trials of {merge_from} added"
         + (f" (numbers {added[0]} to {added[-1]})" if added else ""))
     return None
-  engine_name = pick_engine(engine or tc.base_cfg.engine)
+  engine_name = study_engine(engine or tc.base_cfg.engine)
   if workers is None:
     workers = (os.cpu_count() or 1) if engine_name == "c" else 1
   if workers > 1 and engine_name != "c":
