@@ -122,11 +122,11 @@ def test_every_gpu_engines_area_lies_inside_the_c_engines_interval_of_its_run():
 
 
 def test_the_gpu_trial_agrees_with_the_c_engines_and_only_c_repeats_itself():
-  """docs/tuning.md ("A trial on a GPU"): each MuJoCo Warp run of Table II's trial clears a
-  fraction of the training shelves inside the C engine's 95 % interval on the same host, its grid
-  successes lie within 5 of C's on each object's 221 cells (measured: 3 at most; float32 against
-  float64 moves a few cells on the success set's edge), and the C engine's two runs of the same
-  set are the same answer while Warp's are not."""
+  """docs/tuning.md ("Enough evidence", a trial on a GPU): each MuJoCo Warp run of Table II's
+  trial clears a fraction of the training shelves inside the C engine's 95 % interval on the
+  same host, its grid successes lie within 5 of C's on each object's 221 cells (measured: 3 at
+  most; float32 against float64 moves a few cells on the success set's edge), and the C
+  engine's two runs of the same set are the same answer while Warp's are not."""
   eng = json.loads((results.RESULTS / "tune_trial_gpu.json").read_text())["result"]["engines"]
   c, warp = eng["c"]["sets"], eng["mjx_warp"]["sets"]
   assert eng["c"]["rc"] == eng["mjx_warp"]["rc"] == 0

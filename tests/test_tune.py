@@ -494,7 +494,8 @@ def test_workers_run_on_the_c_engine_only(tmp_path):
 
 def test_auto_runs_a_study_on_the_c_engine_where_a_sweep_would_take_the_gpu(monkeypatch):
   """A sweep's "auto" takes the GPU where its rate is the faster; a study's is the C engine,
-  one worker a core (a trial's batches leave a GPU idle: docs/tuning.md, "A trial on a GPU").
+  one worker a core (a trial's batches leave a GPU idle: docs/tuning.md, "Enough evidence", a
+  trial on a GPU).
   An engine named is kept, and an unknown name is refused as a sweep refuses it."""
   from mjx_reflex.engines import choice
   monkeypatch.setattr(choice, "auto", lambda: ("mjx-warp", "pretend: a GPU host"))

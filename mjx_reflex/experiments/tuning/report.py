@@ -273,7 +273,7 @@ def study_engine(requested: str) -> str:
   host, GPU or not. A trial's batches (a few hundred rollouts) leave a GPU mostly idle: one trial
   of the shipped file took 70 s on MuJoCo Warp (engines kept) and 64 s in one C process on the
   same host's 16 cores, and sixteen one-core C workers gave the study a trial every 16.7 s
-  (docs/tuning.md, "A trial on a GPU")."""
+  (docs/tuning.md, "Enough evidence")."""
   from mjx_reflex.experiments.config import pick_engine
   return pick_engine("c" if requested == "auto" else requested)
 
