@@ -485,6 +485,24 @@ def test_the_tuned_file_is_a_sweep_file_with_the_tuned_values(tmp_path):
   assert cfg.seeds == base.seeds and cfg.controllers == base.controllers
 
 
+def test_the_held_out_shelves_interval_is_over_shelves_not_trials():
+  """Trials of one shelf are not independent: where every shelf's trials share one outcome the
+  shelves' interval is far wider than the trials' Wilson interval, where the outcomes are
+  spread evenly over the shelves it is narrow, and one shelf gives its own rate alone."""
+  import pandas as pd
+  from mjx_reflex.report.areas import wilson
+  together = pd.DataFrame({"scene": np.repeat(np.arange(20), 10),
+                           "success": np.repeat(np.arange(20) % 2 == 0, 10)})
+  lo, hi = tune_report.rate_95_shelves(together)
+  w_lo, w_hi = wilson(100, 200)
+  assert lo < 0.5 < hi and hi - lo > 1.5 * (w_hi - w_lo)
+  spread = pd.DataFrame({"scene": np.repeat(np.arange(20), 10),
+                         "success": np.tile(np.arange(10) % 2 == 0, 20)})
+  assert tune_report.rate_95_shelves(spread) == [0.5, 0.5]
+  one = pd.DataFrame({"scene": [3] * 4, "success": [True, True, False, True]})
+  assert tune_report.rate_95_shelves(one) == [0.75, 0.75]
+
+
 def test_workers_run_on_the_c_engine_only(tmp_path):
   path = tmp_path / "small.toml"
   path.write_text(SMALL)
@@ -580,6 +598,11 @@ def test_a_whole_tuning_run_reports_and_resumes_without_running_again(tmp_path, 
   again = tune_report.run(path, out, engine="c", workers=1, quiet=True)
   assert fakes.FakeEngine.calls == calls  # every trial, check and held-out sweep was kept
   assert again["tuned"] == summary["tuned"] and again["heldout"] == summary["heldout"]
+  # the rerun's seconds are added to the first command's, not put in their place
+  first, rerun = again["report_s"]["commands"]
+  assert first == summary["report_s"]["commands"][0] and rerun["machine"] == machine()
+  for part in ("check", "heldout"):
+    assert again["report_s"][part] == round(first[part] + rerun[part], 1) >= first[part] > 0
 
 
 def test_a_tuning_run_stopped_by_its_time_limit_reports_nothing_and_resumes(tmp_path,

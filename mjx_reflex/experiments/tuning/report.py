@@ -183,6 +183,19 @@ def _grid_rows(tc, label: str, values: dict, obj: str, controllers, out, engine_
            "rollouts": v.get("rollouts")} for c, v in s["controllers"].items()]
 
 
+def rate_95_shelves(df) -> list[float]:
+  """The 95 % interval of the success rate of ``df``'s trials (a shelf run's rows: ``scene``,
+  ``success``), bootstrapped over the shelves rather than the trials: a shelf's trials are not
+  independent (the shelf is carried from trial to trial, and its lead's outcomes shape it)."""
+  import numpy as np
+  g = df.groupby("scene")["success"].agg(["sum", "count"])
+  k, n = g["sum"].to_numpy(), g["count"].to_numpy()
+  rng = np.random.default_rng(search.SHELF_BOOT_SEED)
+  draw = rng.integers(0, len(k), size=(search.SHELF_BOOT, len(k)))
+  boot = k[draw].sum(1) / np.maximum(n[draw].sum(1), 1)
+  return [round(float(v), 4) for v in np.quantile(boot, [0.025, 0.975])]
+
+
 def _shelf_rows(tc, label: str, values: dict, out, engine_name):
   import pandas as pd
   from mjx_reflex.experiments.shelf import rounds
@@ -205,6 +218,7 @@ def _shelf_rows(tc, label: str, values: dict, out, engine_name):
                  "params": label if c != "baseline" else "baseline", "controller": c,
                  "successes": r["successes"], "trials": r["trials"], "rate": r["rate"],
                  "rate_95": r["rate_95"],
+                 "rate_95_shelves": rate_95_shelves(df[df.controller == c]),
                  "cleared": summary["scenes"]["cleared_fraction_mean"] if c == tc.controller
                  else None})
   return rows
@@ -329,15 +343,29 @@ def run(path, out, engine: str | None = None, workers: int | None = None,
   summary = {"name": tc.name, "file": tc.source, "engine": engine_name, "goal": tc.goal,
              "trials": trial_counts(study), "check": rows, "tuned": best,
              "importances": _importances(tc, study), "heldout": held,
-             # this run's time after the trials (a rerun finds its sweeps done: less)
-             "report_s": {"check": round(t1 - t0, 1), "heldout": round(time.perf_counter() - t1, 1),
-                          "machine": machine()}}
+             "report_s": report_seconds(out, {"check": round(t1 - t0, 1),
+                                              "heldout": round(time.perf_counter() - t1, 1),
+                                              "machine": machine()})}
   _write_json(out / search.SUMMARY, summary)
   from mjx_reflex.report import tune_figures
   tune_figures.write(tc, study, summary, out, copy_to=figures_dir)
   if not quiet:
     print(format_report(summary))
   return summary
+
+
+def report_seconds(out: pathlib.Path, this: dict) -> dict:
+  """The time after the trials, over every command that wrote the report: ``this`` command's
+  {check, heldout, machine} added to the earlier ones of ``out``'s report. A rerun finds the
+  check and the held-out runs done and takes seconds, so its own time alone would replace the
+  hours that made them; a command stopped before its report adds nothing."""
+  path = out / search.SUMMARY
+  earlier = json.loads(path.read_text()).get("report_s", {}) if path.exists() else {}
+  # a report written before the commands were kept: its own time was the first command's
+  commands = earlier.get("commands") or ([earlier] if "check" in earlier else [])
+  commands = [*commands, this]
+  return {"check": round(sum(c["check"] for c in commands), 1),
+          "heldout": round(sum(c["heldout"] for c in commands), 1), "commands": commands}
 
 
 def tuned_files(tc: search.TuneConfig, chosen: dict) -> dict[str, dict]:
