@@ -343,12 +343,40 @@ def collect_tune_trial_gpu(run: pathlib.Path) -> tuple[dict, dict]:
   return {"engines": engines, "machine": machine}, versions
 
 
+def _nested(flat: dict) -> dict:
+  """{"reflex.k_in": v} as {"reflex": {"k_in": v}}: a tune file's parameter names as paths."""
+  out: dict = {}
+  for key, v in flat.items():
+    section, _, name = key.partition(".")
+    out.setdefault(section, {})[name] = v
+  return out
+
+
+def _readings(db: pathlib.Path) -> dict:
+  """How often each structural reading (a parameter of words) was chosen by the study's complete
+  trials, and by its front's (``readings.controller.trigger.front.palm``)."""
+  import collections
+  import optuna
+  optuna.logging.set_verbosity(optuna.logging.WARNING)
+  url = f"sqlite:///{db}"
+  name, = (s.study_name for s in optuna.get_all_study_summaries(url))
+  study = optuna.load_study(study_name=name, storage=url)
+  done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
+  front = study.best_trials if len(study.directions) > 1 else [study.best_trial]
+  words = sorted({k for t in done for k, v in t.params.items() if isinstance(v, str)})
+  return _nested({k: {"all": dict(collections.Counter(t.params[k] for t in done)),
+                      "front": dict(collections.Counter(t.params[k] for t in front)),
+                      "front_size": len(front)} for k in words})
+
+
 def collect_tune(run: pathlib.Path) -> dict:
   """A tuning run's report (``tune.json``): its trials, the check's rows and choice with its
   reasons, and the held-out table by part and set (``heldout.grid_cup.knee``,
   ``heldout.shelves.baseline_beside_knee``); the trials' parameters are left in its study."""
   doc = json.loads((run / "tune.json").read_text())
   check = [{k: r[k] for k in ("number", "train", "check", "base", "roles")} for r in doc["check"]]
+  for row, r in zip(check, doc["check"]):  # "reflex.k_in" as params.reflex.k_in, for the quotes
+    row["params"] = _nested(r.get("params", {}))
   chosen = doc["tuned"] if doc.get("goal") == "pareto" else {"tuned": doc["tuned"]}
   held: dict = {}
   for r in doc["heldout"]:
@@ -356,9 +384,21 @@ def collect_tune(run: pathlib.Path) -> dict:
     name = f"baseline_beside_{r['run']}" if part == "shelves" and r["params"] == "baseline" \
         else r["params"]  # the baseline runs beside each lead on the shelves its lead shapes
     held.setdefault(part, {})[name] = {k: r[k] for k in (
-        "cells", "area_mm2", "area_95_mm2", "successes", "trials", "rate", "rate_95", "cleared")
+        "cells", "area_mm2", "area_95_mm2", "successes", "trials", "rate", "rate_95", "rate_95_shelves",
+        "cleared")
         if k in r}
+    shelf = run / "heldout" / f"{r.get('run')}_shelves" / "clutter.json"
+    if part == "shelves" and shelf.is_file():  # each object's trials, the held-out one among them
+      objects = json.loads(shelf.read_text())["objects"]
+      held[part][name]["objects"] = {
+          obj: {k: v["controllers"][r["controller"]][k] for k in ("successes", "trials", "rate")}
+          for obj, v in objects.items() if obj != "all"}
+  readings = _readings(run / "study.db") if (run / "study.db").is_file() else {}
+  imp = doc.get("importances", {})
+  imp = ({goal.removesuffix(" success"): _nested(v) for goal, v in imp.items()}
+         if imp and isinstance(next(iter(imp.values())), dict) else _nested(imp))
   return {"goal": doc.get("goal", "weighted"), "trials": doc["trials"], "check": check,
+          "importances": imp, **({"readings": readings} if readings else {}),
           **({"report_s": doc["report_s"]} if "report_s" in doc else {}),
           "chosen": {role: {"number": r["number"], "base": r["base"], "why": r["why"]}
                      for role, r in chosen.items()}, "heldout": held}, None

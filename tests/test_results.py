@@ -138,3 +138,32 @@ def test_the_gpu_trial_agrees_with_the_c_engines_and_only_c_repeats_itself():
   assert c["table_ii"]["shelf"] == c["table_ii_again"]["shelf"]
   assert c["table_ii"]["grid"] == c["table_ii_again"]["grid"]
   assert warp["table_ii"]["shelf"]["successes"] != warp["table_ii_again"]["shelf"]["successes"]
+
+
+def test_the_tuning_answer_the_docs_give_is_the_committed_study():
+  """README "Tuned reflexes" and docs/tuning.md ("What the shipped study found"): the knee's
+  held-out shelf success lies above Table II's, its intervals (over trials and over shelves)
+  clear of Table II's, and its held-out grids hold more cells; the shelf end's held-out success
+  lies inside Table II's interval and it loses on the bowl; the check kept both on their fresh
+  seeds. The committed tuned sweep files hold the chosen trials' values."""
+  from mjx_reflex.experiments import config
+  res = json.loads((results.RESULTS / "tune.json").read_text())["result"]
+  sh, check = res["heldout"]["shelves"], {r["number"]: r for r in res["check"]}
+  knee, end, t2 = sh["knee"], sh["shelf_end"], sh["table_ii"]
+  assert knee["rate_95"][0] > t2["rate_95"][1]
+  assert knee["rate_95_shelves"][0] > t2["rate_95_shelves"][1]
+  for grid in ("grid_cup", "grid_bowl"):
+    assert res["heldout"][grid]["knee"]["cells"] > res["heldout"][grid]["table_ii"]["cells"]
+  assert t2["rate_95"][0] <= end["rate"] <= t2["rate_95"][1]
+  assert end["objects"]["bowl"]["rate"] < t2["objects"]["bowl"]["rate"] < \
+      knee["objects"]["bowl"]["rate"]
+  base = check[0]["check"]
+  for role in ("knee", "shelf_end"):
+    chosen = check[res["chosen"][role]["number"]]
+    assert not res["chosen"][role]["base"] and role in chosen["roles"]
+    assert chosen["check"][1] > base[1]
+    cfg = config.load_config(ROOT / "sweeps" / "tune" / f"full_reflex_{role}.toml")
+    assert cfg.cparams.trigger == chosen["params"]["controller"]["trigger"]
+    for name, value in chosen["params"]["reflex"].items():
+      assert getattr(cfg.cparams.reflex, name) == value, (role, name)
+    assert cfg.cparams.open_spread == chosen["params"]["controller"]["open_spread"]
