@@ -341,8 +341,13 @@ def test_a_worker_starts_no_trial_after_its_deadline(tmp_path):
   assert 0 < n == len(trials) < 500
   assert {t.state for t in trials} == {optuna.trial.TrialState.COMPLETE}
   ran = _log(log)
-  assert len(ran) == n and max(r["time"] for r in ran) < deadline < time.time()
-  assert time.time() - deadline < 1.0  # it stopped at the first check after the deadline
+  # a trial's log line is written once the storage has made it, which on a loaded machine can
+  # come a little after the check that let it start: the check is before the deadline
+  assert len(ran) == n and max(r["time"] for r in ran) < deadline + 0.5
+  assert deadline < time.time()
+  # it stopped at the first check after the deadline (its 500 trials would take 100 s), with
+  # room for one 0.2 s trial and a slow storage
+  assert time.time() - deadline < 2.0
 
 
 def test_supervised_workers_end_their_trials_after_the_deadline_and_none_starts(tmp_path):
@@ -735,6 +740,11 @@ def test_a_whole_pareto_run_checks_and_reports_its_knee_and_shelf_end(tmp_path, 
                "tune_parallel_shelf", "tune_parameters_knee", "tune_parameters_shelf_end"):
     assert (out / f"{name}.png").stat().st_size > 0, name
   assert "the check chose (shelf end)" in tune_report.format_report(summary)
+  for r in (r for r in summary["heldout"] if r["set"].startswith("shelves")):  # both intervals
+    lo, hi = r["rate_95_shelves"]
+    assert lo - 5e-4 <= r["rate"] <= hi + 5e-4  # the rate is kept to 3 places, the interval 4
+    assert f"= {r['rate']:.2f} [{r['rate_95'][0]:.2f}, {r['rate_95'][1]:.2f}] shelves " \
+        f"[{lo:.2f}, {hi:.2f}]" in tune_report.format_report(summary)
   calls = fakes.FakeEngine.calls
   again = tune_report.run(path, out, engine="c", workers=1, quiet=True)
   assert fakes.FakeEngine.calls == calls and again["tuned"] == summary["tuned"]

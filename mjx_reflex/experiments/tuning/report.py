@@ -436,6 +436,8 @@ def format_report(summary: dict) -> str:
     else:
       lo, hi = r["rate_95"]
       what = f"{r['successes']:>3}/{r['trials']:<3} = {r['rate']:.2f} [{lo:.2f}, {hi:.2f}]"
+      if "rate_95_shelves" in r:  # a report made before the shelves' interval was kept has none
+        what += " shelves [{:.2f}, {:.2f}]".format(*r["rate_95_shelves"])
     lines.append(f"{r['set']:<22} {r['params']:<10} {r['controller']:<9} {what:>30}")
   c = summary["check"]
   chosen = summary["tuned"]
