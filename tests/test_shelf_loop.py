@@ -526,11 +526,15 @@ def _counted_run(monkeypatch, path, out, stop_at=None):
   _count_rollouts(monkeypatch, stop_at)
   if stop_at is None:
     summary = clutter.run(path, out, engine="c", quiet=True)
-    summary.pop("run_s")
+    for key in ("run_s", "rounds_s", "rounds_timed"):  # times: of this run, and of its rounds
+      _counted_run.times[key] = summary.pop(key)
     return summary, list(CountingEngine.calls)
   with pytest.raises(_Stop):
     clutter.run(path, out, engine="c", quiet=True)
   return None, list(CountingEngine.calls)
+
+
+_counted_run.times = {}
 
 
 def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tmp_path, capsys):
@@ -540,16 +544,23 @@ def test_a_resumed_run_runs_only_the_rounds_it_lacks(monkeypatch, small_file, tm
   # killed in round 1's rollouts: round 0 is saved, round 1 is absent
   out = tmp_path / "cut"
   _counted_run(monkeypatch, small_file, out, stop_at=2)
-  assert sorted(p.name for p in (out / "rounds").iterdir()) == ["state_001.npz",
-                                                                 "trials_000.parquet"]
+  assert sorted(p.name for p in (out / "rounds").iterdir()) == [
+      "seconds_000.txt", "state_001.npz", "trials_000.parquet"]
+  first = float((out / "rounds" / "seconds_000.txt").read_text())
   resumed, calls = _counted_run(monkeypatch, small_file, out)
   assert calls == ["cup"]  # round 1 only
   assert resumed == whole
+  # the rounds' time counts the first run's round 0 and this run's rounds, each once
+  times = dict(_counted_run.times)
+  later = sum(float((out / "rounds" / f"seconds_{r:03d}.txt").read_text()) for r in (1, 2))
+  assert times["rounds_timed"] == 3 and times["rounds_s"] == round(first + later, 1)
   df = pd.read_parquet(out / clutter.RESULTS)
   assert sorted(df["round"].unique()) == [0, 1] and len(df) == 2 * 2
   # a finished run resumes to its end at once
   again, calls = _counted_run(monkeypatch, small_file, out)
   assert calls == [] and again == whole
+  assert {k: _counted_run.times[k] for k in ("rounds_s", "rounds_timed")} == {
+      k: times[k] for k in ("rounds_s", "rounds_timed")}  # not this run's moment
   # a new run, a cut one and a finished one found nothing damaged: none said a round runs again
   assert capsys.readouterr().err == ""
 
@@ -602,6 +613,9 @@ def test_a_run_says_each_round_and_writes_its_tables(monkeypatch, small_file, tm
   assert (out / clutter.SUMMARY).read_text() == json.dumps(summary, indent=2)
   run_s = summary.pop("run_s")
   assert isinstance(run_s, float) and 0 <= run_s <= took + 0.05 and run_s == round(run_s, 1)
+  # a fresh run's rounds are all its own: their times add up to (nearly) its own time
+  rounds_s, timed = summary.pop("rounds_s"), summary.pop("rounds_timed")
+  assert timed == 3 and 0 <= rounds_s <= run_s + 0.1
   assert summary == clutter.summarize(df, scenes, "full")
   # the same directory refuses another file's run, and the engine it did not run on
   other = tmp_path / "other.toml"
@@ -673,8 +687,8 @@ def whole_run(small_file, tmp_path_factory):
     summary, calls = _counted_run(mp, small_file, out)
   assert calls == ["can", "cup"]
   assert sorted(p.name for p in (out / "rounds").iterdir()) == [
-      "state_001.npz", "state_002.npz", "state_003.npz", "trials_000.parquet",
-      "trials_001.parquet"]
+      "seconds_000.txt", "seconds_001.txt", "seconds_002.txt", "state_001.npz", "state_002.npz",
+      "state_003.npz", "trials_000.parquet", "trials_001.parquet"]
   return out, summary
 
 
@@ -1111,7 +1125,8 @@ def test_resume_deletes_what_runs_again_and_says_why_a_state_cannot_be_read(
   said = []
   st = clutter.resume(world, rounds, said.append)
   assert st.round == 1 and len(said) == 1
-  assert sorted(p.name for p in rounds.iterdir()) == ["state_001.npz", "trials_000.parquet"]
+  assert sorted(p.name for p in rounds.iterdir()) == ["seconds_000.txt", "state_001.npz",
+                                                       "trials_000.parquet"]
 
   def unloadable(path):
     raise OSError("x" * 300)

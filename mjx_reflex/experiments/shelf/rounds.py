@@ -294,6 +294,18 @@ def trials_path(rounds: pathlib.Path, r: int) -> pathlib.Path:
   return rounds / f"trials_{r:03d}.parquet"
 
 
+def seconds_path(rounds: pathlib.Path, r: int) -> pathlib.Path:
+  """How long round ``r`` took (s), in the run that made it."""
+  return rounds / f"seconds_{r:03d}.txt"
+
+
+def rounds_seconds(rounds: pathlib.Path, n: int) -> tuple[float, int]:
+  """(the seconds of the first ``n`` rounds, whichever runs made them; how many of them were
+  timed): a resumed run's own time counts only the rounds it ran."""
+  times = [float(f.read_text()) for r in range(n) if (f := seconds_path(rounds, r)).exists()]
+  return round(sum(times), 1), len(times)
+
+
 def _numbered(rounds: pathlib.Path, stem: str, suffix: str) -> list[int]:
   """The round numbers of the files ``{stem}_NNN{suffix}`` in ``rounds``."""
   pattern = re.compile(rf"{stem}_(\d{{3,}}){re.escape(suffix)}")
@@ -379,6 +391,9 @@ def resume(world: World, rounds: pathlib.Path, say) -> State:
   for r in _numbered(rounds, "trials", ".parquet"):
     if r >= st.round:  # of a round that runs again
       trials_path(rounds, r).unlink()
+  for r in _numbered(rounds, "seconds", ".txt"):
+    if r >= st.round:
+      seconds_path(rounds, r).unlink()
   return st
 
 
@@ -410,10 +425,13 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
   # even when quiet: rounds the run would otherwise have trusted are being run again
   st = resume(world, rounds, lambda msg: print(msg, file=sys.stderr))
   engines: dict = {}
-  t0 = time.perf_counter()
+  t0 = last = time.perf_counter()
 
   def keep(rows, st: State) -> None:  # after each round: its trials, then the shelves after it
-    r = st.round - 1
+    nonlocal last
+    r, now = st.round - 1, time.perf_counter()
+    seconds_path(rounds, r).write_text(f"{now - last:.3f}\n")
+    last = now
     if rows is not None:
       tmp = rounds / f".trials_{r:03d}.tmp.parquet"
       rows.to_parquet(tmp, index=False)
@@ -434,7 +452,8 @@ def run(path, out, engine: str | None = None, quiet: bool = False) -> dict:
   scenes = scene_table(world, st)
   scenes.to_parquet(out / SCENES, index=False)
   summary = summarize(df, scenes, cc.shelf.lead)
-  summary["run_s"] = round(time.perf_counter() - t0, 1)
+  summary["run_s"] = round(time.perf_counter() - t0, 1)  # this process's
+  summary["rounds_s"], summary["rounds_timed"] = rounds_seconds(rounds, st.round)
   (out / SUMMARY).write_text(json.dumps(summary, indent=2))
   if not quiet:
     print(format_table(summary))
