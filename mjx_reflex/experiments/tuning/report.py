@@ -187,13 +187,8 @@ def rate_95_shelves(df) -> list[float]:
   """The 95 % interval of the success rate of ``df``'s trials (a shelf run's rows: ``scene``,
   ``success``), bootstrapped over the shelves rather than the trials: a shelf's trials are not
   independent (the shelf is carried from trial to trial, and its lead's outcomes shape it)."""
-  import numpy as np
   g = df.groupby("scene")["success"].agg(["sum", "count"])
-  k, n = g["sum"].to_numpy(), g["count"].to_numpy()
-  rng = np.random.default_rng(search.SHELF_BOOT_SEED)
-  draw = rng.integers(0, len(k), size=(search.SHELF_BOOT, len(k)))
-  boot = k[draw].sum(1) / np.maximum(n[draw].sum(1), 1)
-  return [round(float(v), 4) for v in np.quantile(boot, [0.025, 0.975])]
+  return search.over_shelves_95(g["sum"].to_numpy(), g["count"].to_numpy())
 
 
 def _shelf_rows(tc, label: str, values: dict, out, engine_name):

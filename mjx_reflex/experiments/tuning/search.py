@@ -493,12 +493,18 @@ def shelf_evidence(picked: np.ndarray, on: np.ndarray) -> dict:
   from mjx_reflex.report.areas import wilson
   k, n = int((picked & on).sum()), int(on.sum())
   lo, hi = wilson(k, n)
-  rng = np.random.default_rng(SHELF_BOOT_SEED)
-  draw = rng.integers(0, len(on), size=(SHELF_BOOT, len(on)))
-  boot = (picked & on)[draw].sum((1, 2)) / np.maximum(on[draw].sum((1, 2)), 1)
   return {"cleared": k / max(n, 1), "objects": n, "picked": k,
           "cleared_95": [round(float(lo), 4), round(float(hi), 4)],
-          "cleared_95_shelves": [round(float(v), 4) for v in np.quantile(boot, [0.025, 0.975])]}
+          "cleared_95_shelves": over_shelves_95((picked & on).sum(1), on.sum(1))}
+
+
+def over_shelves_95(k: np.ndarray, n: np.ndarray) -> list[float]:
+  """The 95 % bootstrap interval of ``k.sum() / n.sum()`` with the shelves drawn again, ``k``
+  and ``n`` (shelves,) each shelf's counts: its objects (or trials) are not independent."""
+  rng = np.random.default_rng(SHELF_BOOT_SEED)
+  draw = rng.integers(0, len(k), size=(SHELF_BOOT, len(k)))
+  boot = k[draw].sum(1) / np.maximum(n[draw].sum(1), 1)
+  return [round(float(v), 4) for v in np.quantile(boot, [0.025, 0.975])]
 
 
 def shelves_for(half: float, objects_per_shelf: int, p: float = 0.5) -> int:
