@@ -280,6 +280,28 @@ def collect_first_step(run: pathlib.Path) -> dict:
   return out, None
 
 
+def _process_line(line: str) -> tuple[str, dict]:
+  """gpu_bench.sh's line for a process ("NAME rc=0 wall_s=12.3"): its name, status and time."""
+  name, rest = line.split(" ", 1)
+  fields = dict(f.split("=") for f in rest.split())
+  return name, {"rc": int(fields["rc"]), "process_wall_s": float(fields["wall_s"])}
+
+
+def _warp_built(log: pathlib.Path) -> dict:
+  """NVIDIA Warp's kernel builds, from a process's log lines: modules and their seconds."""
+  built = [float(m) for m in re.findall(r"took ([0-9.]+) ms\s+\(compiled\)", log.read_text())]
+  return {"modules": len(built), "s": round(sum(built) / 1e3, 1)}
+
+
+def _machine(run: pathlib.Path) -> tuple[list[str], dict]:
+  """A GPU run's machine.txt lines, and the run's own versions as they record them ("jax
+  0.11.2 mujoco 4.0.1 ...")."""
+  machine = (run / "machine.txt").read_text().splitlines()
+  versions = {k: m.group(1) for k in ("jax", "mujoco")
+              if (m := re.search(rf"\b{k} (\d[\w.]*)", " ".join(machine)))}
+  return machine, versions
+
+
 def collect_gpu_engines(run: pathlib.Path) -> dict:
   """``scripts/gpu_bench.sh OUT warp`` (RUN: OUT/warp): each sweep's process wall time, its
   sweep's own time, cells and physics steps; each first-step line; the card and host."""
@@ -289,14 +311,12 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
       row = json.loads(line)
       walls[f"first_step_{row['engine']}"] = row
     elif " rc=" in line:
-      name, rest = line.split(" ", 1)
-      fields = dict(f.split("=") for f in rest.split())
-      walls[name] = {"rc": int(fields["rc"]), "process_wall_s": float(fields["wall_s"])}
+      name, row = _process_line(line)
+      walls[name] = row
   for name, row in walls.items():
     path, log = run / f"{name}.json", run / f"{name}.log"
-    if log.is_file():  # NVIDIA Warp's kernel builds, from its log lines
-      built = [float(m) for m in re.findall(r"took ([0-9.]+) ms\s+\(compiled\)", log.read_text())]
-      row["warp_kernels_built"] = {"modules": len(built), "s": round(sum(built) / 1e3, 1)}
+    if log.is_file():
+      row["warp_kernels_built"] = _warp_built(log)
     if name.startswith("clutter") and path.is_file():
       summary = json.loads(path.read_text())
       row.update(rounds_s=summary["run_s"], scenes=summary["scenes"], controllers={
@@ -312,10 +332,7 @@ def collect_gpu_engines(run: pathlib.Path) -> dict:
         row["cells"] = {c: v["cells"] for c, v in summary["controllers"].items()}
         row["area_mm2"] = {c: v["area_mm2"] for c, v in summary["controllers"].items()}
         row["area_95_mm2"] = {c: v["area_ci_mm2"] for c, v in summary["controllers"].items()}
-  machine = (run / "machine.txt").read_text().splitlines()
-  # the run's own versions, as its machine.txt records them ("jax 0.11.2 mujoco 4.0.1 ...")
-  versions = {k: m.group(1) for k in ("jax", "mujoco")
-              if (m := re.search(rf"\b{k} (\d[\w.]*)", " ".join(machine)))}
+  machine, versions = _machine(run)
   return {"runs": walls, "machine": machine}, versions
 
 
@@ -327,19 +344,13 @@ def collect_tune_trial_gpu(run: pathlib.Path) -> tuple[dict, dict]:
   for line in (run / "times.txt").read_text().splitlines():
     if " rc=" not in line:
       continue
-    name, rest = line.split(" ", 1)
-    fields = dict(f.split("=") for f in rest.split())
-    row = {"rc": int(fields["rc"]), "process_wall_s": float(fields["wall_s"])}
+    name, row = _process_line(line)
     if (run / name / "trial.json").is_file():
       row.update(json.loads((run / name / "trial.json").read_text()))
     log = run / f"{name}.log"
-    built = [float(m) for m in re.findall(r"took ([0-9.]+) ms\s+\(compiled\)",
-                                          log.read_text())] if log.is_file() else []
-    row["warp_kernels_built"] = {"modules": len(built), "s": round(sum(built) / 1e3, 1)}
+    row["warp_kernels_built"] = _warp_built(log) if log.is_file() else {"modules": 0, "s": 0.0}
     engines[name.replace("-", "_")] = row
-  machine = (run / "machine.txt").read_text().splitlines()
-  versions = {k: m.group(1) for k in ("jax", "mujoco")
-              if (m := re.search(rf"\b{k} (\d[\w.]*)", " ".join(machine)))}
+  machine, versions = _machine(run)
   return {"engines": engines, "machine": machine}, versions
 
 
