@@ -363,15 +363,21 @@ def _nested(flat: dict) -> dict:
   return out
 
 
+def _study(db: pathlib.Path):
+  """The one Optuna study of a tuning run's SQLite file."""
+  import optuna
+  optuna.logging.set_verbosity(optuna.logging.WARNING)
+  url = f"sqlite:///{db}"
+  name, = (s.study_name for s in optuna.get_all_study_summaries(url))
+  return optuna.load_study(study_name=name, storage=url)
+
+
 def _readings(db: pathlib.Path) -> dict:
   """How often each structural reading (a parameter of words) was chosen by the study's complete
   trials, and by its front's (``readings.controller.trigger.front.palm``)."""
   import collections
   import optuna
-  optuna.logging.set_verbosity(optuna.logging.WARNING)
-  url = f"sqlite:///{db}"
-  name, = (s.study_name for s in optuna.get_all_study_summaries(url))
-  study = optuna.load_study(study_name=name, storage=url)
+  study = _study(db)
   done = [t for t in study.trials if t.state == optuna.trial.TrialState.COMPLETE]
   front = study.best_trials if len(study.directions) > 1 else [study.best_trial]
   words = sorted({k for t in done for k, v in t.params.items() if isinstance(v, str)})
@@ -419,12 +425,10 @@ def collect_tune_hosts(run: pathlib.Path) -> dict:
   """The trials of a tuning study so far (RUN: its run folder, ``study.db``), by state, with
   each host's trials, their median time, its busy time, its workers (the most at once) and the
   study time per trial it gave (busy time over its trials)."""
-  import optuna
   from mjx_reflex.experiments.tuning import report
-  optuna.logging.set_verbosity(optuna.logging.WARNING)
-  url = f"sqlite:///{run / 'study.db'}"
-  name, = (s.study_name for s in optuna.get_all_study_summaries(url))
-  counts = report.trial_counts(optuna.load_study(study_name=name, storage=url))
+  study = _study(run / "study.db")
+  name = study.study_name
+  counts = report.trial_counts(study)
   for h in counts["hosts"]:
     h["wall_s_per_trial"] = round(h["wall_s"] / h["trials"], 1)
   return {"study": name, **counts}, None
